@@ -1,0 +1,300 @@
+//! Meta-training data (SPEC §2). N tasks with Θ drawn from the training ranges; per task,
+//! episodes from reset under a fresh uniform random input at every step, until the episode
+//! length or the data-collection stop; episodes shorter than H states are dropped. Every
+//! start j of an episode gives a window of H consecutive states (stride 1). Episodes are
+//! stored, not windows: a window is the index of its first state row. Training, validation
+//! and test windows come from separate episodes. Normalization: per-dimension mean and std
+//! over all training windows (std below 1e-6 becomes 1).
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+use crate::error::{MakoError, Result};
+use crate::plant::{Plant, PlantConfig, System};
+use crate::rng::Rng;
+
+pub const WINDOW: usize = 16;
+
+#[derive(Clone, Debug)]
+pub struct DatasetConfig {
+    pub num_tasks: usize,
+    pub train_windows: usize,
+    pub val_windows: usize,
+    pub test_windows: usize,
+    pub seed: u64,
+    /// Process noise during data collection (on by default, as in simulation).
+    pub noise: bool,
+    pub plant: PlantConfig,
+    /// Explicit task parameters (num_tasks × 2); None draws them from the training ranges.
+    pub task_params: Option<Vec<[f64; 2]>>,
+}
+
+impl DatasetConfig {
+    pub fn for_system(system: System) -> Self {
+        DatasetConfig {
+            num_tasks: system.spec().num_tasks,
+            train_windows: 50_000,
+            val_windows: 5_000,
+            test_windows: 5_000,
+            seed: 0,
+            noise: true,
+            plant: PlantConfig::default(),
+            task_params: None,
+        }
+    }
+}
+
+pub const SPLIT_TRAIN: u8 = 0;
+pub const SPLIT_VAL: u8 = 1;
+pub const SPLIT_TEST: u8 = 2;
+
+/// Episodes of all tasks, concatenated; see docs/dataset_format.md.
+#[derive(Clone, Debug, Default)]
+pub struct Dataset {
+    pub n: usize,
+    pub m: usize,
+    pub task_params: Vec<f64>,
+    /// (S, n) row-major states of all episodes.
+    pub x: Vec<f64>,
+    /// (S, m) inputs: row r is the input applied at state r; the last row of each episode is 0.
+    pub u: Vec<f64>,
+    /// (E + 1) row offsets of the episodes.
+    pub episode_start: Vec<i64>,
+    pub episode_task: Vec<i32>,
+    pub episode_split: Vec<u8>,
+    /// Window start rows and their task, per split.
+    pub windows: [Vec<i64>; 3],
+    pub window_task: [Vec<i32>; 3],
+    pub x_mean: Vec<f64>,
+    pub x_std: Vec<f64>,
+    pub u_mean: Vec<f64>,
+    pub u_std: Vec<f64>,
+}
+
+struct TaskData {
+    x: Vec<f64>,
+    u: Vec<f64>,
+    episodes: Vec<(usize, usize, u8)>, // (start row, length, split) within the task
+    windows: [Vec<usize>; 3],
+}
+
+fn collect_task(
+    system: System,
+    params: [f64; 2],
+    cfg: &DatasetConfig,
+    task: usize,
+    bar: &ProgressBar,
+) -> Result<TaskData> {
+    let spec = system.spec();
+    let (n, m) = (spec.n, spec.m);
+    let plant_cfg = PlantConfig { noise: cfg.noise, seed: cfg.seed ^ 0xA5A5, ..cfg.plant.clone() };
+    let mut plant = Plant::new(system, Some(&params), plant_cfg)?;
+    plant.reseed(Rng::derive(cfg.seed, 2 * task as u64 + 1).next_u64());
+    let mut rng = Rng::derive(cfg.seed, 2 * task as u64);
+    let targets = [cfg.train_windows, cfg.val_windows, cfg.test_windows];
+    let mut out = TaskData { x: Vec::new(), u: Vec::new(), episodes: Vec::new(), windows: Default::default() };
+    let mut xk = vec![0.0; n];
+    let mut xn = vec![0.0; n];
+    let mut uk = vec![0.0; m];
+    let max_attempts = 1000 + 100 * targets.iter().sum::<usize>();
+    let mut attempts = 0;
+    for (split, &target) in targets.iter().enumerate() {
+        while out.windows[split].len() < target {
+            attempts += 1;
+            if attempts > max_attempts {
+                return Err(MakoError::InvalidConfig {
+                    what: "dataset".into(),
+                    reason: format!("task {task}: episodes keep ending before {WINDOW} states"),
+                });
+            }
+            let start = out.x.len() / n;
+            system.sample_initial_state(&mut rng, &mut xk);
+            out.x.extend_from_slice(&xk);
+            let mut len = 1;
+            for _ in 0..spec.episode_len {
+                for i in 0..m {
+                    uk[i] = rng.uniform_range(spec.u_low[i], spec.u_high[i]);
+                }
+                plant.step_into(&xk, &uk, &mut xn);
+                out.u.extend_from_slice(&uk);
+                out.x.extend_from_slice(&xn);
+                len += 1;
+                std::mem::swap(&mut xk, &mut xn);
+                if plant.data_stop(&xk) || xk.iter().any(|v| !v.is_finite()) {
+                    break;
+                }
+            }
+            out.u.extend(std::iter::repeat_n(0.0, m));
+            if len < WINDOW || out.x[start * n..].iter().any(|v| !v.is_finite()) {
+                out.x.truncate(start * n);
+                out.u.truncate(start * m);
+                continue;
+            }
+            let avail = len - WINDOW + 1;
+            let take = avail.min(target - out.windows[split].len());
+            out.windows[split].extend((0..take).map(|j| start + j));
+            out.episodes.push((start, len, split as u8));
+            bar.inc(take as u64);
+        }
+    }
+    Ok(out)
+}
+
+/// Per-dimension mean and std over all elements of the windows (each state counted once
+/// per window that contains it; inputs likewise over the H−1 inputs of each window).
+fn window_stats(data: &[f64], dim: usize, starts: &[i64], span: usize, rows: usize) -> (Vec<f64>, Vec<f64>) {
+    // multiplicity of each row = number of windows covering it (difference array)
+    let mut diff = vec![0i64; rows + 1];
+    for &s in starts {
+        diff[s as usize] += 1;
+        diff[s as usize + span] -= 1;
+    }
+    let mut sum = vec![0.0; dim];
+    let mut cnt = 0.0;
+    let mut mult = 0i64;
+    let mut weights = vec![0.0; rows];
+    for r in 0..rows {
+        mult += diff[r];
+        weights[r] = mult as f64;
+        if mult > 0 {
+            cnt += mult as f64;
+            for d in 0..dim {
+                sum[d] += mult as f64 * data[r * dim + d];
+            }
+        }
+    }
+    let mean: Vec<f64> = sum.iter().map(|s| s / cnt.max(1.0)).collect();
+    let mut var = vec![0.0; dim];
+    for r in 0..rows {
+        if weights[r] > 0.0 {
+            for d in 0..dim {
+                var[d] += weights[r] * (data[r * dim + d] - mean[d]).powi(2);
+            }
+        }
+    }
+    let std = var.iter().map(|v| (v / cnt.max(1.0)).sqrt()).map(|s| if s < 1e-6 { 1.0 } else { s }).collect();
+    (mean, std)
+}
+
+pub fn generate(system: System, cfg: &DatasetConfig, progress: bool) -> Result<Dataset> {
+    if cfg.num_tasks == 0 || cfg.train_windows == 0 {
+        return Err(MakoError::InvalidConfig {
+            what: "dataset".into(),
+            reason: "num_tasks and train_windows must be positive".into(),
+        });
+    }
+    let spec = system.spec();
+    let (n, m) = (spec.n, spec.m);
+    let params: Vec<[f64; 2]> = match &cfg.task_params {
+        Some(p) => {
+            if p.len() != cfg.num_tasks {
+                return Err(MakoError::Shape {
+                    what: "task_params".into(),
+                    expected: format!("({}, 2)", cfg.num_tasks),
+                    got: format!("({}, 2)", p.len()),
+                });
+            }
+            for q in p {
+                system.validate_params(q)?;
+            }
+            p.clone()
+        }
+        None => {
+            let mut rng = Rng::new(cfg.seed);
+            (0..cfg.num_tasks).map(|_| { let v = system.sample_params(&mut rng); [v[0], v[1]] }).collect()
+        }
+    };
+    let total = (cfg.train_windows + cfg.val_windows + cfg.test_windows) * cfg.num_tasks;
+    let bar = if progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {human_pos}/{human_len} windows ({per_sec}, eta {eta})")
+            .unwrap()
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!("{} dataset", spec.name));
+    let tasks: Vec<Result<TaskData>> = params
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| collect_task(system, *p, cfg, i, &bar))
+        .collect();
+    bar.finish_and_clear();
+
+    let mut ds = Dataset { n, m, ..Default::default() };
+    ds.task_params = params.iter().flat_map(|p| p.iter().copied()).collect();
+    ds.episode_start.push(0);
+    for (task, td) in tasks.into_iter().enumerate() {
+        let td = td?;
+        let base = (ds.x.len() / n) as i64;
+        for &(start, len, split) in &td.episodes {
+            let end = ds.episode_start.last().copied().unwrap() + len as i64;
+            debug_assert_eq!(base + start as i64, *ds.episode_start.last().unwrap());
+            ds.episode_start.push(end);
+            ds.episode_task.push(task as i32);
+            ds.episode_split.push(split);
+        }
+        for s in 0..3 {
+            ds.windows[s].extend(td.windows[s].iter().map(|&w| base + w as i64));
+            ds.window_task[s].extend(std::iter::repeat_n(task as i32, td.windows[s].len()));
+        }
+        ds.x.extend_from_slice(&td.x);
+        ds.u.extend_from_slice(&td.u);
+    }
+    let rows = ds.x.len() / n;
+    let (xm, xs) = window_stats(&ds.x, n, &ds.windows[0], WINDOW, rows);
+    let (um, us) = window_stats(&ds.u, m, &ds.windows[0], WINDOW - 1, rows);
+    ds.x_mean = xm;
+    ds.x_std = xs;
+    ds.u_mean = um;
+    ds.u_std = us;
+    Ok(ds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small(system: System) -> DatasetConfig {
+        DatasetConfig { num_tasks: 3, train_windows: 500, val_windows: 50, test_windows: 50, ..DatasetConfig::for_system(system) }
+    }
+
+    #[test]
+    fn counts_and_splits() {
+        for system in System::ALL {
+            let ds = generate(system, &small(system), false).unwrap();
+            assert_eq!(ds.windows[0].len(), 1500);
+            assert_eq!(ds.windows[1].len(), 150);
+            assert_eq!(ds.windows[2].len(), 150);
+            let rows = ds.x.len() / ds.n;
+            assert_eq!(*ds.episode_start.last().unwrap() as usize, rows);
+            // every window lies inside one episode of its split and task
+            for s in 0..3 {
+                for (&w, &t) in ds.windows[s].iter().zip(&ds.window_task[s]) {
+                    let e = ds.episode_start.partition_point(|&st| st <= w) - 1;
+                    assert!(w + WINDOW as i64 <= ds.episode_start[e + 1]);
+                    assert_eq!(ds.episode_split[e] as usize, s);
+                    assert_eq!(ds.episode_task[e], t);
+                }
+            }
+            assert!(ds.x.iter().all(|v| v.is_finite()));
+            assert!(ds.x_std.iter().all(|&s| s > 0.0));
+        }
+    }
+
+    #[test]
+    fn reproducible_and_seed_dependent() {
+        let cfg = small(System::Grn);
+        let a = generate(System::Grn, &cfg, false).unwrap();
+        let b = generate(System::Grn, &cfg, false).unwrap();
+        assert_eq!(a.x, b.x);
+        let c = generate(System::Grn, &DatasetConfig { seed: 1, ..cfg }, false).unwrap();
+        assert_ne!(a.x, c.x);
+    }
+
+    #[test]
+    fn params_in_training_range() {
+        let ds = generate(System::Cartpole, &small(System::Cartpole), false).unwrap();
+        for p in ds.task_params.chunks(2) {
+            assert!(System::Cartpole.in_training_range(p));
+        }
+    }
+}

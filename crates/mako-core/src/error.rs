@@ -1,0 +1,59 @@
+//! The core crate's one error type. Every variant carries the context a user needs to fix
+//! the input; validation happens at entry points, hot paths assume validated data.
+
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum MakoError {
+    #[error("unknown system {name:?}; valid systems are {valid}")]
+    UnknownSystem { name: String, valid: String },
+
+    #[error("shape mismatch for {what}: expected {expected}, got {got}")]
+    Shape { what: String, expected: String, got: String },
+
+    #[error("{what} contains a non-finite value (NaN or inf) at index {index}")]
+    NonFinite { what: String, index: usize },
+
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParameter { name: String, value: f64, reason: String },
+
+    #[error("invalid configuration {what}: {reason}")]
+    InvalidConfig { what: String, reason: String },
+
+    #[error("model file {path}: {reason}")]
+    ModelFormat { path: String, reason: String },
+
+    #[error("I/O error on {path}: {reason}")]
+    Io { path: String, reason: String },
+
+    #[error("solver failure: {reason}")]
+    Solver { reason: String },
+}
+
+pub type Result<T> = std::result::Result<T, MakoError>;
+
+/// Check that `v` has `expected` entries.
+pub fn check_len(what: &str, v: &[f64], expected: usize) -> Result<()> {
+    if v.len() != expected {
+        return Err(MakoError::Shape {
+            what: what.to_string(),
+            expected: format!("({expected},)"),
+            got: format!("({},)", v.len()),
+        });
+    }
+    Ok(())
+}
+
+/// Reject NaN and infinities with the index of the first offender.
+pub fn check_finite(what: &str, v: &[f64]) -> Result<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(MakoError::NonFinite { what: what.to_string(), index }),
+        None => Ok(()),
+    }
+}
+
+/// Length and finiteness together: the usual entry-point check for a vector.
+pub fn check_vec(what: &str, v: &[f64], expected: usize) -> Result<()> {
+    check_len(what, v, expected)?;
+    check_finite(what, v)
+}

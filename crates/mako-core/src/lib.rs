@@ -1,0 +1,12 @@
+//! mako-core: the MAKO engine in pure Rust (no Python). Plants (SPEC §1), meta-training
+//! data (§2), the Koopman model (§3), online adaptation (§4), the condensed MPC (§5) and
+//! the closed loop. See `../shared/SPEC.md` for the equations each module implements.
+#![forbid(unsafe_code)]
+
+pub mod dataset;
+pub mod error;
+pub mod plant;
+pub mod rng;
+
+pub use error::{MakoError, Result};
+pub use plant::{Plant, PlantConfig, System, SystemSpec};
