@@ -5,8 +5,10 @@
 
 pub mod dataset;
 pub mod error;
+pub mod model;
 pub mod plant;
 pub mod rng;
 
 pub use error::{MakoError, Result};
+pub use model::KoopmanModel;
 pub use plant::{Plant, PlantConfig, System, SystemSpec};

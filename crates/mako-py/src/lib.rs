@@ -1,3 +1,16 @@
+//! PyO3 bindings for mako-core. Each exposed function converts its arguments, calls one core
+//! function and converts the result back; errors map to the `mako_rs.exceptions` hierarchy.
+
 use pyo3::prelude::*;
+
+mod convert;
+mod errors;
+mod plant;
+
 #[pymodule]
-fn _core(_m: &Bound<'_, PyModule>) -> PyResult<()> { Ok(()) }
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::register(m)?;
+    plant::register(m)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,29 @@
+"""mako: meta-adaptive Koopman operators for learning-based adaptive MPC.
+
+The engine (plants, model, adaptation, MPC, closed loop) is Rust (``mako_rs._core``); this
+package is its Python face. See DESIGN.md for the API.
+"""
+
+from mako_rs import exceptions
+from mako_rs._core import __version__
+from mako_rs._dataset import generate_dataset, load_dataset
+from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
+
+__all__ = [
+    "SYSTEMS",
+    "Plant",
+    "SystemInfo",
+    "simulate",
+    "system_info",
+    "generate_dataset",
+    "load_dataset",
+    "exceptions",
+    "__version__",
+]
+
+try:  # Gymnasium is a runtime dependency; registering is cheap and idempotent.
+    from mako_rs.envs import register_envs as _register_envs
+
+    _register_envs()
+except ImportError:  # pragma: no cover - gymnasium missing in a stripped install
+    pass

@@ -1,0 +1,31 @@
+"""Exceptions raised by mako. Every error is a :class:`MakoError`; the subclasses say what
+kind of input was wrong. The classes are defined by the Rust extension and re-exported here."""
+
+from mako_rs._core import (
+    ConfigError,
+    InvalidParameterError,
+    MakoError,
+    MakoIOError,
+    ModelFormatError,
+    NonFiniteError,
+    ShapeError,
+    SolverError,
+    UnknownSystemError,
+)
+
+__all__ = [
+    "MakoError",
+    "UnknownSystemError",
+    "ShapeError",
+    "NonFiniteError",
+    "InvalidParameterError",
+    "ConfigError",
+    "ModelFormatError",
+    "SolverError",
+    "MakoIOError",
+    "UnknownMethodError",
+]
+
+
+class UnknownMethodError(ConfigError):
+    """An evaluation method name that is not one of the known methods."""

@@ -1,0 +1,102 @@
+"""``mako-train SYSTEM --data DATA.npz --out DIR [--kind mako|desko] [--preset …] …``
+
+Writes DIR/{SYSTEM}_{kind}.safetensors, .json (training record) and .png (curves).
+Any configuration value can be changed with ``--set key=value`` (dotted, e.g.
+``optim.lr=1e-3``, or a bare unambiguous name, e.g. ``lr=1e-3``; ``h``/``hidden`` go to
+the section of ``--kind``). ``--print-config`` shows the resolved configuration and exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .config import KINDS, PRESETS, SYSTEMS, override, preset, to_dict
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mako-train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("system", choices=SYSTEMS)
+    p.add_argument("--data", type=Path, help="dataset .npz (docs/dataset_format.md)")
+    p.add_argument("--out", type=Path, help="output directory")
+    p.add_argument("--kind", choices=KINDS, default="mako")
+    p.add_argument("--preset", choices=PRESETS, default="quick")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None, help="shorthand for --set optim.lr=…")
+    p.add_argument("--device", default=None, help="auto (default), cpu, cuda, cuda:N")
+    p.add_argument("--set", dest="assignments", action="append", default=[],
+                   metavar="KEY=VALUE", help="override a config value (repeatable)")
+    p.add_argument("--stem", default=None, help="output file stem (default SYSTEM_KIND)")
+    p.add_argument("--checkpoint", action="store_true",
+                   help="also keep DIR/STEM.best.pt, updated whenever validation improves")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
+    p.add_argument("--print-config", action="store_true", help="print the config and exit")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    cfg = preset(args.system, args.preset, kind=args.kind)
+    sets: dict[str, object] = {}
+    if args.seed is not None:
+        sets["seed"] = args.seed
+    if args.epochs is not None:
+        sets["epochs"] = args.epochs
+    if args.lr is not None:
+        sets["optim.lr"] = args.lr
+    if args.device is not None:
+        sets["device"] = args.device
+    if args.quiet:
+        sets["progress"] = False
+        sets["log_every"] = 0
+    try:
+        cfg = override(cfg, sets)
+        cfg = override(cfg, args.assignments)
+    except ValueError as e:
+        print(f"mako-train: {e}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(json.dumps(to_dict(cfg), indent=2))
+        return 0
+    if args.data is None or args.out is None:
+        print("mako-train: --data and --out are required", file=sys.stderr)
+        return 2
+
+    # heavy imports after argument checking, so --help is fast
+    from .data import DatasetFormatError, MakoDataset
+    from .export import export_all
+    from .trainer import train
+
+    try:
+        dataset = MakoDataset.load(args.data)
+    except (OSError, DatasetFormatError) as e:
+        print(f"mako-train: cannot read dataset: {e}", file=sys.stderr)
+        return 1
+    stem = args.stem or f"{cfg.system}_{cfg.kind}"
+    args.out.mkdir(parents=True, exist_ok=True)
+    ckpt = args.out / f"{stem}.best.pt" if args.checkpoint else None
+    if not args.quiet:
+        s = dataset.summary()
+        print(f"dataset {args.data}: {s['system']} n={s['n']} m={s['m']} N={s['num_tasks']} "
+              f"train/val/test windows {s['train_windows']}/{s['val_windows']}/{s['test_windows']}")
+    try:
+        result = train(cfg, dataset, checkpoint_path=ckpt)
+    except ValueError as e:
+        print(f"mako-train: {e}", file=sys.stderr)
+        return 1
+    paths = export_all(result, args.out, stem)
+    mt = result.metrics
+    print(f"best epoch {mt['best_epoch']}: val_pred {mt['best_val_pred']:.4e}  "
+          f"test_pred {mt['best_test_pred']:.4e}  ({mt['epochs']} epochs, "
+          f"{mt['seconds_per_epoch']:.1f} s/epoch on {mt['device']})")
+    for kind, path in paths.items():
+        print(f"wrote {kind}: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,272 @@
+"""Training configuration: frozen dataclasses, presets per system, ``key=value`` overrides.
+
+A configuration is data (DESIGN rule 9): :func:`preset` builds one from SPEC.md defaults,
+:func:`override` returns a copy with ``--set key=value`` changes applied, and
+:func:`to_dict` / :func:`from_dict` give the JSON that every run records next to its model.
+
+Presets (``preset(system, name)``):
+
+* ``full``  — the paper recipe (SPEC §3): 400 epochs, Adam lr 1e-4 decayed ×0.95 every 5
+  epochs, batches of ⌈128/N⌉ windows per task, encoder (128, 128), h = 128 (cartpole, GRN)
+  or 256 (reactor_separator), w_g = 1, l2 1e-3 on the encoder weights, full val/test sets.
+* ``quick`` — minutes on 2 CPU cores: lr 1e-3 decayed per epoch, capped steps per epoch,
+  val/test subsampled per task. Same architecture as ``full``.
+* ``tiny``  — seconds, for CI: a small encoder and a few dozen steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+SYSTEMS = ("cartpole", "grn", "reactor_separator")
+KINDS = ("mako", "desko")
+PRESETS = ("full", "quick", "tiny")
+
+
+@dataclass(frozen=True)
+class MakoConfig:
+    """MAKO model (SPEC §3): encoder n → hidden… → h, one (A_i, B_i, C_i) per task."""
+
+    hidden: tuple[int, ...] = (128, 128)
+    h: int = 128
+    w_g: float = 1.0  # latent-consistency weight (0 = the paper's equation exactly)
+    l2: float = 1e-3  # coefficient of ½Σw² over the encoder weights (biases excluded)
+    l2_operators: float = 0.0  # same penalty on A, B, C (off by default, SPEC §3)
+    a_init_scale: float = 0.9  # A_i = scale·I + noise at init
+    a_init_noise: float = 0.01  # std of the entries of that noise, times 1/sqrt(h)
+    bc_init_std: float = 1.0  # B, C entries ~ N(0, (std/sqrt(h))²)
+    shared_init: bool = True  # all tasks start from the same (A, B, C)
+
+
+@dataclass(frozen=True)
+class DeskoConfig:
+    """DeSKO-style baseline (SPEC §6): mean and log-σ encoders, one shared (A, B, C)."""
+
+    hidden: tuple[int, ...] = (256,)
+    h: int = 20
+    mse_weight: float = 100.0
+    entropy_target: float = -80.0
+    log_sigma_min: float = -20.0
+    log_sigma_max: float = 2.0
+    init_log_alpha: float = 0.0  # temperature α = exp(log_alpha), SAC-style auto-tuning
+    alpha_lr: float = 3e-4  # Adam lr of log_alpha (SAC default)
+    sample_train: bool = True  # train on a reparameterized sample g0 = μ + σ·ε
+    a_init_scale: float = 0.9
+    a_init_noise: float = 0.01
+    bc_init_std: float = 1.0
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam with a step decay: lr·gamma^(epoch // decay_every)."""
+
+    lr: float = 1e-4
+    lr_decay: float = 0.95
+    lr_decay_every: int = 5  # epochs
+    batch_size: int = 128  # total per step; each task gives ⌈batch_size/N⌉ windows
+    max_steps_per_epoch: int | None = None  # None: one pass over the largest task
+    grad_clip: float | None = None  # max global grad norm, None = off
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run needs, besides the dataset. Recorded in the model file."""
+
+    system: str = "cartpole"
+    kind: str = "mako"
+    preset: str = "full"
+    seed: int = 0
+    epochs: int = 400
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    mako: MakoConfig = field(default_factory=MakoConfig)
+    desko: DeskoConfig = field(default_factory=DeskoConfig)
+    eval_max_windows_per_task: int | None = None  # None: the full val/test sets
+    eval_batch: int = 8192  # windows per evaluation chunk
+    device: str = "auto"  # "auto" (CUDA when available), "cpu", "cuda", "cuda:1", …
+    num_threads: int = 2  # torch CPU threads (0 = leave torch's default)
+    progress: bool = True  # tqdm progress bar
+    log_every: int = 1  # print a line every k epochs (0 = never)
+    deterministic: bool = False  # torch.use_deterministic_algorithms (slower on CUDA)
+
+    def __post_init__(self) -> None:
+        if self.system not in SYSTEMS:
+            raise ValueError(f"unknown system {self.system!r}; expected one of {SYSTEMS}")
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown kind {self.kind!r}; expected one of {KINDS}")
+        if self.epochs < 1:
+            raise ValueError(f"epochs must be >= 1, got {self.epochs}")
+        if self.optim.batch_size < 1:
+            raise ValueError("optim.batch_size must be >= 1")
+        if self.optim.max_steps_per_epoch is not None and self.optim.max_steps_per_epoch < 1:
+            raise ValueError("optim.max_steps_per_epoch must be >= 1 or None")
+
+    @property
+    def h(self) -> int:
+        return self.mako.h if self.kind == "mako" else self.desko.h
+
+
+_H_FULL = {"cartpole": 128, "grn": 128, "reactor_separator": 256}
+
+
+def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -> TrainConfig:
+    """The named preset for a system (see the module docstring)."""
+    if system not in SYSTEMS:
+        raise ValueError(f"unknown system {system!r}; expected one of {SYSTEMS}")
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {PRESETS}")
+    mako = MakoConfig(h=_H_FULL[system])
+    desko = DeskoConfig()
+    if name == "full":
+        return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=400,
+                           mako=mako, desko=desko)
+    if name == "quick":
+        optim = OptimConfig(lr=1e-3, lr_decay=0.8, lr_decay_every=1, max_steps_per_epoch=400)
+        return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=12,
+                           optim=optim, mako=mako, desko=desko,
+                           eval_max_windows_per_task=1000)
+    # tiny
+    optim = OptimConfig(lr=3e-3, lr_decay=0.9, lr_decay_every=1, max_steps_per_epoch=25)
+    return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=4,
+                       optim=optim,
+                       mako=dataclasses.replace(mako, hidden=(32, 32), h=16),
+                       desko=dataclasses.replace(desko, hidden=(32,), h=8),
+                       eval_max_windows_per_task=200, progress=False, log_every=0)
+
+
+# ---------------------------------------------------------------- serialization
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain JSON-able dict (tuples become lists)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            out[f.name] = to_dict(v)
+        elif isinstance(v, tuple):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+def to_json(cfg: TrainConfig) -> str:
+    return json.dumps(to_dict(cfg), sort_keys=True)
+
+
+def from_dict(d: dict[str, Any], cls: type = TrainConfig) -> Any:
+    """Inverse of :func:`to_dict`; unknown keys are an error."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} keys: {sorted(unknown)}")
+    kwargs: dict[str, Any] = {}
+    for k, v in d.items():
+        t = hints[k]
+        if dataclasses.is_dataclass(t):
+            kwargs[k] = from_dict(v, t)  # type: ignore[arg-type]
+        elif isinstance(v, list):
+            kwargs[k] = tuple(v)
+        else:
+            kwargs[k] = v
+    return cls(**kwargs)
+
+
+# ---------------------------------------------------------------- overrides
+
+
+def _leaf_keys(cls: type = TrainConfig, prefix: str = "") -> dict[str, Any]:
+    """Dotted key -> type hint, for every leaf field."""
+    out: dict[str, Any] = {}
+    for name, t in typing.get_type_hints(cls).items():
+        if dataclasses.is_dataclass(t):
+            out.update(_leaf_keys(t, f"{prefix}{name}."))  # type: ignore[arg-type]
+        else:
+            out[f"{prefix}{name}"] = t
+    return out
+
+
+def _parse_value(text: str, hint: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if text.strip().lower() in ("none", "null"):
+            if type(None) in args:
+                return None
+        inner = [a for a in args if a is not type(None)]
+        return _parse_value(text, inner[0], key)
+    if origin is tuple:
+        s = text.strip()
+        if s.startswith("["):
+            items = json.loads(s)
+        else:
+            items = [p for p in s.strip("()").split(",") if p.strip()]
+        return tuple(_parse_value(str(i), args[0], key) for i in items)
+    if hint is bool:
+        s = text.strip().lower()
+        if s in ("1", "true", "yes", "on"):
+            return True
+        if s in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{key}: expected a boolean, got {text!r}")
+    if hint is int:
+        f = float(text)
+        if f != int(f):
+            raise ValueError(f"{key}: expected an integer, got {text!r}")
+        return int(f)
+    if hint is float:
+        return float(text)
+    return text
+
+
+def resolve_key(key: str, kind: str | None = None) -> str:
+    """Full dotted name of ``key``; a bare leaf name is accepted when it is unambiguous.
+
+    A bare name that both ``mako.*`` and ``desko.*`` have (``h``, ``hidden``) resolves to
+    the section of ``kind``.
+    """
+    leaves = _leaf_keys()
+    if key in leaves:
+        return key
+    matches = [k for k in leaves if k.split(".")[-1] == key]
+    if len(matches) == 1:
+        return matches[0]
+    if kind is not None and f"{kind}.{key}" in matches:
+        return f"{kind}.{key}"
+    if matches:
+        raise ValueError(f"ambiguous config key {key!r}: use one of {sorted(matches)}")
+    raise ValueError(f"unknown config key {key!r}; known keys: {sorted(leaves)}")
+
+
+def override(cfg: TrainConfig, assignments: dict[str, Any] | list[str]) -> TrainConfig:
+    """Copy of ``cfg`` with changes: ``["optim.lr=1e-3", "h=64"]`` or ``{"optim.lr": 1e-3}``.
+
+    String values are parsed by the field's type (tuples as ``128,128`` or ``[128,128]``,
+    ``none`` for optional fields).
+    """
+    if isinstance(assignments, list):
+        pairs: dict[str, Any] = {}
+        for a in assignments:
+            if "=" not in a:
+                raise ValueError(f"expected key=value, got {a!r}")
+            k, v = a.split("=", 1)
+            pairs[k.strip()] = v
+        assignments = pairs
+    leaves = _leaf_keys()
+    d = to_dict(cfg)
+    for key, value in assignments.items():
+        full = resolve_key(key, d["kind"])
+        if isinstance(value, str) and leaves[full] is not str:
+            value = _parse_value(value, leaves[full], full)
+        node = d
+        parts = full.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = list(value) if isinstance(value, tuple) else value
+    return from_dict(d)

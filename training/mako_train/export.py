@@ -1,0 +1,190 @@
+"""Export a trained model (docs/model_format.md) plus its training record and curves.
+
+Files written next to each other by :func:`export_all`:
+``{system}_{kind}.safetensors`` (the model), ``{system}_{kind}.json`` (training record:
+config, seed, metrics, history, dataset summary) and ``{system}_{kind}.png`` (validation
+and test prediction error per epoch, log y axis, paper Fig. 2 style).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from . import __version__
+from .config import TrainConfig, from_dict, to_dict
+from .model import DeskoModel, KoopmanBase, build_model, linears
+from .trainer import TrainResult
+
+FORMAT = "mako-koopman"
+FORMAT_VERSION = 1
+
+
+class ModelExportError(ValueError):
+    """The model cannot be written in the documented format (e.g. non-finite weights)."""
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: non-finite floats become null, numpy scalars/arrays become Python."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _clean(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(_clean(obj), allow_nan=False, sort_keys=True)
+
+
+def model_tensors(model: KoopmanBase, norm: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """The tensors of the format: encoder.{i}.*, operators.*, norm.*, and aux.* for DeSKO."""
+    out: dict[str, torch.Tensor] = {}
+    for i, layer in enumerate(linears(model.encoder)):
+        out[f"encoder.{i}.weight"] = layer.weight.detach().cpu().float().contiguous()
+        out[f"encoder.{i}.bias"] = layer.bias.detach().cpu().float().contiguous()
+    out["operators.A"] = model.A.detach().cpu().float().contiguous()
+    out["operators.B"] = model.B.detach().cpu().float().contiguous()
+    out["operators.C"] = model.C.detach().cpu().float().contiguous()
+    for k in ("x_mean", "x_std", "u_mean", "u_std"):
+        out[f"norm.{k}"] = torch.as_tensor(np.asarray(norm[k], dtype=np.float64)).contiguous()
+    if isinstance(model, DeskoModel):
+        for i, layer in enumerate(linears(model.logsigma_encoder)):
+            out[f"aux.logsigma_encoder.{i}.weight"] = layer.weight.detach().cpu().float().contiguous()
+            out[f"aux.logsigma_encoder.{i}.bias"] = layer.bias.detach().cpu().float().contiguous()
+        out["aux.log_alpha"] = model.log_alpha.detach().cpu().float().reshape(1).contiguous()
+    return out
+
+
+def model_metadata(result: TrainResult) -> dict[str, str]:
+    model, cfg = result.model, result.config
+    return {
+        "format": FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "system": cfg.system,
+        "kind": cfg.kind,
+        "n": str(model.n),
+        "m": str(model.m),
+        "h": str(model.h),
+        "num_tasks": str(model.num_tasks),
+        "encoder_widths": json.dumps(model.encoder_widths()),
+        "activation": "relu",
+        "task_params": _dumps(result.task_params),
+        "config": _dumps(to_dict(cfg)),
+        "seed": str(cfg.seed),
+        "metrics": _dumps(result.metrics),
+        "history": _dumps(result.history),
+        "dataset": _dumps(result.dataset),
+        "created_by": f"mako_train {__version__}",
+    }
+
+
+def save_model(result: TrainResult, path: str | Path) -> Path:
+    """Write the model file; refuses non-finite weights or a non-positive std."""
+    path = Path(path)
+    tensors = model_tensors(result.model, result.norm)
+    for name, t in tensors.items():
+        if not bool(torch.isfinite(t).all()):
+            raise ModelExportError(f"{path}: tensor {name} has non-finite values")
+    for k in ("norm.x_std", "norm.u_std"):
+        if not bool((tensors[k] > 0).all()):
+            raise ModelExportError(f"{path}: {k} has a non-positive entry")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(path), metadata=model_metadata(result))
+    return path
+
+
+def training_record(result: TrainResult, model_path: str | Path | None = None) -> dict[str, Any]:
+    return _clean({
+        "format": "mako-training-record", "format_version": 1,
+        "system": result.config.system, "kind": result.config.kind,
+        "seed": result.config.seed, "model_file": str(model_path) if model_path else None,
+        "config": to_dict(result.config), "metrics": result.metrics,
+        "history": result.history, "dataset": result.dataset,
+        "encoder_widths": result.model.encoder_widths(),
+        "created_by": f"mako_train {__version__}",
+    })
+
+
+def save_record(result: TrainResult, path: str | Path, model_path: str | Path | None = None) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(training_record(result, model_path), indent=2, allow_nan=False))
+    return path
+
+
+def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = "") -> Path:
+    """Validation and test prediction error per epoch, log y axis (paper Fig. 2 style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
+    ep = history["epoch"]
+    for key, label, style in (("val_pred", "validation", "-"), ("test_pred", "test", "--")):
+        ys = [y if y is not None and math.isfinite(y) and y > 0 else float("nan")
+              for y in history[key]]
+        ax.plot(ep, ys, style, label=label, marker="o" if len(ep) < 30 else None, markersize=3)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("prediction error (16-step MSE, normalized)")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def export_all(result: TrainResult, out_dir: str | Path, stem: str | None = None) -> dict[str, Path]:
+    """Write ``{stem}.safetensors``, ``{stem}.json``, ``{stem}.png`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = stem or f"{result.config.system}_{result.config.kind}"
+    model_path = save_model(result, out_dir / f"{stem}.safetensors")
+    record_path = save_record(result, out_dir / f"{stem}.json", model_path.name)
+    png_path = plot_curves(result.history, out_dir / f"{stem}.png",
+                           f"{result.config.system} / {result.config.kind} (seed {result.config.seed})")
+    return {"model": model_path, "record": record_path, "curves": png_path}
+
+
+def load_model(path: str | Path) -> tuple[KoopmanBase, dict[str, str], dict[str, np.ndarray]]:
+    """Read a model file back into torch: (model, metadata, norm). For tests and parity."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    if meta.get("format") != FORMAT or meta.get("format_version") != str(FORMAT_VERSION):
+        raise ValueError(f"{path}: not a {FORMAT} v{FORMAT_VERSION} file")
+    cfg: TrainConfig = from_dict(json.loads(meta["config"]))
+    n, m, num_tasks = int(meta["n"]), int(meta["m"]), int(meta["num_tasks"])
+    model = build_model(cfg.kind, n, m, num_tasks, cfg.mako, cfg.desko)
+    with torch.no_grad():
+        for i, layer in enumerate(linears(model.encoder)):
+            layer.weight.copy_(tensors[f"encoder.{i}.weight"])
+            layer.bias.copy_(tensors[f"encoder.{i}.bias"])
+        model.A.copy_(tensors["operators.A"])
+        model.B.copy_(tensors["operators.B"])
+        model.C.copy_(tensors["operators.C"])
+        if isinstance(model, DeskoModel) and "aux.log_alpha" in tensors:
+            for i, layer in enumerate(linears(model.logsigma_encoder)):
+                layer.weight.copy_(tensors[f"aux.logsigma_encoder.{i}.weight"])
+                layer.bias.copy_(tensors[f"aux.logsigma_encoder.{i}.bias"])
+            model.log_alpha.copy_(tensors["aux.log_alpha"].reshape(()))
+    norm = {k: tensors[f"norm.{k}"].numpy() for k in ("x_mean", "x_std", "u_mean", "u_std")}
+    model.eval()
+    return model, meta, norm

@@ -1,0 +1,184 @@
+"""MAKO model and the DeSKO-style baseline (SPEC §3, §6), in normalized coordinates.
+
+Rollout on a window of task i (column-vector convention, as in docs/model_format.md):
+    g_0 = ψ(x̄_0);  g_{t+1} = A_i g_t + B_i ū_t;  x̂_{t+1} = C_i g_{t+1},  t = 0..H-2.
+
+MAKO loss = mean (x̄_t − x̂_t)² over t = 1..H-1            (prediction error, SPEC §7)
+          + w_g · mean (sg[ψ(x̄_t)] − g_t)² over t = 1..H-1  (latent consistency)
+          + l2 · ½ Σ w² over the encoder weight matrices   (biases not penalized)
+          (+ l2_operators · ½ Σ over A, B, C, off by default).
+
+DeSKO-style: μ(x̄) and log σ(x̄) encoders (log σ clamped to [−20, 2]), one shared A, B, C.
+Training rolls out from a reparameterized sample g_0 = μ + σ·ε (``sample_train``; the
+prediction error that is logged and the model that is exported use g_0 = μ).
+Loss = mse_weight · MSE − α · H[q(g_0|x̄_0)], with H the Gaussian entropy summed over the
+h dimensions and averaged over the batch; α = exp(log α) is tuned SAC-style by minimizing
+log α · (H − H_target) with its own Adam optimizer, so α grows when the entropy falls
+below the target (−80) and shrinks when it is above.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .config import DeskoConfig, MakoConfig
+from .data import Batch
+
+
+def mlp(widths: list[int]) -> nn.Sequential:
+    """Linear layers d_0 → … → d_L with ReLU after all but the last."""
+    layers: list[nn.Module] = []
+    for i in range(len(widths) - 1):
+        layers.append(nn.Linear(widths[i], widths[i + 1]))
+        if i < len(widths) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def linears(seq: nn.Sequential) -> list[nn.Linear]:
+    return [mod for mod in seq if isinstance(mod, nn.Linear)]
+
+
+def _init_operators(num_tasks: int, n: int, m: int, h: int, a_scale: float, a_noise: float,
+                    bc_std: float, shared: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    k = 1 if shared else num_tasks
+    A = a_scale * torch.eye(h).expand(k, h, h) + a_noise / math.sqrt(h) * torch.randn(k, h, h)
+    B = bc_std / math.sqrt(h) * torch.randn(k, h, m)
+    C = bc_std / math.sqrt(h) * torch.randn(k, n, h)
+    if shared:
+        A, B, C = (t.expand(num_tasks, *t.shape[1:]) for t in (A, B, C))
+    return A.clone(), B.clone(), C.clone()
+
+
+class KoopmanBase(nn.Module):
+    """Encoder plus per-task operators A (N,h,h), B (N,h,m), C (N,n,h)."""
+
+    kind = "base"
+    encoder: nn.Sequential
+
+    def __init__(self, n: int, m: int, h: int, num_tasks: int) -> None:
+        super().__init__()
+        self.n, self.m, self.h, self.num_tasks = n, m, h, num_tasks
+        self.A = nn.Parameter(torch.zeros(num_tasks, h, h))
+        self.B = nn.Parameter(torch.zeros(num_tasks, h, m))
+        self.C = nn.Parameter(torch.zeros(num_tasks, n, h))
+
+    def encoder_widths(self) -> list[int]:
+        lin = linears(self.encoder)
+        return [lin[0].in_features] + [layer.out_features for layer in lin]
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        return self.encoder(x)
+
+    def rollout(self, g0: torch.Tensor, u: torch.Tensor, task: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """g0 (G,b,h), u (G,b,T,m), task (G,) → g_1..g_T (G,b,T,h), x̂_1..x̂_T (G,b,T,n)."""
+        A = self.A[task]  # (G,h,h)
+        At = A.transpose(1, 2)
+        Bu = torch.einsum("gbtm,ghm->gbth", u, self.B[task])
+        g = g0
+        gs = []
+        for t in range(u.shape[2]):
+            g = torch.bmm(g, At) + Bu[:, :, t]
+            gs.append(g)
+        G = torch.stack(gs, dim=2)
+        xhat = torch.einsum("gbth,gnh->gbtn", G, self.C[task])
+        return G, xhat
+
+    @torch.no_grad()
+    def prediction_sse(self, batch: Batch) -> tuple[float, int]:
+        """Sum of squared prediction errors over t = 1..H-1 (deterministic encoding), count."""
+        g0 = self.encode(batch.x[:, :, 0])
+        _, xhat = self.rollout(g0, batch.u, batch.task)
+        err = (batch.x[:, :, 1:] - xhat).square()
+        return float(err.sum(dtype=torch.float64)), err.numel()
+
+
+class MakoModel(KoopmanBase):
+    kind = "mako"
+
+    def __init__(self, n: int, m: int, num_tasks: int, cfg: MakoConfig) -> None:
+        super().__init__(n, m, cfg.h, num_tasks)
+        self.cfg = cfg
+        self.encoder = mlp([n, *cfg.hidden, cfg.h])
+        A, B, C = _init_operators(num_tasks, n, m, cfg.h, cfg.a_init_scale, cfg.a_init_noise,
+                                  cfg.bc_init_std, cfg.shared_init)
+        with torch.no_grad():
+            self.A.copy_(A)
+            self.B.copy_(B)
+            self.C.copy_(C)
+
+    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        psi = self.encode(batch.x)  # (G,b,H,h): ψ of every state, encoded once
+        g, xhat = self.rollout(psi[:, :, 0], batch.u, batch.task)
+        pred = (batch.x[:, :, 1:] - xhat).square().mean()
+        total = pred
+        parts = {"pred": pred.detach()}
+        if self.cfg.w_g:
+            latent = (psi[:, :, 1:].detach() - g).square().mean()
+            total = total + self.cfg.w_g * latent
+            parts["latent"] = latent.detach()
+        if self.cfg.l2:
+            l2 = 0.5 * sum(layer.weight.square().sum() for layer in linears(self.encoder))
+            total = total + self.cfg.l2 * l2
+            parts["l2"] = l2.detach()
+        if self.cfg.l2_operators:
+            l2o = 0.5 * (self.A.square().sum() + self.B.square().sum() + self.C.square().sum())
+            total = total + self.cfg.l2_operators * l2o
+        parts["loss"] = total.detach()
+        return total, parts
+
+
+class DeskoModel(KoopmanBase):
+    """DeSKO-style stochastic Koopman model; ``encoder`` is the mean encoder μ."""
+
+    kind = "desko"
+
+    def __init__(self, n: int, m: int, num_tasks: int, cfg: DeskoConfig) -> None:
+        super().__init__(n, m, cfg.h, num_tasks)
+        self.cfg = cfg
+        self.encoder = mlp([n, *cfg.hidden, cfg.h])
+        self.logsigma_encoder = mlp([n, *cfg.hidden, cfg.h])
+        self.log_alpha = nn.Parameter(torch.tensor(float(cfg.init_log_alpha)))
+        A, B, C = _init_operators(num_tasks, n, m, cfg.h, cfg.a_init_scale, cfg.a_init_noise,
+                                  cfg.bc_init_std, True)
+        with torch.no_grad():
+            self.A.copy_(A)
+            self.B.copy_(B)
+            self.C.copy_(C)
+
+    def model_parameters(self) -> list[nn.Parameter]:
+        return [p for name, p in self.named_parameters() if name != "log_alpha"]
+
+    def log_sigma(self, x: torch.Tensor) -> torch.Tensor:
+        return self.logsigma_encoder(x).clamp(self.cfg.log_sigma_min, self.cfg.log_sigma_max)
+
+    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        x0 = batch.x[:, :, 0]
+        mu = self.encode(x0)
+        log_sigma = self.log_sigma(x0)
+        if self.cfg.sample_train and self.training:
+            g0 = mu + log_sigma.exp() * torch.randn_like(mu)
+        else:
+            g0 = mu
+        _, xhat = self.rollout(g0, batch.u, batch.task)
+        mse = (batch.x[:, :, 1:] - xhat).square().mean()
+        entropy = (log_sigma + 0.5 * math.log(2 * math.pi * math.e)).sum(-1).mean()
+        alpha = self.log_alpha.exp().detach()
+        model_loss = self.cfg.mse_weight * mse - alpha * entropy
+        alpha_loss = self.log_alpha * (entropy.detach() - self.cfg.entropy_target)
+        parts = {"loss": model_loss.detach(), "pred": mse.detach(),
+                 "entropy": entropy.detach(), "alpha": alpha}
+        return model_loss + alpha_loss, parts
+
+
+def build_model(kind: str, n: int, m: int, num_tasks: int, mako: MakoConfig,
+                desko: DeskoConfig) -> KoopmanBase:
+    if kind == "mako":
+        return MakoModel(n, m, num_tasks, mako)
+    if kind == "desko":
+        return DeskoModel(n, m, num_tasks, desko)
+    raise ValueError(f"unknown model kind {kind!r}")
