@@ -6,7 +6,9 @@ package is its Python face. See DESIGN.md for the API.
 
 from mako_rs import exceptions
 from mako_rs._core import __version__
+from mako_rs._control import Controller, adapt, controller_config, solve_mpc
 from mako_rs._dataset import generate_dataset, load_dataset
+from mako_rs._model import KoopmanModel, pretrained, pretrained_path
 from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
 
 __all__ = [
@@ -15,6 +17,13 @@ __all__ = [
     "SystemInfo",
     "simulate",
     "system_info",
+    "KoopmanModel",
+    "pretrained",
+    "pretrained_path",
+    "Controller",
+    "controller_config",
+    "adapt",
+    "solve_mpc",
     "generate_dataset",
     "load_dataset",
     "exceptions",

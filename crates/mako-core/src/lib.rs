@@ -3,9 +3,13 @@
 //! the closed loop. See `../shared/SPEC.md` for the equations each module implements.
 #![forbid(unsafe_code)]
 
+pub mod adapt;
+pub mod closed_loop;
+pub mod control;
 pub mod dataset;
 pub mod error;
 pub mod model;
+pub mod mpc;
 pub mod plant;
 pub mod rng;
 

@@ -3,14 +3,18 @@
 
 use pyo3::prelude::*;
 
+mod control;
 mod convert;
 mod errors;
+mod model;
 mod plant;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     plant::register(m)?;
+    model::register(m)?;
+    control::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,304 @@
+//! The MAKO controller: one control step = encode → adapt → rebuild the MPC → solve, in
+//! the order of SPEC §4. At step k ≥ 1, with g_{k−1} = ψ(x̄_{k−1}) and ū_{k−1} the applied
+//! normalized input, the adaptation law updates (Â, B̂, Ĉ) from (g_{k−1}, ū_{k−1}, g_k, x̄_k)
+//! before the MPC of the same step solves from ĝ_0 = g_k towards r̄ = (x_s − x_mean)/x_std.
+//! Physical units in and out; all arithmetic in normalized coordinates.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::adapt::{AdaptConfig, AdaptInfo, Adapter, Law, NoiseSet};
+use crate::error::{check_vec, MakoError, Result};
+use crate::model::{EncoderScratch, KoopmanModel};
+use crate::mpc::{Mpc, MpcConfig, MpcInfo, Problem, QpStatus, TerminalComponents, TerminalMode};
+use crate::plant::System;
+
+/// Which adaptation law the controller runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Adaptation {
+    None,
+    Nominal,
+    Robust,
+}
+
+impl Adaptation {
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "none" | "frozen" => Ok(Adaptation::None),
+            "nominal" => Ok(Adaptation::Nominal),
+            "robust" => Ok(Adaptation::Robust),
+            _ => Err(MakoError::InvalidConfig {
+                what: "adaptation".into(),
+                reason: format!("unknown law {s:?}; valid: none, nominal, robust"),
+            }),
+        }
+    }
+}
+
+fn bad_name(what: &str, got: &str, valid: &str) -> MakoError {
+    MakoError::InvalidConfig { what: what.into(), reason: format!("unknown value {got:?}; valid: {valid}") }
+}
+
+pub fn terminal_mode_from_name(s: &str) -> Result<TerminalMode> {
+    match s {
+        "hard_then_soft" => Ok(TerminalMode::HardThenSoft),
+        "soft" | "soft_only" => Ok(TerminalMode::SoftOnly),
+        "hard" | "hard_only" => Ok(TerminalMode::HardOnly),
+        _ => Err(bad_name("terminal", s, "hard_then_soft, soft, hard")),
+    }
+}
+
+pub fn terminal_components_from_name(s: &str) -> Result<TerminalComponents> {
+    match s {
+        "all" => Ok(TerminalComponents::All),
+        "weighted" => Ok(TerminalComponents::Weighted),
+        _ => Err(bad_name("terminal_components", s, "all, weighted")),
+    }
+}
+
+pub fn noise_set_from_name(s: &str) -> Result<NoiseSet> {
+    match s {
+        "ball" => Ok(NoiseSet::Ball),
+        "box" => Ok(NoiseSet::Box),
+        _ => Err(bad_name("noise_set", s, "ball, box")),
+    }
+}
+
+/// Full controller configuration. `for_system` gives SPEC's defaults (§4, §5, §9).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerConfig {
+    pub adaptation: Adaptation,
+    pub alpha: f64,
+    pub noise_set: NoiseSet,
+    pub eps_w: f64,
+    pub eps_v: f64,
+    /// Physical-unit-free weights on normalized coordinates.
+    pub q: Vec<f64>,
+    pub r: Vec<f64>,
+    pub horizon: usize,
+    pub mode: TerminalMode,
+    pub terminal: TerminalComponents,
+    pub end_weight: f64,
+    pub penalize_first_move: bool,
+    pub max_iter: u32,
+    /// Keep the adapted operators across `reset` (default, as the published evaluation did).
+    pub carry_over: bool,
+}
+
+impl ControllerConfig {
+    pub fn for_system(system: System, adaptation: Adaptation) -> Self {
+        let (q, r, alpha, eps_w, eps_v, end_weight) = match system {
+            System::Cartpole => (vec![0.01, 0.0, 1.0, 0.2], vec![0.01], 1.995, 1e-6, 1e-4, 1.0),
+            System::Grn => (vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0], vec![0.01; 3], 1.1, 1e-6, 1e-4, 10.0),
+            System::ReactorSeparator => {
+                (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0)
+            }
+        };
+        ControllerConfig {
+            adaptation,
+            alpha,
+            noise_set: NoiseSet::Ball,
+            eps_w,
+            eps_v,
+            q,
+            r,
+            horizon: 16,
+            mode: TerminalMode::HardThenSoft,
+            terminal: TerminalComponents::All,
+            end_weight,
+            penalize_first_move: false,
+            max_iter: 200,
+            carry_over: true,
+        }
+    }
+
+    fn adapt_config(&self) -> Result<AdaptConfig> {
+        let law = match self.adaptation {
+            Adaptation::None => Law::None,
+            Adaptation::Nominal => Law::Nominal,
+            Adaptation::Robust => Law::Robust { set: self.noise_set, eps_w: self.eps_w, eps_v: self.eps_v },
+        };
+        AdaptConfig::new(law, self.alpha)
+    }
+}
+
+/// What one control step did (SPEC §5: problem used, solver status and iterations, timings).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepReport {
+    pub problem: Problem,
+    pub status: QpStatus,
+    pub hard_status: Option<QpStatus>,
+    pub soft_status: Option<QpStatus>,
+    pub iterations: u32,
+    pub adapted: bool,
+    pub adapt: AdaptInfo,
+    pub t_encode: f64,
+    pub t_adapt: f64,
+    pub t_build: f64,
+    pub t_solve: f64,
+    pub t_total: f64,
+}
+
+pub struct Controller {
+    model: Arc<KoopmanModel>,
+    system: System,
+    cfg: ControllerConfig,
+    adapter: Adapter,
+    mpc: Mpc,
+    scratch: EncoderScratch,
+    a0: Vec<f64>,
+    b0: Vec<f64>,
+    c0: Vec<f64>,
+    r_bar: Vec<f64>,
+    u_lo: Vec<f64>,
+    u_hi: Vec<f64>,
+    xbar: Vec<f64>,
+    g_prev: Vec<f64>,
+    g: Vec<f64>,
+    ubar_prev: Vec<f64>,
+    plan: Vec<f64>,
+    has_prev: bool,
+    model_dirty: bool,
+    last: Option<StepReport>,
+}
+
+impl Controller {
+    pub fn new(model: Arc<KoopmanModel>, system: System, cfg: ControllerConfig) -> Result<Self> {
+        let spec = system.spec();
+        if model.n != spec.n || model.m != spec.m {
+            return Err(MakoError::Shape {
+                what: format!("model for {}", spec.name),
+                expected: format!("n={}, m={}", spec.n, spec.m),
+                got: format!("n={}, m={} (model system {:?})", model.n, model.m, model.system),
+            });
+        }
+        let (n, m, h) = (model.n, model.m, model.h);
+        let norm = |v: &[f64], mean: &[f64], std: &[f64]| -> Vec<f64> {
+            v.iter().zip(mean.iter().zip(std)).map(|(x, (mu, s))| (x - mu) / s).collect()
+        };
+        let r_bar = norm(&spec.x_s, &model.x_mean, &model.x_std);
+        let u_lo = norm(&spec.u_low, &model.u_mean, &model.u_std);
+        let u_hi = norm(&spec.u_high, &model.u_mean, &model.u_std);
+        let (a0, b0, c0) = model.mean_operators();
+        let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.adapt_config()?)?;
+        let mut mcfg = MpcConfig::new(cfg.q.clone(), cfg.r.clone(), u_lo.clone(), u_hi.clone());
+        mcfg.horizon = cfg.horizon;
+        mcfg.mode = cfg.mode;
+        mcfg.terminal = cfg.terminal;
+        mcfg.end_weight = cfg.end_weight;
+        mcfg.penalize_first_move = cfg.penalize_first_move;
+        mcfg.max_iter = cfg.max_iter;
+        let mut mpc = Mpc::new(n, m, h, mcfg)?;
+        mpc.set_model(&a0, &b0, &c0)?;
+        let scratch = model.scratch();
+        Ok(Controller {
+            scratch,
+            system,
+            adapter,
+            mpc,
+            a0,
+            b0,
+            c0,
+            r_bar,
+            u_lo,
+            u_hi,
+            xbar: vec![0.0; n],
+            g_prev: vec![0.0; h],
+            g: vec![0.0; h],
+            ubar_prev: vec![0.0; m],
+            plan: vec![0.0; m * cfg.horizon],
+            has_prev: false,
+            model_dirty: false,
+            last: None,
+            cfg,
+            model,
+        })
+    }
+
+    pub fn model(&self) -> &Arc<KoopmanModel> {
+        &self.model
+    }
+    pub fn system(&self) -> System {
+        self.system
+    }
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+    pub fn last_step(&self) -> Option<&StepReport> {
+        self.last.as_ref()
+    }
+    /// Current (Â, B̂, Ĉ), row-major.
+    pub fn operators(&self) -> (&[f64], &[f64], &[f64]) {
+        (self.adapter.a(), self.adapter.b(), self.adapter.c())
+    }
+    /// The last plan, physical units, row-major (H, m).
+    pub fn plan_physical(&self, out: &mut [f64]) {
+        self.model.denormalize_u(&self.plan, out)
+    }
+
+    /// Start a new episode: forget the previous state and plan; reset the operators to the
+    /// task means unless `carry_over` is on (or `force_operators`).
+    pub fn reset(&mut self, force_operators: bool) {
+        self.has_prev = false;
+        self.last = None;
+        self.mpc.reset();
+        if !self.cfg.carry_over || force_operators {
+            self.adapter
+                .set_operators(&self.a0, &self.b0, &self.c0)
+                .expect("mean operators have the adapter's shapes");
+            self.model_dirty = true;
+        }
+    }
+
+    /// One control step from the measured physical state `x`; writes the physical input.
+    pub fn step(&mut self, x: &[f64], u_out: &mut [f64]) -> Result<StepReport> {
+        let (n, m) = (self.model.n, self.model.m);
+        check_vec("x", x, n)?;
+        if u_out.len() != m {
+            return Err(MakoError::Shape { what: "u_out".into(), expected: format!("({m},)"), got: format!("({},)", u_out.len()) });
+        }
+        let t0 = Instant::now();
+        self.model.normalize_x(x, &mut self.xbar);
+        self.model.encode_normalized_into(&self.xbar, &mut self.scratch, &mut self.g);
+        let t1 = Instant::now();
+        let mut adapt = AdaptInfo::default();
+        let mut adapted = false;
+        if self.has_prev && self.cfg.adaptation != Adaptation::None {
+            adapt = self.adapter.update(&self.g_prev, &self.ubar_prev, &self.g, &self.xbar)?;
+            adapted = adapt.updated_psi || adapt.updated_c;
+            self.model_dirty |= adapted;
+        }
+        let t2 = Instant::now();
+        if self.model_dirty {
+            let (a, b, c) = (self.adapter.a(), self.adapter.b(), self.adapter.c());
+            self.mpc.set_model(a, b, c)?;
+            self.model_dirty = false;
+        }
+        let t3 = Instant::now();
+        let info: MpcInfo = self.mpc.solve(&self.g, &self.r_bar, &self.ubar_prev, &mut self.plan)?;
+        let t4 = Instant::now();
+        for i in 0..m {
+            self.ubar_prev[i] = self.plan[i].clamp(self.u_lo[i], self.u_hi[i]);
+        }
+        self.model.denormalize_u(&self.ubar_prev, u_out);
+        self.g_prev.copy_from_slice(&self.g);
+        self.has_prev = true;
+        let secs = |a: Instant, b: Instant| (b - a).as_secs_f64();
+        let report = StepReport {
+            problem: info.problem,
+            status: info.status,
+            hard_status: info.hard_status,
+            soft_status: info.soft_status,
+            iterations: info.iterations,
+            adapted,
+            adapt,
+            t_encode: secs(t0, t1),
+            t_adapt: secs(t1, t2),
+            t_build: secs(t2, t3) + info.build_time,
+            t_solve: info.solve_time,
+            t_total: secs(t0, t4),
+        };
+        self.last = Some(report);
+        Ok(report)
+    }
+}

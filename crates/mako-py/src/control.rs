@@ -1,0 +1,320 @@
+//! Controller, its configuration, the pure kernels (adapt, solve_mpc) and parallel closed-loop jobs.
+
+use std::sync::Arc;
+
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::convert::{out1, out2, vec1, vec2};
+use crate::errors::{PyMakoError, PyMakoResult};
+use crate::model::PyKoopmanModel;
+use mako_core::adapt::{adapt_step, AdaptConfig, Law};
+use mako_core::closed_loop::{run_jobs, Episode, Job};
+use mako_core::control::{
+    noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller,
+    ControllerConfig, StepReport,
+};
+use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo};
+use mako_core::{MakoError, PlantConfig, System};
+
+#[pyclass(name = "ControllerConfig", module = "mako_rs._core", frozen, skip_from_py_object)]
+#[derive(Clone)]
+pub struct PyControllerConfig {
+    pub system: System,
+    pub inner: ControllerConfig,
+}
+
+#[pymethods]
+impl PyControllerConfig {
+    #[new]
+    #[pyo3(signature = (system, adaptation="robust", *, alpha=None, noise_set=None, eps_w=None, eps_v=None,
+                        q=None, r=None, horizon=None, terminal=None, terminal_components=None,
+                        end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None))]
+    fn new(
+        system: &str,
+        adaptation: &str,
+        alpha: Option<f64>,
+        noise_set: Option<&str>,
+        eps_w: Option<f64>,
+        eps_v: Option<f64>,
+        q: Option<Vec<f64>>,
+        r: Option<Vec<f64>>,
+        horizon: Option<usize>,
+        terminal: Option<&str>,
+        terminal_components: Option<&str>,
+        end_weight: Option<f64>,
+        penalize_first_move: Option<bool>,
+        max_iter: Option<u32>,
+        carry_over: Option<bool>,
+    ) -> PyMakoResult<Self> {
+        let sys = System::from_name(system)?;
+        let mut c = ControllerConfig::for_system(sys, Adaptation::from_name(adaptation)?);
+        if let Some(v) = alpha { c.alpha = v; }
+        if let Some(v) = noise_set { c.noise_set = noise_set_from_name(v)?; }
+        if let Some(v) = eps_w { c.eps_w = v; }
+        if let Some(v) = eps_v { c.eps_v = v; }
+        if let Some(v) = q { c.q = v; }
+        if let Some(v) = r { c.r = v; }
+        if let Some(v) = horizon { c.horizon = v; }
+        if let Some(v) = terminal { c.mode = terminal_mode_from_name(v)?; }
+        if let Some(v) = terminal_components { c.terminal = terminal_components_from_name(v)?; }
+        if let Some(v) = end_weight { c.end_weight = v; }
+        if let Some(v) = penalize_first_move { c.penalize_first_move = v; }
+        if let Some(v) = max_iter { c.max_iter = v; }
+        if let Some(v) = carry_over { c.carry_over = v; }
+        Ok(PyControllerConfig { system: sys, inner: c })
+    }
+
+    /// The resolved configuration as a dict (what a run records next to its results).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let c = &self.inner;
+        let d = PyDict::new(py);
+        d.set_item("system", self.system.name())?;
+        d.set_item("adaptation", format!("{:?}", c.adaptation).to_lowercase())?;
+        d.set_item("alpha", c.alpha)?;
+        d.set_item("noise_set", format!("{:?}", c.noise_set).to_lowercase())?;
+        d.set_item("eps_w", c.eps_w)?;
+        d.set_item("eps_v", c.eps_v)?;
+        d.set_item("q", c.q.clone())?;
+        d.set_item("r", c.r.clone())?;
+        d.set_item("horizon", c.horizon)?;
+        d.set_item("terminal", format!("{:?}", c.mode))?;
+        d.set_item("terminal_components", format!("{:?}", c.terminal).to_lowercase())?;
+        d.set_item("end_weight", c.end_weight)?;
+        d.set_item("penalize_first_move", c.penalize_first_move)?;
+        d.set_item("max_iter", c.max_iter)?;
+        d.set_item("carry_over", c.carry_over)?;
+        Ok(d)
+    }
+}
+
+pub fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("problem", r.problem.as_str())?;
+    d.set_item("status", r.status.as_str())?;
+    d.set_item("hard_status", r.hard_status.map(|s| s.as_str()))?;
+    d.set_item("soft_status", r.soft_status.map(|s| s.as_str()))?;
+    d.set_item("iterations", r.iterations)?;
+    d.set_item("adapted", r.adapted)?;
+    d.set_item("g_err_norm", r.adapt.g_err_norm)?;
+    d.set_item("x_err_norm", r.adapt.x_err_norm)?;
+    d.set_item("lambda", r.adapt.lambda)?;
+    d.set_item("t_encode", r.t_encode)?;
+    d.set_item("t_adapt", r.t_adapt)?;
+    d.set_item("t_build", r.t_build)?;
+    d.set_item("t_solve", r.t_solve)?;
+    d.set_item("t_total", r.t_total)?;
+    Ok(d)
+}
+
+fn mpc_info_dict<'py>(py: Python<'py>, r: &MpcInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("problem", r.problem.as_str())?;
+    d.set_item("status", r.status.as_str())?;
+    d.set_item("hard_status", r.hard_status.map(|s| s.as_str()))?;
+    d.set_item("soft_status", r.soft_status.map(|s| s.as_str()))?;
+    d.set_item("iterations", r.iterations)?;
+    d.set_item("build_time", r.build_time)?;
+    d.set_item("solve_time", r.solve_time)?;
+    Ok(d)
+}
+
+#[pyclass(name = "Controller", module = "mako_rs._core")]
+pub struct PyController {
+    inner: Controller,
+}
+
+#[pymethods]
+impl PyController {
+    #[new]
+    fn new(model: &PyKoopmanModel, config: &PyControllerConfig) -> PyMakoResult<Self> {
+        Ok(PyController { inner: Controller::new(model.inner.clone(), config.system, config.inner.clone())? })
+    }
+
+    #[pyo3(signature = (reset_operators=false))]
+    fn reset(&mut self, reset_operators: bool) {
+        self.inner.reset(reset_operators)
+    }
+
+    fn step<'py>(&mut self, py: Python<'py>, x: PyReadonlyArray1<'_, f64>) -> PyMakoResult<Bound<'py, PyArray1<f64>>> {
+        let mut u = vec![0.0; self.inner.model().m];
+        self.inner.step(&vec1(&x), &mut u)?;
+        Ok(out1(py, u))
+    }
+
+    #[getter]
+    fn last_step<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.inner.last_step().map(|r| report_dict(py, r)).transpose()
+    }
+
+    fn operators<'py>(&self, py: Python<'py>) -> PyMakoResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        let (a, b, c) = self.inner.operators();
+        let k = self.inner.model();
+        Ok((out2(py, a.to_vec(), k.h, k.h)?, out2(py, b.to_vec(), k.h, k.m)?, out2(py, c.to_vec(), k.n, k.h)?))
+    }
+
+    /// The last plan in physical units, (H, m).
+    fn plan<'py>(&self, py: Python<'py>) -> PyMakoResult<Bound<'py, PyArray2<f64>>> {
+        let m = self.inner.model().m;
+        let hz = self.inner.config().horizon;
+        let mut out = vec![0.0; m * hz];
+        self.inner.plan_physical(&mut out);
+        out2(py, out, hz, m)
+    }
+}
+
+/// One adaptation step on copies of (A, B, C); returns the new matrices and the step info.
+#[pyfunction]
+#[pyo3(signature = (a, b, c, g_prev, u_prev, g_next, x_next, alpha, law="nominal", noise_set="ball", eps_w=0.0, eps_v=0.0))]
+fn adapt<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'_, f64>,
+    b: PyReadonlyArray2<'_, f64>,
+    c: PyReadonlyArray2<'_, f64>,
+    g_prev: PyReadonlyArray1<'_, f64>,
+    u_prev: PyReadonlyArray1<'_, f64>,
+    g_next: PyReadonlyArray1<'_, f64>,
+    x_next: PyReadonlyArray1<'_, f64>,
+    alpha: f64,
+    law: &str,
+    noise_set: &str,
+    eps_w: f64,
+    eps_v: f64,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
+    let law = match law {
+        "none" => Law::None,
+        "nominal" => Law::Nominal,
+        "robust" => Law::Robust { set: noise_set_from_name(noise_set).map_err(PyMakoError::from)?, eps_w, eps_v },
+        other => return Err(PyMakoError(MakoError::InvalidConfig { what: "law".into(), reason: format!("unknown law {other:?}; valid: none, nominal, robust") }).into()),
+    };
+    let cfg = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
+    let (mut av, ar, ac) = vec2(&a);
+    let (mut bv, br, bc) = vec2(&b);
+    let (mut cv, cr, cc) = vec2(&c);
+    let info = adapt_step(&mut av, &mut bv, &mut cv, &vec1(&g_prev), &vec1(&u_prev), &vec1(&g_next), &vec1(&x_next), &cfg)
+        .map_err(PyMakoError::from)?;
+    let d = PyDict::new(py);
+    d.set_item("g_err_norm", info.g_err_norm)?;
+    d.set_item("x_err_norm", info.x_err_norm)?;
+    d.set_item("lambda", info.lambda)?;
+    d.set_item("updated_psi", info.updated_psi)?;
+    d.set_item("updated_c", info.updated_c)?;
+    Ok((out2(py, av, ar, ac)?, out2(py, bv, br, bc)?, out2(py, cv, cr, cc)?, d))
+}
+
+/// One condensed-MPC solve on given matrices (normalized coordinates).
+#[pyfunction]
+#[pyo3(signature = (a, b, c, g0, r, q, rw, u_low, u_high, horizon=16, terminal="hard_then_soft",
+                    end_weight=1.0, terminal_components="all", u_prev=None, penalize_first_move=false, max_iter=200))]
+fn solve_mpc<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'_, f64>,
+    b: PyReadonlyArray2<'_, f64>,
+    c: PyReadonlyArray2<'_, f64>,
+    g0: PyReadonlyArray1<'_, f64>,
+    r: PyReadonlyArray1<'_, f64>,
+    q: Vec<f64>,
+    rw: Vec<f64>,
+    u_low: Vec<f64>,
+    u_high: Vec<f64>,
+    horizon: usize,
+    terminal: &str,
+    end_weight: f64,
+    terminal_components: &str,
+    u_prev: Option<PyReadonlyArray1<'_, f64>>,
+    penalize_first_move: bool,
+    max_iter: u32,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
+    let m = rw.len();
+    let mut cfg = MpcConfig::new(q, rw, u_low, u_high);
+    cfg.horizon = horizon;
+    cfg.mode = terminal_mode_from_name(terminal).map_err(PyMakoError::from)?;
+    cfg.terminal = terminal_components_from_name(terminal_components).map_err(PyMakoError::from)?;
+    cfg.end_weight = end_weight;
+    cfg.penalize_first_move = penalize_first_move;
+    cfg.max_iter = max_iter;
+    let (av, _, _) = vec2(&a);
+    let (bv, _, _) = vec2(&b);
+    let (cv, _, _) = vec2(&c);
+    let up = u_prev.map(|u| vec1(&u));
+    let (g0v, rv) = (vec1(&g0), vec1(&r));
+    let (plan, info) = py
+        .detach(|| core_solve_mpc(&av, &bv, &cv, &g0v, &rv, up.as_deref(), &cfg))
+        .map_err(PyMakoError::from)?;
+    Ok((out2(py, plan, horizon, m)?, mpc_info_dict(py, &info)?))
+}
+
+fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let t = ep.steps();
+    d.set_item("states", out2(py, ep.states, ep.reports.len() + 1, n)?)?;
+    d.set_item("inputs", out2(py, ep.inputs, t, m)?)?;
+    d.set_item("costs", out1(py, ep.costs))?;
+    d.set_item("terminated", ep.terminated)?;
+    d.set_item("diverged", ep.diverged)?;
+    d.set_item("total_cost", ep.total_cost)?;
+    let problems: Vec<&str> = ep.reports.iter().map(|r| r.problem.as_str()).collect();
+    let statuses: Vec<&str> = ep.reports.iter().map(|r| r.status.as_str()).collect();
+    d.set_item("problem", problems)?;
+    d.set_item("status", statuses)?;
+    let col = |f: fn(&StepReport) -> f64| out1(py, ep.reports.iter().map(f).collect());
+    d.set_item("iterations", col(|r| r.iterations as f64))?;
+    d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;
+    d.set_item("t_encode", col(|r| r.t_encode))?;
+    d.set_item("t_adapt", col(|r| r.t_adapt))?;
+    d.set_item("t_build", col(|r| r.t_build))?;
+    d.set_item("t_solve", col(|r| r.t_solve))?;
+    d.set_item("t_total", col(|r| r.t_total))?;
+    Ok(d)
+}
+
+/// Run closed-loop jobs in parallel with the GIL released. Each job: (params (2,), x0s (E, n),
+/// steps, seed). Returns, per job, a list of episode dicts.
+#[pyfunction]
+#[pyo3(signature = (model, config, jobs, noise=true, masscart=1.4, theta_threshold_deg=20.0, threads=None))]
+fn run_closed_loop<'py>(
+    py: Python<'py>,
+    model: &PyKoopmanModel,
+    config: &PyControllerConfig,
+    jobs: Vec<(PyReadonlyArray1<'py, f64>, PyReadonlyArray2<'py, f64>, usize, u64)>,
+    noise: bool,
+    masscart: f64,
+    theta_threshold_deg: f64,
+    threads: Option<usize>,
+) -> PyResult<Vec<Vec<Bound<'py, PyDict>>>> {
+    let sys = config.system;
+    let (n, m) = (model.inner.n, model.inner.m);
+    let plant = PlantConfig { noise, seed: 0, masscart, theta_threshold_deg, ..PlantConfig::default() };
+    let jobs: Vec<Job> = jobs
+        .iter()
+        .map(|(p, x0s, steps, seed)| Job { params: vec1(p), x0s: vec2(x0s).0, steps: *steps, seed: *seed, plant: plant.clone() })
+        .collect();
+    let mdl: Arc<_> = model.inner.clone();
+    let cfg = config.inner.clone();
+    let results = py
+        .detach(|| -> mako_core::Result<Vec<Vec<Episode>>> {
+            match threads {
+                Some(t) => rayon::ThreadPoolBuilder::new()
+                    .num_threads(t.max(1))
+                    .build()
+                    .map_err(|e| MakoError::InvalidConfig { what: "threads".into(), reason: e.to_string() })?
+                    .install(|| run_jobs(&mdl, sys, &cfg, &jobs)),
+                None => run_jobs(&mdl, sys, &cfg, &jobs),
+            }
+        })
+        .map_err(PyMakoError::from)?;
+    results
+        .into_iter()
+        .map(|eps| eps.into_iter().map(|ep| episode_dict(py, ep, n, m)).collect())
+        .collect()
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyControllerConfig>()?;
+    m.add_class::<PyController>()?;
+    m.add_function(wrap_pyfunction!(adapt, m)?)?;
+    m.add_function(wrap_pyfunction!(solve_mpc, m)?)?;
+    m.add_function(wrap_pyfunction!(run_closed_loop, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,103 @@
+"""The MAKO controller (Rust), its configuration, and the engine's pure kernels."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from mako_rs import _core
+from mako_rs._arrays import f64
+from mako_rs._model import KoopmanModel
+
+ADAPTATIONS = ("nominal", "robust", "none")
+
+
+def controller_config(system: str, adaptation: str = "robust", **options: Any) -> Any:
+    """The resolved configuration: SPEC defaults for ``system`` with ``options`` overriding
+    (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
+    end_weight, penalize_first_move, max_iter, carry_over)."""
+    for key in ("q", "r"):
+        if key in options and options[key] is not None:
+            options[key] = [float(v) for v in np.atleast_1d(options[key])]
+    return _core.ControllerConfig(system, adaptation, **options)
+
+
+class Controller:
+    """encode → adapt → MPC, one call per control step; physical units in and out.
+
+    ``adaptation``: "nominal", "robust" (default) or "none" (MAKO-frozen).
+    """
+
+    def __init__(self, model: KoopmanModel, system: str | None = None, adaptation: str = "robust",
+                 **options: Any) -> None:
+        self.model = model
+        self.system = system or model.system
+        self.config = controller_config(self.system, adaptation, **options)
+        self._inner = _core.Controller(model._inner, self.config)
+
+    def reset(self, reset_operators: bool = False) -> None:
+        """Start an episode. Operators carry over unless ``carry_over=False`` was configured
+        or ``reset_operators`` is given."""
+        self._inner.reset(reset_operators)
+
+    def step(self, x: Any) -> np.ndarray:
+        return self._inner.step(f64(x, "x", 1))
+
+    @property
+    def last_step(self) -> dict[str, Any] | None:
+        """Problem used, solver status and iterations, and timings (s) of the last step."""
+        return self._inner.last_step
+
+    def operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._inner.operators()
+
+    def plan(self) -> np.ndarray:
+        """The last MPC plan in physical units, (H, m)."""
+        return self._inner.plan()
+
+    def config_dict(self) -> dict[str, Any]:
+        return self.config.to_dict()
+
+
+def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next: Any,
+          alpha: float, noise: tuple[str, float, float] | None = None,
+          return_info: bool = False) -> Any:
+    """One step of the adaptation law (SPEC §4) in normalized coordinates.
+
+    ``noise=None`` is the nominal law; ``("ball" | "box", eps_w, eps_v)`` the robust law.
+    Returns new (A, B, C) (and the step info with ``return_info=True``).
+    """
+    if noise is None:
+        law, kind, ew, ev = "nominal", "ball", 0.0, 0.0
+    else:
+        kind, ew, ev = noise
+        law = "robust"
+    A2, B2, C2, info = _core.adapt(
+        f64(A, "A", 2), f64(B, "B", 2), f64(C, "C", 2), f64(g_prev, "g_prev", 1),
+        f64(np.atleast_1d(u_prev), "u_prev", 1), f64(g_next, "g_next", 1), f64(x_next, "x_next", 1),
+        float(alpha), law, kind, float(ew), float(ev),
+    )
+    return (A2, B2, C2, info) if return_info else (A2, B2, C2)
+
+
+def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: Any, u_high: Any,
+              horizon: int = 16, terminal: str = "hard_then_soft", end_weight: float = 1.0,
+              terminal_components: str = "all", u_prev: Any = None,
+              penalize_first_move: bool = False, max_iter: int = 200) -> tuple[np.ndarray, dict[str, Any]]:
+    """Solve the condensed MPC of SPEC §5 once. ``Q``, ``R``: diagonals (or diagonal
+    matrices). Returns the plan U (horizon, m) and the solver report."""
+
+    def diag(w: Any) -> list[float]:
+        a = np.asarray(w, dtype=float)
+        return [float(v) for v in (np.diag(a) if a.ndim == 2 else np.atleast_1d(a))]
+
+    m = np.asarray(B).shape[1] if np.ndim(B) == 2 else 1
+    lo = np.broadcast_to(np.asarray(u_low, dtype=float), (m,))
+    hi = np.broadcast_to(np.asarray(u_high, dtype=float), (m,))
+    up = None if u_prev is None else f64(np.atleast_1d(u_prev), "u_prev", 1)
+    return _core.solve_mpc(
+        f64(A, "A", 2), f64(B, "B", 2), f64(C, "C", 2), f64(g0, "g0", 1), f64(ref, "ref", 1),
+        diag(Q), diag(R), [float(v) for v in lo], [float(v) for v in hi], horizon, terminal,
+        float(end_weight), terminal_components, up, penalize_first_move, max_iter,
+    )

@@ -1,0 +1,109 @@
+"""The trained Koopman model (docs/model_format.md), loaded and run by the Rust engine."""
+
+from __future__ import annotations
+
+import json
+import os
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs import _core
+from mako_rs._arrays import f64
+from mako_rs.exceptions import ConfigError, UnknownSystemError
+
+KINDS = ("mako", "desko")
+
+
+class KoopmanModel:
+    """A MAKO (or DeSKO-style) model: encoder ψ, per-task operators, normalization."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> KoopmanModel:
+        """Load and validate a .safetensors model file (shapes, dtypes, metadata, version)."""
+        return cls(_core.KoopmanModel.load(os.fspath(path)))
+
+    @classmethod
+    def from_bytes(cls, data: bytes, label: str = "<bytes>") -> KoopmanModel:
+        return cls(_core.KoopmanModel.from_bytes(data, label))
+
+    n = property(lambda self: self._inner.n)
+    m = property(lambda self: self._inner.m)
+    h = property(lambda self: self._inner.h)
+    num_tasks = property(lambda self: self._inner.num_tasks)
+    system = property(lambda self: self._inner.system)
+    kind = property(lambda self: self._inner.kind)
+    path = property(lambda self: self._inner.path)
+    encoder_widths = property(lambda self: tuple(self._inner.encoder_widths))
+    x_mean = property(lambda self: self._inner.x_mean)
+    x_std = property(lambda self: self._inner.x_std)
+    u_mean = property(lambda self: self._inner.u_mean)
+    u_std = property(lambda self: self._inner.u_std)
+
+    @cached_property
+    def metadata(self) -> dict[str, Any]:
+        """The file's metadata; JSON-valued entries (config, metrics, ...) are decoded."""
+        out: dict[str, Any] = {}
+        for k, v in self._inner.metadata.items():
+            try:
+                out[k] = json.loads(v) if k in ("config", "metrics", "history", "task_params", "encoder_widths") else v
+            except json.JSONDecodeError:
+                out[k] = v
+        return out
+
+    def encode(self, x: Any) -> np.ndarray:
+        """ψ of physical states: (n,) -> (h,), (k, n) -> (k, h)."""
+        arr = f64(x, "x", (1, 2))
+        out = self._inner.encode_rows(np.atleast_2d(arr))
+        return out[0] if arr.ndim == 1 else out
+
+    def encode_normalized(self, xbar: Any) -> np.ndarray:
+        arr = f64(xbar, "xbar", (1, 2))
+        out = self._inner.encode_normalized_rows(np.atleast_2d(arr))
+        return out[0] if arr.ndim == 1 else out
+
+    def mean_operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C) averaged over tasks: the adaptation's starting point."""
+        return self._inner.mean_operators()
+
+    def task_operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, h, h), (N, h, m), (N, n, h)."""
+        return self._inner.task_operators()
+
+    def normalize_x(self, x: Any) -> np.ndarray:
+        return (np.asarray(x, dtype=float) - self.x_mean) / self.x_std
+
+    def normalize_u(self, u: Any) -> np.ndarray:
+        return (np.asarray(u, dtype=float) - self.u_mean) / self.u_std
+
+    def predict(self, task: int, xbar0: Any, ubar: Any) -> np.ndarray:
+        """Normalized predictions x̂_1..x̂_T of task ``task`` from x̄_0 under ū (T, m)."""
+        return self._inner.predict(task, f64(xbar0, "xbar0", 1), f64(ubar, "ubar", 2))
+
+    def __repr__(self) -> str:
+        return (f"KoopmanModel(system={self.system!r}, kind={self.kind!r}, n={self.n}, m={self.m}, "
+                f"h={self.h}, num_tasks={self.num_tasks})")
+
+
+def pretrained_path(system: str, kind: str = "mako") -> Path:
+    from mako_rs._plant import SYSTEMS
+
+    if system not in SYSTEMS:
+        raise UnknownSystemError(f"unknown system {system!r}; valid systems are {', '.join(SYSTEMS)}")
+    if kind not in KINDS:
+        raise ConfigError(f"unknown model kind {kind!r}; valid kinds are {', '.join(KINDS)}")
+    path = Path(str(resources.files("mako_rs") / "models" / f"{system}_{kind}.safetensors"))
+    if not path.exists():
+        raise ConfigError(f"no shipped {kind} model for {system} (looked for {path})")
+    return path
+
+
+def pretrained(system: str, kind: str = "mako") -> KoopmanModel:
+    """A model shipped inside the package (``python/mako_rs/models``)."""
+    return KoopmanModel.load(pretrained_path(system, kind))
