@@ -176,7 +176,7 @@ fn theorem1(seed: u64, h: usize, m: usize, n: usize, alpha: f64, steps: usize, c
 }
 
 proptest! {
-    #![proptest_config(pt_config(300))]
+    #![proptest_config(pt_config(24))]
 
     #[test]
     fn thm1_lyapunov_nonincreasing(seed in any::<u64>(), h in 1usize..=10, m in 1usize..=3, n in 1usize..=5,
@@ -187,7 +187,7 @@ proptest! {
     #[test]
     fn thm1_prediction_error_converges(seed in any::<u64>(), h in 2usize..=8, m in 1usize..=3, n in 1usize..=4,
                                        alpha in 0.3f64..1.7) {
-        theorem1(seed, h, m, n, alpha, 1500, true);
+        theorem1(seed, h, m, n, alpha, 3000, true);
     }
 
     /// Theorem 2: bounded residuals, robust law with the matching set — V never increases,

@@ -1,0 +1,148 @@
+"""Controller, the pure kernels and the parallel closed loop, on a linearized cartpole model
+(an exact-width Koopman model written without the training package)."""
+
+import numpy as np
+import pytest
+
+import mako_rs as mk
+from mako_rs import _core
+from mako_rs import exceptions as ex
+from model_factory import linear_cartpole_model
+
+
+@pytest.fixture(scope="module")
+def lin_model(tmp_path_factory):
+    return mk.KoopmanModel.load(linear_cartpole_model(tmp_path_factory.mktemp("m") / "lin.safetensors"))
+
+
+@pytest.mark.parametrize("adaptation", ["none", "nominal", "robust"])
+def test_linear_model_keeps_cartpole_up(lin_model, adaptation):
+    ctrl = mk.Controller(lin_model, "cartpole", adaptation=adaptation)
+    plant = mk.Plant("cartpole", [0.1, 0.5])
+    x = np.array([0.5, 0.0, 0.05, 0.0])
+    for _ in range(250):
+        u = ctrl.step(x)
+        assert -20.0 <= u[0] <= 20.0
+        x = plant.step(x, u)
+        assert not plant.terminated(x)
+    assert abs(x[2]) < 0.01
+    rep = ctrl.last_step
+    assert rep["problem"] in ("hard", "soft") and rep["status"] in ("Solved", "AlmostSolved")
+    for key in ("t_encode", "t_adapt", "t_build", "t_solve", "iterations"):
+        assert rep[key] >= 0
+
+
+def test_adaptation_changes_operators_and_reset(lin_model):
+    ctrl = mk.Controller(lin_model, "cartpole", adaptation="nominal", carry_over=False)
+    A0, B0, C0 = lin_model.mean_operators()
+    plant = mk.Plant("cartpole", [0.2, 1.0])  # far from the linearization point's params
+    x = np.array([0.2, 0.0, 0.05, 0.0])
+    for _ in range(20):
+        x = plant.step(x, ctrl.step(x))
+    A, B, C = ctrl.operators()
+    assert not np.allclose(A, A0)
+    ctrl.reset()
+    np.testing.assert_allclose(ctrl.operators()[0], A0)
+    frozen = mk.Controller(lin_model, "cartpole", adaptation="none")
+    frozen.step(x)
+    frozen.step(x)
+    np.testing.assert_array_equal(frozen.operators()[0], A0)
+
+
+def test_controller_bad_input(lin_model):
+    ctrl = mk.Controller(lin_model, "cartpole")
+    with pytest.raises(ex.NonFiniteError):
+        ctrl.step([0.0, np.nan, 0.0, 0.0])
+    with pytest.raises(ex.ShapeError):
+        ctrl.step([0.0, 0.0])
+    with pytest.raises(ex.ShapeError):
+        mk.Controller(lin_model, "grn")
+    with pytest.raises(ex.ConfigError):
+        mk.Controller(lin_model, "cartpole", adaptation="magic")
+    with pytest.raises(ex.InvalidParameterError):
+        mk.Controller(lin_model, "cartpole", alpha=2.5)
+    with pytest.raises(ex.ShapeError):
+        mk.Controller(lin_model, "cartpole", q=[1.0, 2.0])
+
+
+def test_adapt_kernel_matches_equations():
+    rng = np.random.default_rng(0)
+    h, m, n = 5, 2, 3
+    A, B, C = rng.normal(size=(h, h)), rng.normal(size=(h, m)), rng.normal(size=(n, h))
+    g0, u0, g1, x1 = rng.normal(size=h), rng.normal(size=m), rng.normal(size=h), rng.normal(size=n)
+    alpha = 1.5
+    X = np.concatenate([g0, u0])
+    gt = g1 - (A @ g0 + B @ u0)
+    xt = x1 - C @ g1
+    lam = min((2 - alpha) / (X @ X), (2 - alpha) / (g1 @ g1))
+    A2, B2, C2 = mk.adapt(A, B, C, g0, u0, g1, x1, alpha)
+    np.testing.assert_allclose(A2, A + lam * np.outer(gt, g0), rtol=1e-12)
+    np.testing.assert_allclose(B2, B + lam * np.outer(gt, u0), rtol=1e-12)
+    np.testing.assert_allclose(C2, C + lam * np.outer(xt, g1), rtol=1e-12)
+    # robust law with a ball bigger than the residuals: nothing changes
+    A3, B3, C3 = mk.adapt(A, B, C, g0, u0, g1, x1, alpha, noise=("ball", 1e6, 1e6))
+    np.testing.assert_array_equal(A3, A)
+    np.testing.assert_array_equal(C3, C)
+    # degenerate data stays finite
+    A4, B4, C4 = mk.adapt(A, B, C, np.zeros(h), np.zeros(m), np.zeros(h), x1, alpha)
+    assert np.all(np.isfinite(A4)) and np.all(np.isfinite(C4))
+
+
+def test_solve_mpc_respects_bounds_and_reports():
+    rng = np.random.default_rng(1)
+    h, m, n = 6, 2, 3
+    A = 0.9 * np.eye(h) + 0.05 * rng.normal(size=(h, h))
+    B, C = rng.normal(size=(h, m)), rng.normal(size=(n, h))
+    U, info = mk.solve_mpc(A, B, C, rng.normal(size=h), 5 * np.ones(n), np.ones(n), 0.01 * np.ones(m),
+                           -0.3, 0.3, horizon=8)
+    assert U.shape == (8, m)
+    assert np.all(U <= 0.3 + 1e-7) and np.all(U >= -0.3 - 1e-7)
+    assert info["problem"] == "soft" and info["hard_status"] is not None
+    U2, info2 = mk.solve_mpc(A, B, C, np.zeros(h), np.zeros(n), np.ones(n), np.ones(m), -1, 1,
+                             terminal="soft")
+    np.testing.assert_allclose(U2, 0.0, atol=1e-6)
+    assert info2["hard_status"] is None
+
+
+def _jobs(n_jobs=3, episodes=2, steps=60):
+    jobs = []
+    for j in range(n_jobs):
+        x0s = np.stack([mk.Plant("cartpole").sample_initial_state(100 * j + e) for e in range(episodes)])
+        jobs.append((np.array([0.05 + 0.05 * j, 0.5]), x0s, steps, 7 + j))
+    return jobs
+
+
+def test_closed_loop_deterministic_across_threads(lin_model):
+    cfg = mk.controller_config("cartpole", "robust")
+    a = _core.run_closed_loop(lin_model._inner, cfg, _jobs(), noise=True, threads=1)
+    b = _core.run_closed_loop(lin_model._inner, cfg, _jobs(), noise=True, threads=2)
+    assert len(a) == 3 and all(len(r) == 2 for r in a)
+    for ra, rb in zip(a, b):
+        for ea, eb in zip(ra, rb):
+            np.testing.assert_array_equal(ea["states"], eb["states"])
+            np.testing.assert_array_equal(ea["inputs"], eb["inputs"])
+            assert ea["total_cost"] == eb["total_cost"]
+    ep = a[0][0]
+    assert ep["states"].shape == (61, 4) and ep["inputs"].shape == (60, 1) and ep["costs"].shape == (60,)
+    assert not ep["terminated"] and len(ep["problem"]) == 60
+
+
+def test_closed_loop_matches_python_loop(lin_model):
+    """The Rust loop does what a Python loop over Controller.step and Plant.step does."""
+    cfg = mk.controller_config("cartpole", "nominal")
+    x0 = mk.Plant("cartpole").sample_initial_state(3)
+    res = _core.run_closed_loop(lin_model._inner, cfg, [(np.array([0.1, 0.5]), x0[None], 40, 0)], noise=False)
+    ctrl = mk.Controller(lin_model, "cartpole", adaptation="nominal")
+    plant = mk.Plant("cartpole", [0.1, 0.5])
+    x = x0
+    for k in range(40):
+        x = plant.step(x, ctrl.step(x))
+    np.testing.assert_allclose(res[0][0]["states"][-1], x, rtol=1e-12, atol=1e-12)
+
+
+def test_early_termination(lin_model):
+    cfg = mk.controller_config("cartpole", "none", q=[0.0, 0.0, 0.0, 0.0], r=[1.0])
+    x0 = np.array([[0.0, 0.0, 0.3, 0.0]])
+    res = _core.run_closed_loop(lin_model._inner, cfg, [(np.array([0.1, 0.5]), x0, 250, 0)], noise=False)
+    ep = res[0][0]
+    assert ep["terminated"] and ep["costs"][-1] == 100.0 and len(ep["costs"]) < 250
