@@ -1,0 +1,5 @@
+import sys
+
+from mako_rs.cli import main
+
+sys.exit(main())

@@ -1,0 +1,214 @@
+"""The `mako` command: eval (the main job), demo, dataset, train, simulate."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs._plant import SYSTEMS
+from mako_rs.exceptions import MakoError
+
+DEMO_SYSTEM = "cartpole"
+
+
+def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
+    """"0.1,0.5;0.15,0.75" -> ((0.1, 0.5), (0.15, 0.75))."""
+    if not text:
+        return None
+    out = []
+    for part in text.split(";"):
+        vals = [float(v) for v in part.replace(" ", "").split(",") if v]
+        out.append(tuple(vals))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def _eval_config(system: str, args: argparse.Namespace) -> Any:
+    from mako_rs.evaluation import METHODS, EvalConfig, load_config_file
+
+    opts: dict[str, Any] = {}
+    if args.config:
+        opts.update(load_config_file(args.config))
+        opts.pop("system", None)
+    if args.methods:
+        opts["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    elif "methods" in opts:
+        opts["methods"] = tuple(opts["methods"])
+    if args.settings:
+        opts["settings"] = _settings(args.settings)
+    elif "settings" in opts:
+        opts["settings"] = tuple(tuple(s) for s in opts["settings"])
+    for key in ("episodes", "steps", "seed", "threads"):
+        if getattr(args, key) is not None:
+            opts[key] = getattr(args, key)
+    if args.no_noise:
+        opts["noise"] = False
+    models = dict(opts.get("models", {}))
+    if args.mako_model:
+        models["mako"] = args.mako_model
+    if args.desko_model:
+        models["desko"] = args.desko_model
+    opts["models"] = models
+    known = {f.name for f in fields(EvalConfig)}
+    unknown = set(opts) - known
+    if unknown:
+        raise MakoError(f"unknown evaluation option(s) {sorted(unknown)}; valid: {sorted(known)}")
+    _ = METHODS
+    return EvalConfig(system=system, **opts)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from mako_rs.evaluation import evaluate
+    from mako_rs.report import write_results
+
+    systems = list(SYSTEMS) if args.system == "all" else [args.system]
+    for s in systems:
+        if s not in SYSTEMS:
+            raise MakoError(f"unknown system {s!r}; valid systems are {', '.join(SYSTEMS)} or all")
+    out_root = Path(args.out)
+    for system in systems:
+        cfg = _eval_config(system, args)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            ev = evaluate(cfg, progress=not args.no_progress)
+        out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
+        report = write_results(ev, out, plots=not args.no_plots)
+        print(f"{system}: report written to {report}")
+        _print_summary(ev)
+    return 0
+
+
+def _print_summary(ev: dict[str, Any]) -> None:
+    from mako_rs.evaluation import METHOD_LABELS, summarize
+
+    rows = summarize(ev)
+    for m in ev["results"]:
+        rs = [r for r in rows if r["method"] == m]
+        print(f"  {METHOD_LABELS[m]:<12} mean cumulative cost {np.mean([r['cost_mean'] for r in rs]):10.4g}"
+              f"   early terminations {100 * np.mean([r['termination_rate'] for r in rs]):5.1f} %"
+              f"   step time median {np.median([r['t_median_ms'] for r in rs]):.3f} ms")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    args.system = args.system or DEMO_SYSTEM
+    return cmd_eval(args)
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from mako_rs._dataset import generate_dataset
+
+    nominal = None
+    if args.nominal:
+        from mako_rs._plant import system_info
+
+        nominal = [list(system_info(args.system).nominal_params)]
+    d = generate_dataset(args.system, args.out, num_tasks=args.tasks, train_windows=args.train_windows,
+                         val_windows=args.val_windows, test_windows=args.test_windows, seed=args.seed,
+                         task_params=nominal, noise=not args.no_noise)
+    cfg = json.loads(str(d["config"]))
+    n_windows = sum(len(d[f"{s}_windows"]) for s in ("train", "val", "test"))
+    print(f"{args.out}: {cfg['num_tasks']} tasks, {n_windows} windows in {cfg['generation_seconds']:.2f} s "
+          f"({n_windows / cfg['generation_seconds']:.3g} windows/s)")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
+    try:
+        from mako_train.cli import main as train_main
+    except ImportError:
+        print("training needs the training package: pip install ./training", file=sys.stderr)
+        return 2
+    return int(train_main(rest) or 0)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from mako_rs._plant import Plant
+
+    p = Plant(args.system, noise=not args.no_noise, seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    x0 = p.sample_initial_state(args.seed)
+    U = rng.uniform(p.u_low, p.u_high, size=(args.steps, p.m))
+    X = p.simulate(x0, U)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(p.n, 1, figsize=(7, 1.3 * p.n + 0.5), sharex=True)
+    for i, ax in enumerate(np.atleast_1d(axes)):
+        ax.plot(X[:, i])
+        ax.set_ylabel(p.info.state_names[i], fontsize=8)
+    fig.suptitle(f"{args.system}: random inputs from a reset state")
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=100)
+    print(f"trajectory plot written to {args.out}")
+    return 0
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
+    p.add_argument("--settings", help='parameter settings "p0,p1;p0,p1;..." (default: 9-point grid + nominal)')
+    p.add_argument("--episodes", type=int, help="episodes per setting (default 10)")
+    p.add_argument("--steps", type=int, help="steps per episode (default: the system's episode length)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=int, help="parallel runs (default: all cores)")
+    p.add_argument("--config", help="a .toml or .json file of evaluation options")
+    p.add_argument("--mako-model", help="MAKO model file (default: the shipped one)")
+    p.add_argument("--desko-model", help="DeSKO-style model file (default: the shipped one)")
+    p.add_argument("--out", default="results", help="output directory (default results/)")
+    p.add_argument("--out-per-system", action="store_true", help="write into OUT/SYSTEM even for one system")
+    p.add_argument("--no-noise", action="store_true", help="switch off process noise")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mako", description="meta-adaptive Koopman MPC")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    pe = sub.add_parser("eval", help="closed-loop evaluation against baselines (SPEC §7)")
+    pe.add_argument("system", help=f"{', '.join(SYSTEMS)} or all")
+    _eval_args(pe)
+    pd = sub.add_parser("demo", help=f"the main job on the shipped models (default system {DEMO_SYSTEM})")
+    pd.add_argument("--system", default=DEMO_SYSTEM)
+    _eval_args(pd)
+    pg = sub.add_parser("dataset", help="generate a meta-training dataset (.npz)")
+    pg.add_argument("system", choices=SYSTEMS)
+    pg.add_argument("--out", required=True)
+    pg.add_argument("--tasks", type=int)
+    pg.add_argument("--train-windows", type=int, default=50_000)
+    pg.add_argument("--val-windows", type=int, default=5_000)
+    pg.add_argument("--test-windows", type=int, default=5_000)
+    pg.add_argument("--seed", type=int, default=0)
+    pg.add_argument("--nominal", action="store_true", help="one task at the nominal parameters (DeSKO data)")
+    pg.add_argument("--no-noise", action="store_true")
+    sub.add_parser("train", help="train a model (delegates to mako-train; see mako train --help)",
+                   add_help=False)
+    ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
+    ps.add_argument("system", choices=SYSTEMS)
+    ps.add_argument("--steps", type=int, default=200)
+    ps.add_argument("--seed", type=int, default=0)
+    ps.add_argument("--no-noise", action="store_true")
+    ps.add_argument("--out", default="trajectory.png")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "train":
+        return cmd_train(argparse.Namespace(), argv[1:])
+    args = build_parser().parse_args(argv)
+    try:
+        return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate}[args.cmd](args)
+    except MakoError as e:
+        print(f"mako: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""Closed-loop evaluation (SPEC §7): every method on the 9-point grid plus the nominal
+setting, the same seeded initial states for every method, episodes run by the Rust engine
+in parallel. Results are plain dicts/arrays; `report.py` turns them into files."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs import _core
+from mako_rs._control import controller_config
+from mako_rs._model import KoopmanModel, pretrained_path
+from mako_rs._plant import SYSTEMS, system_info
+from mako_rs.exceptions import ConfigError, UnknownMethodError, UnknownSystemError
+
+# method name -> (model kind, adaptation law)
+METHODS: dict[str, tuple[str, str]] = {
+    "mako": ("mako", "nominal"),
+    "mako_robust": ("mako", "robust"),
+    "mako_frozen": ("mako", "none"),
+    "desko": ("desko", "none"),
+}
+METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen",
+                 "desko": "DeSKO-style"}
+
+
+class OutOfTrainingRangeWarning(UserWarning):
+    """A parameter setting outside the range the models were trained on."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    system: str
+    methods: tuple[str, ...] = tuple(METHODS)
+    # None: the 9-point grid plus the nominal setting
+    settings: tuple[tuple[float, float], ...] | None = None
+    episodes: int = 10
+    steps: int | None = None  # None: the system's episode length
+    seed: int = 0
+    noise: bool = True
+    threads: int | None = None  # None: all cores
+    models: dict[str, str] = field(default_factory=dict)  # kind -> model file (default: shipped)
+    controller: dict[str, Any] = field(default_factory=dict)  # options for every method
+    method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    masscart: float = 1.4
+    theta_threshold_deg: float = 20.0
+
+    def resolved_settings(self) -> list[tuple[float, float]]:
+        if self.settings is not None:
+            return [tuple(map(float, s)) for s in self.settings]  # type: ignore[misc]
+        info = system_info(self.system)
+        grid = [tuple(map(float, p)) for p in info.eval_grid]
+        return grid + [tuple(map(float, info.nominal_params))]  # type: ignore[list-item]
+
+
+def validate(cfg: EvalConfig) -> None:
+    if cfg.system not in SYSTEMS:
+        raise UnknownSystemError(f"unknown system {cfg.system!r}; valid systems are {', '.join(SYSTEMS)}")
+    bad = [m for m in cfg.methods if m not in METHODS]
+    if bad:
+        raise UnknownMethodError(f"unknown method(s) {', '.join(bad)}; valid methods are {', '.join(METHODS)}")
+    if not cfg.methods:
+        raise ConfigError("no method selected")
+    if cfg.episodes < 1:
+        raise ConfigError(f"episodes must be >= 1, got {cfg.episodes}")
+    info = system_info(cfg.system)
+    for s in cfg.resolved_settings():
+        if len(s) != 2:
+            raise ConfigError(f"a setting needs 2 parameters {info.param_names}, got {s}")
+        if not info.in_training_range(s):
+            warnings.warn(
+                f"{cfg.system} setting {dict(zip(info.param_names, s))} lies outside the training "
+                f"range {dict(zip(info.param_names, zip(info.train_low, info.train_high)))}",
+                OutOfTrainingRangeWarning, stacklevel=2,
+            )
+
+
+def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:
+    """The seeded initial states every method and setting starts from, (E, n)."""
+    return np.stack([_core.sample_initial_state(system, seed * 1_000_003 + e) for e in range(episodes)])
+
+
+def _model_for(cfg: EvalConfig, kind: str) -> KoopmanModel:
+    path = cfg.models.get(kind) or pretrained_path(cfg.system, kind)
+    model = KoopmanModel.load(path)
+    if model.system != cfg.system:
+        raise ConfigError(f"{path} is a {model.system} model, not {cfg.system}")
+    return model
+
+
+def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
+    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}."""
+    validate(cfg)
+    info = system_info(cfg.system)
+    steps = cfg.steps or info.episode_len
+    settings = cfg.resolved_settings()
+    x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
+    models = {kind: _model_for(cfg, kind) for kind in {METHODS[m][0] for m in cfg.methods}}
+    ctrl_cfgs = {}
+    for method in cfg.methods:
+        kind, law = METHODS[method]
+        opts = {**cfg.controller, **cfg.method_options.get(method, {})}
+        ctrl_cfgs[method] = controller_config(cfg.system, law, **opts)
+    tasks = [(method, si) for method in cfg.methods for si in range(len(settings))]
+    threads = cfg.threads or os.cpu_count() or 1
+
+    def run(task: tuple[str, int]) -> list[dict[str, Any]]:
+        method, si = task
+        model = models[METHODS[method][0]]
+        job = (np.asarray(settings[si], dtype=float), x0, steps, cfg.seed * 7919 + 101 * si)
+        return _core.run_closed_loop(model._inner, ctrl_cfgs[method], [job], noise=cfg.noise,
+                                     masscart=cfg.masscart,
+                                     theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]
+
+    results: dict[str, list[list[dict[str, Any]]]] = {m: [[] for _ in settings] for m in cfg.methods}
+    bar = _progress(len(tasks), f"{cfg.system} eval", progress)
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=threads) as pool:  # the GIL is released in Rust
+        for (method, si), eps in zip(tasks, pool.map(run, tasks)):
+            results[method][si] = eps
+            bar.update(1)
+    bar.close()
+    return {
+        "config": {**asdict(cfg), "settings": settings, "steps": steps, "threads": threads,
+                   "controllers": {m: c.to_dict() for m, c in ctrl_cfgs.items()},
+                   "wall_seconds": time.perf_counter() - t0},
+        "settings": settings,
+        "param_names": list(info.param_names),
+        "x0": x0,
+        "models": {k: {"path": m.path, "metadata": m.metadata} for k, m in models.items()},
+        "results": results,
+    }
+
+
+def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per (setting, method): cumulative cost mean/std, termination rate, problem
+    usage, fallbacks and per-step time (median, p99)."""
+    rows = []
+    for method, per_setting in ev["results"].items():
+        for si, eps in enumerate(per_setting):
+            costs = np.array([e["total_cost"] for e in eps])
+            probs = np.concatenate([np.asarray(e["problem"]) for e in eps]) if eps else np.array([])
+            t = np.concatenate([e["t_total"] for e in eps]) if eps else np.array([np.nan])
+            rows.append({
+                "method": method,
+                "setting": si,
+                "params": list(ev["settings"][si]),
+                "cost_mean": float(costs.mean()),
+                "cost_std": float(costs.std()),
+                "termination_rate": float(np.mean([e["terminated"] for e in eps])),
+                "diverged": int(sum(e["diverged"] for e in eps)),
+                "steps_mean": float(np.mean([len(e["costs"]) for e in eps])),
+                "hard_frac": float(np.mean(probs == "hard")) if probs.size else 0.0,
+                "soft_frac": float(np.mean(probs == "soft")) if probs.size else 0.0,
+                "fallbacks": int(np.sum(probs == "fallback")),
+                "t_median_ms": float(np.median(t) * 1e3),
+                "t_p99_ms": float(np.percentile(t, 99) * 1e3),
+            })
+    return rows
+
+
+def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for method, per_setting in ev["results"].items():
+        for si, eps in enumerate(per_setting):
+            for e, ep in enumerate(eps):
+                probs = np.asarray(ep["problem"])
+                rows.append({
+                    "method": method, "setting": si,
+                    **{name: v for name, v in zip(ev["param_names"], ev["settings"][si])},
+                    "episode": e, "total_cost": ep["total_cost"], "steps": len(ep["costs"]),
+                    "terminated": ep["terminated"], "diverged": ep["diverged"],
+                    "hard_steps": int(np.sum(probs == "hard")), "soft_steps": int(np.sum(probs == "soft")),
+                    "fallback_count": int(np.sum(probs == "fallback")),
+                    "t_median_ms": float(np.median(ep["t_total"]) * 1e3) if len(probs) else float("nan"),
+                    "t_p99_ms": float(np.percentile(ep["t_total"], 99) * 1e3) if len(probs) else float("nan"),
+                })
+    return rows
+
+
+class _NullBar:
+    def update(self, k: int) -> None: ...
+    def close(self) -> None: ...
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    if not enabled:
+        return _NullBar()
+    try:
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, unit="run")
+    except ImportError:
+        return _NullBar()
+
+
+def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Evaluation options from a .toml or .json file (keys as EvalConfig fields)."""
+    p = Path(path)
+    text = p.read_text()
+    if p.suffix == ".json":
+        return json.loads(text)
+    try:
+        import tomllib  # type: ignore[import-not-found]
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    return tomllib.loads(text)

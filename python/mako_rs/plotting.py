@@ -1,0 +1,148 @@
+"""Figures of an evaluation (matplotlib, an optional dependency: `pip install mako-rs[plot]`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs._plant import system_info
+from mako_rs.evaluation import METHOD_LABELS
+
+COLORS = {"mako": "tab:blue", "mako_robust": "tab:green", "mako_frozen": "tab:gray", "desko": "tab:red"}
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _label(ev: dict[str, Any], si: int) -> str:
+    return ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], ev["settings"][si]))
+
+
+def _padded(seqs: list[np.ndarray]) -> np.ndarray:
+    T = max(len(s) for s in seqs)
+    a = np.full((len(seqs), T), np.nan)
+    for i, s in enumerate(seqs):
+        a[i, : len(s)] = s
+    return a
+
+
+def stage_costs(ev: dict[str, Any], path: Path) -> None:
+    """One panel per setting: mean stage cost per step of every method (band: 10–90 %)."""
+    plt = _plt()
+    k = len(ev["settings"])
+    cols = min(k, 5) if k > 4 else k
+    rows = int(np.ceil(k / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.6 * rows), squeeze=False, sharex=True)
+    for si in range(k):
+        ax = axes[si // cols][si % cols]
+        for method, per_setting in ev["results"].items():
+            c = _padded([np.asarray(e["costs"]) for e in per_setting[si]])
+            t = np.arange(1, c.shape[1] + 1)
+            with np.errstate(all="ignore"):
+                mean = np.nanmean(c, 0)
+                lo, hi = np.nanpercentile(c, 10, 0), np.nanpercentile(c, 90, 0)
+            ax.plot(t, mean, color=COLORS[method], lw=1.2, label=METHOD_LABELS[method])
+            ax.fill_between(t, lo, hi, color=COLORS[method], alpha=0.15, lw=0)
+        ax.set_yscale("log")
+        ax.set_title(_label(ev, si), fontsize=8)
+        ax.tick_params(labelsize=7)
+    for j in range(k, rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.supxlabel("control step", fontsize=9)
+    fig.supylabel("stage cost", fontsize=9)
+    fig.suptitle(f"{ev['config']['system']}: stage cost per step (mean over episodes)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    methods = list(ev["results"])
+    k = len(ev["settings"])
+    w = 0.8 / len(methods)
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * k + 2), 3.4))
+    by = {(r["method"], r["setting"]): r for r in summary}
+    for j, m in enumerate(methods):
+        x = np.arange(k) + (j - (len(methods) - 1) / 2) * w
+        mean = [by[(m, si)]["cost_mean"] for si in range(k)]
+        std = [by[(m, si)]["cost_std"] for si in range(k)]
+        ax.bar(x, mean, w, yerr=std, color=COLORS[m], label=METHOD_LABELS[m], capsize=2)
+    ax.set_xticks(np.arange(k))
+    ax.set_xticklabels([_label(ev, si).replace(", ", "\n") for si in range(k)], fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("cumulative cost")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{ev['config']['system']}: cumulative cost per setting (mean ± std)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
+    """Input trajectories of episode 0 at one setting (default: the last, nominal) against the box."""
+    plt = _plt()
+    info = system_info(ev["config"]["system"])
+    si = len(ev["settings"]) - 1 if setting is None else setting
+    fig, axes = plt.subplots(info.m, 1, figsize=(7, 1.9 * info.m + 0.6), squeeze=False, sharex=True)
+    for i in range(info.m):
+        ax = axes[i][0]
+        for method, per_setting in ev["results"].items():
+            u = np.asarray(per_setting[si][0]["inputs"])
+            ax.plot(np.arange(len(u)), u[:, i], color=COLORS[method], lw=1, label=METHOD_LABELS[method])
+        for b in (info.u_low[i], info.u_high[i]):
+            ax.axhline(b, color="k", ls="--", lw=0.8)
+        ax.set_ylabel(f"u{i + 1}", fontsize=8)
+    axes[0][0].legend(fontsize=7, ncol=4)
+    axes[-1][0].set_xlabel("control step")
+    fig.suptitle(f"{ev['config']['system']}: inputs, episode 0 at {_label(ev, si)} (dashed: bounds)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def prediction_error(ev: dict[str, Any], path: Path) -> bool:
+    """Validation/test prediction error per epoch of the models (paper Fig. 2)."""
+    curves = {k: m["metadata"].get("history") for k, m in ev["models"].items()}
+    curves = {k: v for k, v in curves.items() if isinstance(v, dict) and v.get("val_pred")}
+    if not curves:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for kind, hist in curves.items():
+        color = "tab:blue" if kind == "mako" else "tab:red"
+        ep = np.arange(1, len(hist["val_pred"]) + 1)
+        ax.plot(ep, hist["val_pred"], color=color, label=f"{kind} validation")
+        if hist.get("test_pred"):
+            ax.plot(ep, hist["test_pred"], color=color, ls="--", label=f"{kind} test")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("prediction error (normalized MSE)")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{ev['config']['system']}: prediction error of the models", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def all_figures(ev: dict[str, Any], summary: list[dict[str, Any]], out: Path) -> list[tuple[str, str]]:
+    figs = []
+    stage_costs(ev, out / "stage_costs.png")
+    figs.append(("Stage cost per step, every setting and method", "stage_costs.png"))
+    cumulative_costs(summary, ev, out / "cumulative_costs.png")
+    figs.append(("Cumulative cost per setting and method", "cumulative_costs.png"))
+    inputs(ev, out / "inputs.png")
+    figs.append(("Inputs against their bounds", "inputs.png"))
+    if prediction_error(ev, out / "prediction_error.png"):
+        figs.append(("Prediction error of the models per epoch", "prediction_error.png"))
+    return figs

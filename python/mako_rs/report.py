@@ -1,0 +1,128 @@
+"""Evaluation output: configuration, per-episode CSV/JSON, trajectories, figures and a
+Markdown report with the cumulative-cost table (mean ± std per setting and method)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs.evaluation import METHOD_LABELS, episode_rows, summarize
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, tuple):
+        return list(o)
+    return str(o)
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _setting_label(ev: dict[str, Any], si: int) -> str:
+    return ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], ev["settings"][si]))
+
+
+def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
+    """Write everything into ``out``; returns the report path."""
+    out.mkdir(parents=True, exist_ok=True)
+    system = ev["config"]["system"]
+    (out / "config.json").write_text(json.dumps(
+        {"config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2, default=_json_default))
+    summary = summarize(ev)
+    episodes = episode_rows(ev)
+    _write_csv(out / "summary.csv", summary)
+    _write_csv(out / "episodes.csv", episodes)
+    (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default))
+    arrays: dict[str, np.ndarray] = {}
+    for method, per_setting in ev["results"].items():
+        for si, eps in enumerate(per_setting):
+            for key in ("costs", "inputs", "t_total"):
+                arrays[f"{method}/{si}/{key}"] = _stack([np.asarray(e[key]) for e in eps])
+    np.savez_compressed(out / "trajectories.npz", **arrays)
+    figures: list[tuple[str, str]] = []
+    if plots:
+        from mako_rs import plotting
+
+        figures = plotting.all_figures(ev, summary, out)
+    report = out / "report.md"
+    report.write_text(_markdown(ev, summary, figures))
+    return report
+
+
+def _stack(seqs: list[np.ndarray]) -> np.ndarray:
+    """Episodes of unequal length (early termination) padded with NaN."""
+    T = max((len(s) for s in seqs), default=0)
+    shape = (len(seqs), T) + seqs[0].shape[1:] if seqs else (0, 0)
+    a = np.full(shape, np.nan)
+    for i, s in enumerate(seqs):
+        a[i, : len(s)] = s
+    return a
+
+
+def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[tuple[str, str]]) -> str:
+    cfg = ev["config"]
+    methods = list(ev["results"])
+    lines = [
+        f"# mako evaluation: {cfg['system']}",
+        "",
+        f"{len(ev['settings'])} parameter settings × {cfg['episodes']} episodes × {len(methods)} methods, "
+        f"{cfg['steps']} steps per episode, process noise {'on' if cfg['noise'] else 'off'}, seed {cfg['seed']}. "
+        f"Same initial states for every method (see `config.json`). Wall time {cfg['wall_seconds']:.1f} s "
+        f"on {cfg['threads']} threads.",
+        "",
+        "## Cumulative cost (mean ± std over episodes)",
+        "",
+        "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    by = {(r["method"], r["setting"]): r for r in summary}
+    for si in range(len(ev["settings"])):
+        cells = []
+        for m in methods:
+            r = by[(m, si)]
+            cell = f"{r['cost_mean']:.4g} ± {r['cost_std']:.2g}"
+            if r["termination_rate"] > 0:
+                cell += f" (term. {100 * r['termination_rate']:.0f} %)"
+            if r["diverged"]:
+                cell += f" (diverged {r['diverged']})"
+            cells.append(cell)
+        lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
+    lines += ["", "## Per method, over all settings", "",
+              "| method | mean cost | early-termination rate | hard / soft / fallback steps | step time median / p99 (ms) |",
+              "|---|---|---|---|---|"]
+    for m in methods:
+        rs = [r for r in summary if r["method"] == m]
+        lines.append(
+            f"| {METHOD_LABELS[m]} | {np.mean([r['cost_mean'] for r in rs]):.4g} | "
+            f"{100 * np.mean([r['termination_rate'] for r in rs]):.0f} % | "
+            f"{100 * np.mean([r['hard_frac'] for r in rs]):.1f} % / {100 * np.mean([r['soft_frac'] for r in rs]):.1f} % / "
+            f"{sum(r['fallbacks'] for r in rs)} | "
+            f"{np.median([r['t_median_ms'] for r in rs]):.3f} / {np.max([r['t_p99_ms'] for r in rs]):.3f} |")
+    lines += ["", "## Models", ""]
+    for kind, mi in ev["models"].items():
+        met = mi["metadata"].get("metrics", {})
+        pe = met.get("best_val_pred", met.get("val_pred"))
+        te = met.get("test_pred_at_best", met.get("test_pred"))
+        lines.append(f"- `{kind}`: `{mi['path']}` — validation prediction error {pe}, test {te}")
+    if figures:
+        lines += ["", "## Figures", ""]
+        for title, fname in figures:
+            lines += [f"### {title}", "", f"![{title}]({fname})", ""]
+    lines += ["", "Files: `summary.csv` (per setting and method), `episodes.csv`/`episodes.json` "
+              "(per episode), `trajectories.npz` (stage costs, inputs, step times), `config.json` "
+              "(full configuration, seeds, initial states)."]
+    return "\n".join(lines) + "\n"
