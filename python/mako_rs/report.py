@@ -116,7 +116,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
     for kind, mi in ev["models"].items():
         met = mi["metadata"].get("metrics", {})
         pe = met.get("best_val_pred", met.get("val_pred"))
-        te = met.get("test_pred_at_best", met.get("test_pred"))
+        te = met.get("best_test_pred", met.get("test_pred"))
         lines.append(f"- `{kind}`: `{mi['path']}` — validation prediction error {pe}, test {te}")
     if figures:
         lines += ["", "## Figures", ""]

@@ -71,6 +71,13 @@ pub struct MpcConfig {
     pub penalize_first_move: bool,
     /// Clarabel iteration limit per solve.
     pub max_iter: u32,
+    /// Clarabel's duality-gap tolerance (absolute and relative). The QP objective omits
+    /// the constant Σ‖f_t − r̄‖²_Q, so a relative gap is relative to a number that can be
+    /// much larger than the cost itself; Clarabel's 1e-8 then leaves plans accurate to only
+    /// ~1e-4 on ill-conditioned problems. 1e-10 costs about one more iteration.
+    pub tol_gap: f64,
+    /// Clarabel's primal/dual feasibility tolerance.
+    pub tol_feas: f64,
 }
 
 impl MpcConfig {
@@ -88,6 +95,8 @@ impl MpcConfig {
             end_weight: 1.0,
             penalize_first_move: false,
             max_iter: 200,
+            tol_gap: 1e-10,
+            tol_feas: 1e-8,
         }
     }
 
@@ -111,6 +120,11 @@ impl MpcConfig {
         }
         if self.u_low.iter().zip(&self.u_high).any(|(lo, hi)| lo > hi) {
             return Err(bad("input box", "u_low must be <= u_high"));
+        }
+        for (name, v) in [("tol_gap", self.tol_gap), ("tol_feas", self.tol_feas)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(MakoError::InvalidParameter { name: name.into(), value: v, reason: "must be positive".into() });
+            }
         }
         if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
             return Err(MakoError::InvalidParameter {
@@ -287,7 +301,7 @@ impl Qp {
         (p, a)
     }
 
-    fn build(&mut self, nu: usize, max_iter: u32) -> std::result::Result<(), ()> {
+    fn build(&mut self, nu: usize, cfg: &MpcConfig) -> std::result::Result<(), ()> {
         let (p, a) = self.matrices(nu);
         let mut cones = Vec::with_capacity(2);
         if self.n_eq > 0 {
@@ -298,7 +312,10 @@ impl Qp {
             .verbose(false)
             .presolve_enable(false)
             .input_sparse_dropzeros(false)
-            .max_iter(max_iter)
+            .max_iter(cfg.max_iter)
+            .tol_gap_abs(cfg.tol_gap)
+            .tol_gap_rel(cfg.tol_gap)
+            .tol_feas(cfg.tol_feas)
             .build()
             .map_err(|_| ())?;
         let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings).map_err(|_| ())?;
@@ -311,7 +328,7 @@ impl Qp {
     }
 
     /// Push the current data and solve. Returns (status, iterations, seconds in solve).
-    fn run(&mut self, nu: usize, max_iter: u32, data_finite: bool, build_s: &mut f64) -> (QpStatus, u32, f64) {
+    fn run(&mut self, nu: usize, cfg: &MpcConfig, data_finite: bool, build_s: &mut f64) -> (QpStatus, u32, f64) {
         let t0 = Instant::now();
         if !(data_finite && self.q.iter().chain(&self.b).all(|v| v.is_finite())) {
             return (QpStatus::NonFiniteData, 0, 0.0);
@@ -320,7 +337,7 @@ impl Qp {
             // Built on first use with real data: Clarabel equilibrates once, at setup, and
             // keeps that scaling for every later update, so a representative problem (not
             // a placeholder) should set it.
-            if self.build(nu, max_iter).is_err() {
+            if self.build(nu, cfg).is_err() {
                 self.solver = None;
                 *build_s += t0.elapsed().as_secs_f64();
                 return (QpStatus::SetupFailed, 0, 0.0);
@@ -590,7 +607,7 @@ impl Mpc {
         };
         let mut used: Option<Problem> = None;
         if try_hard {
-            let (st, it, secs) = self.hard.run(nu, self.cfg.max_iter, self.model_finite, &mut build_time);
+            let (st, it, secs) = self.hard.run(nu, &self.cfg, self.model_finite, &mut build_time);
             info.hard_status = Some(st);
             info.status = st;
             info.iterations += it;
@@ -600,7 +617,7 @@ impl Mpc {
             }
         }
         if try_soft && used.is_none() {
-            let (st, it, secs) = self.soft.run(nu, self.cfg.max_iter, self.model_finite, &mut build_time);
+            let (st, it, secs) = self.soft.run(nu, &self.cfg, self.model_finite, &mut build_time);
             info.soft_status = Some(st);
             info.status = st;
             info.iterations += it;
