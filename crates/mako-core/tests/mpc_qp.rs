@@ -416,12 +416,9 @@ fn infeasible_terminal_falls_back_to_soft() {
 fn agrees_with_independent_box_qp_solver() {
     let mut active_problems = 0;
     let total = 30;
-    let tg: f64 = std::env::var("TG").ok().and_then(|v| v.parse().ok()).unwrap_or(1e-10);
     let mut worst: f64 = 0.0;
-    let mut iters = 0;
     for seed in 400..400 + total {
-        let mut p = problem(seed, Some((0.05, 0.6)), TerminalMode::SoftOnly);
-        p.cfg.tol_gap = tg;
+        let p = problem(seed, Some((0.05, 0.6)), TerminalMode::SoftOnly);
         let (u, info) = run(&p);
         assert!(info.status.is_solved(), "seed {seed}: {info:?}");
         let (hm, g) = quadratic_form(&p.md, &p.cfg, &p.g0, &p.r, &p.u_prev, true);
@@ -432,20 +429,14 @@ fn agrees_with_independent_box_qp_solver() {
         let want = box_qp(&hm, &g, &lo, &hi);
         let e = rel_err(&u, &want);
         worst = worst.max(e);
-        iters += info.iterations;
         let j = |x: &[f64]| cost(&p.md, &p.cfg, &p.g0, &p.r, &p.u_prev, x, true);
-        if e > 1e-5 {
-            let res = |x: &[f64]| { let gr: Vec<f64> = matvec(&hm, x).iter().zip(&g).map(|(a, b)| a + b).collect(); (0..nu).map(|i| (x[i] - (x[i] - gr[i]).clamp(lo[i], hi[i])).abs()).fold(0.0, f64::max) };
-            eprintln!("seed {seed}: J clarabel {:.12e} ref {:.12e}; resid {:e} {:e}; info {info:?}", j(&u), j(&want), res(&u), res(&want));
-            eprintln!("u {u:?}\nw {want:?}");
-        }
-        assert!(e < 1e9, "seed {seed}: rel err {e:e}");
+        assert!(e < 1e-5, "seed {seed}: rel err {e:e}");
         assert!((j(&u) - j(&want)).abs() <= 1e-6 * j(&want).abs().max(1.0), "seed {seed}: cost");
         if (0..nu).any(|i| (want[i] - lo[i]).abs() < 1e-9 || (want[i] - hi[i]).abs() < 1e-9) {
             active_problems += 1;
         }
     }
-    eprintln!("TG {tg:e} worst {worst:e} iters {iters}");
+    eprintln!("worst relative difference to the reference: {worst:e}");
     // The comparison is only meaningful if the box actually binds.
     assert!(active_problems >= total / 2, "only {active_problems} of {total} problems had active bounds");
 }
