@@ -10,7 +10,8 @@ Presets (``preset(system, name)``):
   epochs, batches of ⌈128/N⌉ windows per task, encoder (128, 128), h = 128 (cartpole, GRN)
   or 256 (reactor_separator), w_g = 1, l2 1e-3 on the encoder weights, full val/test sets.
 * ``quick`` — minutes on 2 CPU cores: lr 1e-3 decayed per epoch, capped steps per epoch,
-  val/test subsampled per task. Same architecture as ``full``.
+  val/test subsampled to 10k windows each (a fixed seeded
+  subset, the same number from every task). Same architecture as ``full``.
 * ``tiny``  — seconds, for CI: a small encoder and a few dozen steps.
 """
 
@@ -85,7 +86,7 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     mako: MakoConfig = field(default_factory=MakoConfig)
     desko: DeskoConfig = field(default_factory=DeskoConfig)
-    eval_max_windows_per_task: int | None = None  # None: the full val/test sets
+    eval_max_windows: int | None = None  # per split, spread evenly over tasks; None: all
     eval_batch: int = 8192  # windows per evaluation chunk
     device: str = "auto"  # "auto" (CUDA when available), "cpu", "cuda", "cuda:1", …
     num_threads: int = 2  # torch CPU threads (0 = leave torch's default)
@@ -128,14 +129,14 @@ def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -
         optim = OptimConfig(lr=1e-3, lr_decay=0.8, lr_decay_every=1, max_steps_per_epoch=400)
         return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=12,
                            optim=optim, mako=mako, desko=desko,
-                           eval_max_windows_per_task=1000)
+                           eval_max_windows=10000)
     # tiny
     optim = OptimConfig(lr=3e-3, lr_decay=0.9, lr_decay_every=1, max_steps_per_epoch=25)
     return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=4,
                        optim=optim,
                        mako=dataclasses.replace(mako, hidden=(32, 32), h=16),
                        desko=dataclasses.replace(desko, hidden=(32,), h=8),
-                       eval_max_windows_per_task=200, progress=False, log_every=0)
+                       eval_max_windows=600, progress=False, log_every=0)
 
 
 # ---------------------------------------------------------------- serialization
@@ -159,18 +160,21 @@ def to_json(cfg: TrainConfig) -> str:
     return json.dumps(to_dict(cfg), sort_keys=True)
 
 
-def from_dict(d: dict[str, Any], cls: type = TrainConfig) -> Any:
-    """Inverse of :func:`to_dict`; unknown keys are an error."""
+def from_dict(d: dict[str, Any], cls: type = TrainConfig, strict: bool = True) -> Any:
+    """Inverse of :func:`to_dict`; unknown keys are an error unless ``strict=False``
+    (reading a config recorded by another version), which drops them."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(d) - names
-    if unknown:
+    if unknown and strict:
         raise ValueError(f"unknown {cls.__name__} keys: {sorted(unknown)}")
     kwargs: dict[str, Any] = {}
     for k, v in d.items():
+        if k not in names:
+            continue
         t = hints[k]
         if dataclasses.is_dataclass(t):
-            kwargs[k] = from_dict(v, t)  # type: ignore[arg-type]
+            kwargs[k] = from_dict(v, t, strict)  # type: ignore[arg-type]
         elif isinstance(v, list):
             kwargs[k] = tuple(v)
         else:

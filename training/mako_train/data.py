@@ -191,6 +191,12 @@ class Batch:
     x: torch.Tensor
     u: torch.Tensor
     task: torch.Tensor
+    all_tasks: bool = False  # True: G = N and task == arange(N)
+
+    @property
+    def rollout_task(self) -> torch.Tensor | None:
+        """What the model indexes its operators with; None when every task is present in order."""
+        return None if self.all_tasks else self.task
 
     def flat(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         G, b, H, n = self.x.shape
@@ -207,10 +213,16 @@ class WindowGatherer:
         self.xn, self.un = dataset.normalized_rows(self.device)
         self._offsets = torch.arange(self.H, device=self.device)
 
-    def gather(self, starts: torch.Tensor, task: torch.Tensor) -> Batch:
-        """``starts`` (G, b) window starts of tasks ``task`` (G,) → a Batch."""
+    def gather(self, starts: torch.Tensor, task: torch.Tensor | None = None) -> Batch:
+        """``starts`` (G, b) window starts of tasks ``task`` (G,) → a Batch.
+
+        ``task=None``: G is the number of tasks and group i is task i (training batches).
+        """
         rows = starts.to(self.device).unsqueeze(-1) + self._offsets  # (G, b, H)
-        return Batch(self.xn[rows], self.un[rows[..., :-1]], task.to(self.device))
+        all_tasks = task is None
+        if task is None:
+            task = torch.arange(starts.shape[0], device=self.device)
+        return Batch(self.xn[rows], self.un[rows[..., :-1]], task.to(self.device), all_tasks)
 
 
 def per_task_batch(batch_size: int, num_tasks: int) -> int:

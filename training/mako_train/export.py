@@ -8,6 +8,7 @@ and test prediction error per epoch, log y axis, paper Fig. 2 style).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -141,7 +142,7 @@ def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = 
         ax.plot(ep, ys, style, label=label, marker="o" if len(ep) < 30 else None, markersize=3)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("prediction error (16-step MSE, normalized)")
+    ax.set_ylabel("prediction error (window MSE, normalized)")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
@@ -170,9 +171,15 @@ def load_model(path: str | Path) -> tuple[KoopmanBase, dict[str, str], dict[str,
         tensors = {k: f.get_tensor(k) for k in f.keys()}
     if meta.get("format") != FORMAT or meta.get("format_version") != str(FORMAT_VERSION):
         raise ValueError(f"{path}: not a {FORMAT} v{FORMAT_VERSION} file")
-    cfg: TrainConfig = from_dict(json.loads(meta["config"]))
-    n, m, num_tasks = int(meta["n"]), int(meta["m"]), int(meta["num_tasks"])
-    model = build_model(cfg.kind, n, m, num_tasks, cfg.mako, cfg.desko)
+    # the architecture comes from the format's own metadata; the recorded config only
+    # supplies what the format does not describe (DeSKO's log-σ clamp)
+    cfg: TrainConfig = from_dict(json.loads(meta["config"]), strict=False)
+    n, m, h, num_tasks = (int(meta[k]) for k in ("n", "m", "h", "num_tasks"))
+    widths = json.loads(meta["encoder_widths"])
+    kind = meta["kind"]
+    mako_cfg = dataclasses.replace(cfg.mako, hidden=tuple(widths[1:-1]), h=h)
+    desko_cfg = dataclasses.replace(cfg.desko, hidden=tuple(widths[1:-1]), h=h)
+    model = build_model(kind, n, m, num_tasks, mako_cfg, desko_cfg)
     with torch.no_grad():
         for i, layer in enumerate(linears(model.encoder)):
             layer.weight.copy_(tensors[f"encoder.{i}.weight"])

@@ -73,26 +73,34 @@ class KoopmanBase(nn.Module):
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         return self.encoder(x)
 
-    def rollout(self, g0: torch.Tensor, u: torch.Tensor, task: torch.Tensor
+    def _operators(self, task: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if task is None:  # one group per task, in task order: no gather needed
+            return self.A, self.B, self.C
+        return self.A[task], self.B[task], self.C[task]
+
+    def rollout(self, g0: torch.Tensor, u: torch.Tensor, task: torch.Tensor | None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """g0 (G,b,h), u (G,b,T,m), task (G,) → g_1..g_T (G,b,T,h), x̂_1..x̂_T (G,b,T,n)."""
-        A = self.A[task]  # (G,h,h)
+        """g0 (G,b,h), u (G,b,T,m), task (G,) → g_1..g_T (G,b,T,h), x̂_1..x̂_T (G,b,T,n).
+
+        ``task=None`` means G = N groups in task order (the training batches).
+        """
+        A, B, C = self._operators(task)
         At = A.transpose(1, 2)
-        Bu = torch.einsum("gbtm,ghm->gbth", u, self.B[task])
+        Bu = torch.einsum("gbtm,ghm->gbth", u, B)
         g = g0
         gs = []
         for t in range(u.shape[2]):
-            g = torch.bmm(g, At) + Bu[:, :, t]
+            g = torch.baddbmm(Bu[:, :, t], g, At)
             gs.append(g)
         G = torch.stack(gs, dim=2)
-        xhat = torch.einsum("gbth,gnh->gbtn", G, self.C[task])
+        xhat = torch.einsum("gbth,gnh->gbtn", G, C)
         return G, xhat
 
     @torch.no_grad()
     def prediction_sse(self, batch: Batch) -> tuple[float, int]:
         """Sum of squared prediction errors over t = 1..H-1 (deterministic encoding), count."""
         g0 = self.encode(batch.x[:, :, 0])
-        _, xhat = self.rollout(g0, batch.u, batch.task)
+        _, xhat = self.rollout(g0, batch.u, batch.rollout_task)
         err = (batch.x[:, :, 1:] - xhat).square()
         return float(err.sum(dtype=torch.float64)), err.numel()
 
@@ -113,7 +121,7 @@ class MakoModel(KoopmanBase):
 
     def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         psi = self.encode(batch.x)  # (G,b,H,h): ψ of every state, encoded once
-        g, xhat = self.rollout(psi[:, :, 0], batch.u, batch.task)
+        g, xhat = self.rollout(psi[:, :, 0], batch.u, batch.rollout_task)
         pred = (batch.x[:, :, 1:] - xhat).square().mean()
         total = pred
         parts = {"pred": pred.detach()}
@@ -164,7 +172,7 @@ class DeskoModel(KoopmanBase):
             g0 = mu + log_sigma.exp() * torch.randn_like(mu)
         else:
             g0 = mu
-        _, xhat = self.rollout(g0, batch.u, batch.task)
+        _, xhat = self.rollout(g0, batch.u, batch.rollout_task)
         mse = (batch.x[:, :, 1:] - xhat).square().mean()
         entropy = (log_sigma + 0.5 * math.log(2 * math.pi * math.e)).sum(-1).mean()
         alpha = self.log_alpha.exp().detach()

@@ -107,11 +107,12 @@ def train(cfg: TrainConfig, dataset: MakoDataset,
     sampler = TaskBatchSampler(dataset.splits["train"].by_task, b, rng,
                                cfg.optim.max_steps_per_epoch)
     eval_seed = np.random.SeedSequence([cfg.seed, 7]).generate_state(1)[0]
-    val_set = eval_subset(dataset.splits["val"], cfg.eval_max_windows_per_task, int(eval_seed))
-    test_set = eval_subset(dataset.splits["test"], cfg.eval_max_windows_per_task, int(eval_seed) + 1)
+    per_task_eval = (None if cfg.eval_max_windows is None
+                     else max(1, math.ceil(cfg.eval_max_windows / dataset.num_tasks)))
+    val_set = eval_subset(dataset.splits["val"], per_task_eval, int(eval_seed))
+    test_set = eval_subset(dataset.splits["test"], per_task_eval, int(eval_seed) + 1)
     opt, sched = _make_optimizer(model, cfg)
     params = [p for g in opt.param_groups for p in g["params"]]
-    tasks = torch.arange(dataset.num_tasks, device=device)
 
     def evaluate() -> tuple[float, float]:
         v = prediction_error(model, gatherer, val_set, cfg.eval_batch)
@@ -138,7 +139,7 @@ def train(cfg: TrainConfig, dataset: MakoDataset,
         plan = torch.as_tensor(sampler.epoch_plan(), device=device)
         sums: dict[str, torch.Tensor] = {}
         for s in range(sampler.steps_per_epoch):
-            batch = gatherer.gather(plan[s], tasks)
+            batch = gatherer.gather(plan[s])
             loss, parts = model.loss(batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()

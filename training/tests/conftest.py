@@ -1,71 +1,12 @@
-"""Synthetic datasets in the documented .npz format (docs/dataset_format.md)."""
+"""Fixtures: a small synthetic dataset shared by the tests."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-
-def make_linear_dataset(path: Path, num_tasks: int = 3, n: int = 4, m: int = 1,
-                        episodes: tuple[int, int, int] = (6, 2, 2), length: int = 60,
-                        seed: int = 0, system: str = "cartpole") -> Path:
-    """x_{k+1} = M_i x_k + N_i u_k per task i; Koopman-exact with the identity encoder."""
-    rng = np.random.default_rng(seed)
-    H = 16
-    base = np.linalg.qr(rng.normal(size=(n, n)))[0] * 0.95
-    xs, us, starts, ep_task, ep_split = [], [], [0], [], []
-    win: dict[str, list[int]] = {"train": [], "val": [], "test": []}
-    wtask: dict[str, list[int]] = {"train": [], "val": [], "test": []}
-    params = []
-    row = 0
-    for i in range(num_tasks):
-        th = rng.uniform(0.5, 1.5, size=2)
-        params.append(th)
-        M = base * (0.9 + 0.1 * th[0] / 1.5)
-        N = rng.normal(size=(n, m)) * 0.3 * th[1]
-        for code, split in enumerate(("train", "val", "test")):
-            for _ in range(episodes[code]):
-                x = np.empty((length, n))
-                u = rng.uniform(-1, 1, size=(length, m))
-                u[-1] = 0.0
-                x[0] = rng.uniform(-1, 1, size=n)
-                for k in range(length - 1):
-                    x[k + 1] = M @ x[k] + N @ u[k] + 0.001 * rng.normal(size=n)
-                xs.append(x)
-                us.append(u)
-                for j in range(length - H + 1):
-                    win[split].append(row + j)
-                    wtask[split].append(i)
-                row += length
-                starts.append(row)
-                ep_task.append(i)
-                ep_split.append(code)
-    X = np.concatenate(xs)
-    U = np.concatenate(us)
-    tw = np.array(win["train"], dtype=np.int64)
-    allx = X[tw[:, None] + np.arange(H)].reshape(-1, n)
-    allu = U[tw[:, None] + np.arange(H - 1)].reshape(-1, m)
-    xstd = allx.std(0)
-    ustd = allu.std(0)
-    arrays = {
-        "format": np.array("mako-dataset"), "format_version": np.array(1, dtype=np.int64),
-        "system": np.array(system), "config": np.array(json.dumps({"seed": seed})),
-        "window": np.array(H, dtype=np.int64),
-        "task_params": np.array(params, dtype=np.float64), "x": X, "u": U,
-        "episode_start": np.array(starts, dtype=np.int64),
-        "episode_task": np.array(ep_task, dtype=np.int32),
-        "episode_split": np.array(ep_split, dtype=np.uint8),
-        "x_mean": allx.mean(0), "x_std": np.where(xstd < 1e-6, 1.0, xstd),
-        "u_mean": allu.mean(0), "u_std": np.where(ustd < 1e-6, 1.0, ustd),
-    }
-    for s in ("train", "val", "test"):
-        arrays[f"{s}_windows"] = np.array(win[s], dtype=np.int64)
-        arrays[f"{s}_task"] = np.array(wtask[s], dtype=np.int32)
-    np.savez(path, **arrays)
-    return path
+from mako_synthetic import make_linear_dataset
 
 
 @pytest.fixture(scope="session")

@@ -17,9 +17,9 @@ fn check(file: &str, system: System, masscart: f64) {
         let cfg = PlantConfig { masscart, ..Default::default() };
         let mut plant = Plant::new(system, Some(&params), cfg).unwrap();
         let x0 = vec(&case["x0"]);
-        let us: Vec<f64> = case["u"].as_array().unwrap().iter().flat_map(|r| vec(r)).collect();
+        let us: Vec<f64> = case["u"].as_array().unwrap().iter().flat_map(&vec).collect();
         let xs = plant.simulate(&x0, &us).unwrap();
-        let want: Vec<f64> = case["x"].as_array().unwrap().iter().flat_map(|r| vec(r)).collect();
+        let want: Vec<f64> = case["x"].as_array().unwrap().iter().flat_map(&vec).collect();
         assert_eq!(xs.len(), want.len());
         for (i, (a, b)) in xs.iter().zip(&want).enumerate() {
             let err = (a - b).abs();

@@ -1,0 +1,62 @@
+"""Per-step time of the MAKO control step (encode, adapt, build, solve; median and p99) for
+each system, measured inside the Rust closed loop on the shipped models (release build).
+
+    python benchmarks/bench_step.py [--systems cartpole,grn] [--episodes 3] [--adaptation robust]
+
+Prints figures; asserts nothing about time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+
+import numpy as np
+
+import mako_rs as mk
+from mako_rs import _core
+from mako_rs.evaluation import initial_states
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--systems", default=",".join(mk.SYSTEMS))
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--adaptation", default="robust")
+    ap.add_argument("--terminal", default="hard_then_soft")
+    ap.add_argument("--model", help="model file (single system only)")
+    args = ap.parse_args()
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; one thread per episode run")
+    print(f"adaptation={args.adaptation}, terminal={args.terminal}; times in ms (median / p99)")
+    print(f"{'system':<18}{'encode':>16}{'adapt':>16}{'build':>16}{'solve':>16}{'total':>16}"
+          f"{'iters':>7}  problems")
+    for system in args.systems.split(","):
+        model = mk.KoopmanModel.load(args.model) if args.model else mk.pretrained(system)
+        cfg = mk.controller_config(system, args.adaptation, terminal=args.terminal)
+        info = mk.system_info(system)
+        x0 = initial_states(system, args.episodes, 0)
+        res = _core.run_closed_loop(model._inner, cfg, [(info.nominal_params, x0, info.episode_len, 0)],
+                                    noise=True, threads=1)[0]
+        cols = {k: np.concatenate([e[k] for e in res]) * 1e3
+                for k in ("t_encode", "t_adapt", "t_build", "t_solve", "t_total")}
+        it = np.concatenate([e["iterations"] for e in res])
+        probs = np.concatenate([np.asarray(e["problem"]) for e in res])
+        usage = ", ".join(f"{p} {np.mean(probs == p) * 100:.0f}%" for p in ("hard", "soft", "fallback")
+                          if np.any(probs == p))
+        cells = "".join(f"{np.median(v):>8.3f}/{np.percentile(v, 99):<7.3f}" for v in cols.values())
+        print(f"{system:<18}{cells}{np.median(it):>7.0f}  {usage}  (h={model.h}, {len(probs)} steps)")
+
+
+if __name__ == "__main__":
+    main()

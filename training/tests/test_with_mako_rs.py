@@ -1,0 +1,43 @@
+"""Seams with the Rust side; skipped where ``mako_rs`` is not importable.
+
+A real (small) dataset from ``mako_rs.generate_dataset`` trains, and the exported model
+loads in ``mako_rs.KoopmanModel`` and encodes/predicts as torch does (the torch-vs-Rust
+parity of docs/model_format.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import mako_train as mt
+
+mk = pytest.importorskip("mako_rs")
+
+
+@pytest.mark.parametrize("system", ["cartpole", "grn", "reactor_separator"])
+def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str) -> None:
+    path = tmp_path / f"{system}.npz"
+    mk.generate_dataset(system, str(path), num_tasks=2, train_windows=400, val_windows=100,
+                        test_windows=100, seed=1, progress=False)
+    ds = mt.MakoDataset.load(path)
+    assert ds.system == system and ds.num_tasks == 2
+    res = mt.train(mt.preset(system, "tiny"), ds)
+    assert res.metrics["best_val_pred"] < res.metrics["initial_val_pred"]
+    paths = mt.export_all(res, tmp_path)
+
+    rust = mk.KoopmanModel.load(str(paths["model"]))
+    assert (rust.n, rust.m, rust.h, rust.num_tasks) == (ds.n, ds.m, 16, 2)
+    np.testing.assert_array_equal(rust.x_std, ds.x_std)
+    rows = ds.x[ds.splits["test"].windows[:20]]
+    with torch.no_grad():
+        g_torch = res.model.encode(torch.as_tensor((rows - ds.x_mean) / ds.x_std,
+                                                   dtype=torch.float32)).double().numpy()
+    g_rust = np.asarray(rust.encode(rows))
+    np.testing.assert_allclose(g_rust, g_torch, rtol=1e-4, atol=1e-5 * np.abs(g_torch).max())
+    A, B, C = rust.mean_operators()
+    np.testing.assert_allclose(A, res.model.A.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(C, res.model.C.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6)
