@@ -5,7 +5,7 @@ PIP := $(PY) -m pip
 SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 
-.PHONY: setup build demo test test-rust test-python bench lint clean
+.PHONY: setup build demo test test-rust test-python bench lint clean models
 
 $(STAMP): pyproject.toml training/pyproject.toml requirements-dev.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -43,3 +43,22 @@ lint:
 
 clean:
 	rm -rf $(VENV) target
+
+# Rebuild the shipped models (python/mako_rs/models) from scratch: datasets (SPEC §2,
+# seed 0; DeSKO: nominal parameters only, as many windows as MAKO gets in total, seed 1),
+# then the quick preset, seed 0. Takes ~15 min on 2 idle cores.
+PRESET ?= quick
+models: build
+	mkdir -p data runs/$(PRESET)
+	for s in cartpole grn reactor_separator; do \
+	  tw=500000; vw=50000; [ $$s = reactor_separator ] && tw=1000000 && vw=100000; \
+	  test -f data/$$s.npz || $(VENV)/bin/mako dataset $$s --out data/$$s.npz --seed 0; \
+	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
+	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
+	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
+	  for k in mako desko; do \
+	    cp runs/$(PRESET)/$${s}_$$k.safetensors runs/$(PRESET)/$${s}_$$k.json python/mako_rs/models/; \
+	    cp runs/$(PRESET)/$${s}_$$k.png python/mako_rs/models/$${s}_$${k}_curves.png; \
+	  done; \
+	done

@@ -148,14 +148,12 @@ def test_pretrained_errors():
 @pytest.mark.parametrize("system", mk.SYSTEMS)
 @pytest.mark.parametrize("kind", ["mako", "desko"])
 def test_shipped_models_load(system, kind):
-    try:
-        path = mk.pretrained_path(system, kind)
-    except ex.ConfigError:
-        pytest.skip(f"no shipped {kind} model for {system} yet")
-    model = mk.KoopmanModel.load(path)
+    model = mk.pretrained(system, kind)
     info = mk.system_info(system)
     assert (model.system, model.kind, model.n, model.m) == (system, kind, info.n, info.m)
     metrics = model.metadata["metrics"]
     assert isinstance(metrics, dict) and "best_test_pred" in metrics
+    if kind == "mako":  # SPEC §8: MAKO's 16-step prediction error is below 1e-2
+        assert metrics["best_test_pred"] < 1e-2
     if kind == "mako":
         assert model.num_tasks == info.num_tasks

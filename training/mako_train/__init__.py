@@ -6,15 +6,30 @@ Pipeline: :class:`MakoDataset` (.npz, docs/dataset_format.md) → :func:`train` 
 
 __version__ = "0.1.0"
 
-from .config import (DeskoConfig, MakoConfig, OptimConfig, TrainConfig, override,  # noqa: E402
-                     preset)
-from .data import Batch, DatasetFormatError, MakoDataset  # noqa: E402
-from .model import DeskoModel, MakoModel, build_model  # noqa: E402
-from .trainer import TrainResult, prediction_error, train  # noqa: E402
-from .export import export_all, load_model, save_model  # noqa: E402
+from .config import DeskoConfig, MakoConfig, OptimConfig, TrainConfig, override, preset
+from .data import Batch, DatasetFormatError, MakoDataset
+from .export import export_all, load_model, save_model
+from .model import DeskoModel, MakoModel, build_model
+from .trainer import TrainResult, prediction_error, train
 
 __all__ = [
-    "__version__", "Batch", "DatasetFormatError", "DeskoConfig", "DeskoModel", "MakoConfig",
-    "MakoDataset", "MakoModel", "OptimConfig", "TrainConfig", "TrainResult", "build_model",
-    "export_all", "load_model", "override", "prediction_error", "preset", "save_model", "train",
+    "Batch",
+    "DatasetFormatError",
+    "DeskoConfig",
+    "DeskoModel",
+    "MakoConfig",
+    "MakoDataset",
+    "MakoModel",
+    "OptimConfig",
+    "TrainConfig",
+    "TrainResult",
+    "__version__",
+    "build_model",
+    "export_all",
+    "load_model",
+    "override",
+    "prediction_error",
+    "preset",
+    "save_model",
+    "train",
 ]

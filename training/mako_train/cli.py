@@ -17,8 +17,13 @@ from .config import KINDS, PRESETS, SYSTEMS, override, preset, to_dict
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mako-train", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="mako-train",
+        description="Train a MAKO (or DeSKO-style) Koopman model on a mako dataset and "
+        "export it (docs/model_format.md).",
+        epilog=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("system", choices=SYSTEMS)
     p.add_argument("--data", type=Path, help="dataset .npz (docs/dataset_format.md)")
     p.add_argument("--out", type=Path, help="output directory")
@@ -28,11 +33,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--lr", type=float, default=None, help="shorthand for --set optim.lr=…")
     p.add_argument("--device", default=None, help="auto (default), cpu, cuda, cuda:N")
-    p.add_argument("--set", dest="assignments", action="append", default=[],
-                   metavar="KEY=VALUE", help="override a config value (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="assignments",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value (repeatable)",
+    )
     p.add_argument("--stem", default=None, help="output file stem (default SYSTEM_KIND)")
-    p.add_argument("--checkpoint", action="store_true",
-                   help="also keep DIR/STEM.best.pt, updated whenever validation improves")
+    p.add_argument(
+        "--checkpoint",
+        action="store_true",
+        help="also keep DIR/STEM.best.pt, updated whenever validation improves",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.add_argument("--print-config", action="store_true", help="print the config and exit")
     return p
@@ -81,8 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     ckpt = args.out / f"{stem}.best.pt" if args.checkpoint else None
     if not args.quiet:
         s = dataset.summary()
-        print(f"dataset {args.data}: {s['system']} n={s['n']} m={s['m']} N={s['num_tasks']} "
-              f"train/val/test windows {s['train_windows']}/{s['val_windows']}/{s['test_windows']}")
+        print(
+            f"dataset {args.data}: {s['system']} n={s['n']} m={s['m']} N={s['num_tasks']} "
+            f"train/val/test windows {s['train_windows']}/{s['val_windows']}/{s['test_windows']}"
+        )
     try:
         result = train(cfg, dataset, checkpoint_path=ckpt)
     except ValueError as e:
@@ -90,9 +106,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     paths = export_all(result, args.out, stem)
     mt = result.metrics
-    print(f"best epoch {mt['best_epoch']}: val_pred {mt['best_val_pred']:.4e}  "
-          f"test_pred {mt['best_test_pred']:.4e}  ({mt['epochs']} epochs, "
-          f"{mt['seconds_per_epoch']:.1f} s/epoch on {mt['device']})")
+    print(
+        f"best epoch {mt['best_epoch']}: val_pred {mt['best_val_pred']:.4e}  "
+        f"test_pred {mt['best_test_pred']:.4e}  ({mt['epochs']} epochs, "
+        f"{mt['seconds_per_epoch']:.1f} s/epoch on {mt['device']})"
+    )
     for kind, path in paths.items():
         print(f"wrote {kind}: {path}")
     return 0

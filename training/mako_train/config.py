@@ -123,20 +123,37 @@ def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -
     mako = MakoConfig(h=_H_FULL[system])
     desko = DeskoConfig()
     if name == "full":
-        return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=400,
-                           mako=mako, desko=desko)
+        return TrainConfig(
+            system=system, kind=kind, preset=name, seed=seed, epochs=400, mako=mako, desko=desko
+        )
     if name == "quick":
         optim = OptimConfig(lr=1e-3, lr_decay=0.8, lr_decay_every=1, max_steps_per_epoch=400)
-        return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=12,
-                           optim=optim, mako=mako, desko=desko,
-                           eval_max_windows=10000)
+        return TrainConfig(
+            system=system,
+            kind=kind,
+            preset=name,
+            seed=seed,
+            epochs=12,
+            optim=optim,
+            mako=mako,
+            desko=desko,
+            eval_max_windows=10000,
+        )
     # tiny
     optim = OptimConfig(lr=3e-3, lr_decay=0.9, lr_decay_every=1, max_steps_per_epoch=25)
-    return TrainConfig(system=system, kind=kind, preset=name, seed=seed, epochs=4,
-                       optim=optim,
-                       mako=dataclasses.replace(mako, hidden=(32, 32), h=16),
-                       desko=dataclasses.replace(desko, hidden=(32,), h=8),
-                       eval_max_windows=600, progress=False, log_every=0)
+    return TrainConfig(
+        system=system,
+        kind=kind,
+        preset=name,
+        seed=seed,
+        epochs=4,
+        optim=optim,
+        mako=dataclasses.replace(mako, hidden=(32, 32), h=16),
+        desko=dataclasses.replace(desko, hidden=(32,), h=8),
+        eval_max_windows=600,
+        progress=False,
+        log_every=0,
+    )
 
 
 # ---------------------------------------------------------------- serialization
@@ -200,9 +217,8 @@ def _parse_value(text: str, hint: Any, key: str) -> Any:
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
-        if text.strip().lower() in ("none", "null"):
-            if type(None) in args:
-                return None
+        if text.strip().lower() in ("none", "null") and type(None) in args:
+            return None
         inner = [a for a in args if a is not type(None)]
         return _parse_value(text, inner[0], key)
     if origin is tuple:

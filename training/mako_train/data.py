@@ -28,10 +28,27 @@ FORMAT = "mako-dataset"
 FORMAT_VERSION = 1
 
 _REQUIRED = (
-    "format", "format_version", "system", "config", "window", "task_params", "x", "u",
-    "episode_start", "episode_task", "episode_split",
-    "train_windows", "val_windows", "test_windows", "train_task", "val_task", "test_task",
-    "x_mean", "x_std", "u_mean", "u_std",
+    "format",
+    "format_version",
+    "system",
+    "config",
+    "window",
+    "task_params",
+    "x",
+    "u",
+    "episode_start",
+    "episode_task",
+    "episode_split",
+    "train_windows",
+    "val_windows",
+    "test_windows",
+    "train_task",
+    "val_task",
+    "test_task",
+    "x_mean",
+    "x_std",
+    "u_mean",
+    "u_std",
 )
 
 
@@ -62,8 +79,9 @@ class Split:
 class MakoDataset:
     """One system's dataset: episodes, window index per split, normalization."""
 
-    def __init__(self, arrays: dict[str, np.ndarray], path: str | Path = "<memory>",
-                 validate: bool = True) -> None:
+    def __init__(
+        self, arrays: dict[str, np.ndarray], path: str | Path = "<memory>", validate: bool = True
+    ) -> None:
         self.path = str(path)
         missing = [k for k in _REQUIRED if k not in arrays]
         if missing:
@@ -74,7 +92,8 @@ class MakoDataset:
         version = int(arrays["format_version"])
         if version != FORMAT_VERSION:
             raise DatasetFormatError(
-                f"{self.path}: format_version {version}, this reader supports {FORMAT_VERSION}")
+                f"{self.path}: format_version {version}, this reader supports {FORMAT_VERSION}"
+            )
         self.system = _scalar_str(arrays["system"])
         cfg_text = _scalar_str(arrays["config"])
         try:
@@ -101,7 +120,8 @@ class MakoDataset:
             t = np.asarray(arrays[f"{name}_task"], dtype=np.int64)
             if w.shape != t.shape or w.ndim != 1:
                 raise DatasetFormatError(
-                    f"{self.path}: {name}_windows {w.shape} and {name}_task {t.shape} differ")
+                    f"{self.path}: {name}_windows {w.shape} and {name}_task {t.shape} differ"
+                )
             if t.size and (t.min() < 0 or t.max() >= self.num_tasks):
                 raise DatasetFormatError(f"{self.path}: {name}_task out of range")
             by_task = [w[t == i] for i in range(self.num_tasks)]
@@ -126,9 +146,14 @@ class MakoDataset:
 
     def summary(self) -> dict[str, Any]:
         return {
-            "path": self.path, "system": self.system, "n": self.n, "m": self.m,
-            "num_tasks": self.num_tasks, "rows": int(self.x.shape[0]),
-            "episodes": int(self.episode_task.shape[0]), "window": self.window,
+            "path": self.path,
+            "system": self.system,
+            "n": self.n,
+            "m": self.m,
+            "num_tasks": self.num_tasks,
+            "rows": int(self.x.shape[0]),
+            "episodes": int(self.episode_task.shape[0]),
+            "window": self.window,
             **{f"{s}_windows": self.splits[s].size for s in SPLITS},
             "generation_config": self.config,
         }
@@ -140,8 +165,12 @@ class MakoDataset:
             raise DatasetFormatError(f"{p}: window {H} < 2")
         if self.x.ndim != 2 or self.u.ndim != 2 or self.x.shape[0] != self.u.shape[0]:
             raise DatasetFormatError(f"{p}: x {self.x.shape} and u {self.u.shape} mismatch")
-        for name, arr, dim in (("x_mean", self.x_mean, self.n), ("x_std", self.x_std, self.n),
-                               ("u_mean", self.u_mean, self.m), ("u_std", self.u_std, self.m)):
+        for name, arr, dim in (
+            ("x_mean", self.x_mean, self.n),
+            ("x_std", self.x_std, self.n),
+            ("u_mean", self.u_mean, self.m),
+            ("u_std", self.u_std, self.m),
+        ):
             if arr.shape != (dim,):
                 raise DatasetFormatError(f"{p}: {name} has shape {arr.shape}, expected ({dim},)")
             if not np.all(np.isfinite(arr)):
@@ -152,7 +181,12 @@ class MakoDataset:
             raise DatasetFormatError(f"{p}: x or u has non-finite values")
         es = self.episode_start
         E = self.episode_task.shape[0]
-        if es.shape != (E + 1,) or es[0] != 0 or es[-1] != self.x.shape[0] or np.any(np.diff(es) < 0):
+        if (
+            es.shape != (E + 1,)
+            or es[0] != 0
+            or es[-1] != self.x.shape[0]
+            or np.any(np.diff(es) < 0)
+        ):
             raise DatasetFormatError(f"{p}: episode_start is not a valid row-offset array")
         if self.episode_split.shape != (E,):
             raise DatasetFormatError(f"{p}: episode_split shape {self.episode_split.shape}")
@@ -166,7 +200,9 @@ class MakoDataset:
             if np.any(s.windows + H > es[e + 1]):
                 raise DatasetFormatError(f"{p}: a {name} window crosses an episode boundary")
             if np.any(self.episode_split[e] != code):
-                raise DatasetFormatError(f"{p}: a {name} window lies in an episode of another split")
+                raise DatasetFormatError(
+                    f"{p}: a {name} window lies in an episode of another split"
+                )
             if np.any(self.episode_task[e] != s.task):
                 raise DatasetFormatError(f"{p}: {name}_task disagrees with episode_task")
         if self.splits["train"].size == 0:
@@ -176,12 +212,16 @@ class MakoDataset:
             raise DatasetFormatError(f"{p}: tasks {empty} have no training windows")
 
     # ------------------------------------------------------------ tensors
-    def normalized_rows(self, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    def normalized_rows(
+        self, device: torch.device | str = "cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(x̄, ū) of every row as float32 tensors on ``device``."""
         xn = (self.x - self.x_mean) / self.x_std
         un = (self.u - self.u_mean) / self.u_std
-        return (torch.as_tensor(xn, dtype=torch.float32, device=device),
-                torch.as_tensor(un, dtype=torch.float32, device=device))
+        return (
+            torch.as_tensor(xn, dtype=torch.float32, device=device),
+            torch.as_tensor(un, dtype=torch.float32, device=device),
+        )
 
 
 @dataclass
@@ -200,8 +240,11 @@ class Batch:
 
     def flat(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         G, b, H, n = self.x.shape
-        return (self.x.reshape(G * b, H, n), self.u.reshape(G * b, H - 1, -1),
-                self.task.repeat_interleave(b))
+        return (
+            self.x.reshape(G * b, H, n),
+            self.u.reshape(G * b, H - 1, -1),
+            self.task.repeat_interleave(b),
+        )
 
 
 class WindowGatherer:
@@ -238,8 +281,13 @@ class TaskBatchSampler:
     fresh random order, tasks with fewer windows wrap around into a new permutation.
     """
 
-    def __init__(self, by_task: list[np.ndarray], per_task: int, rng: np.random.Generator,
-                 max_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        by_task: list[np.ndarray],
+        per_task: int,
+        rng: np.random.Generator,
+        max_steps: int | None = None,
+    ) -> None:
         self.by_task = by_task
         self.per_task = per_task
         self.rng = rng
@@ -256,7 +304,9 @@ class TaskBatchSampler:
                 parts.append(w[self.rng.permutation(w.size)])
                 have += w.size
             plan[i] = np.concatenate(parts)[:need]
-        return plan.reshape(len(self.by_task), self.steps_per_epoch, self.per_task).transpose(1, 0, 2)
+        return plan.reshape(len(self.by_task), self.steps_per_epoch, self.per_task).transpose(
+            1, 0, 2
+        )
 
 
 def eval_subset(split: Split, max_per_task: int | None, seed: int) -> list[np.ndarray]:
@@ -272,9 +322,11 @@ def eval_subset(split: Split, max_per_task: int | None, seed: int) -> list[np.nd
     return out
 
 
-def eval_batches(gatherer: WindowGatherer, by_task: list[np.ndarray], chunk: int) -> Iterator[Batch]:
+def eval_batches(
+    gatherer: WindowGatherer, by_task: list[np.ndarray], chunk: int
+) -> Iterator[Batch]:
     """Batches of one task each (G = 1), at most ``chunk`` windows."""
     for i, w in enumerate(by_task):
         for s in range(0, w.size, chunk):
-            starts = torch.as_tensor(w[s:s + chunk]).unsqueeze(0)
+            starts = torch.as_tensor(w[s : s + chunk]).unsqueeze(0)
             yield gatherer.gather(starts, torch.tensor([i]))

@@ -64,7 +64,9 @@ def model_tensors(model: KoopmanBase, norm: dict[str, np.ndarray]) -> dict[str, 
         out[f"norm.{k}"] = torch.as_tensor(np.asarray(norm[k], dtype=np.float64)).contiguous()
     if isinstance(model, DeskoModel):
         for i, layer in enumerate(linears(model.logsigma_encoder)):
-            out[f"aux.logsigma_encoder.{i}.weight"] = layer.weight.detach().cpu().float().contiguous()
+            out[f"aux.logsigma_encoder.{i}.weight"] = (
+                layer.weight.detach().cpu().float().contiguous()
+            )
             out[f"aux.logsigma_encoder.{i}.bias"] = layer.bias.detach().cpu().float().contiguous()
         out["aux.log_alpha"] = model.log_alpha.detach().cpu().float().reshape(1).contiguous()
     return out
@@ -109,18 +111,27 @@ def save_model(result: TrainResult, path: str | Path) -> Path:
 
 
 def training_record(result: TrainResult, model_path: str | Path | None = None) -> dict[str, Any]:
-    return _clean({
-        "format": "mako-training-record", "format_version": 1,
-        "system": result.config.system, "kind": result.config.kind,
-        "seed": result.config.seed, "model_file": str(model_path) if model_path else None,
-        "config": to_dict(result.config), "metrics": result.metrics,
-        "history": result.history, "dataset": result.dataset,
-        "encoder_widths": result.model.encoder_widths(),
-        "created_by": f"mako_train {__version__}",
-    })
+    return _clean(
+        {
+            "format": "mako-training-record",
+            "format_version": 1,
+            "system": result.config.system,
+            "kind": result.config.kind,
+            "seed": result.config.seed,
+            "model_file": str(model_path) if model_path else None,
+            "config": to_dict(result.config),
+            "metrics": result.metrics,
+            "history": result.history,
+            "dataset": result.dataset,
+            "encoder_widths": result.model.encoder_widths(),
+            "created_by": f"mako_train {__version__}",
+        }
+    )
 
 
-def save_record(result: TrainResult, path: str | Path, model_path: str | Path | None = None) -> Path:
+def save_record(
+    result: TrainResult, path: str | Path, model_path: str | Path | None = None
+) -> Path:
     path = Path(path)
     path.write_text(json.dumps(training_record(result, model_path), indent=2, allow_nan=False))
     return path
@@ -137,8 +148,10 @@ def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = 
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
     ep = history["epoch"]
     for key, label, style in (("val_pred", "validation", "-"), ("test_pred", "test", "--")):
-        ys = [y if y is not None and math.isfinite(y) and y > 0 else float("nan")
-              for y in history[key]]
+        ys = [
+            y if y is not None and math.isfinite(y) and y > 0 else float("nan")
+            for y in history[key]
+        ]
         ax.plot(ep, ys, style, label=label, marker="o" if len(ep) < 30 else None, markersize=3)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
@@ -152,15 +165,20 @@ def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = 
     return path
 
 
-def export_all(result: TrainResult, out_dir: str | Path, stem: str | None = None) -> dict[str, Path]:
+def export_all(
+    result: TrainResult, out_dir: str | Path, stem: str | None = None
+) -> dict[str, Path]:
     """Write ``{stem}.safetensors``, ``{stem}.json``, ``{stem}.png`` into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = stem or f"{result.config.system}_{result.config.kind}"
     model_path = save_model(result, out_dir / f"{stem}.safetensors")
     record_path = save_record(result, out_dir / f"{stem}.json", model_path.name)
-    png_path = plot_curves(result.history, out_dir / f"{stem}.png",
-                           f"{result.config.system} / {result.config.kind} (seed {result.config.seed})")
+    png_path = plot_curves(
+        result.history,
+        out_dir / f"{stem}.png",
+        f"{result.config.system} / {result.config.kind} (seed {result.config.seed})",
+    )
     return {"model": model_path, "record": record_path, "curves": png_path}
 
 
@@ -168,7 +186,7 @@ def load_model(path: str | Path) -> tuple[KoopmanBase, dict[str, str], dict[str,
     """Read a model file back into torch: (model, metadata, norm). For tests and parity."""
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata() or {}
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (not a dict)
     if meta.get("format") != FORMAT or meta.get("format_version") != str(FORMAT_VERSION):
         raise ValueError(f"{path}: not a {FORMAT} v{FORMAT_VERSION} file")
     # the architecture comes from the format's own metadata; the recorded config only

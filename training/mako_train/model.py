@@ -42,8 +42,16 @@ def linears(seq: nn.Sequential) -> list[nn.Linear]:
     return [mod for mod in seq if isinstance(mod, nn.Linear)]
 
 
-def _init_operators(num_tasks: int, n: int, m: int, h: int, a_scale: float, a_noise: float,
-                    bc_std: float, shared: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _init_operators(
+    num_tasks: int,
+    n: int,
+    m: int,
+    h: int,
+    a_scale: float,
+    a_noise: float,
+    bc_std: float,
+    shared: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     k = 1 if shared else num_tasks
     A = a_scale * torch.eye(h).expand(k, h, h) + a_noise / math.sqrt(h) * torch.randn(k, h, h)
     B = bc_std / math.sqrt(h) * torch.randn(k, h, m)
@@ -73,13 +81,16 @@ class KoopmanBase(nn.Module):
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         return self.encoder(x)
 
-    def _operators(self, task: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _operators(
+        self, task: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if task is None:  # one group per task, in task order: no gather needed
             return self.A, self.B, self.C
         return self.A[task], self.B[task], self.C[task]
 
-    def rollout(self, g0: torch.Tensor, u: torch.Tensor, task: torch.Tensor | None
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def rollout(
+        self, g0: torch.Tensor, u: torch.Tensor, task: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """g0 (G,b,h), u (G,b,T,m), task (G,) → g_1..g_T (G,b,T,h), x̂_1..x̂_T (G,b,T,n).
 
         ``task=None`` means G = N groups in task order (the training batches).
@@ -112,8 +123,16 @@ class MakoModel(KoopmanBase):
         super().__init__(n, m, cfg.h, num_tasks)
         self.cfg = cfg
         self.encoder = mlp([n, *cfg.hidden, cfg.h])
-        A, B, C = _init_operators(num_tasks, n, m, cfg.h, cfg.a_init_scale, cfg.a_init_noise,
-                                  cfg.bc_init_std, cfg.shared_init)
+        A, B, C = _init_operators(
+            num_tasks,
+            n,
+            m,
+            cfg.h,
+            cfg.a_init_scale,
+            cfg.a_init_noise,
+            cfg.bc_init_std,
+            cfg.shared_init,
+        )
         with torch.no_grad():
             self.A.copy_(A)
             self.B.copy_(B)
@@ -151,8 +170,9 @@ class DeskoModel(KoopmanBase):
         self.encoder = mlp([n, *cfg.hidden, cfg.h])
         self.logsigma_encoder = mlp([n, *cfg.hidden, cfg.h])
         self.log_alpha = nn.Parameter(torch.tensor(float(cfg.init_log_alpha)))
-        A, B, C = _init_operators(num_tasks, n, m, cfg.h, cfg.a_init_scale, cfg.a_init_noise,
-                                  cfg.bc_init_std, True)
+        A, B, C = _init_operators(
+            num_tasks, n, m, cfg.h, cfg.a_init_scale, cfg.a_init_noise, cfg.bc_init_std, True
+        )
         with torch.no_grad():
             self.A.copy_(A)
             self.B.copy_(B)
@@ -178,13 +198,18 @@ class DeskoModel(KoopmanBase):
         alpha = self.log_alpha.exp().detach()
         model_loss = self.cfg.mse_weight * mse - alpha * entropy
         alpha_loss = self.log_alpha * (entropy.detach() - self.cfg.entropy_target)
-        parts = {"loss": model_loss.detach(), "pred": mse.detach(),
-                 "entropy": entropy.detach(), "alpha": alpha}
+        parts = {
+            "loss": model_loss.detach(),
+            "pred": mse.detach(),
+            "entropy": entropy.detach(),
+            "alpha": alpha,
+        }
         return model_loss + alpha_loss, parts
 
 
-def build_model(kind: str, n: int, m: int, num_tasks: int, mako: MakoConfig,
-                desko: DeskoConfig) -> KoopmanBase:
+def build_model(
+    kind: str, n: int, m: int, num_tasks: int, mako: MakoConfig, desko: DeskoConfig
+) -> KoopmanBase:
     if kind == "mako":
         return MakoModel(n, m, num_tasks, mako)
     if kind == "desko":

@@ -21,8 +21,14 @@ import torch
 from tqdm.auto import tqdm
 
 from .config import TrainConfig
-from .data import (MakoDataset, TaskBatchSampler, WindowGatherer, eval_batches, eval_subset,
-                   per_task_batch)
+from .data import (
+    MakoDataset,
+    TaskBatchSampler,
+    WindowGatherer,
+    eval_batches,
+    eval_subset,
+    per_task_batch,
+)
 from .model import DeskoModel, KoopmanBase, build_model
 
 
@@ -47,8 +53,9 @@ class TrainResult:
 
 
 @torch.no_grad()
-def prediction_error(model: KoopmanBase, gatherer: WindowGatherer, by_task: list[np.ndarray],
-                     chunk: int) -> float:
+def prediction_error(
+    model: KoopmanBase, gatherer: WindowGatherer, by_task: list[np.ndarray], chunk: int
+) -> float:
     """Mean squared prediction error over the given windows (normalized coordinates)."""
     was_training = model.training
     model.eval()
@@ -61,16 +68,19 @@ def prediction_error(model: KoopmanBase, gatherer: WindowGatherer, by_task: list
     return sse / count if count else float("nan")
 
 
-def _make_optimizer(model: KoopmanBase, cfg: TrainConfig
-                    ) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
+def _make_optimizer(
+    model: KoopmanBase, cfg: TrainConfig
+) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
     o = cfg.optim
 
     def decay(epoch: int) -> float:
         return o.lr_decay ** (epoch // o.lr_decay_every)
 
     if isinstance(model, DeskoModel):
-        groups = [{"params": model.model_parameters(), "lr": o.lr},
-                  {"params": [model.log_alpha], "lr": cfg.desko.alpha_lr}]
+        groups = [
+            {"params": model.model_parameters(), "lr": o.lr},
+            {"params": [model.log_alpha], "lr": cfg.desko.alpha_lr},
+        ]
         opt = torch.optim.Adam(groups)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, [decay, lambda e: 1.0])
     else:
@@ -79,17 +89,21 @@ def _make_optimizer(model: KoopmanBase, cfg: TrainConfig
     return opt, sched
 
 
-def train(cfg: TrainConfig, dataset: MakoDataset,
-          on_epoch: Callable[[dict[str, Any]], None] | None = None,
-          checkpoint_path: str | Path | None = None) -> TrainResult:
+def train(
+    cfg: TrainConfig,
+    dataset: MakoDataset,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    checkpoint_path: str | Path | None = None,
+) -> TrainResult:
     """Train a model of ``cfg.kind`` on ``dataset``; returns the best-validation model.
 
     ``checkpoint_path``: if given, the best-validation state is also saved there
     (``torch.save``) whenever it improves, so a long run that dies keeps its best model.
     """
     if dataset.system != cfg.system:
-        raise ValueError(f"dataset {dataset.path} is for {dataset.system!r}, "
-                         f"config is for {cfg.system!r}")
+        raise ValueError(
+            f"dataset {dataset.path} is for {dataset.system!r}, config is for {cfg.system!r}"
+        )
     if dataset.splits["val"].size == 0:
         raise ValueError(f"dataset {dataset.path} has no validation windows")
     if cfg.num_threads > 0:
@@ -104,11 +118,15 @@ def train(cfg: TrainConfig, dataset: MakoDataset,
     model.to(device)
     gatherer = WindowGatherer(dataset, device)
     b = per_task_batch(cfg.optim.batch_size, dataset.num_tasks)
-    sampler = TaskBatchSampler(dataset.splits["train"].by_task, b, rng,
-                               cfg.optim.max_steps_per_epoch)
+    sampler = TaskBatchSampler(
+        dataset.splits["train"].by_task, b, rng, cfg.optim.max_steps_per_epoch
+    )
     eval_seed = np.random.SeedSequence([cfg.seed, 7]).generate_state(1)[0]
-    per_task_eval = (None if cfg.eval_max_windows is None
-                     else max(1, math.ceil(cfg.eval_max_windows / dataset.num_tasks)))
+    per_task_eval = (
+        None
+        if cfg.eval_max_windows is None
+        else max(1, math.ceil(cfg.eval_max_windows / dataset.num_tasks))
+    )
     val_set = eval_subset(dataset.splits["val"], per_task_eval, int(eval_seed))
     test_set = eval_subset(dataset.splits["test"], per_task_eval, int(eval_seed) + 1)
     opt, sched = _make_optimizer(model, cfg)
@@ -116,21 +134,35 @@ def train(cfg: TrainConfig, dataset: MakoDataset,
 
     def evaluate() -> tuple[float, float]:
         v = prediction_error(model, gatherer, val_set, cfg.eval_batch)
-        t = prediction_error(model, gatherer, test_set, cfg.eval_batch) if any(
-            w.size for w in test_set) else float("nan")
+        t = (
+            prediction_error(model, gatherer, test_set, cfg.eval_batch)
+            if any(w.size for w in test_set)
+            else float("nan")
+        )
         return v, t
 
     init_val, init_test = evaluate()
-    history: dict[str, list[float]] = {"epoch": [], "train_loss": [], "train_pred": [],
-                                       "val_pred": [], "test_pred": [], "lr": [],
-                                       "epoch_seconds": []}
+    history: dict[str, list[float]] = {
+        "epoch": [],
+        "train_loss": [],
+        "train_pred": [],
+        "val_pred": [],
+        "test_pred": [],
+        "lr": [],
+        "epoch_seconds": [],
+    }
     best_val, best_epoch, best_test = math.inf, 0, math.nan
     best_state = copy.deepcopy(model.state_dict())
     stopped_early = ""
     t_start = time.perf_counter()
     total_steps = cfg.epochs * sampler.steps_per_epoch
-    bar = tqdm(total=total_steps, disable=not cfg.progress, unit="step", dynamic_ncols=True,
-               desc=f"{cfg.system}/{cfg.kind}")
+    bar = tqdm(
+        total=total_steps,
+        disable=not cfg.progress,
+        unit="step",
+        dynamic_ncols=True,
+        desc=f"{cfg.system}/{cfg.kind}",
+    )
     model.train()
     epoch = 0
     for epoch in range(1, cfg.epochs + 1):
@@ -168,14 +200,24 @@ def train(cfg: TrainConfig, dataset: MakoDataset,
             best_val, best_epoch, best_test = val, epoch, test
             best_state = copy.deepcopy(model.state_dict())
             if checkpoint_path is not None:
-                torch.save({"state_dict": best_state, "epoch": epoch, "val_pred": val},
-                           checkpoint_path)
-        record = {"epoch": epoch, "train_loss": means["loss"], "val_pred": val,
-                  "test_pred": test, "lr": lr, "seconds": dt, "best": improved}
+                torch.save(
+                    {"state_dict": best_state, "epoch": epoch, "val_pred": val}, checkpoint_path
+                )
+        record = {
+            "epoch": epoch,
+            "train_loss": means["loss"],
+            "val_pred": val,
+            "test_pred": test,
+            "lr": lr,
+            "seconds": dt,
+            "best": improved,
+        }
         bar.set_postfix(loss=f"{means['loss']:.3e}", val=f"{val:.3e}", test=f"{test:.3e}")
         if cfg.log_every and (epoch % cfg.log_every == 0 or epoch == cfg.epochs):
-            bar.write(f"epoch {epoch:4d}  loss {means['loss']:.4e}  val_pred {val:.4e}  "
-                      f"test_pred {test:.4e}  lr {lr:.2e}  {dt:.1f}s" + ("  *" if improved else ""))
+            bar.write(
+                f"epoch {epoch:4d}  loss {means['loss']:.4e}  val_pred {val:.4e}  "
+                f"test_pred {test:.4e}  lr {lr:.2e}  {dt:.1f}s" + ("  *" if improved else "")
+            )
         if on_epoch is not None:
             on_epoch(record)
         if not math.isfinite(means["loss"]):
@@ -190,24 +232,40 @@ def train(cfg: TrainConfig, dataset: MakoDataset,
     model.cpu().eval()
     epochs_done = len(history["epoch"])
     metrics: dict[str, Any] = {
-        "initial_val_pred": init_val, "initial_test_pred": init_test,
+        "initial_val_pred": init_val,
+        "initial_test_pred": init_test,
         "final_val_pred": history["val_pred"][-1] if epochs_done else math.nan,
         "final_test_pred": history["test_pred"][-1] if epochs_done else math.nan,
         "final_train_loss": history["train_loss"][-1] if epochs_done else math.nan,
         "best_val_pred": best_val if best_epoch else math.nan,
-        "best_test_pred": best_test, "best_epoch": best_epoch,
-        "epochs": epochs_done, "steps_per_epoch": sampler.steps_per_epoch,
-        "per_task_batch": b, "wall_time_s": wall,
+        "best_test_pred": best_test,
+        "best_epoch": best_epoch,
+        "epochs": epochs_done,
+        "steps_per_epoch": sampler.steps_per_epoch,
+        "per_task_batch": b,
+        "wall_time_s": wall,
         "seconds_per_epoch": wall / epochs_done if epochs_done else math.nan,
-        "device": str(device), "torch_version": torch.__version__,
+        "device": str(device),
+        "torch_version": torch.__version__,
         "num_threads": torch.get_num_threads(),
         "eval_windows_val": int(sum(w.size for w in val_set)),
         "eval_windows_test": int(sum(w.size for w in test_set)),
     }
     if stopped_early:
         metrics["stopped_early"] = stopped_early
-    norm = {"x_mean": dataset.x_mean, "x_std": dataset.x_std,
-            "u_mean": dataset.u_mean, "u_std": dataset.u_std}
-    return TrainResult(model=model, config=cfg, history=history, metrics=metrics,
-                       dataset=dataset.summary(), task_params=dataset.task_params.copy(),
-                       norm=norm, final_state=final_state)
+    norm = {
+        "x_mean": dataset.x_mean,
+        "x_std": dataset.x_std,
+        "u_mean": dataset.u_mean,
+        "u_std": dataset.u_std,
+    }
+    return TrainResult(
+        model=model,
+        config=cfg,
+        history=history,
+        metrics=metrics,
+        dataset=dataset.summary(),
+        task_params=dataset.task_params.copy(),
+        norm=norm,
+        final_state=final_state,
+    )

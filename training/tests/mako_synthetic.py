@@ -8,9 +8,16 @@ from pathlib import Path
 import numpy as np
 
 
-def make_linear_dataset(path: Path, num_tasks: int = 3, n: int = 4, m: int = 1,
-                        episodes: tuple[int, int, int] = (6, 2, 2), length: int = 60,
-                        seed: int = 0, system: str = "cartpole") -> Path:
+def make_linear_dataset(
+    path: Path,
+    num_tasks: int = 3,
+    n: int = 4,
+    m: int = 1,
+    episodes: tuple[int, int, int] = (6, 2, 2),
+    length: int = 60,
+    seed: int = 0,
+    system: str = "cartpole",
+) -> Path:
     """x_{k+1} = M_i x_k + N_i u_k per task i; Koopman-exact with the identity encoder."""
     rng = np.random.default_rng(seed)
     H = 16
@@ -57,20 +64,24 @@ def make_linear_dataset(path: Path, num_tasks: int = 3, n: int = 4, m: int = 1,
     xstd = allx.std(0)
     ustd = allu.std(0)
     arrays = {
-        "format": np.array("mako-dataset"), "format_version": np.array(1, dtype=np.int64),
-        "system": np.array(system), "config": np.array(json.dumps({"seed": seed})),
+        "format": np.array("mako-dataset"),
+        "format_version": np.array(1, dtype=np.int64),
+        "system": np.array(system),
+        "config": np.array(json.dumps({"seed": seed})),
         "window": np.array(H, dtype=np.int64),
-        "task_params": np.array(params, dtype=np.float64), "x": X, "u": U,
+        "task_params": np.array(params, dtype=np.float64),
+        "x": X,
+        "u": U,
         "episode_start": np.array(starts, dtype=np.int64),
         "episode_task": np.array(ep_task, dtype=np.int32),
         "episode_split": np.array(ep_split, dtype=np.uint8),
-        "x_mean": allx.mean(0), "x_std": np.where(xstd < 1e-6, 1.0, xstd),
-        "u_mean": allu.mean(0), "u_std": np.where(ustd < 1e-6, 1.0, ustd),
+        "x_mean": allx.mean(0),
+        "x_std": np.where(xstd < 1e-6, 1.0, xstd),
+        "u_mean": allu.mean(0),
+        "u_std": np.where(ustd < 1e-6, 1.0, ustd),
     }
     for s in ("train", "val", "test"):
         arrays[f"{s}_windows"] = np.array(win[s], dtype=np.int64)
         arrays[f"{s}_task"] = np.array(wtask[s], dtype=np.int32)
     np.savez(path, **arrays)
     return path
-
-

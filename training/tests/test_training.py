@@ -6,20 +6,23 @@ import json
 import math
 from pathlib import Path
 
+import mako_train as mt
 import numpy as np
 import pytest
 import torch
-from safetensors import safe_open
-
-import mako_train as mt
+from mako_synthetic import make_linear_dataset
 from mako_train import config as mcfg
 from mako_train import trainer as mtrainer
 from mako_train.cli import main as cli_main
-from mako_train.data import (DatasetFormatError, MakoDataset, TaskBatchSampler, WindowGatherer,
-                             per_task_batch)
+from mako_train.data import (
+    DatasetFormatError,
+    MakoDataset,
+    TaskBatchSampler,
+    WindowGatherer,
+    per_task_batch,
+)
 from mako_train.export import ModelExportError, load_model, save_model
-
-from mako_synthetic import make_linear_dataset
+from safetensors import safe_open
 
 torch.set_num_threads(2)
 
@@ -39,10 +42,14 @@ def test_dataset_loads_and_gathers_normalized_windows(linear_npz: Path) -> None:
     batch = g.gather(starts, torch.arange(3))
     assert batch.x.shape == (3, 5, 16, 4) and batch.u.shape == (3, 5, 15, 1)
     x, u, task = batch.flat()
-    assert x.shape == (15, 16, 4) and u.shape == (15, 15, 1) and task.tolist() == [0] * 5 + [1] * 5 + [2] * 5
+    assert (
+        x.shape == (15, 16, 4)
+        and u.shape == (15, 15, 1)
+        and task.tolist() == [0] * 5 + [1] * 5 + [2] * 5
+    )
     r = int(starts[1, 2])
-    want_x = (ds.x[r:r + 16] - ds.x_mean) / ds.x_std
-    want_u = (ds.u[r:r + 15] - ds.u_mean) / ds.u_std
+    want_x = (ds.x[r : r + 16] - ds.x_mean) / ds.x_std
+    want_u = (ds.u[r : r + 15] - ds.u_mean) / ds.u_std
     np.testing.assert_allclose(batch.x[1, 2].numpy(), want_x, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(batch.u[1, 2].numpy(), want_u, rtol=1e-5, atol=1e-6)
 
@@ -86,8 +93,17 @@ def test_config_overrides() -> None:
     cfg = mt.preset("reactor_separator", "full")
     assert cfg.mako.h == 256 and cfg.epochs == 400 and cfg.optim.lr == 1e-4
     assert mt.preset("grn", "full").mako.h == 128
-    c2 = mt.override(cfg, ["lr=1e-3", "mako.hidden=64,64", "h=32", "optim.max_steps_per_epoch=10",
-                           "eval_max_windows=none", "progress=false"])
+    c2 = mt.override(
+        cfg,
+        [
+            "lr=1e-3",
+            "mako.hidden=64,64",
+            "h=32",
+            "optim.max_steps_per_epoch=10",
+            "eval_max_windows=none",
+            "progress=false",
+        ],
+    )
     assert c2.optim.lr == 1e-3 and c2.mako.hidden == (64, 64) and c2.mako.h == 32
     assert c2.optim.max_steps_per_epoch == 10 and c2.eval_max_windows is None and not c2.progress
     assert mt.override(mt.preset("grn", kind="desko"), ["h=12"]).desko.h == 12
@@ -114,14 +130,24 @@ def test_tiny_training_loss_decreases(linear_npz: Path) -> None:
 def test_linear_system_is_fit_well(linear_npz: Path) -> None:
     """A linear plant is Koopman-exact: a few hundred steps reach a small error."""
     ds = MakoDataset.load(linear_npz)
-    cfg = tiny(epochs=12, **{"optim.lr": 1e-2, "optim.lr_decay": 0.9, "mako.h": 8,
-                             "mako.l2": 0.0, "optim.batch_size": 48})
+    cfg = tiny(
+        epochs=12,
+        **{
+            "optim.lr": 1e-2,
+            "optim.lr_decay": 0.9,
+            "mako.h": 8,
+            "mako.l2": 0.0,
+            "optim.batch_size": 48,
+        },
+    )
     res = mt.train(cfg, ds)
     assert res.metrics["best_val_pred"] < 0.1
     assert res.metrics["best_val_pred"] < 0.05 * res.metrics["initial_val_pred"]
 
 
-def test_best_validation_checkpoint_is_kept(linear_npz: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_best_validation_checkpoint_is_kept(
+    linear_npz: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     ds = MakoDataset.load(linear_npz)
     scripted = iter([5.0, 0.5, 0.2, 0.9, 0.4])  # initial, then epochs 1..4
     snaps: list[dict[str, torch.Tensor]] = []
@@ -194,7 +220,7 @@ def test_export_follows_model_format(tmp_path: Path, linear_npz: Path) -> None:
     widths = [4, 32, 32, 16]
     with safe_open(str(paths["model"]), framework="pt") as f:
         meta = f.metadata()
-        t = {k: f.get_tensor(k) for k in f.keys()}
+        t = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (not a dict)
     expect = {"operators.A": (N, h, h), "operators.B": (N, h, m), "operators.C": (N, n, h)}
     for i in range(len(widths) - 1):
         expect[f"encoder.{i}.weight"] = (widths[i + 1], widths[i])
@@ -209,14 +235,26 @@ def test_export_follows_model_format(tmp_path: Path, linear_npz: Path) -> None:
 
     assert meta["format"] == "mako-koopman" and meta["format_version"] == "1"
     assert (meta["system"], meta["kind"], meta["activation"]) == ("cartpole", "mako", "relu")
-    assert (meta["n"], meta["m"], meta["h"], meta["num_tasks"], meta["seed"]) == ("4", "1", "16", "3", "7")
+    assert (meta["n"], meta["m"], meta["h"], meta["num_tasks"], meta["seed"]) == (
+        "4",
+        "1",
+        "16",
+        "3",
+        "7",
+    )
     assert json.loads(meta["encoder_widths"]) == widths
     np.testing.assert_allclose(json.loads(meta["task_params"]), ds.task_params)
     cfg = json.loads(meta["config"])
     assert cfg["seed"] == 7 and mcfg.from_dict(cfg) == res.config
     metrics = json.loads(meta["metrics"])
-    for k in ("final_val_pred", "final_test_pred", "best_val_pred", "best_test_pred", "epochs",
-              "wall_time_s"):
+    for k in (
+        "final_val_pred",
+        "final_test_pred",
+        "best_val_pred",
+        "best_test_pred",
+        "epochs",
+        "wall_time_s",
+    ):
         assert k in metrics
     hist = json.loads(meta["history"])
     assert len(hist["train_loss"]) == len(hist["val_pred"]) == len(hist["test_pred"]) == 4
@@ -225,9 +263,11 @@ def test_export_follows_model_format(tmp_path: Path, linear_npz: Path) -> None:
     assert record["seed"] == 7 and record["metrics"]["best_epoch"] == metrics["best_epoch"]
 
     # round trip: the file predicts what the trained model predicts
-    model, _, norm = load_model(paths["model"])
+    model, _, _ = load_model(paths["model"])
     g = WindowGatherer(ds)
-    batch = g.gather(torch.as_tensor(ds.splits["test"].by_task[1][:7]).unsqueeze(0), torch.tensor([1]))
+    batch = g.gather(
+        torch.as_tensor(ds.splits["test"].by_task[1][:7]).unsqueeze(0), torch.tensor([1])
+    )
     with torch.no_grad():
         a = res.model.rollout(res.model.encode(batch.x[:, :, 0]), batch.u, batch.task)[1]
         b = model.rollout(model.encode(batch.x[:, :, 0]), batch.u, batch.task)[1]
@@ -243,11 +283,28 @@ def test_export_refuses_non_finite_weights(tmp_path: Path, linear_npz: Path) -> 
         save_model(res, tmp_path / "bad.safetensors")
 
 
-def test_cli_writes_the_three_files(tmp_path: Path, linear_npz: Path,
-                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_writes_the_three_files(
+    tmp_path: Path, linear_npz: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
-    rc = cli_main(["cartpole", "--data", str(linear_npz), "--out", str(out), "--preset", "tiny",
-                   "--seed", "2", "--epochs", "2", "--set", "optim.lr=2e-3", "--quiet"])
+    rc = cli_main(
+        [
+            "cartpole",
+            "--data",
+            str(linear_npz),
+            "--out",
+            str(out),
+            "--preset",
+            "tiny",
+            "--seed",
+            "2",
+            "--epochs",
+            "2",
+            "--set",
+            "optim.lr=2e-3",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     for ext in ("safetensors", "json", "png"):
         assert (out / f"cartpole_mako.{ext}").exists()
@@ -255,6 +312,10 @@ def test_cli_writes_the_three_files(tmp_path: Path, linear_npz: Path,
     assert rec["config"]["optim"]["lr"] == 2e-3 and rec["config"]["epochs"] == 2
     assert cli_main(["cartpole", "--preset", "tiny", "--print-config"]) == 0
     assert '"preset": "tiny"' in capsys.readouterr().out
-    assert cli_main(["grn", "--data", str(linear_npz), "--out", str(out), "--preset", "tiny",
-                     "--quiet"]) == 1
+    assert (
+        cli_main(
+            ["grn", "--data", str(linear_npz), "--out", str(out), "--preset", "tiny", "--quiet"]
+        )
+        == 1
+    )
     assert cli_main(["cartpole", "--set", "bogus=1", "--print-config"]) == 2

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mako_train as mt
 import numpy as np
 import pytest
 import torch
-
-import mako_train as mt
 
 mk = pytest.importorskip("mako_rs")
 
@@ -21,8 +20,16 @@ mk = pytest.importorskip("mako_rs")
 @pytest.mark.parametrize("system", ["cartpole", "grn", "reactor_separator"])
 def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str) -> None:
     path = tmp_path / f"{system}.npz"
-    mk.generate_dataset(system, str(path), num_tasks=2, train_windows=400, val_windows=100,
-                        test_windows=100, seed=1, progress=False)
+    mk.generate_dataset(
+        system,
+        str(path),
+        num_tasks=2,
+        train_windows=400,
+        val_windows=100,
+        test_windows=100,
+        seed=1,
+        progress=False,
+    )
     ds = mt.MakoDataset.load(path)
     assert ds.system == system and ds.num_tasks == 2
     res = mt.train(mt.preset(system, "tiny"), ds)
@@ -34,10 +41,17 @@ def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str)
     np.testing.assert_array_equal(rust.x_std, ds.x_std)
     rows = ds.x[ds.splits["test"].windows[:20]]
     with torch.no_grad():
-        g_torch = res.model.encode(torch.as_tensor((rows - ds.x_mean) / ds.x_std,
-                                                   dtype=torch.float32)).double().numpy()
+        g_torch = (
+            res.model.encode(torch.as_tensor((rows - ds.x_mean) / ds.x_std, dtype=torch.float32))
+            .double()
+            .numpy()
+        )
     g_rust = np.asarray(rust.encode(rows))
     np.testing.assert_allclose(g_rust, g_torch, rtol=1e-4, atol=1e-5 * np.abs(g_torch).max())
-    A, B, C = rust.mean_operators()
-    np.testing.assert_allclose(A, res.model.A.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(C, res.model.C.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6)
+    A, _, C = rust.mean_operators()
+    np.testing.assert_allclose(
+        A, res.model.A.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        C, res.model.C.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6
+    )
