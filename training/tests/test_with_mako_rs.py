@@ -48,6 +48,20 @@ def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str)
         )
     g_rust = np.asarray(rust.encode(rows))
     np.testing.assert_allclose(g_rust, g_torch, rtol=1e-4, atol=1e-5 * np.abs(g_torch).max())
+    # multi-step predictions of each task: Rust's rollout vs torch's, on real test windows
+    H = 16
+    for task in range(ds.num_tasks):
+        r = int(ds.splits["test"].windows[task])
+        xbar = (ds.x[r : r + H] - ds.x_mean) / ds.x_std
+        ubar = (ds.u[r : r + H - 1] - ds.u_mean) / ds.u_std
+        with torch.no_grad():
+            g0 = res.model.encode(torch.as_tensor(xbar[None, None, 0], dtype=torch.float32))
+            u_t = torch.as_tensor(ubar[None, None], dtype=torch.float32)
+            _, xhat = res.model.rollout(g0, u_t, torch.tensor([task]))
+        want = xhat[0, 0].double().numpy()
+        got = np.asarray(rust.predict(task, xbar[0], ubar))
+        assert got.shape == (H - 1, ds.n)
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * max(1.0, np.abs(want).max()))
     A, _, C = rust.mean_operators()
     np.testing.assert_allclose(
         A, res.model.A.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6
