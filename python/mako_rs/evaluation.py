@@ -155,6 +155,7 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "params": list(ev["settings"][si]),
                 "cost_mean": float(costs.mean()),
                 "cost_std": float(costs.std()),
+                "final_cost": float(np.mean([final_cost(e) for e in eps])),
                 "termination_rate": float(np.mean([e["terminated"] for e in eps])),
                 "diverged": int(sum(e["diverged"] for e in eps)),
                 "steps_mean": float(np.mean([len(e["costs"]) for e in eps])),
@@ -167,6 +168,16 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
+def final_cost(ep: dict[str, Any], frac: float = 0.1) -> float:
+    """Mean stage cost over the last 10 % of the episode's steps (the steady state); the
+    termination cost of 100 when the episode ended early."""
+    c = np.asarray(ep["costs"])
+    if ep["terminated"] or ep["diverged"] or c.size == 0:
+        return 100.0
+    k = max(1, int(round(frac * c.size)))
+    return float(c[-k:].mean())
+
+
 def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for method, per_setting in ev["results"].items():
@@ -176,7 +187,8 @@ def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 rows.append({
                     "method": method, "setting": si,
                     **{name: v for name, v in zip(ev["param_names"], ev["settings"][si])},
-                    "episode": e, "total_cost": ep["total_cost"], "steps": len(ep["costs"]),
+                    "episode": e, "total_cost": ep["total_cost"], "final_cost": final_cost(ep),
+                    "steps": len(ep["costs"]),
                     "terminated": ep["terminated"], "diverged": ep["diverged"],
                     "hard_steps": int(np.sum(probs == "hard")), "soft_steps": int(np.sum(probs == "soft")),
                     "fallback_count": int(np.sum(probs == "fallback")),

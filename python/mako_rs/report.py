@@ -101,6 +101,12 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
                 cell += f" (diverged {r['diverged']})"
             cells.append(cell)
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
+    lines += ["", "## Steady-state stage cost (mean over the last 10 % of steps, mean over episodes)", "",
+              "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+              "|---|" + "---|" * len(methods)]
+    for si in range(len(ev["settings"])):
+        cells = [f"{by[(m, si)]['final_cost']:.3g}" for m in methods]
+        lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", "## Per method, over all settings", "",
               "| method | mean cost | early-termination rate | hard / soft / fallback steps | step time median / p99 (ms) |",
               "|---|---|---|---|---|"]
