@@ -10,7 +10,7 @@ use std::time::Instant;
 use crate::adapt::{AdaptConfig, AdaptInfo, Adapter, Law, NoiseSet};
 use crate::error::{check_vec, MakoError, Result};
 use crate::model::{EncoderScratch, KoopmanModel};
-use crate::mpc::{Mpc, MpcConfig, MpcInfo, Problem, QpStatus, TerminalComponents, TerminalMode};
+use crate::mpc::{Mpc, MpcConfig, MpcInfo, TerminalComponents, TerminalMode};
 use crate::plant::System;
 
 /// Which adaptation law the controller runs.
@@ -125,11 +125,8 @@ impl ControllerConfig {
 /// What one control step did (SPEC §5: problem used, solver status and iterations, timings).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepReport {
-    pub problem: Problem,
-    pub status: QpStatus,
-    pub hard_status: Option<QpStatus>,
-    pub soft_status: Option<QpStatus>,
-    pub iterations: u32,
+    /// Problem used, solver statuses and iterations of the MPC solve.
+    pub mpc: MpcInfo,
     pub adapted: bool,
     pub adapt: AdaptInfo,
     pub t_encode: f64,
@@ -285,11 +282,7 @@ impl Controller {
         self.has_prev = true;
         let secs = |a: Instant, b: Instant| (b - a).as_secs_f64();
         let report = StepReport {
-            problem: info.problem,
-            status: info.status,
-            hard_status: info.hard_status,
-            soft_status: info.soft_status,
-            iterations: info.iterations,
+            mpc: info,
             adapted,
             adapt,
             t_encode: secs(t0, t1),

@@ -90,12 +90,9 @@ impl PyControllerConfig {
 }
 
 pub fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("problem", r.problem.as_str())?;
-    d.set_item("status", r.status.as_str())?;
-    d.set_item("hard_status", r.hard_status.map(|s| s.as_str()))?;
-    d.set_item("soft_status", r.soft_status.map(|s| s.as_str()))?;
-    d.set_item("iterations", r.iterations)?;
+    let d = mpc_info_dict(py, &r.mpc)?;
+    d.del_item("build_time")?;
+    d.del_item("solve_time")?;
     d.set_item("adapted", r.adapted)?;
     d.set_item("g_err_norm", r.adapt.g_err_norm)?;
     d.set_item("x_err_norm", r.adapt.x_err_norm)?;
@@ -254,12 +251,12 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     d.set_item("terminated", ep.terminated)?;
     d.set_item("diverged", ep.diverged)?;
     d.set_item("total_cost", ep.total_cost)?;
-    let problems: Vec<&str> = ep.reports.iter().map(|r| r.problem.as_str()).collect();
-    let statuses: Vec<&str> = ep.reports.iter().map(|r| r.status.as_str()).collect();
+    let problems: Vec<&str> = ep.reports.iter().map(|r| r.mpc.problem.as_str()).collect();
+    let statuses: Vec<&str> = ep.reports.iter().map(|r| r.mpc.status.as_str()).collect();
     d.set_item("problem", problems)?;
     d.set_item("status", statuses)?;
     let col = |f: fn(&StepReport) -> f64| out1(py, ep.reports.iter().map(f).collect());
-    d.set_item("iterations", col(|r| r.iterations as f64))?;
+    d.set_item("iterations", col(|r| r.mpc.iterations as f64))?;
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;
     d.set_item("t_encode", col(|r| r.t_encode))?;
     d.set_item("t_adapt", col(|r| r.t_adapt))?;

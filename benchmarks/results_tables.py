@@ -1,0 +1,76 @@
+"""Markdown tables for docs/results.md from the evaluation outputs (docs/results/SYSTEM/)
+and the shipped models' training records.
+
+    python benchmarks/results_tables.py [docs/results]
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import mako_rs as mk
+from mako_rs.evaluation import METHOD_LABELS
+
+
+def main() -> None:
+    root = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/results")
+    print("### Prediction error (normalized MSE over the 15 predicted steps; shipped models)\n")
+    print("| system | MAKO val | MAKO test | DeSKO-style val | DeSKO-style test | MAKO training time |")
+    print("|---|---|---|---|---|---|")
+    for s in mk.SYSTEMS:
+        mm = mk.pretrained(s, "mako").metadata["metrics"]
+        dm = mk.pretrained(s, "desko").metadata["metrics"]
+        print(f"| {s} | {mm['best_val_pred']:.2e} | {mm['best_test_pred']:.2e} | {dm['best_val_pred']:.2e} | "
+              f"{dm['best_test_pred']:.2e} | {mm['wall_time_s']:.0f} s ({mm['epochs']} epochs) |")
+    print()
+    for s in mk.SYSTEMS:
+        path = root / s / "summary.csv"
+        if not path.exists():
+            continue
+        rows = list(csv.DictReader(path.open()))
+        cfg = json.loads((root / s / "config.json").read_text())["config"]
+        methods = list(dict.fromkeys(r["method"] for r in rows))
+        names = mk.system_info(s).param_names
+        print(f"### {s}: cumulative cost, mean ± std over {cfg['episodes']} episodes "
+              f"[steady-state stage cost]\n")
+        print("| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |")
+        print("|---|" + "---|" * len(methods))
+        by = {(r["method"], int(r["setting"])): r for r in rows}
+        for si, p in enumerate(cfg["settings"]):
+            label = ", ".join(f"{n}={v:g}" for n, v in zip(names, p))
+            if si == len(cfg["settings"]) - 1 and cfg.get("settings") and si == 9:
+                label += " (nominal)"
+            cells = []
+            for m in methods:
+                r = by[(m, si)]
+                c = f"{float(r['cost_mean']):.4g} ± {float(r['cost_std']):.2g} [{float(r['final_cost']):.2g}]"
+                if float(r["termination_rate"]) > 0:
+                    c += f" term {100 * float(r['termination_rate']):.0f}%"
+                cells.append(c)
+            print(f"| {label} | " + " | ".join(cells) + " |")
+        print()
+        print("| method | mean cumulative cost | settings with steady-state cost < threshold | "
+              "early terminations | hard / soft / fallback | step time median / p99 (ms) |")
+        print("|---|---|---|---|---|---|")
+        thr = {"cartpole": 0.01, "grn": 0.25, "reactor_separator": 0.02}[s]
+        for m in methods:
+            rs = [by[(m, si)] for si in range(len(cfg["settings"]) - 1)]  # the 9-point grid
+            ok = sum(float(r["final_cost"]) < thr for r in rs)
+            allr = [by[(m, si)] for si in range(len(cfg["settings"]))]
+            print(f"| {METHOD_LABELS[m]} | {np.mean([float(r['cost_mean']) for r in allr]):.4g} | {ok} / 9 (< {thr}) | "
+                  f"{100 * np.mean([float(r['termination_rate']) for r in allr]):.0f} % | "
+                  f"{100 * np.mean([float(r['hard_frac']) for r in allr]):.0f} / "
+                  f"{100 * np.mean([float(r['soft_frac']) for r in allr]):.0f} / "
+                  f"{sum(int(r['fallbacks']) for r in allr)} | "
+                  f"{np.median([float(r['t_median_ms']) for r in allr]):.2f} / "
+                  f"{np.max([float(r['t_p99_ms']) for r in allr]):.2f} |")
+        print()
+
+
+if __name__ == "__main__":
+    main()
