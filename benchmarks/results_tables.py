@@ -28,15 +28,15 @@ def main() -> None:
         print(f"| {s} | {mm['best_val_pred']:.2e} | {mm['best_test_pred']:.2e} | {dm['best_val_pred']:.2e} | "
               f"{dm['best_test_pred']:.2e} | {mm['wall_time_s']:.0f} s ({mm['epochs']} epochs) |")
     print()
-    for s in mk.SYSTEMS:
-        path = root / s / "summary.csv"
-        if not path.exists():
-            continue
+    for path in sorted(root.glob("*/summary.csv")):
         rows = list(csv.DictReader(path.open()))
-        cfg = json.loads((root / s / "config.json").read_text())["config"]
+        cfg = json.loads((path.parent / "config.json").read_text())["config"]
+        s = cfg["system"]
+        if cfg.get("controller"):
+            print(f"({path.parent.name}: controller options {cfg['controller']})\n")
         methods = list(dict.fromkeys(r["method"] for r in rows))
         names = mk.system_info(s).param_names
-        print(f"### {s}: cumulative cost, mean ± std over {cfg['episodes']} episodes "
+        print(f"### {path.parent.name}: cumulative cost, mean ± std over {cfg['episodes']} episodes "
               f"[steady-state stage cost]\n")
         print("| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |")
         print("|---|" + "---|" * len(methods))
