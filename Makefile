@@ -39,7 +39,8 @@ bench: build
 
 lint:
 	cargo clippy -p mako-core -p mako-py -- -D warnings
-	$(VENV)/bin/ruff check python training tests || true
+	$(PIP) install -q ruff
+	$(VENV)/bin/ruff check python training tests benchmarks
 
 clean:
 	rm -rf $(VENV) target

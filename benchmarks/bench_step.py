@@ -12,18 +12,18 @@ import argparse
 import os
 import platform
 
-import numpy as np
-
 import mako_rs as mk
+import numpy as np
 from mako_rs import _core
 from mako_rs.evaluation import initial_states
 
 
 def cpu_name() -> str:
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
     except OSError:
         pass
     return platform.processor() or "unknown CPU"

@@ -11,9 +11,8 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 import mako_rs as mk
+import numpy as np
 from mako_rs.evaluation import METHOD_LABELS
 
 

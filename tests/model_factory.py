@@ -6,10 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import mako_rs as mk
 import numpy as np
 from safetensors.numpy import save_file
-
-import mako_rs as mk
 
 
 def write_model(path: Path, system: str, layers: list[tuple[np.ndarray, np.ndarray]],
@@ -25,7 +24,7 @@ def write_model(path: Path, system: str, layers: list[tuple[np.ndarray, np.ndarr
     t["operators.A"] = np.ascontiguousarray(A, dtype=np.float32)
     t["operators.B"] = np.ascontiguousarray(B, dtype=np.float32)
     t["operators.C"] = np.ascontiguousarray(C, dtype=np.float32)
-    for k, v in dict(x_mean=x_mean, x_std=x_std, u_mean=u_mean, u_std=u_std).items():
+    for k, v in {"x_mean": x_mean, "x_std": x_std, "u_mean": u_mean, "u_std": u_std}.items():
         t[f"norm.{k}"] = np.ascontiguousarray(v, dtype=np.float64)
     widths = [n] + [W.shape[0] for W, _ in layers]
     meta = {

@@ -1,10 +1,9 @@
 """Controller, the pure kernels and the parallel closed loop, on a linearized cartpole model
 (an exact-width Koopman model written without the training package)."""
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs import _core
 from mako_rs import exceptions as ex
 from model_factory import linear_cartpole_model
@@ -34,12 +33,12 @@ def test_linear_model_keeps_cartpole_up(lin_model, adaptation):
 
 def test_adaptation_changes_operators_and_reset(lin_model):
     ctrl = mk.Controller(lin_model, "cartpole", adaptation="nominal", carry_over=False)
-    A0, B0, C0 = lin_model.mean_operators()
+    A0, _B0, _C0 = lin_model.mean_operators()
     plant = mk.Plant("cartpole", [0.2, 1.0])  # far from the linearization point's params
     x = np.array([0.2, 0.0, 0.05, 0.0])
     for _ in range(20):
         x = plant.step(x, ctrl.step(x))
-    A, B, C = ctrl.operators()
+    A, _B, _C = ctrl.operators()
     assert not np.allclose(A, A0)
     ctrl.reset()
     np.testing.assert_allclose(ctrl.operators()[0], A0)
@@ -80,11 +79,11 @@ def test_adapt_kernel_matches_equations():
     np.testing.assert_allclose(B2, B + lam * np.outer(gt, u0), rtol=1e-12)
     np.testing.assert_allclose(C2, C + lam * np.outer(xt, g1), rtol=1e-12)
     # robust law with a ball bigger than the residuals: nothing changes
-    A3, B3, C3 = mk.adapt(A, B, C, g0, u0, g1, x1, alpha, noise=("ball", 1e6, 1e6))
+    A3, _B3, C3 = mk.adapt(A, B, C, g0, u0, g1, x1, alpha, noise=("ball", 1e6, 1e6))
     np.testing.assert_array_equal(A3, A)
     np.testing.assert_array_equal(C3, C)
     # degenerate data stays finite
-    A4, B4, C4 = mk.adapt(A, B, C, np.zeros(h), np.zeros(m), np.zeros(h), x1, alpha)
+    A4, _B4, C4 = mk.adapt(A, B, C, np.zeros(h), np.zeros(m), np.zeros(h), x1, alpha)
     assert np.all(np.isfinite(A4)) and np.all(np.isfinite(C4))
 
 

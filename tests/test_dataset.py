@@ -2,10 +2,9 @@
 
 import json
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs import exceptions as ex
 
 H = 16
@@ -70,7 +69,7 @@ def test_normalization_over_training_windows(small):
 
 
 def test_reproducible():
-    kw = dict(num_tasks=2, train_windows=100, val_windows=20, test_windows=20, progress=False)
+    kw = {"num_tasks": 2, "train_windows": 100, "val_windows": 20, "test_windows": 20, "progress": False}
     a = mk.generate_dataset("cartpole", seed=1, **kw)
     b = mk.generate_dataset("cartpole", seed=1, **kw)
     c = mk.generate_dataset("cartpole", seed=2, **kw)

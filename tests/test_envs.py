@@ -1,11 +1,10 @@
 """Gymnasium environments: registration, check_env, seeding, per-episode parameters."""
 
 import gymnasium as gym
+import mako_rs as mk
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-
-import mako_rs as mk
 from mako_rs.envs import ENV_IDS
 
 
@@ -48,7 +47,7 @@ def test_cartpole_terminates():
     env.reset(seed=0, options={"x0": [0.0, 0.0, 0.3, 0.0]})
     done = False
     for _ in range(100):
-        _, r, done, _, info = env.step(np.array([20.0], dtype=np.float32))
+        _, _r, done, _, info = env.step(np.array([20.0], dtype=np.float32))
         if done:
             assert info["cost"] == 100.0
             break

@@ -3,10 +3,9 @@
 import csv
 import json
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs import exceptions as ex
 from mako_rs.cli import main
 from mako_rs.evaluation import EvalConfig, OutOfTrainingRangeWarning, evaluate, summarize
@@ -20,9 +19,9 @@ def lin_path(tmp_path_factory):
 
 
 def _cfg(lin_path, **kw):
-    base = dict(system="cartpole", methods=("mako", "mako_robust", "mako_frozen", "desko"),
-                settings=((0.1, 0.5), (0.15, 0.75)), episodes=2, steps=40,
-                models={"mako": lin_path, "desko": lin_path})
+    base = {"system": "cartpole", "methods": ("mako", "mako_robust", "mako_frozen", "desko"),
+                "settings": ((0.1, 0.5), (0.15, 0.75)), "episodes": 2, "steps": 40,
+                "models": {"mako": lin_path, "desko": lin_path}}
     base.update(kw)
     return EvalConfig(**base)
 
@@ -87,7 +86,8 @@ def test_cli_config_file(lin_path, tmp_path):
                        f'[models]\nmako = "{lin_path}"\n')
     assert main(["eval", "cartpole", "--config", str(cfgfile), "--out", str(tmp_path / "c"),
                  "--no-progress", "--no-plots"]) == 0
-    rows = list(csv.DictReader(open(tmp_path / "c" / "summary.csv")))
+    with open(tmp_path / "c" / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
     assert [r["method"] for r in rows] == ["mako_frozen"]
 
 

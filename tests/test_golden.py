@@ -2,10 +2,9 @@
 
 import json
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 
 FILES = [
     ("cartpole_masscart_1.4.json", "cartpole", {"masscart": 1.4}),

@@ -1,15 +1,13 @@
 """KoopmanModel from Python: loading, encoding, operators, and clear errors for bad files."""
 
-import json
-
-import numpy as np
-import pytest
-from safetensors.numpy import load_file, save_file
-from safetensors import safe_open
 
 import mako_rs as mk
+import numpy as np
+import pytest
 from mako_rs import exceptions as ex
 from model_factory import write_model
+from safetensors import safe_open
+from safetensors.numpy import load_file, save_file
 
 n, m, h, N = 4, 1, 8, 3
 
@@ -40,7 +38,7 @@ def _forward(layers, xbar):
 
 
 def test_load_and_encode(model_file):
-    path, layers, (A, B, C) = model_file
+    path, layers, (A, _B, _C) = model_file
     model = mk.KoopmanModel.load(path)
     assert (model.n, model.m, model.h, model.num_tasks) == (n, m, h, N)
     assert model.kind == "mako" and model.system == "cartpole"

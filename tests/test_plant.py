@@ -1,9 +1,8 @@
 """Plant API and the errors bad input must raise."""
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs import exceptions as ex
 
 

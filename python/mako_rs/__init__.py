@@ -5,29 +5,29 @@ package is its Python face. See DESIGN.md for the API.
 """
 
 from mako_rs import exceptions
-from mako_rs._core import __version__
 from mako_rs._control import Controller, adapt, controller_config, solve_mpc
+from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
 from mako_rs._model import KoopmanModel, pretrained, pretrained_path
 from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
 
 __all__ = [
     "SYSTEMS",
+    "Controller",
+    "KoopmanModel",
     "Plant",
     "SystemInfo",
-    "simulate",
-    "system_info",
-    "KoopmanModel",
-    "pretrained",
-    "pretrained_path",
-    "Controller",
-    "controller_config",
+    "__version__",
     "adapt",
-    "solve_mpc",
+    "controller_config",
+    "exceptions",
     "generate_dataset",
     "load_dataset",
-    "exceptions",
-    "__version__",
+    "pretrained",
+    "pretrained_path",
+    "simulate",
+    "solve_mpc",
+    "system_info",
 ]
 
 try:  # Gymnasium is a runtime dependency; registering is cheap and idempotent.

@@ -1,6 +1,6 @@
 """Type stubs of the Rust extension (crates/mako-py)."""
 
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,7 +17,7 @@ class ModelFormatError(MakoError): ...
 class SolverError(MakoError): ...
 class MakoIOError(MakoError): ...
 
-F64 = NDArray[np.float64]
+F64: TypeAlias = NDArray[np.float64]
 
 class Plant:
     def __init__(self, system: str, params: F64 | None = None, noise: bool = False, seed: int = 0,

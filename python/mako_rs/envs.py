@@ -8,7 +8,7 @@ them from the training ranges at every reset.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -24,7 +24,7 @@ ENV_IDS = {
 
 
 class MakoEnv(gym.Env):  # type: ignore[misc]
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(
         self,

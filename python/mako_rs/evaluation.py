@@ -106,7 +106,7 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     models = {kind: _model_for(cfg, kind) for kind in {METHODS[m][0] for m in cfg.methods}}
     ctrl_cfgs = {}
     for method in cfg.methods:
-        kind, law = METHODS[method]
+        _kind, law = METHODS[method]
         opts = {**cfg.controller, **cfg.method_options.get(method, {})}
         ctrl_cfgs[method] = controller_config(cfg.system, law, **opts)
     tasks = [(method, si) for method in cfg.methods for si in range(len(settings))]
@@ -174,7 +174,7 @@ def final_cost(ep: dict[str, Any], frac: float = 0.1) -> float:
     c = np.asarray(ep["costs"])
     if ep["terminated"] or ep["diverged"] or c.size == 0:
         return 100.0
-    k = max(1, int(round(frac * c.size)))
+    k = max(1, round(frac * c.size))
     return float(c[-k:].mean())
 
 

@@ -14,16 +14,16 @@ from mako_rs._core import (
 )
 
 __all__ = [
-    "MakoError",
-    "UnknownSystemError",
-    "ShapeError",
-    "NonFiniteError",
-    "InvalidParameterError",
     "ConfigError",
-    "ModelFormatError",
-    "SolverError",
+    "InvalidParameterError",
+    "MakoError",
     "MakoIOError",
+    "ModelFormatError",
+    "NonFiniteError",
+    "ShapeError",
+    "SolverError",
     "UnknownMethodError",
+    "UnknownSystemError",
 ]
 
 

@@ -39,7 +39,6 @@ def _setting_label(ev: dict[str, Any], si: int) -> str:
 def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
     """Write everything into ``out``; returns the report path."""
     out.mkdir(parents=True, exist_ok=True)
-    system = ev["config"]["system"]
     (out / "config.json").write_text(json.dumps(
         {"config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2, default=_json_default))
     summary = summarize(ev)
@@ -79,10 +78,10 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
     lines = [
         f"# mako evaluation: {cfg['system']}",
         "",
-        f"{len(ev['settings'])} parameter settings × {cfg['episodes']} episodes × {len(methods)} methods, "
+        (f"{len(ev['settings'])} parameter settings × {cfg['episodes']} episodes × {len(methods)} methods, "
         f"{cfg['steps']} steps per episode, process noise {'on' if cfg['noise'] else 'off'}, seed {cfg['seed']}. "
         f"Same initial states for every method (see `config.json`). Wall time {cfg['wall_seconds']:.1f} s "
-        f"on {cfg['threads']} threads.",
+        f"on {cfg['threads']} threads."),
         "",
         "## Cumulative cost (mean ± std over episodes)",
         "",
@@ -128,7 +127,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         lines += ["", "## Figures", ""]
         for title, fname in figures:
             lines += [f"### {title}", "", f"![{title}]({fname})", ""]
-    lines += ["", "Files: `summary.csv` (per setting and method), `episodes.csv`/`episodes.json` "
+    lines += ["", ("Files: `summary.csv` (per setting and method), `episodes.csv`/`episodes.json` "
               "(per episode), `trajectories.npz` (stage costs, inputs, step times), `config.json` "
-              "(full configuration, seeds, initial states)."]
+              "(full configuration, seeds, initial states).")]
     return "\n".join(lines) + "\n"
