@@ -57,7 +57,7 @@ def linearization(system: str, params=None, x0=None, u0=None, eps: float = 1e-6)
     return Ax, Bu, f0
 
 
-def linear_cartpole_model(path: Path, params=None, num_tasks: int = 1) -> Path:
+def linear_cartpole_model(path: Path, params=None, num_tasks: int = 1, kind: str = "mako") -> Path:
     """Cartpole linearized at the upright rest state, as a model with ψ = identity (h = n)."""
     Ax, Bu, _ = linearization("cartpole", params)
     sx = np.array([1.0, 1.0, 0.2, 1.0])
@@ -69,4 +69,4 @@ def linear_cartpole_model(path: Path, params=None, num_tasks: int = 1) -> Path:
     layers = [(np.eye(4), np.zeros(4))]
     return write_model(path, "cartpole", layers, np.repeat(A[None], num_tasks, 0),
                        np.repeat(B[None], num_tasks, 0), np.repeat(C[None], num_tasks, 0),
-                       np.zeros(4), sx, np.zeros(1), su)
+                       np.zeros(4), sx, np.zeros(1), su, kind=kind)

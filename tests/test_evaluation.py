@@ -14,19 +14,33 @@ from model_factory import linear_cartpole_model
 
 
 @pytest.fixture(scope="module")
-def lin_path(tmp_path_factory):
-    return str(linear_cartpole_model(tmp_path_factory.mktemp("m") / "lin.safetensors"))
+def lin_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("m")
+    linear_cartpole_model(d / "lin.safetensors")
+    linear_cartpole_model(d / "lin_desko.safetensors", kind="desko")
+    return d
+
+
+@pytest.fixture(scope="module")
+def lin_path(lin_dir):
+    return str(lin_dir / "lin.safetensors")
+
+
+@pytest.fixture(scope="module")
+def lin_desko(lin_dir):
+    return str(lin_dir / "lin_desko.safetensors")
 
 
 def _cfg(lin_path, **kw):
     base = {"system": "cartpole", "methods": ("mako", "mako_robust", "mako_frozen", "desko"),
                 "settings": ((0.1, 0.5), (0.15, 0.75)), "episodes": 2, "steps": 40,
-                "models": {"mako": lin_path, "desko": lin_path}}
+                "models": {"mako": lin_path,
+                           "desko": lin_path.replace("lin.safetensors", "lin_desko.safetensors")}}
     base.update(kw)
     return EvalConfig(**base)
 
 
-def test_evaluate_and_report(lin_path, tmp_path):
+def test_evaluate_and_report(lin_path, lin_desko, tmp_path):
     ev = evaluate(_cfg(lin_path), progress=False)
     # the same initial states for every method
     for m in ev["results"]:
@@ -68,9 +82,9 @@ def test_out_of_range_setting_warns(lin_path):
     assert len(ev["results"]["mako"][0]) == 1
 
 
-def test_cli_eval(lin_path, tmp_path, capsys):
+def test_cli_eval(lin_path, lin_desko, tmp_path, capsys):
     rc = main(["eval", "cartpole", "--methods", "mako_robust,desko", "--episodes", "1", "--steps", "20",
-               "--settings", "0.1,0.5", "--mako-model", lin_path, "--desko-model", lin_path,
+               "--settings", "0.1,0.5", "--mako-model", lin_path, "--desko-model", lin_desko,
                "--out", str(tmp_path / "cli"), "--no-progress", "--no-plots"])
     assert rc == 0
     assert (tmp_path / "cli" / "report.md").exists()
@@ -97,3 +111,17 @@ def test_cli_dataset(tmp_path, capsys):
                  "--val-windows", "10", "--test-windows", "10"]) == 0
     assert "windows/s" in capsys.readouterr().out
     assert mk.load_dataset(out)["train_windows"].shape == (200,)
+
+
+def test_several_models_per_kind_are_all_evaluated(lin_path, tmp_path):
+    ev = evaluate(_cfg(lin_path, methods=("mako_frozen",), models={"mako": [lin_path, lin_path]}),
+                  progress=False)
+    eps = ev["results"]["mako_frozen"][0]
+    assert len(eps) == 2 * 2 and [e["model"] for e in eps] == [0, 0, 1, 1]
+    assert eps[0]["total_cost"] == eps[2]["total_cost"]  # same model file, same initial states
+    assert len(ev["models"]["mako"]["all"]) == 2
+    report = write_results(ev, tmp_path / "seeds", plots=False)
+    assert report.read_text().count("`mako` (seed") == 2
+    with pytest.raises(ex.ConfigError, match="desko"):
+        evaluate(_cfg(lin_path, methods=("mako",), models={"mako": [mk.pretrained_path("cartpole", "desko")]}),
+                 progress=False)

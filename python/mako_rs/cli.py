@@ -50,10 +50,10 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
     if args.no_noise:
         opts["noise"] = False
     models = dict(opts.get("models", {}))
-    if args.mako_model:
-        models["mako"] = args.mako_model
-    if args.desko_model:
-        models["desko"] = args.desko_model
+    for kind, given in (("mako", args.mako_model), ("desko", args.desko_model)):
+        if given:
+            paths = [p for p in given.split(",") if p]
+            models[kind] = paths[0] if len(paths) == 1 else paths
     opts["models"] = models
     known = {f.name for f in fields(EvalConfig)}
     unknown = set(opts) - known
@@ -159,8 +159,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--threads", type=int, help="parallel runs (default: all cores)")
     p.add_argument("--config", help="a .toml or .json file of evaluation options")
-    p.add_argument("--mako-model", help="MAKO model file (default: the shipped one)")
-    p.add_argument("--desko-model", help="DeSKO-style model file (default: the shipped one)")
+    p.add_argument("--mako-model", help="MAKO model file, or several comma-separated (one per seed; default: the shipped one)")
+    p.add_argument("--desko-model", help="DeSKO-style model file(s), as --mako-model")
     p.add_argument("--out", default="results", help="output directory (default results/)")
     p.add_argument("--out-per-system", action="store_true", help="write into OUT/SYSTEM even for one system")
     p.add_argument("--no-noise", action="store_true", help="switch off process noise")

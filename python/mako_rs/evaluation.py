@@ -47,7 +47,9 @@ class EvalConfig:
     seed: int = 0
     noise: bool = True
     threads: int | None = None  # None: all cores
-    models: dict[str, str] = field(default_factory=dict)  # kind -> model file (default: shipped)
+    # kind -> model file, or a list of files (e.g. one per training seed: every one is
+    # evaluated and its episodes pooled); default: the shipped model
+    models: dict[str, str | list[str]] = field(default_factory=dict)
     controller: dict[str, Any] = field(default_factory=dict)  # options for every method
     method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     masscart: float = 1.4
@@ -88,12 +90,20 @@ def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:
     return np.stack([_core.sample_initial_state(system, seed * 1_000_003 + e) for e in range(episodes)])
 
 
-def _model_for(cfg: EvalConfig, kind: str) -> KoopmanModel:
-    path = cfg.models.get(kind) or pretrained_path(cfg.system, kind)
-    model = KoopmanModel.load(path)
-    if model.system != cfg.system:
-        raise ConfigError(f"{path} is a {model.system} model, not {cfg.system}")
-    return model
+def _models_for(cfg: EvalConfig, kind: str) -> list[KoopmanModel]:
+    given = cfg.models.get(kind) or pretrained_path(cfg.system, kind)
+    paths = [given] if isinstance(given, (str, os.PathLike)) else list(given)
+    if not paths:
+        raise ConfigError(f"no {kind} model given")
+    out = []
+    for path in paths:
+        model = KoopmanModel.load(path)
+        if model.system != cfg.system:
+            raise ConfigError(f"{path} is a {model.system} model, not {cfg.system}")
+        if model.kind != kind:
+            raise ConfigError(f"{path} is a {model.kind} model, given as {kind}")
+        out.append(model)
+    return out
 
 
 def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
@@ -103,29 +113,33 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     steps = cfg.steps or info.episode_len
     settings = cfg.resolved_settings()
     x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
-    models = {kind: _model_for(cfg, kind) for kind in {METHODS[m][0] for m in cfg.methods}}
+    models = {kind: _models_for(cfg, kind) for kind in sorted({METHODS[m][0] for m in cfg.methods})}
     ctrl_cfgs = {}
     for method in cfg.methods:
         _kind, law = METHODS[method]
         opts = {**cfg.controller, **cfg.method_options.get(method, {})}
         ctrl_cfgs[method] = controller_config(cfg.system, law, **opts)
-    tasks = [(method, si) for method in cfg.methods for si in range(len(settings))]
+    tasks = [(method, mi, si) for method in cfg.methods
+             for mi in range(len(models[METHODS[method][0]])) for si in range(len(settings))]
     threads = cfg.threads or os.cpu_count() or 1
 
-    def run(task: tuple[str, int]) -> list[dict[str, Any]]:
-        method, si = task
-        model = models[METHODS[method][0]]
+    def run(task: tuple[str, int, int]) -> list[dict[str, Any]]:
+        method, mi, si = task
+        model = models[METHODS[method][0]][mi]
         job = (np.asarray(settings[si], dtype=float), x0, steps, cfg.seed * 7919 + 101 * si)
-        return _core.run_closed_loop(model._inner, ctrl_cfgs[method], [job], noise=cfg.noise,
-                                     masscart=cfg.masscart,
-                                     theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]
+        eps = _core.run_closed_loop(model._inner, ctrl_cfgs[method], [job], noise=cfg.noise,
+                                    masscart=cfg.masscart,
+                                    theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]
+        for e in eps:
+            e["model"] = mi
+        return eps
 
     results: dict[str, list[list[dict[str, Any]]]] = {m: [[] for _ in settings] for m in cfg.methods}
     bar = _progress(len(tasks), f"{cfg.system} eval", progress)
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=threads) as pool:  # the GIL is released in Rust
-        for (method, si), eps in zip(tasks, pool.map(run, tasks)):
-            results[method][si] = eps
+        for (method, _mi, si), eps in zip(tasks, pool.map(run, tasks)):
+            results[method][si].extend(eps)
             bar.update(1)
     bar.close()
     return {
@@ -135,7 +149,9 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
         "settings": settings,
         "param_names": list(info.param_names),
         "x0": x0,
-        "models": {k: {"path": m.path, "metadata": m.metadata} for k, m in models.items()},
+        "models": {k: {"path": ms[0].path, "metadata": ms[0].metadata,
+                       "all": [{"path": m.path, "metadata": m.metadata} for m in ms]}
+                   for k, ms in models.items()},
         "results": results,
     }
 
@@ -187,7 +203,7 @@ def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 rows.append({
                     "method": method, "setting": si,
                     **{name: v for name, v in zip(ev["param_names"], ev["settings"][si])},
-                    "episode": e, "total_cost": ep["total_cost"], "final_cost": final_cost(ep),
+                    "model": ep.get("model", 0), "episode": e, "total_cost": ep["total_cost"], "final_cost": final_cost(ep),
                     "steps": len(ep["costs"]),
                     "terminated": ep["terminated"], "diverged": ep["diverged"],
                     "hard_steps": int(np.sum(probs == "hard")), "soft_steps": int(np.sum(probs == "soft")),

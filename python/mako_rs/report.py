@@ -118,11 +118,13 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
             f"{sum(r['fallbacks'] for r in rs)} | "
             f"{np.median([r['t_median_ms'] for r in rs]):.3f} / {np.max([r['t_p99_ms'] for r in rs]):.3f} |")
     lines += ["", "## Models", ""]
-    for kind, mi in ev["models"].items():
-        met = mi["metadata"].get("metrics", {})
-        pe = met.get("best_val_pred", met.get("val_pred"))
-        te = met.get("best_test_pred", met.get("test_pred"))
-        lines.append(f"- `{kind}`: `{mi['path']}` — validation prediction error {pe}, test {te}")
+    for kind, info in ev["models"].items():
+        for mi in info.get("all", [info]):
+            met = mi["metadata"].get("metrics", {})
+            pe = met.get("best_val_pred", met.get("val_pred"))
+            te = met.get("best_test_pred", met.get("test_pred"))
+            lines.append(f"- `{kind}` (seed {mi['metadata'].get('seed', '?')}): `{mi['path']}` — "
+                         f"validation prediction error {pe}, test {te}")
     if figures:
         lines += ["", "## Figures", ""]
         for title, fname in figures:
