@@ -5,7 +5,7 @@ PIP := $(PY) -m pip
 SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 
-.PHONY: setup build demo test test-rust test-python bench lint clean models
+.PHONY: setup build demo test test-rust test-python bench lint clean models seeds
 
 $(STAMP): pyproject.toml training/pyproject.toml requirements-dev.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -63,3 +63,12 @@ models: build
 	    cp runs/$(PRESET)/$${s}_$$k.png python/mako_rs/models/$${s}_$${k}_curves.png; \
 	  done; \
 	done
+
+# Extra training seeds for the multi-seed evaluation of docs/results.md (not shipped):
+# runs/seed$S/{system}_{kind}.safetensors, same datasets and preset as the shipped models.
+SEEDS ?= 1 2
+seeds: build
+	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
+	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
+	done; done
