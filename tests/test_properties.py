@@ -1,11 +1,10 @@
 """Property tests (hypothesis) of invariants in SPEC: clipping, non-negativity, and the
 adaptation law's Lyapunov decrease (paper Theorem 1) through the Python kernel."""
 
+import mako_rs as mk
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import mako_rs as mk
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 
