@@ -18,25 +18,34 @@ from mako_rs.evaluation import METHOD_LABELS
 
 def main() -> None:
     root = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/results")
-    print("### Prediction error (normalized MSE over the 15 predicted steps; shipped models)\n")
-    print("| system | MAKO val | MAKO test | DeSKO-style val | DeSKO-style test | MAKO training time |")
+    print("### Prediction error (normalized MSE over the 15 predicted steps, best-validation "
+          "checkpoint; one value per training seed, the shipped model first)\n")
+    print("| system | MAKO validation | MAKO test | DeSKO-style validation | DeSKO-style test | MAKO training time |")
     print("|---|---|---|---|---|---|")
     for s in mk.SYSTEMS:
-        mm = mk.pretrained(s, "mako").metadata["metrics"]
-        dm = mk.pretrained(s, "desko").metadata["metrics"]
-        print(f"| {s} | {mm['best_val_pred']:.2e} | {mm['best_test_pred']:.2e} | {dm['best_val_pred']:.2e} | "
-              f"{dm['best_test_pred']:.2e} | {mm['wall_time_s']:.0f} s ({mm['epochs']} epochs) |")
+        cfgp = root / s / "config.json"
+        models = json.loads(cfgp.read_text())["models"] if cfgp.exists() else {
+            k: {"all": [{"metadata": mk.pretrained(s, k).metadata}]} for k in ("mako", "desko")}
+        met = {k: [m["metadata"]["metrics"] for m in v.get("all", [v])] for k, v in models.items()}
+        def col(k: str, key: str, met: dict = met) -> str:
+            return ", ".join(f"{m[key]:.1e}" for m in met.get(k, []))
+        times = ", ".join(f"{m['wall_time_s']:.0f}" for m in met["mako"])
+        print(f"| {s} | {col('mako', 'best_val_pred')} | {col('mako', 'best_test_pred')} | "
+              f"{col('desko', 'best_val_pred')} | {col('desko', 'best_test_pred')} | {times} s |")
     print()
     for path in sorted(root.glob("*/summary.csv")):
         rows = list(csv.DictReader(path.open()))
-        cfg = json.loads((path.parent / "config.json").read_text())["config"]
+        full = json.loads((path.parent / "config.json").read_text())
+        cfg = full["config"]
+        seeds = {k: [m["metadata"].get("seed") for m in v.get("all", [v])] for k, v in full["models"].items()}
         s = cfg["system"]
         if cfg.get("controller"):
             print(f"({path.parent.name}: controller options {cfg['controller']})\n")
         methods = list(dict.fromkeys(r["method"] for r in rows))
         names = mk.system_info(s).param_names
-        print(f"### {path.parent.name}: cumulative cost, mean ± std over {cfg['episodes']} episodes "
-              f"[steady-state stage cost]\n")
+        k = max(len(v) for v in seeds.values())
+        print(f"### {path.parent.name}: cumulative cost, mean ± std over {cfg['episodes']} episodes × {k} "
+              f"models (training seeds {seeds}) [steady-state stage cost]\n")
         print("| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |")
         print("|---|" + "---|" * len(methods))
         by = {(r["method"], int(r["setting"])): r for r in rows}
