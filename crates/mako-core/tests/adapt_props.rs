@@ -2,35 +2,13 @@
 //! properties on random systems with exact Koopman operators, plus degenerate data and the
 //! no-allocation promise of `Adapter::update`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use mako_core::adapt::{adapt_step, remove_projection, AdaptConfig, Adapter, Law, NoiseSet};
 use mako_core::rng::Rng;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as PtConfig, RngSeed};
 
-// --- allocation counter (per thread, so parallel tests do not disturb each other) ---
-struct Counting;
-thread_local! { static ALLOCS: Cell<usize> = const { Cell::new(0) }; }
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, s: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(p, l, s) }
-    }
-}
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-fn allocs() -> usize {
-    ALLOCS.with(|c| c.get())
-}
+mod common;
+use common::allocs;
 
 fn pt_config(cases: u32) -> PtConfig {
     PtConfig { cases, rng_seed: RngSeed::Fixed(0x4d414b4f), failure_persistence: None, ..PtConfig::default() }

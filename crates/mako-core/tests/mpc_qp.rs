@@ -3,33 +3,11 @@
 //! then solved by dense Cholesky (unconstrained), a dense KKT solve (terminal equality), or
 //! an accelerated projected-gradient method with active-set polishing (box constraints).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use mako_core::mpc::{solve_mpc, Mpc, MpcConfig, Problem, QpStatus, TerminalComponents, TerminalMode};
 use mako_core::rng::Rng;
 
-// --- allocation counter (per thread) ---
-struct Counting;
-thread_local! { static ALLOCS: Cell<usize> = const { Cell::new(0) }; }
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, s: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(p, l, s) }
-    }
-}
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-fn allocs() -> usize {
-    ALLOCS.with(|c| c.get())
-}
+mod common;
+use common::allocs;
 
 // ---------------------------------------------------------------------------------------
 // random problems
