@@ -88,7 +88,7 @@ class Plant:
     def simulate(self, x0: Any, U: Any) -> np.ndarray:
         U = f64(U, "U", (1, 2))
         if U.ndim == 1:
-            U = U.reshape(-1, self.m) if self.m > 1 else U.reshape(-1, 1)
+            U = U.reshape(-1, self.m)
         return self._inner.simulate(f64(x0, "x0", 1), U)
 
     def stage_cost(self, x: Any, terminating: bool = False) -> float:

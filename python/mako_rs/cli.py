@@ -30,7 +30,7 @@ def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
 
 
 def _eval_config(system: str, args: argparse.Namespace) -> Any:
-    from mako_rs.evaluation import METHODS, EvalConfig, load_config_file
+    from mako_rs.evaluation import EvalConfig, load_config_file
 
     opts: dict[str, Any] = {}
     if args.config:
@@ -59,7 +59,6 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
     unknown = set(opts) - known
     if unknown:
         raise MakoError(f"unknown evaluation option(s) {sorted(unknown)}; valid: {sorted(known)}")
-    _ = METHODS
     return EvalConfig(system=system, **opts)
 
 

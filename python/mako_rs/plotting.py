@@ -22,6 +22,12 @@ def _plt() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _label(ev: dict[str, Any], si: int) -> str:
     return ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], ev["settings"][si]))
 
@@ -60,9 +66,7 @@ def stage_costs(ev: dict[str, Any], path: Path) -> None:
     fig.supxlabel("control step", fontsize=9)
     fig.supylabel("stage cost", fontsize=9)
     fig.suptitle(f"{ev['config']['system']}: stage cost per step (mean over episodes)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Path) -> None:
@@ -83,9 +87,7 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Pa
     ax.set_ylabel("cumulative cost")
     ax.legend(fontsize=7)
     ax.set_title(f"{ev['config']['system']}: cumulative cost per setting (mean ± std)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
@@ -105,9 +107,7 @@ def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
     axes[0][0].legend(fontsize=7, ncol=4)
     axes[-1][0].set_xlabel("control step")
     fig.suptitle(f"{ev['config']['system']}: inputs, episode 0 at {_label(ev, si)} (dashed: bounds)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def prediction_error(ev: dict[str, Any], path: Path) -> bool:
@@ -129,9 +129,7 @@ def prediction_error(ev: dict[str, Any], path: Path) -> bool:
     ax.set_ylabel("prediction error (normalized MSE)")
     ax.legend(fontsize=7)
     ax.set_title(f"{ev['config']['system']}: prediction error of the models", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 

@@ -33,6 +33,15 @@ impl Adaptation {
             }),
         }
     }
+
+    /// The adaptation law this choice runs (the noise sets matter only for `Robust`).
+    pub fn law(self, set: NoiseSet, eps_w: f64, eps_v: f64) -> Law {
+        match self {
+            Adaptation::None => Law::None,
+            Adaptation::Nominal => Law::Nominal,
+            Adaptation::Robust => Law::Robust { set, eps_w, eps_v },
+        }
+    }
 }
 
 fn bad_name(what: &str, got: &str, valid: &str) -> MakoError {
@@ -113,12 +122,7 @@ impl ControllerConfig {
     }
 
     fn adapt_config(&self) -> Result<AdaptConfig> {
-        let law = match self.adaptation {
-            Adaptation::None => Law::None,
-            Adaptation::Nominal => Law::Nominal,
-            Adaptation::Robust => Law::Robust { set: self.noise_set, eps_w: self.eps_w, eps_v: self.eps_v },
-        };
-        AdaptConfig::new(law, self.alpha)
+        AdaptConfig::new(self.adaptation.law(self.noise_set, self.eps_w, self.eps_v), self.alpha)
     }
 }
 

@@ -8,7 +8,7 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config as PtConfig, RngSeed};
 
 mod common;
-use common::allocs;
+use common::{allocs, orthogonal, randn};
 
 fn pt_config(cases: u32) -> PtConfig {
     PtConfig { cases, rng_seed: RngSeed::Fixed(0x4d414b4f), failure_persistence: None, ..PtConfig::default() }
@@ -28,25 +28,6 @@ struct Case {
     rng: Rng,
 }
 
-fn randn(rng: &mut Rng, len: usize, scale: f64) -> Vec<f64> {
-    (0..len).map(|_| scale * rng.normal()).collect()
-}
-
-/// A random orthogonal h×h matrix (Gram–Schmidt on a Gaussian one).
-fn orthogonal(rng: &mut Rng, h: usize) -> Vec<f64> {
-    let mut q = randn(rng, h * h, 1.0);
-    for i in 0..h {
-        for j in 0..i {
-            let d: f64 = (0..h).map(|k| q[i * h + k] * q[j * h + k]).sum();
-            for k in 0..h {
-                q[i * h + k] -= d * q[j * h + k];
-            }
-        }
-        let norm = (0..h).map(|k| q[i * h + k].powi(2)).sum::<f64>().sqrt();
-        (0..h).for_each(|k| q[i * h + k] /= norm);
-    }
-    q
-}
 
 /// `well_conditioned`: A = s·(orthogonal) + small noise, so that g_{k+1} = Ψ X excites
 /// every direction (the convergence claims need persistent excitation; monotonicity of V

@@ -7,7 +7,7 @@ use mako_core::mpc::{solve_mpc, Mpc, MpcConfig, Problem, QpStatus, TerminalCompo
 use mako_core::rng::Rng;
 
 mod common;
-use common::allocs;
+use common::{allocs, orthogonal, randn};
 
 // ---------------------------------------------------------------------------------------
 // random problems
@@ -21,23 +21,10 @@ struct Model {
     c: Vec<f64>,
 }
 
-fn randn(rng: &mut Rng, len: usize, s: f64) -> Vec<f64> {
-    (0..len).map(|_| s * rng.normal()).collect()
-}
 
 /// A stable-ish model: Â = s·(orthogonal) + small noise, spectral radius below 1.
 fn model(rng: &mut Rng, h: usize, m: usize, n: usize) -> Model {
-    let mut q = randn(rng, h * h, 1.0);
-    for i in 0..h {
-        for j in 0..i {
-            let d: f64 = (0..h).map(|k| q[i * h + k] * q[j * h + k]).sum();
-            for k in 0..h {
-                q[i * h + k] -= d * q[j * h + k];
-            }
-        }
-        let nr = (0..h).map(|k| q[i * h + k].powi(2)).sum::<f64>().sqrt();
-        (0..h).for_each(|k| q[i * h + k] /= nr);
-    }
+    let q = orthogonal(rng, h);
     let s = rng.uniform_range(0.6, 0.9);
     let a = q.iter().map(|v| s * v + 0.05 / (h as f64).sqrt() * rng.normal()).collect();
     Model { h, m, n, a, b: randn(rng, h * m, 1.0), c: randn(rng, n * h, 1.0 / (h as f64).sqrt()) }

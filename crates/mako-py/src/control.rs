@@ -9,7 +9,7 @@ use pyo3::types::PyDict;
 use crate::convert::{out1, out2, vec1, vec2};
 use crate::errors::{PyMakoError, PyMakoResult};
 use crate::model::PyKoopmanModel;
-use mako_core::adapt::{adapt_step, AdaptConfig, Law};
+use mako_core::adapt::{adapt_step, AdaptConfig};
 use mako_core::closed_loop::{run_jobs, Episode, Job};
 use mako_core::control::{
     noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller,
@@ -179,12 +179,9 @@ fn adapt<'py>(
     eps_w: f64,
     eps_v: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
-    let law = match law {
-        "none" => Law::None,
-        "nominal" => Law::Nominal,
-        "robust" => Law::Robust { set: noise_set_from_name(noise_set).map_err(PyMakoError::from)?, eps_w, eps_v },
-        other => return Err(PyMakoError(MakoError::InvalidConfig { what: "law".into(), reason: format!("unknown law {other:?}; valid: none, nominal, robust") }).into()),
-    };
+    let law = Adaptation::from_name(law)
+        .and_then(|a| Ok(a.law(noise_set_from_name(noise_set)?, eps_w, eps_v)))
+        .map_err(PyMakoError::from)?;
     let cfg = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
     let (mut av, ar, ac) = vec2(&a);
     let (mut bv, br, bc) = vec2(&b);

@@ -1,9 +1,12 @@
 //! Shared by the integration tests that check the no-allocation promises: a global
 //! allocator that counts allocations per thread (so parallel tests do not disturb each
-//! other). Each test binary that uses it declares `mod common;`.
+//! other), and the random-matrix helpers of the property tests. Each test binary that uses
+//! it declares `mod common;`.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+
+use mako_core::rng::Rng;
 
 pub struct Counting;
 
@@ -29,4 +32,25 @@ static GLOBAL: Counting = Counting;
 /// Allocations made by this thread so far.
 pub fn allocs() -> usize {
     ALLOCS.with(|c| c.get())
+}
+
+/// `len` independent N(0, scale²) draws.
+pub fn randn(rng: &mut Rng, len: usize, scale: f64) -> Vec<f64> {
+    (0..len).map(|_| scale * rng.normal()).collect()
+}
+
+/// A random orthogonal h×h matrix, row-major (Gram–Schmidt on a Gaussian one).
+pub fn orthogonal(rng: &mut Rng, h: usize) -> Vec<f64> {
+    let mut q = randn(rng, h * h, 1.0);
+    for i in 0..h {
+        for j in 0..i {
+            let d: f64 = (0..h).map(|k| q[i * h + k] * q[j * h + k]).sum();
+            for k in 0..h {
+                q[i * h + k] -= d * q[j * h + k];
+            }
+        }
+        let norm = (0..h).map(|k| q[i * h + k].powi(2)).sum::<f64>().sqrt();
+        (0..h).for_each(|k| q[i * h + k] /= norm);
+    }
+    q
 }
