@@ -16,7 +16,8 @@ ADAPTATIONS = ("nominal", "robust", "none")
 def controller_config(system: str, adaptation: str = "robust", **options: Any) -> Any:
     """The resolved configuration: SPEC defaults for ``system`` with ``options`` overriding
     (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
-    end_weight, penalize_first_move, max_iter, carry_over)."""
+    end_weight, penalize_first_move, max_iter, carry_over, solver ("active_set" or
+    "clarabel"), as_max_iter, infeasibility_shortcut)."""
     for key in ("q", "r"):
         if key in options and options[key] is not None:
             options[key] = [float(v) for v in np.atleast_1d(options[key])]
@@ -84,7 +85,8 @@ def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next:
 def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: Any, u_high: Any,
               horizon: int = 16, terminal: str = "hard_then_soft", end_weight: float = 1.0,
               terminal_components: str = "all", u_prev: Any = None,
-              penalize_first_move: bool = False, max_iter: int = 200) -> tuple[np.ndarray, dict[str, Any]]:
+              penalize_first_move: bool = False, max_iter: int = 200,
+              solver: str = "active_set") -> tuple[np.ndarray, dict[str, Any]]:
     """Solve the condensed MPC of SPEC §5 once. ``Q``, ``R``: diagonals (or diagonal
     matrices). Returns the plan U (horizon, m) and the solver report."""
 
@@ -99,5 +101,5 @@ def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: 
     return _core.solve_mpc(
         f64(A, "A", 2), f64(B, "B", 2), f64(C, "C", 2), f64(g0, "g0", 1), f64(ref, "ref", 1),
         diag(Q), diag(R), [float(v) for v in lo], [float(v) for v in hi], horizon, terminal,
-        float(end_weight), terminal_components, up, penalize_first_move, max_iter,
+        float(end_weight), terminal_components, up, penalize_first_move, max_iter, solver,
     )

@@ -71,7 +71,9 @@ class ControllerConfig:
                  q: list[float] | None = None, r: list[float] | None = None, horizon: int | None = None,
                  terminal: str | None = None, terminal_components: str | None = None,
                  end_weight: float | None = None, penalize_first_move: bool | None = None,
-                 max_iter: int | None = None, carry_over: bool | None = None) -> None: ...
+                 max_iter: int | None = None, carry_over: bool | None = None,
+                 solver: str | None = None, as_max_iter: int | None = None,
+                 infeasibility_shortcut: bool | None = None) -> None: ...
     def to_dict(self) -> dict[str, Any]: ...
 
 class Controller:
@@ -88,7 +90,8 @@ def adapt(a: F64, b: F64, c: F64, g_prev: F64, u_prev: F64, g_next: F64, x_next:
 def solve_mpc(a: F64, b: F64, c: F64, g0: F64, r: F64, q: list[float], rw: list[float],
               u_low: list[float], u_high: list[float], horizon: int = 16, terminal: str = "hard_then_soft",
               end_weight: float = 1.0, terminal_components: str = "all", u_prev: F64 | None = None,
-              penalize_first_move: bool = False, max_iter: int = 200) -> tuple[F64, dict[str, Any]]: ...
+              penalize_first_move: bool = False, max_iter: int = 200,
+              solver: str = "active_set") -> tuple[F64, dict[str, Any]]: ...
 def run_closed_loop(model: KoopmanModel, config: ControllerConfig,
                     jobs: list[tuple[F64, F64, int, int]], noise: bool = True, masscart: float = 1.4,
                     theta_threshold_deg: float = 20.0,

@@ -8,7 +8,10 @@ Presets (``preset(system, name)``):
 
 * ``full``  — the paper recipe (SPEC §3): 400 epochs, Adam lr 1e-4 decayed ×0.95 every 5
   epochs, batches of ⌈128/N⌉ windows per task, encoder (128, 128), h = 128 (cartpole, GRN)
-  or 256 (reactor_separator), w_g = 1, l2 1e-3 on the encoder weights, full val/test sets.
+  or 256 (reactor_separator), w_g = 1, full val/test sets.
+
+Every preset sets the encoder L2 coefficient per system (SPEC §3): 0 for the GRN, 1e-3 for
+cartpole and the reactor–separator (``--set mako.l2=1e-3`` restores the old GRN value).
 * ``quick`` — minutes on 2 CPU cores: lr 1e-3 decayed per epoch, capped steps per epoch,
   val/test subsampled to 10k windows each (a fixed seeded
   subset, the same number from every task). Same architecture as ``full``.
@@ -36,7 +39,8 @@ class MakoConfig:
     hidden: tuple[int, ...] = (128, 128)
     h: int = 128
     w_g: float = 1.0  # latent-consistency weight (0 = the paper's equation exactly)
-    l2: float = 1e-3  # coefficient of ½Σw² over the encoder weights (biases excluded)
+    l2: float = 1e-3  # coefficient of ½Σw² over the encoder weights (biases excluded);
+    # the presets set it per system (_L2_ENCODER, SPEC §3)
     l2_operators: float = 0.0  # same penalty on A, B, C (off by default, SPEC §3)
     a_init_scale: float = 0.9  # A_i = scale·I + noise at init
     a_init_noise: float = 0.01  # std of the entries of that noise, times 1/sqrt(h)
@@ -112,6 +116,10 @@ class TrainConfig:
 
 
 _H_FULL = {"cartpole": 128, "grn": 128, "reactor_separator": 256}
+# Encoder L2 per system (SPEC §3, §9): on the GRN the penalty dominates the objective and
+# shrinks the encoder until it misreads p1 far from the training mean (closed loop 566 vs
+# 165 median cost); on the reactor it is what makes the mean model usable (9/9 vs 6/9).
+_L2_ENCODER = {"cartpole": 1e-3, "grn": 0.0, "reactor_separator": 1e-3}
 
 
 def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -> TrainConfig:
@@ -120,7 +128,7 @@ def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -
         raise ValueError(f"unknown system {system!r}; expected one of {SYSTEMS}")
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; expected one of {PRESETS}")
-    mako = MakoConfig(h=_H_FULL[system])
+    mako = MakoConfig(h=_H_FULL[system], l2=_L2_ENCODER[system])
     desko = DeskoConfig()
     if name == "full":
         return TrainConfig(

@@ -10,7 +10,7 @@ use std::time::Instant;
 use crate::adapt::{AdaptConfig, AdaptInfo, Adapter, Law, NoiseSet};
 use crate::error::{check_vec, MakoError, Result};
 use crate::model::{EncoderScratch, KoopmanModel};
-use crate::mpc::{Mpc, MpcConfig, MpcInfo, TerminalComponents, TerminalMode};
+use crate::mpc::{Mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
 use crate::plant::System;
 
 /// Which adaptation law the controller runs.
@@ -31,6 +31,15 @@ impl Adaptation {
                 what: "adaptation".into(),
                 reason: format!("unknown law {s:?}; valid: none, nominal, robust"),
             }),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Adaptation::None => "none",
+            Adaptation::Nominal => "nominal",
+            Adaptation::Robust => "robust",
         }
     }
 
@@ -92,6 +101,12 @@ pub struct ControllerConfig {
     pub max_iter: u32,
     /// Keep the adapted operators across `reset` (default, as the published evaluation did).
     pub carry_over: bool,
+    /// QP solver (active-set with Clarabel as fallback by default).
+    pub solver: QpSolver,
+    /// Iteration cap of the active-set solver before Clarabel takes over.
+    pub as_max_iter: u32,
+    /// Re-check the last infeasibility certificate before solving the hard problem.
+    pub infeasibility_shortcut: bool,
 }
 
 impl ControllerConfig {
@@ -115,9 +130,13 @@ impl ControllerConfig {
             mode: TerminalMode::HardThenSoft,
             terminal: TerminalComponents::All,
             end_weight,
-            penalize_first_move: false,
+            // SPEC §5: on by default (ours); `false` is the paper's form.
+            penalize_first_move: true,
             max_iter: 200,
             carry_over: true,
+            solver: QpSolver::ActiveSet,
+            as_max_iter: 50,
+            infeasibility_shortcut: true,
         }
     }
 
@@ -189,6 +208,9 @@ impl Controller {
         mcfg.end_weight = cfg.end_weight;
         mcfg.penalize_first_move = cfg.penalize_first_move;
         mcfg.max_iter = cfg.max_iter;
+        mcfg.solver = cfg.solver;
+        mcfg.as_max_iter = cfg.as_max_iter;
+        mcfg.infeasibility_shortcut = cfg.infeasibility_shortcut;
         let mut mpc = Mpc::new(n, m, h, mcfg)?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();

@@ -15,7 +15,7 @@ use mako_core::control::{
     noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller,
     ControllerConfig, StepReport,
 };
-use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo};
+use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver};
 use mako_core::{MakoError, PlantConfig, System};
 
 #[pyclass(name = "ControllerConfig", module = "mako_rs._core", frozen, skip_from_py_object)]
@@ -30,7 +30,8 @@ impl PyControllerConfig {
     #[new]
     #[pyo3(signature = (system, adaptation="robust", *, alpha=None, noise_set=None, eps_w=None, eps_v=None,
                         q=None, r=None, horizon=None, terminal=None, terminal_components=None,
-                        end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None))]
+                        end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None,
+                        solver=None, as_max_iter=None, infeasibility_shortcut=None))]
     fn new(
         system: &str,
         adaptation: &str,
@@ -47,6 +48,9 @@ impl PyControllerConfig {
         penalize_first_move: Option<bool>,
         max_iter: Option<u32>,
         carry_over: Option<bool>,
+        solver: Option<&str>,
+        as_max_iter: Option<u32>,
+        infeasibility_shortcut: Option<bool>,
     ) -> PyMakoResult<Self> {
         let sys = System::from_name(system)?;
         let mut c = ControllerConfig::for_system(sys, Adaptation::from_name(adaptation)?);
@@ -63,6 +67,9 @@ impl PyControllerConfig {
         if let Some(v) = penalize_first_move { c.penalize_first_move = v; }
         if let Some(v) = max_iter { c.max_iter = v; }
         if let Some(v) = carry_over { c.carry_over = v; }
+        if let Some(v) = solver { c.solver = QpSolver::from_name(v)?; }
+        if let Some(v) = as_max_iter { c.as_max_iter = v; }
+        if let Some(v) = infeasibility_shortcut { c.infeasibility_shortcut = v; }
         Ok(PyControllerConfig { system: sys, inner: c })
     }
 
@@ -71,7 +78,7 @@ impl PyControllerConfig {
         let c = &self.inner;
         let d = PyDict::new(py);
         d.set_item("system", self.system.name())?;
-        d.set_item("adaptation", format!("{:?}", c.adaptation).to_lowercase())?;
+        d.set_item("adaptation", c.adaptation.as_str())?;
         d.set_item("alpha", c.alpha)?;
         d.set_item("noise_set", format!("{:?}", c.noise_set).to_lowercase())?;
         d.set_item("eps_w", c.eps_w)?;
@@ -79,12 +86,15 @@ impl PyControllerConfig {
         d.set_item("q", c.q.clone())?;
         d.set_item("r", c.r.clone())?;
         d.set_item("horizon", c.horizon)?;
-        d.set_item("terminal", format!("{:?}", c.mode))?;
-        d.set_item("terminal_components", format!("{:?}", c.terminal).to_lowercase())?;
+        d.set_item("terminal", c.mode.as_str())?;
+        d.set_item("terminal_components", c.terminal.as_str())?;
         d.set_item("end_weight", c.end_weight)?;
         d.set_item("penalize_first_move", c.penalize_first_move)?;
         d.set_item("max_iter", c.max_iter)?;
         d.set_item("carry_over", c.carry_over)?;
+        d.set_item("solver", c.solver.as_str())?;
+        d.set_item("as_max_iter", c.as_max_iter)?;
+        d.set_item("infeasibility_shortcut", c.infeasibility_shortcut)?;
         Ok(d)
     }
 }
@@ -112,6 +122,9 @@ fn mpc_info_dict<'py>(py: Python<'py>, r: &MpcInfo) -> PyResult<Bound<'py, PyDic
     d.set_item("hard_status", r.hard_status.map(|s| s.as_str()))?;
     d.set_item("soft_status", r.soft_status.map(|s| s.as_str()))?;
     d.set_item("iterations", r.iterations)?;
+    d.set_item("solver", r.solver.as_str())?;
+    d.set_item("clarabel_fallbacks", r.clarabel_fallbacks)?;
+    d.set_item("hard_certified", r.hard_certified)?;
     d.set_item("build_time", r.build_time)?;
     d.set_item("solve_time", r.solve_time)?;
     Ok(d)
@@ -200,7 +213,8 @@ fn adapt<'py>(
 /// One condensed-MPC solve on given matrices (normalized coordinates).
 #[pyfunction]
 #[pyo3(signature = (a, b, c, g0, r, q, rw, u_low, u_high, horizon=16, terminal="hard_then_soft",
-                    end_weight=1.0, terminal_components="all", u_prev=None, penalize_first_move=false, max_iter=200))]
+                    end_weight=1.0, terminal_components="all", u_prev=None, penalize_first_move=false, max_iter=200,
+                    solver="active_set"))]
 fn solve_mpc<'py>(
     py: Python<'py>,
     a: PyReadonlyArray2<'_, f64>,
@@ -219,6 +233,7 @@ fn solve_mpc<'py>(
     u_prev: Option<PyReadonlyArray1<'_, f64>>,
     penalize_first_move: bool,
     max_iter: u32,
+    solver: &str,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
     let m = rw.len();
     let mut cfg = MpcConfig::new(q, rw, u_low, u_high);
@@ -228,6 +243,7 @@ fn solve_mpc<'py>(
     cfg.end_weight = end_weight;
     cfg.penalize_first_move = penalize_first_move;
     cfg.max_iter = max_iter;
+    cfg.solver = QpSolver::from_name(solver).map_err(PyMakoError::from)?;
     let (av, _, _) = vec2(&a);
     let (bv, _, _) = vec2(&b);
     let (cv, _, _) = vec2(&c);
@@ -254,6 +270,10 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     d.set_item("status", statuses)?;
     let col = |f: fn(&StepReport) -> f64| out1(py, ep.reports.iter().map(f).collect());
     d.set_item("iterations", col(|r| r.mpc.iterations as f64))?;
+    d.set_item("clarabel_fallbacks", col(|r| r.mpc.clarabel_fallbacks as f64))?;
+    d.set_item("hard_certified", col(|r| r.mpc.hard_certified as u8 as f64))?;
+    let solvers: Vec<&str> = ep.reports.iter().map(|r| r.mpc.solver.as_str()).collect();
+    d.set_item("solver", solvers)?;
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;
     d.set_item("t_encode", col(|r| r.t_encode))?;
     d.set_item("t_adapt", col(|r| r.t_adapt))?;

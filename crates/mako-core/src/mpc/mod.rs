@@ -22,13 +22,16 @@
 //! No regularization is added to P: Clarabel regularizes its KKT system itself, and the box
 //! keeps every problem bounded even where P is only semidefinite.
 
+mod active_set;
+mod clarabel_qp;
 mod condense;
 
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::Instant;
 
-use clarabel::algebra::*;
-use clarabel::solver::*;
+use clarabel::solver::SolverStatus;
+
+pub use active_set::{ActiveSet, AsStatus};
+use clarabel_qp::Qp;
 
 use crate::error::{check_finite, check_len, MakoError, Result};
 
@@ -43,6 +46,17 @@ pub enum TerminalMode {
     HardOnly,
 }
 
+impl TerminalMode {
+    /// The canonical name (`control::terminal_mode_from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerminalMode::HardThenSoft => "hard_then_soft",
+            TerminalMode::SoftOnly => "soft",
+            TerminalMode::HardOnly => "hard",
+        }
+    }
+}
+
 /// Which components of Ĉĝ_H = r̄ the hard problem imposes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TerminalComponents {
@@ -50,6 +64,48 @@ pub enum TerminalComponents {
     All,
     /// Only the components with Q_i > 0.
     Weighted,
+}
+
+impl TerminalComponents {
+    /// The canonical name (`control::terminal_components_from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerminalComponents::All => "all",
+            TerminalComponents::Weighted => "weighted",
+        }
+    }
+}
+
+/// Which QP solver a step uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpSolver {
+    /// The dense primal–dual active-set solver (`active_set.rs`), warm-started from the
+    /// previous plan; Clarabel solves any problem it does not converge on (default).
+    ActiveSet,
+    /// Clarabel's interior-point method on every problem (the reference).
+    Clarabel,
+}
+
+impl QpSolver {
+    pub const NAMES: &'static str = "active_set, clarabel";
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            QpSolver::ActiveSet => "active_set",
+            QpSolver::Clarabel => "clarabel",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "active_set" => Ok(QpSolver::ActiveSet),
+            "clarabel" => Ok(QpSolver::Clarabel),
+            _ => Err(MakoError::InvalidConfig {
+                what: "solver".into(),
+                reason: format!("unknown value {s:?}; valid: {}", Self::NAMES),
+            }),
+        }
+    }
 }
 
 /// Controller settings; everything in normalized coordinates.
@@ -71,6 +127,15 @@ pub struct MpcConfig {
     pub penalize_first_move: bool,
     /// Clarabel iteration limit per solve.
     pub max_iter: u32,
+    /// The QP solver (active-set by default, Clarabel as its fallback).
+    pub solver: QpSolver,
+    /// Iteration cap of the active-set solver (each iteration is one Cholesky); past it
+    /// the problem goes to Clarabel.
+    pub as_max_iter: u32,
+    /// Skip the hard problem when the infeasibility certificate of an earlier step still
+    /// proves, on the new data, that no input in the box meets the terminal equality
+    /// (exact: it never changes which problem is applied).
+    pub infeasibility_shortcut: bool,
     /// Clarabel's duality-gap tolerance (absolute and relative). The QP objective omits
     /// the constant Σ‖f_t − r̄‖²_Q, so a relative gap is relative to a number that can be
     /// much larger than the cost itself; Clarabel's 1e-8 then leaves plans accurate to only
@@ -95,6 +160,9 @@ impl MpcConfig {
             end_weight: 1.0,
             penalize_first_move: false,
             max_iter: 200,
+            solver: QpSolver::ActiveSet,
+            as_max_iter: 50,
+            infeasibility_shortcut: true,
             tol_gap: 1e-10,
             tol_feas: 1e-8,
         }
@@ -107,6 +175,9 @@ impl MpcConfig {
         }
         if self.max_iter == 0 {
             return Err(bad("max_iter", "must be at least 1"));
+        }
+        if self.as_max_iter == 0 {
+            return Err(bad("as_max_iter", "must be at least 1"));
         }
         check_len("Q", &self.q, n)?;
         check_len("R", &self.r, m)?;
@@ -136,6 +207,10 @@ impl MpcConfig {
         Ok(())
     }
 }
+
+/// Margin of the infeasibility re-check, relative to 1 + ‖d‖∞: the smallest terminal
+/// residual that counts as proof (Clarabel's feasibility tolerance is 1e-8).
+const CERT_MARGIN: f64 = 1e-6;
 
 /// Which problem produced the applied plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -242,146 +317,19 @@ pub struct MpcInfo {
     /// Per-problem statuses; `None` where that problem was not attempted.
     pub hard_status: Option<QpStatus>,
     pub soft_status: Option<QpStatus>,
-    /// Interior-point iterations, summed over the attempts.
+    /// Solver iterations (interior-point iterations, or active-set factorizations),
+    /// summed over the attempts.
     pub iterations: u32,
+    /// The solver of the applied plan (for a fallback plan: the configured solver).
+    pub solver: QpSolver,
+    /// Attempts of this step that the active-set solver handed to Clarabel.
+    pub clarabel_fallbacks: u32,
+    /// The hard problem was skipped: an earlier certificate proved it infeasible again.
+    pub hard_certified: bool,
     /// Forming q and b and pushing data into the solvers (and their first setup).
     pub build_time: f64,
     /// Time inside Clarabel's `solve`, summed over the attempts.
     pub solve_time: f64,
-}
-
-/// One persistent Clarabel problem with its own value buffers (CSC order).
-struct Qp {
-    solver: Option<DefaultSolver<f64>>,
-    /// P and A changed since they were last pushed.
-    dirty: bool,
-    p_vals: Vec<f64>,
-    a_vals: Vec<f64>,
-    q: Vec<f64>,
-    b: Vec<f64>,
-    /// Rows of the ZeroCone (0 for the soft problem).
-    n_eq: usize,
-}
-
-impl Qp {
-    fn new(nu: usize, n_eq: usize) -> Self {
-        Qp {
-            solver: None,
-            dirty: true,
-            p_vals: vec![0.0; nu * (nu + 1) / 2],
-            a_vals: vec![0.0; nu * (n_eq + 2)],
-            q: vec![0.0; nu],
-            b: vec![0.0; n_eq + 2 * nu],
-            n_eq,
-        }
-    }
-
-    fn matrices(&self, nu: usize) -> (CscMatrix<f64>, CscMatrix<f64>) {
-        // The dense upper triangle of P, column by column, zeros included.
-        let mut colptr = Vec::with_capacity(nu + 1);
-        let mut rowval = Vec::with_capacity(self.p_vals.len());
-        colptr.push(0);
-        for c in 0..nu {
-            rowval.extend(0..=c);
-            colptr.push(rowval.len());
-        }
-        let p = CscMatrix::new(nu, nu, colptr, rowval, self.p_vals.clone());
-        // A: per column the n_eq terminal rows, then the rows of I and −I.
-        let ne = self.n_eq;
-        let mut colptr = Vec::with_capacity(nu + 1);
-        let mut rowval = Vec::with_capacity(self.a_vals.len());
-        colptr.push(0);
-        for c in 0..nu {
-            rowval.extend(0..ne);
-            rowval.push(ne + c);
-            rowval.push(ne + nu + c);
-            colptr.push(rowval.len());
-        }
-        let a = CscMatrix::new(ne + 2 * nu, nu, colptr, rowval, self.a_vals.clone());
-        (p, a)
-    }
-
-    fn build(&mut self, nu: usize, cfg: &MpcConfig) -> std::result::Result<(), ()> {
-        let (p, a) = self.matrices(nu);
-        let mut cones = Vec::with_capacity(2);
-        if self.n_eq > 0 {
-            cones.push(ZeroConeT(self.n_eq));
-        }
-        cones.push(NonnegativeConeT(2 * nu));
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .presolve_enable(false)
-            .input_sparse_dropzeros(false)
-            .max_iter(cfg.max_iter)
-            .tol_gap_abs(cfg.tol_gap)
-            .tol_gap_rel(cfg.tol_gap)
-            .tol_feas(cfg.tol_feas)
-            .build()
-            .map_err(|_| ())?;
-        let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings).map_err(|_| ())?;
-        if !solver.is_data_update_allowed() {
-            return Err(());
-        }
-        self.solver = Some(solver);
-        self.dirty = false;
-        Ok(())
-    }
-
-    /// Push the current data and solve. Returns (status, iterations, seconds in solve).
-    fn run(&mut self, nu: usize, cfg: &MpcConfig, data_finite: bool, build_s: &mut f64) -> (QpStatus, u32, f64) {
-        let t0 = Instant::now();
-        if !(data_finite && self.q.iter().chain(&self.b).all(|v| v.is_finite())) {
-            return (QpStatus::NonFiniteData, 0, 0.0);
-        }
-        if self.solver.is_none() {
-            // Built on first use with real data: Clarabel equilibrates once, at setup, and
-            // keeps that scaling for every later update, so a representative problem (not
-            // a placeholder) should set it.
-            if self.build(nu, cfg).is_err() {
-                self.solver = None;
-                *build_s += t0.elapsed().as_secs_f64();
-                return (QpStatus::SetupFailed, 0, 0.0);
-            }
-        } else {
-            let solver = self.solver.as_mut().expect("checked above");
-            let mut ok = true;
-            if self.dirty {
-                ok &= solver.update_P(&self.p_vals).is_ok();
-                ok &= solver.update_A(&self.a_vals).is_ok();
-            }
-            ok &= solver.update_q(&self.q).is_ok();
-            ok &= solver.update_b(&self.b).is_ok();
-            if !ok {
-                self.solver = None;
-                self.dirty = true;
-                *build_s += t0.elapsed().as_secs_f64();
-                return (QpStatus::SetupFailed, 0, 0.0);
-            }
-            self.dirty = false;
-        }
-        *build_s += t0.elapsed().as_secs_f64();
-
-        let solver = self.solver.as_mut().expect("built above");
-        let t1 = Instant::now();
-        // Clarabel does not panic on finite data, but a control step must never unwind.
-        let outcome = catch_unwind(AssertUnwindSafe(|| solver.solve()));
-        let secs = t1.elapsed().as_secs_f64();
-        if outcome.is_err() {
-            self.solver = None;
-            self.dirty = true;
-            return (QpStatus::Panicked, 0, secs);
-        }
-        let sol = &solver.solution;
-        let mut status = QpStatus::from_clarabel(sol.status);
-        if status.is_solved() && !sol.x.iter().all(|v| v.is_finite()) {
-            status = QpStatus::NonFiniteSolution;
-        }
-        (status, sol.iterations, secs)
-    }
-
-    fn x(&self) -> &[f64] {
-        &self.solver.as_ref().expect("solved").solution.x
-    }
 }
 
 /// A condensed MPC controller: dimensions and weights fixed at construction, the model
@@ -404,7 +352,19 @@ pub struct Mpc {
     w1: Vec<f64>,
     p_hard: Vec<f64>,
     p_term: Vec<f64>,
+    /// p_hard + e_w·p_term (full, for the active-set solver).
+    p_soft: Vec<f64>,
+    /// Terminal rows S_H (n_eq×nu, row-major).
+    e_term: Vec<f64>,
+    lo_full: Vec<f64>,
+    hi_full: Vec<f64>,
     q_term: Vec<f64>,
+    as_hard: ActiveSet,
+    as_soft: ActiveSet,
+    /// Farkas certificate (terminal rows) of the last proven-infeasible hard problem.
+    cert: Vec<f64>,
+    has_cert: bool,
+    w_cert: Vec<f64>,
     g_cur: Vec<f64>,
     g_next: Vec<f64>,
     err: Vec<f64>,
@@ -431,7 +391,8 @@ impl Mpc {
             TerminalComponents::All => (0..n).collect(),
             TerminalComponents::Weighted => (0..n).filter(|&i| config.q[i] > 0.0).collect(),
         };
-        let mut hard = Qp::new(nu, term_idx.len());
+        let ne = term_idx.len();
+        let mut hard = Qp::new(nu, ne);
         let mut soft = Qp::new(nu, 0);
         // Constant parts: the box rows of A and b.
         for qp in [&mut hard, &mut soft] {
@@ -458,7 +419,16 @@ impl Mpc {
             w1: vec![0.0; h * m],
             p_hard: vec![0.0; nu * nu],
             p_term: vec![0.0; nu * nu],
+            p_soft: vec![0.0; nu * nu],
+            e_term: vec![0.0; ne * nu],
+            lo_full: (0..nu).map(|i| config.u_low[i % m]).collect(),
+            hi_full: (0..nu).map(|i| config.u_high[i % m]).collect(),
             q_term: vec![0.0; nu],
+            as_hard: ActiveSet::new(nu, ne),
+            as_soft: ActiveSet::new(nu, 0),
+            cert: vec![0.0; ne],
+            has_cert: false,
+            w_cert: vec![0.0; nu],
             g_cur: vec![0.0; h],
             g_next: vec![0.0; h],
             err: vec![0.0; hz * n],
@@ -487,9 +457,12 @@ impl Mpc {
         self.has_plan.then_some(&self.plan[..])
     }
 
-    /// Forget the previous plan (episode start).
+    /// Forget the previous plan and the solvers' warm starts (episode start).
     pub fn reset(&mut self) {
         self.has_plan = false;
+        self.has_cert = false;
+        self.as_hard.reset();
+        self.as_soft.reset();
     }
 
     /// Install Â (h×h), B̂ (h×m), Ĉ (n×h), row-major: Markov blocks, Hessians and the
@@ -522,12 +495,14 @@ impl Mpc {
         );
         // Upper triangles in CSC order: column c, rows 0..=c.
         let ew = self.cfg.end_weight;
+        for (s, (ph, pt)) in self.p_soft.iter_mut().zip(self.p_hard.iter().zip(&self.p_term)) {
+            *s = ph + ew * pt;
+        }
         let mut k = 0;
         for col in 0..nu {
             for row in 0..=col {
-                let v = self.p_hard[row * nu + col];
-                self.hard.p_vals[k] = v;
-                self.soft.p_vals[k] = v + ew * self.p_term[row * nu + col];
+                self.hard.p_vals[k] = self.p_hard[row * nu + col];
+                self.soft.p_vals[k] = self.p_soft[row * nu + col];
                 k += 1;
             }
         }
@@ -539,6 +514,7 @@ impl Mpc {
                 let col = j * m + p;
                 for (e, &i) in self.term_idx.iter().enumerate() {
                     self.hard.a_vals[col * (ne + 2) + e] = mk[i * m + p];
+                    self.e_term[e * nu + col] = mk[i * m + p];
                 }
             }
         }
@@ -547,6 +523,74 @@ impl Mpc {
         self.soft.dirty = true;
         self.has_model = true;
         Ok(())
+    }
+
+    /// Does the stored certificate y still prove the hard problem infeasible on the current
+    /// data? With E = S_H and d = −e_H, every U in the box has
+    /// yᵀ(EU − d) ≥ Σ_i min(w_i·lo_i, w_i·hi_i) − yᵀd, w = Eᵀy; if that lower bound (or the
+    /// same for −y) exceeds δ‖y‖, no U in the box gets the terminal residual below δ. δ is
+    /// far above Clarabel's feasibility tolerance, so a problem skipped here is one
+    /// Clarabel would also have reported infeasible.
+    fn certified_infeasible(&mut self) -> bool {
+        if !self.has_cert {
+            return false;
+        }
+        let (nu, ne) = (self.nu, self.term_idx.len());
+        let y = &self.cert;
+        let ynorm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !(ynorm > 0.0 && ynorm.is_finite()) {
+            return false;
+        }
+        self.w_cert.iter_mut().for_each(|w| *w = 0.0);
+        for e in 0..ne {
+            let row = &self.e_term[e * nu..(e + 1) * nu];
+            for (w, &v) in self.w_cert.iter_mut().zip(row) {
+                *w += y[e] * v;
+            }
+        }
+        let yd: f64 = (0..ne).map(|e| y[e] * self.hard.b[e]).sum();
+        let (mut lo_sum, mut hi_sum) = (0.0, 0.0);
+        for i in 0..nu {
+            let (a, b) = (self.w_cert[i] * self.lo_full[i], self.w_cert[i] * self.hi_full[i]);
+            lo_sum += a.min(b);
+            hi_sum += a.max(b);
+        }
+        let d_inf = self.hard.b[..ne].iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
+        let delta = CERT_MARGIN * (1.0 + d_inf) * ynorm;
+        let (min_r, max_r) = (lo_sum - yd, hi_sum - yd);
+        (min_r > delta || max_r < -delta) && min_r.is_finite() && max_r.is_finite()
+    }
+
+    /// Solve one problem with the configured solver (the active-set solver hands what it
+    /// does not converge on to Clarabel). Returns the status and the solver whose point
+    /// is valid.
+    fn attempt(&mut self, which: Problem, info: &mut MpcInfo, build_time: &mut f64) -> (QpStatus, QpSolver) {
+        let nu = self.nu;
+        if self.cfg.solver == QpSolver::ActiveSet {
+            let (qp, solver, p) = match which {
+                Problem::Hard => (&self.hard, &mut self.as_hard, &self.p_hard),
+                _ => (&self.soft, &mut self.as_soft, &self.p_soft),
+            };
+            if !(self.model_finite && qp.q.iter().chain(&qp.b).all(|v| v.is_finite())) {
+                return (QpStatus::NonFiniteData, QpSolver::ActiveSet);
+            }
+            let ne = qp.n_eq;
+            let eq = (ne > 0).then(|| (&self.e_term[..], &qp.b[..ne]));
+            let t = Instant::now();
+            solver.shift_warm_start(self.m);
+            let (st, it) = solver.solve(p, &qp.q, &self.lo_full, &self.hi_full, eq, self.cfg.as_max_iter);
+            info.solve_time += t.elapsed().as_secs_f64();
+            info.iterations += it;
+            if st == AsStatus::Solved && solver.x().iter().all(|v| v.is_finite()) {
+                return (QpStatus::Solved, QpSolver::ActiveSet);
+            }
+            info.clarabel_fallbacks += 1;
+        }
+        let qp = if which == Problem::Hard { &mut self.hard } else { &mut self.soft };
+        let (st, it, secs) = qp.run(nu, &self.cfg, self.model_finite, build_time);
+        info.iterations += it;
+        info.solve_time += secs;
+        (st, QpSolver::Clarabel)
     }
 
     /// One control step: writes the plan (row-major (H, m)) into `out_u` and reports what
@@ -602,33 +646,48 @@ impl Mpc {
             hard_status: None,
             soft_status: None,
             iterations: 0,
+            solver: self.cfg.solver,
+            clarabel_fallbacks: 0,
+            hard_certified: false,
             build_time: 0.0,
             solve_time: 0.0,
         };
-        let mut used: Option<Problem> = None;
+        let mut used: Option<(Problem, QpSolver)> = None;
         if try_hard {
-            let (st, it, secs) = self.hard.run(nu, &self.cfg, self.model_finite, &mut build_time);
-            info.hard_status = Some(st);
-            info.status = st;
-            info.iterations += it;
-            info.solve_time += secs;
-            if st.is_solved() {
-                used = Some(Problem::Hard);
+            if self.cfg.infeasibility_shortcut && self.model_finite && self.certified_infeasible() {
+                info.hard_status = Some(QpStatus::PrimalInfeasible);
+                info.status = QpStatus::PrimalInfeasible;
+                info.hard_certified = true;
+            } else {
+                let (st, solver) = self.attempt(Problem::Hard, &mut info, &mut build_time);
+                info.hard_status = Some(st);
+                info.status = st;
+                if st.is_solved() {
+                    used = Some((Problem::Hard, solver));
+                } else if let Some(z) = self.hard.certificate().filter(|_| solver == QpSolver::Clarabel) {
+                    // Keep Clarabel's certificate for the next steps' re-check.
+                    self.cert.copy_from_slice(z);
+                    self.has_cert = self.cert.iter().all(|v| v.is_finite());
+                }
             }
         }
         if try_soft && used.is_none() {
-            let (st, it, secs) = self.soft.run(nu, &self.cfg, self.model_finite, &mut build_time);
+            let (st, solver) = self.attempt(Problem::Soft, &mut info, &mut build_time);
             info.soft_status = Some(st);
             info.status = st;
-            info.iterations += it;
-            info.solve_time += secs;
             if st.is_solved() {
-                used = Some(Problem::Soft);
+                used = Some((Problem::Soft, solver));
             }
         }
         match used {
-            Some(p) => {
-                let x = if p == Problem::Hard { self.hard.x() } else { self.soft.x() };
+            Some((p, solver)) => {
+                info.solver = solver;
+                let x = match (p, solver) {
+                    (Problem::Hard, QpSolver::ActiveSet) => self.as_hard.x(),
+                    (_, QpSolver::ActiveSet) => self.as_soft.x(),
+                    (Problem::Hard, QpSolver::Clarabel) => self.hard.x(),
+                    (_, QpSolver::Clarabel) => self.soft.x(),
+                };
                 // Interior points may sit a tolerance outside the box; applied inputs never do.
                 for (i, (o, &v)) in self.plan.iter_mut().zip(x).enumerate() {
                     *o = v.clamp(self.cfg.u_low[i % m], self.cfg.u_high[i % m]);

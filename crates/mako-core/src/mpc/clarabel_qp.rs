@@ -1,0 +1,153 @@
+//! One persistent Clarabel problem per MPC problem (hard, soft): the reference solver, and
+//! the fallback of the active-set solver.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::time::Instant;
+
+use clarabel::algebra::*;
+use clarabel::solver::*;
+
+use super::{MpcConfig, QpStatus};
+
+/// One persistent Clarabel problem with its own value buffers (CSC order).
+pub(crate) struct Qp {
+    pub(crate) solver: Option<DefaultSolver<f64>>,
+    /// P and A changed since they were last pushed.
+    pub(crate) dirty: bool,
+    pub(crate) p_vals: Vec<f64>,
+    pub(crate) a_vals: Vec<f64>,
+    pub(crate) q: Vec<f64>,
+    pub(crate) b: Vec<f64>,
+    /// Rows of the ZeroCone (0 for the soft problem).
+    pub(crate) n_eq: usize,
+}
+
+impl Qp {
+    pub(crate) fn new(nu: usize, n_eq: usize) -> Self {
+        Qp {
+            solver: None,
+            dirty: true,
+            p_vals: vec![0.0; nu * (nu + 1) / 2],
+            a_vals: vec![0.0; nu * (n_eq + 2)],
+            q: vec![0.0; nu],
+            b: vec![0.0; n_eq + 2 * nu],
+            n_eq,
+        }
+    }
+
+    fn matrices(&self, nu: usize) -> (CscMatrix<f64>, CscMatrix<f64>) {
+        // The dense upper triangle of P, column by column, zeros included.
+        let mut colptr = Vec::with_capacity(nu + 1);
+        let mut rowval = Vec::with_capacity(self.p_vals.len());
+        colptr.push(0);
+        for c in 0..nu {
+            rowval.extend(0..=c);
+            colptr.push(rowval.len());
+        }
+        let p = CscMatrix::new(nu, nu, colptr, rowval, self.p_vals.clone());
+        // A: per column the n_eq terminal rows, then the rows of I and −I.
+        let ne = self.n_eq;
+        let mut colptr = Vec::with_capacity(nu + 1);
+        let mut rowval = Vec::with_capacity(self.a_vals.len());
+        colptr.push(0);
+        for c in 0..nu {
+            rowval.extend(0..ne);
+            rowval.push(ne + c);
+            rowval.push(ne + nu + c);
+            colptr.push(rowval.len());
+        }
+        let a = CscMatrix::new(ne + 2 * nu, nu, colptr, rowval, self.a_vals.clone());
+        (p, a)
+    }
+
+    fn build(&mut self, nu: usize, cfg: &MpcConfig) -> std::result::Result<(), ()> {
+        let (p, a) = self.matrices(nu);
+        let mut cones = Vec::with_capacity(2);
+        if self.n_eq > 0 {
+            cones.push(ZeroConeT(self.n_eq));
+        }
+        cones.push(NonnegativeConeT(2 * nu));
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .presolve_enable(false)
+            .input_sparse_dropzeros(false)
+            .max_iter(cfg.max_iter)
+            .tol_gap_abs(cfg.tol_gap)
+            .tol_gap_rel(cfg.tol_gap)
+            .tol_feas(cfg.tol_feas)
+            .build()
+            .map_err(|_| ())?;
+        let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings).map_err(|_| ())?;
+        if !solver.is_data_update_allowed() {
+            return Err(());
+        }
+        self.solver = Some(solver);
+        self.dirty = false;
+        Ok(())
+    }
+
+    /// Push the current data and solve. Returns (status, iterations, seconds in solve).
+    pub(crate) fn run(&mut self, nu: usize, cfg: &MpcConfig, data_finite: bool, build_s: &mut f64) -> (QpStatus, u32, f64) {
+        let t0 = Instant::now();
+        if !(data_finite && self.q.iter().chain(&self.b).all(|v| v.is_finite())) {
+            return (QpStatus::NonFiniteData, 0, 0.0);
+        }
+        if self.solver.is_none() {
+            // Built on first use with real data: Clarabel equilibrates once, at setup, and
+            // keeps that scaling for every later update, so a representative problem (not
+            // a placeholder) should set it.
+            if self.build(nu, cfg).is_err() {
+                self.solver = None;
+                *build_s += t0.elapsed().as_secs_f64();
+                return (QpStatus::SetupFailed, 0, 0.0);
+            }
+        } else {
+            let solver = self.solver.as_mut().expect("checked above");
+            let mut ok = true;
+            if self.dirty {
+                ok &= solver.update_P(&self.p_vals).is_ok();
+                ok &= solver.update_A(&self.a_vals).is_ok();
+            }
+            ok &= solver.update_q(&self.q).is_ok();
+            ok &= solver.update_b(&self.b).is_ok();
+            if !ok {
+                self.solver = None;
+                self.dirty = true;
+                *build_s += t0.elapsed().as_secs_f64();
+                return (QpStatus::SetupFailed, 0, 0.0);
+            }
+            self.dirty = false;
+        }
+        *build_s += t0.elapsed().as_secs_f64();
+
+        let solver = self.solver.as_mut().expect("built above");
+        let t1 = Instant::now();
+        // Clarabel does not panic on finite data, but a control step must never unwind.
+        let outcome = catch_unwind(AssertUnwindSafe(|| solver.solve()));
+        let secs = t1.elapsed().as_secs_f64();
+        if outcome.is_err() {
+            self.solver = None;
+            self.dirty = true;
+            return (QpStatus::Panicked, 0, secs);
+        }
+        let sol = &solver.solution;
+        let mut status = QpStatus::from_clarabel(sol.status);
+        if status.is_solved() && !sol.x.iter().all(|v| v.is_finite()) {
+            status = QpStatus::NonFiniteSolution;
+        }
+        (status, sol.iterations, secs)
+    }
+
+    /// After a primal-infeasible outcome: Clarabel's Farkas certificate restricted to the
+    /// equality rows (the box rows' part is recomputed from it when it is re-checked).
+    pub(crate) fn certificate(&self) -> Option<&[f64]> {
+        let sol = &self.solver.as_ref()?.solution;
+        matches!(sol.status, SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible)
+            .then(|| &sol.z[..self.n_eq])
+    }
+
+    pub(crate) fn x(&self) -> &[f64] {
+        &self.solver.as_ref().expect("solved").solution.x
+    }
+}
+
