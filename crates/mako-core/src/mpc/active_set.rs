@@ -67,6 +67,17 @@ pub struct ActiveSet {
     pub last_residual: f64,
 }
 
+/// Lower Cholesky of a small dense n×n matrix in place (row-major); false if not definite.
+pub(crate) fn cholesky(a: &mut [f64], n: usize) -> bool {
+    cholesky_in_place(a, n, n)
+}
+
+/// Solve (LLᵀ) x = b in place with the factor of `cholesky`.
+pub(crate) fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    forward(l, n, n, b);
+    backward(l, n, n, b);
+}
+
 fn cholesky_in_place(a: &mut [f64], n: usize, ld: usize) -> bool {
     // Lower Cholesky, row-major with leading dimension `ld`; only the lower triangle is read.
     for j in 0..n {

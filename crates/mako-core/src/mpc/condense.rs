@@ -15,15 +15,17 @@
 //! solve), and the Markov blocks by propagating the m columns of B̂ (H·h²·m per model),
 //! instead of the H·n·h² of forming Ĉ Â^t; n > m + 1 on every system.
 
-/// Markov blocks M_k = Ĉ Â^k B̂ for k = 0..H−1 into `markov` (H·n·m, block k row-major n×m).
-/// `w0`, `w1` are scratch of length h·m; B̂'s columns are kept column-major (m×h) in them so
-/// that every product is a contiguous dot product.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn markov_blocks(
+/// Markov blocks M_k = Ĉ Â^k B̂ for k = 0..H−1 into `markov` (H·n·m, block k row-major n×m)
+/// and, with `g0`, the free-response errors e_t = ĈÂ^tĝ_0 − r̄ (t = 1..H) into `err`, from
+/// one pass over Â per step of the horizon for all m + 1 vectors (`propagate`). `w0`, `w1`
+/// are scratch of length h·(m+1); the vectors are stored one after another (B̂'s columns,
+/// then ĝ) so that every product is a contiguous dot product.
+pub fn markov_and_free(
     (h, m, n, horizon): (usize, usize, usize, usize),
     a: &[f64],
     b: &[f64],
     c: &[f64],
+    free: Option<(&[f64], &[f64], &mut [f64])>,
     w0: &mut [f64],
     w1: &mut [f64],
     markov: &mut [f64],
@@ -33,30 +35,61 @@ pub(crate) fn markov_blocks(
             w0[j * h + l] = b[l * m + j];
         }
     }
+    let k = if let Some((g0, _, _)) = &free {
+        w0[m * h..(m + 1) * h].copy_from_slice(g0);
+        m + 1
+    } else {
+        m
+    };
     let (mut cur, mut next) = (w0, w1);
-    for k in 0..horizon {
-        let mk = &mut markov[k * n * m..(k + 1) * n * m];
+    let (r_err, mut err) = match free {
+        Some((_, r, err)) => (Some(r), Some(err)),
+        None => (None, None),
+    };
+    for t in 0..horizon {
+        let mk = &mut markov[t * n * m..(t + 1) * n * m];
         for i in 0..n {
             let ci = &c[i * h..(i + 1) * h];
             for j in 0..m {
                 mk[i * m + j] = dot(ci, &cur[j * h..(j + 1) * h]);
             }
         }
-        if k + 1 < horizon {
-            for j in 0..m {
-                let col = &cur[j * h..(j + 1) * h];
-                for i in 0..h {
-                    next[j * h + i] = dot(&a[i * h..(i + 1) * h], col);
-                }
-            }
+        // ĝ_{t+1} = Â ĝ_t (free response) always; B̂'s columns only while blocks remain.
+        let (lo, hi) = if t + 1 < horizon { (0, k) } else { (m, k) };
+        if lo < hi {
+            propagate(a, h, &cur[lo * h..hi * h], &mut next[lo * h..hi * h]);
             std::mem::swap(&mut cur, &mut next);
+        }
+        if let (Some(r), Some(err)) = (r_err, err.as_deref_mut()) {
+            let g = &cur[m * h..(m + 1) * h];
+            for i in 0..n {
+                err[t * n + i] = dot(&c[i * h..(i + 1) * h], g) - r[i];
+            }
         }
     }
 }
 
+/// Markov blocks alone (see `markov_and_free`).
+pub fn markov_blocks(
+    dims: (usize, usize, usize, usize),
+    a: &[f64],
+    b: &[f64],
+    c: &[f64],
+    w0: &mut [f64],
+    w1: &mut [f64],
+    markov: &mut [f64],
+) {
+    markov_and_free(dims, a, b, c, None, w0, w1, markov)
+}
+
 /// Dense Hessians (nu×nu row-major, nu = m·H, exactly symmetric by construction):
 /// `p_hard` = 2 Σ_{t=1}^{H−1} S_tᵀQS_t + 2 D_R, `p_term` = 2 S_HᵀQS_H.
-pub(crate) fn hessians(
+///
+/// Block (i, j), i ≤ j, lag d = j − i: Σ_{k=0}^{H−2−j} T_d(k) with T_d(k) = M_{k+d}ᵀ Q M_k,
+/// and the terminal block is T_d(H−1−j). Walking j down from H−1 for each lag, the hard
+/// block is the running sum of the T_d(k) already seen — each T_d(k) is formed once
+/// (O(H²·n·m²) instead of O(H³·n·m²)), added in the same order as the direct sum.
+pub fn hessians(
     (m, n, horizon): (usize, usize, usize),
     markov: &[f64],
     q: &[f64],
@@ -72,21 +105,19 @@ pub(crate) fn hessians(
         let (ma, mb) = (blk(a), blk(b));
         (0..n).map(|c| ma[c * m + p] * q[c] * mb[c * m + s]).sum()
     };
-    for i in 0..horizon {
-        for j in i..horizon {
-            for p in 0..m {
-                for s in 0..m {
-                    // Block (i, j), i ≤ j: Σ_{t=j+1}^{H−1} M_{t−1−i}ᵀ Q M_{t−1−j}.
-                    let mut acc = 0.0;
-                    for t in (j + 1)..horizon {
-                        acc += mqm(t - 1 - i, t - 1 - j, p, s);
-                    }
-                    let term = mqm(horizon - 1 - i, horizon - 1 - j, p, s);
+    for d in 0..horizon {
+        for p in 0..m {
+            for s in 0..m {
+                let mut acc = 0.0;
+                for j in (d..horizon).rev() {
+                    let (i, kt) = (j - d, horizon - 1 - j);
+                    let term = mqm(kt + d, kt, p, s);
                     let (row, col) = (i * m + p, j * m + s);
                     p_hard[row * nu + col] = 2.0 * acc;
                     p_hard[col * nu + row] = 2.0 * acc;
                     p_term[row * nu + col] = 2.0 * term;
                     p_term[col * nu + row] = 2.0 * term;
+                    acc += term;
                 }
             }
         }
@@ -107,7 +138,7 @@ pub(crate) fn hessians(
 
 /// Free-response errors e_t = Ĉ Â^t ĝ_0 − r̄ for t = 1..H into `err` (row t−1, n each).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn free_errors(
+pub fn free_errors(
     (h, n, horizon): (usize, usize, usize),
     a: &[f64],
     c: &[f64],
@@ -120,9 +151,7 @@ pub(crate) fn free_errors(
     g_cur.copy_from_slice(g0);
     let (mut cur, mut next) = (g_cur, g_next);
     for t in 1..=horizon {
-        for i in 0..h {
-            next[i] = dot(&a[i * h..(i + 1) * h], cur);
-        }
+        propagate(a, h, cur, next);
         std::mem::swap(&mut cur, &mut next);
         for i in 0..n {
             err[(t - 1) * n + i] = dot(&c[i * h..(i + 1) * h], cur) - r[i];
@@ -133,7 +162,7 @@ pub(crate) fn free_errors(
 /// Linear terms: `q_hard` = 2 Σ_{t=1}^{H−1} S_tᵀQe_t [− 2Rū_prev on ū_0] and
 /// `q_term` = 2 S_HᵀQe_H.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn gradients(
+pub fn gradients(
     (m, n, horizon): (usize, usize, usize),
     markov: &[f64],
     q: &[f64],
@@ -166,8 +195,144 @@ pub(crate) fn gradients(
     }
 }
 
+/// out_j = Â v_j for the K = len/h vectors stored one after another in `vin` (Â h×h
+/// row-major). One pass over Â serves every vector; with AVX2 and FMA (detected at run
+/// time) the products are fused multiply-adds over 8 independent accumulators.
+pub fn propagate(a: &[f64], h: usize, vin: &[f64], out: &mut [f64]) {
+    // The SIMD kernel reads within these bounds only.
+    assert!(vin.len() == out.len() && a.len() == h * h && h > 0 && vin.len() % h == 0);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if simd::try_propagate(a, h, vin, out) {
+            return;
+        }
+    }
+    let k = vin.len() / h;
+    for i in 0..h {
+        let row = &a[i * h..(i + 1) * h];
+        for j in 0..k {
+            out[j * h + i] = dot(row, &vin[j * h..(j + 1) * h]);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod simd {
+    use std::arch::x86_64::*;
+    use std::sync::atomic::{AtomicU8, Ordering};
+
+    static STATE: AtomicU8 = AtomicU8::new(0); // 0 unknown, 1 yes, 2 no
+
+    /// The AVX2/FMA kernel when the CPU has it (false: nothing was written).
+    pub(super) fn try_propagate(a: &[f64], h: usize, vin: &[f64], out: &mut [f64]) -> bool {
+        if !available() {
+            return false;
+        }
+        // SAFETY: AVX2 and FMA are present (checked at run time, cached); the caller
+        // asserted a.len() == h², vin.len() == out.len() == k·h.
+        unsafe { propagate(a, h, vin, out) };
+        true
+    }
+
+    #[inline]
+    fn available() -> bool {
+        match STATE.load(Ordering::Relaxed) {
+            1 => true,
+            2 => false,
+            _ => {
+                let ok = std::env::var_os("MAKO_NO_SIMD").is_none()
+                    && is_x86_feature_detected!("avx2")
+                    && is_x86_feature_detected!("fma");
+                STATE.store(if ok { 1 } else { 2 }, Ordering::Relaxed);
+                ok
+            }
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hsum(v: __m256d) -> f64 {
+        let lo = _mm256_castpd256_pd128(v);
+        let hi = _mm256_extractf128_pd(v, 1);
+        let s = _mm_add_pd(lo, hi);
+        let sh = _mm_unpackhi_pd(s, s);
+        _mm_cvtsd_f64(_mm_add_sd(s, sh))
+    }
+
+    /// Rows i0..i0+R of Â times vectors j0..j0+K: one accumulator per (row, vector) pair
+    /// over 4-wide chunks, R·K ≥ 8 independent FMA chains to hide the FMA latency; each
+    /// chunk of a row and of a vector is loaded once for the whole block.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block<const R: usize, const K: usize>(
+        ap: *const f64,
+        vp: *const f64,
+        op: *mut f64,
+        h: usize,
+        i0: usize,
+        j0: usize,
+    ) {
+        let full = h / 4 * 4;
+        let mut acc = [[_mm256_setzero_pd(); K]; R];
+        let mut c = 0;
+        while c < full {
+            let mut x = [_mm256_setzero_pd(); K];
+            for j in 0..K {
+                x[j] = _mm256_loadu_pd(vp.add((j0 + j) * h + c));
+            }
+            for r in 0..R {
+                let a = _mm256_loadu_pd(ap.add((i0 + r) * h + c));
+                for j in 0..K {
+                    acc[r][j] = _mm256_fmadd_pd(a, x[j], acc[r][j]);
+                }
+            }
+            c += 4;
+        }
+        for r in 0..R {
+            for j in 0..K {
+                let mut s = hsum(acc[r][j]);
+                for cc in full..h {
+                    s += *ap.add((i0 + r) * h + cc) * *vp.add((j0 + j) * h + cc);
+                }
+                *op.add((j0 + j) * h + i0 + r) = s;
+            }
+        }
+    }
+
+    /// All rows for vectors j0..j0+K, R rows per block and single rows for the remainder.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rows<const R: usize, const K: usize>(ap: *const f64, vp: *const f64, op: *mut f64, h: usize, j0: usize) {
+        let mut i = 0;
+        while i + R <= h {
+            block::<R, K>(ap, vp, op, h, i, j0);
+            i += R;
+        }
+        while i < h {
+            block::<1, K>(ap, vp, op, h, i, j0);
+            i += 1;
+        }
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn propagate(a: &[f64], h: usize, vin: &[f64], out: &mut [f64]) {
+        let k = vin.len() / h;
+        let (ap, vp, op) = (a.as_ptr(), vin.as_ptr(), out.as_mut_ptr());
+        let mut j0 = 0;
+        while j0 < k {
+            match k - j0 {
+                1 => rows::<8, 1>(ap, vp, op, h, j0),
+                2 => rows::<4, 2>(ap, vp, op, h, j0),
+                3 => rows::<3, 3>(ap, vp, op, h, j0),
+                _ => rows::<2, 4>(ap, vp, op, h, j0),
+            }
+            j0 += (k - j0).min(4);
+        }
+    }
+}
+
 #[inline]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     // Four accumulators: lets the compiler vectorize the h = 128/256 dot products.
     let mut s = [0.0f64; 4];
     let ca = a.chunks_exact(4);
@@ -199,10 +364,49 @@ mod tests {
     }
 
     #[test]
+    fn propagate_matches_naive() {
+        // Every vector count 1..=6 and sizes with and without a tail of h % 8, h % 4.
+        for h in [1usize, 3, 4, 7, 8, 13, 16, 37, 128] {
+            let a: Vec<f64> = (0..h * h).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
+            for k in 1..=6usize {
+                let v: Vec<f64> = (0..k * h).map(|i| ((i * 104_729) % 89) as f64 / 44.0 - 1.0).collect();
+                let mut out = vec![0.0; k * h];
+                propagate(&a, h, &v, &mut out);
+                for j in 0..k {
+                    for i in 0..h {
+                        let want: f64 = (0..h).map(|l| a[i * h + l] * v[j * h + l]).sum();
+                        let got = out[j * h + i];
+                        assert!((got - want).abs() <= 1e-12 * (1.0 + want.abs()), "h {h} k {k}: {got} vs {want}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn markov_and_free_match_separate_kernels() {
+        let (h, m, n, hz) = (13usize, 2usize, 3usize, 5usize);
+        let a: Vec<f64> = (0..h * h).map(|i| ((i * 31) % 17) as f64 / 40.0 - 0.2).collect();
+        let b: Vec<f64> = (0..h * m).map(|i| ((i * 7) % 5) as f64 - 2.0).collect();
+        let c: Vec<f64> = (0..n * h).map(|i| ((i * 3) % 11) as f64 / 10.0).collect();
+        let g0: Vec<f64> = (0..h).map(|i| i as f64 / 10.0 - 0.5).collect();
+        let r = vec![0.3, -0.1, 0.2];
+        let (mut w0, mut w1) = (vec![0.0; h * (m + 1)], vec![0.0; h * (m + 1)]);
+        let (mut mk1, mut mk2) = (vec![0.0; hz * n * m], vec![0.0; hz * n * m]);
+        let (mut e1, mut e2) = (vec![0.0; hz * n], vec![0.0; hz * n]);
+        markov_and_free((h, m, n, hz), &a, &b, &c, Some((&g0, &r, &mut e1)), &mut w0, &mut w1, &mut mk1);
+        markov_blocks((h, m, n, hz), &a, &b, &c, &mut w0, &mut w1, &mut mk2);
+        let (mut gc, mut gn) = (vec![0.0; h], vec![0.0; h]);
+        free_errors((h, n, hz), &a, &c, &g0, &r, &mut gc, &mut gn, &mut e2);
+        assert_eq!(mk1, mk2);
+        assert_eq!(e1, e2);
+    }
+
+    #[test]
     fn markov_by_hand() {
         // h = 2, m = 1, n = 1: A = [[0, 1], [0, 0]] (shift), B = [0; 1], C = [1, 0].
         let (a, b, c) = ([0.0, 1.0, 0.0, 0.0], [0.0, 1.0], [1.0, 0.0]);
-        let (mut w0, mut w1, mut mk) = ([0.0; 2], [0.0; 2], [0.0; 3]);
+        let (mut w0, mut w1, mut mk) = ([0.0; 4], [0.0; 4], [0.0; 3]);
         markov_blocks((2, 1, 1, 3), &a, &b, &c, &mut w0, &mut w1, &mut mk);
         assert_eq!(mk, [0.0, 1.0, 0.0]); // CB = 0, CAB = 1, CA²B = 0
     }

@@ -24,7 +24,8 @@
 
 mod active_set;
 mod clarabel_qp;
-mod condense;
+#[doc(hidden)]
+pub mod condense; // public for the benchmarks only (benches/kernels.rs)
 
 use std::time::Instant;
 
@@ -211,6 +212,8 @@ impl MpcConfig {
 /// Margin of the infeasibility re-check, relative to 1 + ‖d‖∞: the smallest terminal
 /// residual that counts as proof (Clarabel's feasibility tolerance is 1e-8).
 const CERT_MARGIN: f64 = 1e-6;
+/// Iteration cap of the dual Newton search for a certificate.
+const DUAL_MAX_ITER: u32 = 30;
 
 /// Which problem produced the applied plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -343,8 +346,12 @@ pub struct Mpc {
     /// Indices of the terminal-equality components.
     term_idx: Vec<usize>,
     a: Vec<f64>,
+    b: Vec<f64>,
     c: Vec<f64>,
     has_model: bool,
+    /// `set_model` stored a model whose condensing waits for the next `solve` (where it
+    /// shares the passes over Â with the free response).
+    model_pending: bool,
     /// P and A are finite (false after an overflowing model).
     model_finite: bool,
     markov: Vec<f64>,
@@ -361,6 +368,15 @@ pub struct Mpc {
     q_term: Vec<f64>,
     as_hard: ActiveSet,
     as_soft: ActiveSet,
+    /// Workspace of `ls_certificate`: U_ref, U(y), its free set, F(y), the Newton
+    /// matrix, step and previous y.
+    u_ref: Vec<f64>,
+    u_fw: Vec<f64>,
+    free_fw: Vec<bool>,
+    f_dual: Vec<f64>,
+    jac: Vec<f64>,
+    dy: Vec<f64>,
+    y_old: Vec<f64>,
     /// Farkas certificate (terminal rows) of the last proven-infeasible hard problem.
     cert: Vec<f64>,
     has_cert: bool,
@@ -411,12 +427,14 @@ impl Mpc {
             nu,
             term_idx,
             a: vec![0.0; h * h],
+            b: vec![0.0; h * m],
             c: vec![0.0; n * h],
             has_model: false,
+            model_pending: false,
             model_finite: false,
             markov: vec![0.0; hz * n * m],
-            w0: vec![0.0; h * m],
-            w1: vec![0.0; h * m],
+            w0: vec![0.0; h * (m + 1)],
+            w1: vec![0.0; h * (m + 1)],
             p_hard: vec![0.0; nu * nu],
             p_term: vec![0.0; nu * nu],
             p_soft: vec![0.0; nu * nu],
@@ -426,6 +444,13 @@ impl Mpc {
             q_term: vec![0.0; nu],
             as_hard: ActiveSet::new(nu, ne),
             as_soft: ActiveSet::new(nu, 0),
+            u_ref: vec![0.0; nu],
+            u_fw: vec![0.0; nu],
+            free_fw: vec![false; nu],
+            f_dual: vec![0.0; ne],
+            jac: vec![0.0; ne * ne],
+            dy: vec![0.0; ne],
+            y_old: vec![0.0; ne],
             cert: vec![0.0; ne],
             has_cert: false,
             w_cert: vec![0.0; nu],
@@ -466,11 +491,12 @@ impl Mpc {
     }
 
     /// Install Â (h×h), B̂ (h×m), Ĉ (n×h), row-major: Markov blocks, Hessians and the
-    /// terminal rows are rebuilt into the preallocated buffers. Errors only for wrong
+    /// terminal rows are rebuilt into the preallocated buffers (at the next `solve`, fused
+    /// with its free response). Errors only for wrong
     /// shapes or non-finite entries; an overflow in the condensing is reported by the next
     /// `solve` as `NonFiniteData`.
     pub fn set_model(&mut self, a: &[f64], b: &[f64], c: &[f64]) -> Result<()> {
-        let (n, m, h, hz, nu) = (self.n, self.m, self.h, self.cfg.horizon, self.nu);
+        let (n, m, h) = (self.n, self.m, self.h);
         for (what, v, rows, cols) in [("A", a, h, h), ("B", b, h, m), ("C", c, n, h)] {
             if v.len() != rows * cols {
                 return Err(MakoError::Shape {
@@ -482,8 +508,17 @@ impl Mpc {
             check_finite(what, v)?;
         }
         self.a.copy_from_slice(a);
+        self.b.copy_from_slice(b);
         self.c.copy_from_slice(c);
-        condense::markov_blocks((h, m, n, hz), a, b, c, &mut self.w0, &mut self.w1, &mut self.markov);
+        self.model_pending = true;
+        self.has_model = true;
+        Ok(())
+    }
+
+    /// Everything that depends on the model alone, after the Markov blocks are fresh:
+    /// Hessians, their CSC copies, the terminal rows.
+    fn finish_model(&mut self) {
+        let (n, m, hz, nu) = (self.n, self.m, self.cfg.horizon, self.nu);
         condense::hessians(
             (m, n, hz),
             &self.markov,
@@ -521,8 +556,7 @@ impl Mpc {
         self.model_finite = self.hard.p_vals.iter().chain(&self.soft.p_vals).chain(&self.hard.a_vals).all(|v| v.is_finite());
         self.hard.dirty = true;
         self.soft.dirty = true;
-        self.has_model = true;
-        Ok(())
+        self.model_pending = false;
     }
 
     /// Does the stored certificate y still prove the hard problem infeasible on the current
@@ -561,6 +595,132 @@ impl Mpc {
         (min_r > delta || max_r < -delta) && min_r.is_finite() && max_r.is_finite()
     }
 
+    /// A certificate of our own for the hard problem, when the active-set solver could not
+    /// solve it. The terminal residual y = S_H U − d of
+    /// U = argmin_{U in box} ½‖S_H U − d‖² + ½ρ‖U − U_ref‖² (U_ref the previous plan
+    /// shifted, ρ small) points from the reachable set to the target; it is found by a
+    /// semismooth Newton method on the dual, which has only n_eq unknowns:
+    /// U(y) = clip(U_ref − S_Hᵀy/ρ), F(y) = S_H U(y) − d − y = 0, Jacobian
+    /// −(I + S_F S_Fᵀ/ρ) (always definite), backtracking on the concave dual function.
+    /// The exact re-check of `certified_infeasible` then accepts y only if no U in the box
+    /// gets the residual below the margin; otherwise nothing is concluded.
+    /// Returns (proved, Newton iterations).
+    fn ls_certificate(&mut self) -> (bool, u32) {
+        let (nu, ne, m) = (self.nu, self.term_idx.len(), self.m);
+        if ne == 0 {
+            return (false, 0);
+        }
+        for i in 0..nu {
+            let src = if self.has_plan { self.plan[(i + m).min(nu - m + i % m)] } else { 0.0 };
+            self.u_ref[i] = src.clamp(self.lo_full[i], self.hi_full[i]);
+        }
+        let fro2: f64 = self.e_term.iter().map(|v| v * v).sum();
+        if !(fro2 > 0.0 && fro2.is_finite()) {
+            return (false, 0);
+        }
+        let d_inf = self.hard.b[..ne].iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
+        let tol = 1e-13 * (1.0 + d_inf);
+        if !self.has_cert {
+            self.cert.iter_mut().for_each(|v| *v = 0.0);
+        }
+        let mut iters = 0;
+        // Continuation in ρ: a large ρ converges in a few steps, each smaller one starts
+        // from the last solution; the re-check after each stage stops as soon as it proves.
+        for rho_rel in [1e-3, 1e-5, 1e-7] {
+            let rho = rho_rel * fro2 / nu as f64;
+            let (proved, it) = self.dual_newton(rho, tol);
+            iters += it;
+            if proved {
+                return (true, iters);
+            }
+        }
+        (false, iters)
+    }
+
+    /// One stage of `ls_certificate` at a fixed ρ, from y = `cert`; leaves the residual
+    /// S_H U(y) − d in `cert` and returns (proved, iterations).
+    fn dual_newton(&mut self, rho: f64, tol: f64) -> (bool, u32) {
+        let (nu, ne) = (self.nu, self.term_idx.len());
+        let mut theta = self.dual_eval(rho);
+        let mut iters = 0;
+        while iters < DUAL_MAX_ITER {
+            iters += 1;
+            let fnorm = self.f_dual.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            if !fnorm.is_finite() {
+                return (false, iters);
+            }
+            if fnorm <= tol {
+                break;
+            }
+            // (I + S_F S_Fᵀ/ρ) Δ = F over the free variables of U(y).
+            for r in 0..ne {
+                for c in 0..=r {
+                    let (er, ec) = (&self.e_term[r * nu..(r + 1) * nu], &self.e_term[c * nu..(c + 1) * nu]);
+                    let mut v = 0.0;
+                    for i in 0..nu {
+                        if self.free_fw[i] {
+                            v += er[i] * ec[i];
+                        }
+                    }
+                    self.jac[r * ne + c] = v / rho + if r == c { 1.0 } else { 0.0 };
+                }
+            }
+            if !active_set::cholesky(&mut self.jac, ne) {
+                return (false, iters);
+            }
+            self.dy.copy_from_slice(&self.f_dual);
+            active_set::chol_solve(&self.jac, ne, &mut self.dy);
+            let slope: f64 = self.f_dual.iter().zip(&self.dy).map(|(a, b)| a * b).sum();
+            self.y_old.copy_from_slice(&self.cert);
+            let mut t = 1.0;
+            let mut accepted = false;
+            for _ in 0..30 {
+                for r in 0..ne {
+                    self.cert[r] = self.y_old[r] + t * self.dy[r];
+                }
+                let th = self.dual_eval(rho);
+                if th >= theta + 1e-4 * t * slope {
+                    theta = th;
+                    accepted = true;
+                    break;
+                }
+                t *= 0.5;
+            }
+            if !accepted {
+                break;
+            }
+        }
+        // y = S_H U(y) − d is what the re-check needs (equal to y at convergence); the
+        // next stage starts from it.
+        for r in 0..ne {
+            self.cert[r] += self.f_dual[r];
+        }
+        self.has_cert = self.cert.iter().all(|v| v.is_finite());
+        (self.has_cert && self.certified_infeasible(), iters)
+    }
+
+    /// At y = `cert`: U(y) into `u_fw`, its free set, F(y) into `f_dual`; returns Θ(y).
+    fn dual_eval(&mut self, rho: f64) -> f64 {
+        let (nu, ne) = (self.nu, self.term_idx.len());
+        let mut theta = 0.0;
+        for r in 0..ne {
+            theta -= 0.5 * self.cert[r] * self.cert[r] + self.cert[r] * self.hard.b[r];
+        }
+        for i in 0..nu {
+            let w: f64 = (0..ne).map(|r| self.e_term[r * nu + i] * self.cert[r]).sum();
+            let v = self.u_ref[i] - w / rho;
+            let u = v.clamp(self.lo_full[i], self.hi_full[i]);
+            self.free_fw[i] = v > self.lo_full[i] && v < self.hi_full[i];
+            self.u_fw[i] = u;
+            theta += w * u + 0.5 * rho * (u - self.u_ref[i]).powi(2);
+        }
+        for r in 0..ne {
+            let su: f64 = self.e_term[r * nu..(r + 1) * nu].iter().zip(&self.u_fw).map(|(a, b)| a * b).sum();
+            self.f_dual[r] = su - self.hard.b[r] - self.cert[r];
+        }
+        theta
+    }
+
     /// Solve one problem with the configured solver (the active-set solver hands what it
     /// does not converge on to Clarabel). Returns the status and the solver whose point
     /// is valid.
@@ -583,6 +743,16 @@ impl Mpc {
             info.iterations += it;
             if st == AsStatus::Solved && solver.x().iter().all(|v| v.is_finite()) {
                 return (QpStatus::Solved, QpSolver::ActiveSet);
+            }
+            if which == Problem::Hard && self.cfg.infeasibility_shortcut {
+                let t = Instant::now();
+                let (proved, it) = self.ls_certificate();
+                info.solve_time += t.elapsed().as_secs_f64();
+                info.iterations += it;
+                if proved {
+                    info.hard_certified = true;
+                    return (QpStatus::PrimalInfeasible, QpSolver::ActiveSet);
+                }
             }
             info.clarabel_fallbacks += 1;
         }
@@ -612,7 +782,14 @@ impl Mpc {
             });
         }
         let t0 = Instant::now();
-        condense::free_errors((h, n, hz), &self.a, &self.c, g0, r, &mut self.g_cur, &mut self.g_next, &mut self.err);
+        if self.model_pending {
+            // A new model: Markov blocks and the free response in one pass over Â per step.
+            let free = Some((g0, r, &mut self.err[..]));
+            condense::markov_and_free((h, m, n, hz), &self.a, &self.b, &self.c, free, &mut self.w0, &mut self.w1, &mut self.markov);
+            self.finish_model();
+        } else {
+            condense::free_errors((h, n, hz), &self.a, &self.c, g0, r, &mut self.g_cur, &mut self.g_next, &mut self.err);
+        }
         let up = self.cfg.penalize_first_move.then_some(u_prev);
         condense::gradients(
             (m, n, hz),

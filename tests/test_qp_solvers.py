@@ -1,0 +1,68 @@
+"""The QP layer (SPEC §5): the active-set solver against Clarabel, and the infeasibility
+shortcut of hard-then-soft against always solving the hard problem, on the shipped models
+in closed loop (noise on) for every system."""
+
+import mako_rs as mk
+import numpy as np
+import pytest
+from mako_rs import _core
+from mako_rs.evaluation import initial_states
+
+STEPS = {"cartpole": 150, "grn": 120, "reactor_separator": 120}
+
+
+def _run(system, **options):
+    model = mk.pretrained(system)
+    cfg = mk.controller_config(system, "robust", **options)
+    info = mk.system_info(system)
+    x0 = initial_states(system, 2, 3)
+    jobs = [(np.asarray(p, float), x0, STEPS[system], 11) for p in info.eval_grid[::4]]
+    return _core.run_closed_loop(model._inner, cfg, jobs, noise=True, threads=1)
+
+
+@pytest.mark.parametrize("system", mk.SYSTEMS)
+@pytest.mark.parametrize("solver", ["active_set", "clarabel"])
+def test_shortcut_never_changes_the_applied_problem(system, solver):
+    """With and without the certificate re-check: the same problem at every step and
+    bit-identical episodes (the shortcut only skips solves whose outcome it has proven)."""
+    on = _run(system, solver=solver, infeasibility_shortcut=True)
+    off = _run(system, solver=solver, infeasibility_shortcut=False)
+    certified = 0
+    for job_on, job_off in zip(on, off):
+        for a, b in zip(job_on, job_off):
+            assert a["problem"] == b["problem"]
+            np.testing.assert_array_equal(a["states"], b["states"])
+            np.testing.assert_array_equal(a["inputs"], b["inputs"])
+            certified += int(a["hard_certified"].sum())
+            assert b["hard_certified"].sum() == 0
+    # The check has to have done something for the comparison to mean anything.
+    assert certified > 0
+
+
+@pytest.mark.parametrize("system", mk.SYSTEMS)
+def test_active_set_matches_clarabel_on_closed_loop_problems(system):
+    """Replay states of a closed loop: at every step both solvers get the same QP (same
+    model, same state); their first inputs agree to Clarabel's accuracy."""
+    model = mk.pretrained(system)
+    ep = _run(system)[0][0]
+    ctrls = {s: mk.Controller(model, system, adaptation="none", solver=s) for s in ("active_set", "clarabel")}
+    worst = 0.0
+    width = np.asarray(mk.system_info(system).u_high) - np.asarray(mk.system_info(system).u_low)
+    for x in ep["states"][:60]:
+        u = {s: c.step(x) for s, c in ctrls.items()}
+        assert ctrls["active_set"].last_step["problem"] == ctrls["clarabel"].last_step["problem"]
+        worst = max(worst, float(np.max(np.abs(u["active_set"] - u["clarabel"]) / width)))
+    assert worst < 1e-3, worst
+
+
+def test_solver_names_and_report():
+    cfg = mk.controller_config("grn", solver="clarabel")
+    assert cfg.to_dict()["solver"] == "clarabel"
+    assert mk.controller_config("grn").to_dict()["solver"] == "active_set"
+    with pytest.raises(mk.exceptions.MakoError, match="active_set, clarabel"):
+        mk.controller_config("grn", solver="osqp")
+    ctrl = mk.Controller(mk.pretrained("grn"), "grn")
+    ctrl.step(np.full(6, 2.0))
+    rep = ctrl.last_step
+    assert rep["solver"] in ("active_set", "clarabel")
+    assert rep["clarabel_fallbacks"] >= 0 and isinstance(rep["hard_certified"], bool)
