@@ -32,6 +32,25 @@ METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "M
                  "desko": "DeSKO-style"}
 
 
+# Steady state: the mean stage cost over the last 10 % of an episode ("tail stage cost").
+# An episode is *regulated* when its tail cost is below the system's threshold (cartpole
+# 0.01; GRN 0.25, i.e. |p1 − 6| < 0.5; reactor 0.02 on the mass-fraction error norm), a
+# setting when its median episode is; an episode has *collapsed* when it terminated early,
+# diverged, or its tail cost exceeds COLLAPSE_FACTOR × the threshold (GRN: |p1 − 6| > 5,
+# e.g. p1 sent to 0).
+REGULATION_THRESHOLD = {"cartpole": 0.01, "grn": 0.25, "reactor_separator": 0.02}
+COLLAPSE_FACTOR = 100.0
+
+
+def regulated(system: str, tail_cost: float) -> bool:
+    return bool(tail_cost < REGULATION_THRESHOLD[system])
+
+
+def collapsed(system: str, ep: dict[str, Any]) -> bool:
+    return bool(ep["terminated"] or ep["diverged"]
+                or final_cost(ep) > COLLAPSE_FACTOR * REGULATION_THRESHOLD[system])
+
+
 class OutOfTrainingRangeWarning(UserWarning):
     """A parameter setting outside the range the models were trained on."""
 
@@ -157,12 +176,16 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
 
 
 def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
-    """One row per (setting, method): cumulative cost mean/std, termination rate, problem
-    usage, fallbacks and per-step time (median, p99)."""
+    """One row per (setting, method): cumulative cost mean/std/median, tail stage cost
+    (mean and median over episodes), regulated and collapsed episodes, termination rate,
+    problem usage, fallback plans, Clarabel fallbacks of the active-set solver, certified
+    hard problems and per-step time (median, p99)."""
+    system = ev["config"]["system"]
     rows = []
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
             costs = np.array([e["total_cost"] for e in eps])
+            tails = np.array([final_cost(e) for e in eps])
             probs = np.concatenate([np.asarray(e["problem"]) for e in eps]) if eps else np.array([])
             t = np.concatenate([e["t_total"] for e in eps]) if eps else np.array([np.nan])
             rows.append({
@@ -171,7 +194,16 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "params": list(ev["settings"][si]),
                 "cost_mean": float(costs.mean()),
                 "cost_std": float(costs.std()),
-                "final_cost": float(np.mean([final_cost(e) for e in eps])),
+                "cost_median": float(np.median(costs)),
+                "final_cost": float(tails.mean()),
+                "final_cost_median": float(np.median(tails)),
+                "regulated": regulated(system, float(np.median(tails))),
+                "regulated_episodes": int(sum(regulated(system, v) for v in tails)),
+                "collapsed": int(sum(collapsed(system, e) for e in eps)),
+                "episodes": len(eps),
+                "clarabel_fallbacks": int(sum(np.sum(e.get("clarabel_fallbacks", 0)) for e in eps)),
+                "hard_certified_frac": float(np.mean(np.concatenate(
+                    [np.asarray(e.get("hard_certified", [])) for e in eps]))) if probs.size else 0.0,
                 "termination_rate": float(np.mean([e["terminated"] for e in eps])),
                 "diverged": int(sum(e["diverged"] for e in eps)),
                 "steps_mean": float(np.mean([len(e["costs"]) for e in eps])),
@@ -195,6 +227,7 @@ def final_cost(ep: dict[str, Any], frac: float = 0.1) -> float:
 
 
 def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
+    system = ev["config"]["system"]
     rows = []
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
@@ -206,6 +239,8 @@ def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
                     "model": ep.get("model", 0), "episode": e, "total_cost": ep["total_cost"], "final_cost": final_cost(ep),
                     "steps": len(ep["costs"]),
                     "terminated": ep["terminated"], "diverged": ep["diverged"],
+                    "regulated": regulated(system, final_cost(ep)), "collapsed": collapsed(system, ep),
+                    "clarabel_fallbacks": int(np.sum(ep.get("clarabel_fallbacks", 0))),
                     "hard_steps": int(np.sum(probs == "hard")), "soft_steps": int(np.sum(probs == "soft")),
                     "fallback_count": int(np.sum(probs == "fallback")),
                     "t_median_ms": float(np.median(ep["t_total"]) * 1e3) if len(probs) else float("nan"),

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs.evaluation import METHOD_LABELS, episode_rows, summarize
+from mako_rs.evaluation import METHOD_LABELS, REGULATION_THRESHOLD, episode_rows, summarize
 
 
 def _json_default(o: Any) -> Any:
@@ -100,22 +100,39 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
                 cell += f" (diverged {r['diverged']})"
             cells.append(cell)
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
-    lines += ["", "## Steady-state stage cost (mean over the last 10 % of steps, mean over episodes)", "",
+    thr = REGULATION_THRESHOLD[cfg["system"]]
+    lines += ["", "## Cumulative cost, median over episodes [collapsed episodes]", "",
               "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
     for si in range(len(ev["settings"])):
-        cells = [f"{by[(m, si)]['final_cost']:.3g}" for m in methods]
+        cells = []
+        for m in methods:
+            r = by[(m, si)]
+            cells.append(f"{r['cost_median']:.4g}" + (f" [{r['collapsed']}]" if r["collapsed"] else ""))
+        lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
+    lines += ["", ("## Tail stage cost (mean over the last 10 % of steps): median over episodes "
+              f"(mean); regulated below {thr:g}"), "",
+              "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+              "|---|" + "---|" * len(methods)]
+    for si in range(len(ev["settings"])):
+        cells = [f"{by[(m, si)]['final_cost_median']:.3g} ({by[(m, si)]['final_cost']:.3g})"
+                 + ("" if by[(m, si)]["regulated"] else " ✗") for m in methods]
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", "## Per method, over all settings", "",
-              "| method | mean cost | early-termination rate | hard / soft / fallback steps | step time median / p99 (ms) |",
-              "|---|---|---|---|---|"]
+              ("| method | mean cost | median of setting medians | settings regulated | collapsed episodes | "
+               "early-termination rate | hard / soft / fallback steps | Clarabel fallbacks | "
+               "step time median / p99 (ms) |"),
+              "|---|---|---|---|---|---|---|---|---|"]
     for m in methods:
         rs = [r for r in summary if r["method"] == m]
         lines.append(
             f"| {METHOD_LABELS[m]} | {np.mean([r['cost_mean'] for r in rs]):.4g} | "
+            f"{np.median([r['cost_median'] for r in rs]):.4g} | "
+            f"{sum(r['regulated'] for r in rs)} / {len(rs)} | "
+            f"{sum(r['collapsed'] for r in rs)} / {sum(r['episodes'] for r in rs)} | "
             f"{100 * np.mean([r['termination_rate'] for r in rs]):.0f} % | "
             f"{100 * np.mean([r['hard_frac'] for r in rs]):.1f} % / {100 * np.mean([r['soft_frac'] for r in rs]):.1f} % / "
-            f"{sum(r['fallbacks'] for r in rs)} | "
+            f"{sum(r['fallbacks'] for r in rs)} | {sum(r['clarabel_fallbacks'] for r in rs)} | "
             f"{np.median([r['t_median_ms'] for r in rs]):.3f} / {np.max([r['t_p99_ms'] for r in rs]):.3f} |")
     lines += ["", "## Models", ""]
     for kind, info in ev["models"].items():
