@@ -35,11 +35,13 @@ pub fn allocs() -> usize {
 }
 
 /// `len` independent N(0, scale²) draws.
+#[allow(dead_code)] // not every test binary uses every helper
 pub fn randn(rng: &mut Rng, len: usize, scale: f64) -> Vec<f64> {
     (0..len).map(|_| scale * rng.normal()).collect()
 }
 
 /// A random orthogonal h×h matrix, row-major (Gram–Schmidt on a Gaussian one).
+#[allow(dead_code)]
 pub fn orthogonal(rng: &mut Rng, h: usize) -> Vec<f64> {
     let mut q = randn(rng, h * h, 1.0);
     for i in 0..h {

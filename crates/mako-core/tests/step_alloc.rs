@@ -1,0 +1,49 @@
+//! The no-allocation promise of the whole control step (encode, adapt, condense, QP with
+//! the active-set solver and the infeasibility re-check), on the shipped models of all
+//! three systems in closed loop with noise on. Steps where the active-set solver handed a
+//! problem to Clarabel are reported and excluded (Clarabel's solve is not ours).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use mako_core::control::{Adaptation, Controller, ControllerConfig};
+use mako_core::model::KoopmanModel;
+use mako_core::rng::Rng;
+use mako_core::{Plant, PlantConfig, System};
+
+mod common;
+use common::allocs;
+
+#[test]
+fn control_step_allocates_nothing() {
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/mako_rs/models");
+    for (system, name) in [(System::Cartpole, "cartpole"), (System::Grn, "grn"), (System::ReactorSeparator, "reactor_separator")] {
+        let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
+        let (n, m) = (model.n, model.m);
+        let cfg = ControllerConfig::for_system(system, Adaptation::Robust);
+        let mut ctrl = Controller::new(model, system, cfg).unwrap();
+        let spec = system.spec();
+        let mut plant = Plant::new(system, Some(&spec.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
+        let mut x = vec![0.0; n];
+        system.sample_initial_state(&mut Rng::new(3), &mut x);
+        let (mut u, mut xn) = (vec![0.0; m], vec![0.0; n]);
+        let (mut checked, mut skipped) = (0, 0);
+        for k in 0..150 {
+            let before = allocs();
+            let rep = ctrl.step(&x, &mut u).unwrap();
+            let made = allocs() - before;
+            if k >= 2 {
+                if rep.mpc.clarabel_fallbacks == 0 {
+                    assert_eq!(made, 0, "{name}: step {k} allocated {made} times ({rep:?})");
+                    checked += 1;
+                } else {
+                    skipped += 1;
+                }
+            }
+            plant.step_into(&x, &u, &mut xn);
+            std::mem::swap(&mut x, &mut xn);
+        }
+        eprintln!("{name}: {checked} steps without allocation, {skipped} with a Clarabel fallback skipped");
+        assert!(checked > 100, "{name}: only {checked} steps checked");
+    }
+}
