@@ -63,7 +63,7 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from mako_rs.evaluation import evaluate
+    from mako_rs.evaluation import evaluate_many
     from mako_rs.report import write_results
 
     systems = list(SYSTEMS) if args.system == "all" else [args.system]
@@ -71,11 +71,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if s not in SYSTEMS:
             raise MakoError(f"unknown system {s!r}; valid systems are {', '.join(SYSTEMS)} or all")
     out_root = Path(args.out)
-    for system in systems:
-        cfg = _eval_config(system, args)
-        with warnings.catch_warnings():
-            warnings.simplefilter("always")
-            ev = evaluate(cfg, progress=not args.no_progress)
+    cfgs = [_eval_config(system, args) for system in systems]
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        evs = evaluate_many(cfgs, progress=not args.no_progress)
+    for system, ev in zip(systems, evs):
         out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
         report = write_results(ev, out, plots=not args.no_plots)
         print(f"{system}: report written to {report}")

@@ -125,54 +125,90 @@ def _models_for(cfg: EvalConfig, kind: str) -> list[KoopmanModel]:
     return out
 
 
-def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
-    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}."""
-    validate(cfg)
-    info = system_info(cfg.system)
-    steps = cfg.steps or info.episode_len
-    settings = cfg.resolved_settings()
-    x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
-    models = {kind: _models_for(cfg, kind) for kind in sorted({METHODS[m][0] for m in cfg.methods})}
-    ctrl_cfgs = {}
-    for method in cfg.methods:
-        _kind, law = METHODS[method]
-        opts = {**cfg.controller, **cfg.method_options.get(method, {})}
-        ctrl_cfgs[method] = controller_config(cfg.system, law, **opts)
-    tasks = [(method, mi, si) for method in cfg.methods
-             for mi in range(len(models[METHODS[method][0]])) for si in range(len(settings))]
-    threads = cfg.threads or os.cpu_count() or 1
+class _Plan:
+    """One system's evaluation, prepared: models, controller configs, runs."""
 
-    def run(task: tuple[str, int, int]) -> list[dict[str, Any]]:
+    def __init__(self, cfg: EvalConfig) -> None:
+        validate(cfg)
+        self.cfg = cfg
+        self.info = system_info(cfg.system)
+        self.steps = cfg.steps or self.info.episode_len
+        self.settings = cfg.resolved_settings()
+        self.x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
+        self.models = {kind: _models_for(cfg, kind)
+                       for kind in sorted({METHODS[m][0] for m in cfg.methods})}
+        self.ctrl_cfgs = {}
+        for method in cfg.methods:
+            _kind, law = METHODS[method]
+            opts = {**cfg.controller, **cfg.method_options.get(method, {})}
+            self.ctrl_cfgs[method] = controller_config(cfg.system, law, **opts)
+        # One run = one method × model × setting (its episodes in order, one controller).
+        self.tasks = [(method, mi, si) for method in cfg.methods
+                      for mi in range(len(self.models[METHODS[method][0]])) for si in range(len(self.settings))]
+        self.results: dict[str, list[list[dict[str, Any]]]] = {
+            m: [[] for _ in self.settings] for m in cfg.methods}
+
+    def weight(self) -> float:
+        """Relative cost of one run (for longest-first scheduling): steps × h²."""
+        h = max(ms[0].h for ms in self.models.values())
+        return float(self.steps * self.cfg.episodes * h * h)
+
+    def run(self, task: tuple[str, int, int]) -> list[dict[str, Any]]:
         method, mi, si = task
-        model = models[METHODS[method][0]][mi]
-        job = (np.asarray(settings[si], dtype=float), x0, steps, cfg.seed * 7919 + 101 * si)
-        eps = _core.run_closed_loop(model._inner, ctrl_cfgs[method], [job], noise=cfg.noise,
+        cfg = self.cfg
+        model = self.models[METHODS[method][0]][mi]
+        job = (np.asarray(self.settings[si], dtype=float), self.x0, self.steps, cfg.seed * 7919 + 101 * si)
+        eps = _core.run_closed_loop(model._inner, self.ctrl_cfgs[method], [job], noise=cfg.noise,
                                     masscart=cfg.masscart,
                                     theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]
         for e in eps:
             e["model"] = mi
         return eps
 
-    results: dict[str, list[list[dict[str, Any]]]] = {m: [[] for _ in settings] for m in cfg.methods}
-    bar = _progress(len(tasks), f"{cfg.system} eval", progress)
+    def result(self, threads: int, wall: float) -> dict[str, Any]:
+        cfg = self.cfg
+        return {
+            "config": {**asdict(cfg), "settings": self.settings, "steps": self.steps, "threads": threads,
+                       "controllers": {m: c.to_dict() for m, c in self.ctrl_cfgs.items()},
+                       "wall_seconds": wall},
+            "settings": self.settings,
+            "param_names": list(self.info.param_names),
+            "x0": self.x0,
+            "models": {k: {"path": ms[0].path, "metadata": ms[0].metadata,
+                           "all": [{"path": m.path, "metadata": m.metadata} for m in ms]}
+                       for k, ms in self.models.items()},
+            "results": self.results,
+        }
+
+
+def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
+    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}."""
+    return evaluate_many([cfg], progress=progress)[0]
+
+
+def evaluate_many(cfgs: list[EvalConfig], progress: bool = True,
+                  threads: int | None = None) -> list[dict[str, Any]]:
+    """Several evaluations (e.g. every system) as one parallel job: all their runs go to
+    one pool, longest first, so no core idles while one system's last runs finish. Each
+    run is seeded by its own job, so results do not depend on the scheduling."""
+    plans = [_Plan(c) for c in cfgs]
+    threads = threads or max((c.threads or 0) for c in cfgs) or os.cpu_count() or 1
+    tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
+    tasks.sort(key=lambda pt: -plans[pt[0]].weight())
+    label = plans[0].cfg.system if len(plans) == 1 else "+".join(p.cfg.system for p in plans)
+    bar = _progress(len(tasks), f"{label} eval", progress)
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=threads) as pool:  # the GIL is released in Rust
-        for (method, _mi, si), eps in zip(tasks, pool.map(run, tasks)):
-            results[method][si].extend(eps)
+        for (pi, (method, _mi, si)), eps in zip(tasks, pool.map(lambda pt: plans[pt[0]].run(pt[1]), tasks)):
+            plans[pi].results[method][si].extend(eps)
             bar.update(1)
     bar.close()
-    return {
-        "config": {**asdict(cfg), "settings": settings, "steps": steps, "threads": threads,
-                   "controllers": {m: c.to_dict() for m, c in ctrl_cfgs.items()},
-                   "wall_seconds": time.perf_counter() - t0},
-        "settings": settings,
-        "param_names": list(info.param_names),
-        "x0": x0,
-        "models": {k: {"path": ms[0].path, "metadata": ms[0].metadata,
-                       "all": [{"path": m.path, "metadata": m.metadata} for m in ms]}
-                   for k, ms in models.items()},
-        "results": results,
-    }
+    wall = time.perf_counter() - t0
+    for p in plans:  # episodes in model order within a setting, whatever the schedule
+        for per_setting in p.results.values():
+            for eps in per_setting:
+                eps.sort(key=lambda e: e["model"])
+    return [p.result(threads, wall) for p in plans]
 
 
 def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
