@@ -144,12 +144,14 @@ fn update_slices(
     x_next: &[f64],
 ) -> AdaptInfo {
     // g̃ = g_k − Â g_{k−1} − B̂ ū_{k−1}
+    crate::linalg::matvec(a, h, h, g_prev, eg);
     for i in 0..h {
-        eg[i] = g_next[i] - dot(&a[i * h..(i + 1) * h], g_prev) - dot(&b[i * m..(i + 1) * m], u_prev);
+        eg[i] = g_next[i] - eg[i] - dot(&b[i * m..(i + 1) * m], u_prev);
     }
     // x̃ = x̄_k − Ĉ g_k
+    crate::linalg::matvec(c, n, h, g_next, ex);
     for i in 0..n {
-        ex[i] = x_next[i] - dot(&c[i * h..(i + 1) * h], g_next);
+        ex[i] = x_next[i] - ex[i];
     }
     let mut info = AdaptInfo { g_err_norm: norm2(eg), x_err_norm: norm2(ex), ..AdaptInfo::default() };
 

@@ -1,7 +1,7 @@
 //! mako-core: the MAKO engine in pure Rust (no Python). Plants (SPEC §1), meta-training
 //! data (§2), the Koopman model (§3), online adaptation (§4), the condensed MPC (§5) and
 //! the closed loop. See `../shared/SPEC.md` for the equations each module implements.
-// Unsafe code is denied everywhere but in the one SIMD kernel (`mpc::condense::simd`),
+// Unsafe code is denied everywhere but in the one SIMD kernel (`linalg::simd`),
 // which allows it locally with the bounds it relies on asserted by its safe caller.
 #![deny(unsafe_code)]
 
@@ -10,6 +10,7 @@ pub mod closed_loop;
 pub mod control;
 pub mod dataset;
 pub mod error;
+pub mod linalg;
 pub mod model;
 pub mod mpc;
 pub mod plant;

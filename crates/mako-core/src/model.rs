@@ -54,16 +54,10 @@ impl EncoderLayer {
     /// out = W x + b, then ReLU if `relu`. `x.len() == in_dim`, `out.len() == out_dim`.
     #[inline]
     fn forward(&self, x: &[f64], out: &mut [f64], relu: bool) {
-        let x = &x[..self.in_dim];
-        for ((o, row), b) in out[..self.out_dim]
-            .iter_mut()
-            .zip(self.weight.chunks_exact(self.in_dim))
-            .zip(&self.bias)
-        {
-            let mut s = *b;
-            for (w, xi) in row.iter().zip(x) {
-                s += w * xi;
-            }
+        let out = &mut out[..self.out_dim];
+        crate::linalg::matvec(&self.weight, self.out_dim, self.in_dim, &x[..self.in_dim], out);
+        for (o, b) in out.iter_mut().zip(&self.bias) {
+            let s = *o + b;
             *o = if relu && s < 0.0 { 0.0 } else { s };
         }
     }
