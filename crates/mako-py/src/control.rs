@@ -275,6 +275,8 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     let solvers: Vec<&str> = ep.reports.iter().map(|r| r.mpc.solver.as_str()).collect();
     d.set_item("solver", solvers)?;
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;
+    d.set_item("g_err_norm", col(|r| r.adapt.g_err_norm))?;
+    d.set_item("lambda", col(|r| r.adapt.lambda))?;
     d.set_item("t_encode", col(|r| r.t_encode))?;
     d.set_item("t_adapt", col(|r| r.t_adapt))?;
     d.set_item("t_build", col(|r| r.t_build))?;
