@@ -66,3 +66,19 @@ def test_solver_names_and_report():
     rep = ctrl.last_step
     assert rep["solver"] in ("active_set", "clarabel")
     assert rep["clarabel_fallbacks"] >= 0 and isinstance(rep["hard_certified"], bool)
+
+
+def test_matrix_arguments_are_checked_as_rows_by_cols():
+    """An A of shape (1, 4) for h = 2 is a shape error, not silently reinterpreted."""
+    h, m, n = 2, 1, 1
+    A, B, C = np.zeros((1, 4)), np.zeros((h, m)), np.zeros((n, h))
+    with pytest.raises(mk.exceptions.ShapeError, match="A"):
+        mk.adapt(A, B, C, np.ones(h), np.ones(m), np.ones(h), np.ones(n), alpha=1.0)
+    with pytest.raises(mk.exceptions.ShapeError, match="A"):
+        mk.solve_mpc(A, B, C, np.ones(h), np.zeros(n), [1.0], [0.1], -1.0, 1.0)
+    with pytest.raises(mk.exceptions.ShapeError, match="C"):
+        mk.solve_mpc(np.eye(h), B, np.zeros((h, n)), np.ones(h), np.zeros(n), [1.0], [0.1], -1.0, 1.0)
+    model = mk.pretrained("cartpole")
+    cfg = mk.controller_config("cartpole")
+    with pytest.raises(mk.exceptions.ShapeError, match="x0s"):
+        _core.run_closed_loop(model._inner, cfg, [(np.array([0.1, 0.5]), np.zeros((2, 6)), 5, 0)])

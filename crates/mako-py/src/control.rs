@@ -6,7 +6,7 @@ use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::convert::{out1, out2, vec1, vec2};
+use crate::convert::{mat, out1, out2, vec1};
 use crate::errors::{PyMakoError, PyMakoResult};
 use crate::model::PyKoopmanModel;
 use mako_core::adapt::{adapt_step, AdaptConfig};
@@ -196,9 +196,12 @@ fn adapt<'py>(
         .and_then(|a| Ok(a.law(noise_set_from_name(noise_set)?, eps_w, eps_v)))
         .map_err(PyMakoError::from)?;
     let cfg = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
-    let (mut av, ar, ac) = vec2(&a);
-    let (mut bv, br, bc) = vec2(&b);
-    let (mut cv, cr, cc) = vec2(&c);
+    // Shapes from the vectors: h = len(g_prev), m = len(u_prev), n = len(x_next).
+    let (h, m, n) = (g_prev.len()?, u_prev.len()?, x_next.len()?);
+    let (ar, ac, br, bc, cr, cc) = (h, h, h, m, n, h);
+    let mut av = mat(&a, "A", h, h)?;
+    let mut bv = mat(&b, "B", h, m)?;
+    let mut cv = mat(&c, "C", n, h)?;
     let info = adapt_step(&mut av, &mut bv, &mut cv, &vec1(&g_prev), &vec1(&u_prev), &vec1(&g_next), &vec1(&x_next), &cfg)
         .map_err(PyMakoError::from)?;
     let d = PyDict::new(py);
@@ -244,9 +247,10 @@ fn solve_mpc<'py>(
     cfg.penalize_first_move = penalize_first_move;
     cfg.max_iter = max_iter;
     cfg.solver = QpSolver::from_name(solver).map_err(PyMakoError::from)?;
-    let (av, _, _) = vec2(&a);
-    let (bv, _, _) = vec2(&b);
-    let (cv, _, _) = vec2(&c);
+    let (h, n) = (g0.len()?, r.len()?);
+    let av = mat(&a, "A", h, h)?;
+    let bv = mat(&b, "B", h, m)?;
+    let cv = mat(&c, "C", n, h)?;
     let up = u_prev.map(|u| vec1(&u));
     let (g0v, rv) = (vec1(&g0), vec1(&r));
     let (plan, info) = py
@@ -302,10 +306,13 @@ fn run_closed_loop<'py>(
     let sys = config.system;
     let (n, m) = (model.inner.n, model.inner.m);
     let plant = PlantConfig { noise, seed: 0, masscart, theta_threshold_deg, ..PlantConfig::default() };
-    let jobs: Vec<Job> = jobs
-        .iter()
-        .map(|(p, x0s, steps, seed)| Job { params: vec1(p), x0s: vec2(x0s).0, steps: *steps, seed: *seed, plant: plant.clone() })
-        .collect();
+    let mut parsed = Vec::with_capacity(jobs.len());
+    for (p, x0s, steps, seed) in &jobs {
+        let e = x0s.as_array().dim().0;
+        let x0s = mat(x0s, "x0s", e, n)?;
+        parsed.push(Job { params: vec1(p), x0s, steps: *steps, seed: *seed, plant: plant.clone() });
+    }
+    let jobs = parsed;
     let mdl: Arc<_> = model.inner.clone();
     let cfg = config.inner.clone();
     let results = py

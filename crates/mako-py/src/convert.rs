@@ -19,6 +19,15 @@ pub fn vec2(a: &PyReadonlyArray2<'_, f64>) -> (Vec<f64>, usize, usize) {
     (v.iter().copied().collect(), r, c)
 }
 
+/// Row-major copy of a 2-D array that must have shape (rows, cols).
+pub fn mat(a: &PyReadonlyArray2<'_, f64>, what: &str, rows: usize, cols: usize) -> PyMakoResult<Vec<f64>> {
+    let (v, r, c) = vec2(a);
+    if (r, c) != (rows, cols) {
+        return Err(MakoError::Shape { what: what.into(), expected: format!("({rows}, {cols})"), got: format!("({r}, {c})") }.into());
+    }
+    Ok(v)
+}
+
 pub fn out1<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_vec(py, v)
 }
