@@ -49,6 +49,8 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
             opts[key] = getattr(args, key)
     if args.no_noise:
         opts["noise"] = False
+    if args.solver:
+        opts["controller"] = {**opts.get("controller", {}), "solver": args.solver}
     models = dict(opts.get("models", {}))
     for kind, given in (("mako", args.mako_model), ("desko", args.desko_model)):
         if given:
@@ -163,6 +165,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="results", help="output directory (default results/)")
     p.add_argument("--out-per-system", action="store_true", help="write into OUT/SYSTEM even for one system")
     p.add_argument("--no-noise", action="store_true", help="switch off process noise")
+    p.add_argument("--solver", choices=("active_set", "clarabel"),
+                   help="QP solver of every method (default active_set, Clarabel as its fallback)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
