@@ -45,7 +45,13 @@ fn bench_propagate(c: &mut Criterion) {
     g.finish();
 }
 
-fn condense_once(h: usize, hz: usize, rng: &mut Rng, c: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, id: BenchmarkId) {
+fn condense_once(
+    h: usize,
+    hz: usize,
+    rng: &mut Rng,
+    c: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    id: BenchmarkId,
+) {
     let (n, m) = (6, 3);
     let a = stable(rng, h);
     let b = randn(rng, h * m, 0.1);

@@ -37,7 +37,11 @@ pub enum Law {
     /// No adaptation (MAKO-frozen); the prediction errors are still computed and reported.
     None,
     Nominal,
-    Robust { set: NoiseSet, eps_w: f64, eps_v: f64 },
+    Robust {
+        set: NoiseSet,
+        eps_w: f64,
+        eps_v: f64,
+    },
 }
 
 /// Adaptation settings: the law, the step-size margin α and the degeneracy floor.
@@ -80,11 +84,7 @@ impl AdaptConfig {
         if let Law::Robust { eps_w, eps_v, .. } = self.law {
             for (name, v) in [("eps_w", eps_w), ("eps_v", eps_v)] {
                 if !(v.is_finite() && v >= 0.0) {
-                    return Err(MakoError::InvalidParameter {
-                        name: name.into(),
-                        value: v,
-                        reason: "must be finite and >= 0".into(),
-                    });
+                    return Err(MakoError::InvalidParameter { name: name.into(), value: v, reason: "must be finite and >= 0".into() });
                 }
             }
         }
@@ -210,11 +210,7 @@ fn update_slices(
 
 fn check_matrix(what: &str, v: &[f64], rows: usize, cols: usize) -> Result<()> {
     if v.len() != rows * cols {
-        return Err(MakoError::Shape {
-            what: what.to_string(),
-            expected: format!("({rows}, {cols})"),
-            got: format!("{} values", v.len()),
-        });
+        return Err(MakoError::Shape { what: what.to_string(), expected: format!("({rows}, {cols})"), got: format!("{} values", v.len()) });
     }
     check_finite(what, v)
 }
@@ -245,17 +241,8 @@ impl Adapter {
     /// Start from Â (h×h), B̂ (h×m), Ĉ (n×h), row-major — usually the task means.
     pub fn new(h: usize, m: usize, n: usize, a: &[f64], b: &[f64], c: &[f64], config: AdaptConfig) -> Result<Self> {
         config.validate()?;
-        let mut ad = Adapter {
-            h,
-            m,
-            n,
-            config,
-            a: vec![0.0; h * h],
-            b: vec![0.0; h * m],
-            c: vec![0.0; n * h],
-            eg: vec![0.0; h],
-            ex: vec![0.0; n],
-        };
+        let mut ad =
+            Adapter { h, m, n, config, a: vec![0.0; h * h], b: vec![0.0; h * m], c: vec![0.0; n * h], eg: vec![0.0; h], ex: vec![0.0; n] };
         ad.set_operators(a, b, c)?;
         Ok(ad)
     }

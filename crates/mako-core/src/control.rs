@@ -114,9 +114,7 @@ impl ControllerConfig {
         let (q, r, alpha, eps_w, eps_v, end_weight) = match system {
             System::Cartpole => (vec![0.01, 0.0, 1.0, 0.2], vec![0.01], 1.995, 1e-6, 1e-4, 1.0),
             System::Grn => (vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0], vec![0.01; 3], 1.1, 1e-6, 1e-4, 10.0),
-            System::ReactorSeparator => {
-                (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0)
-            }
+            System::ReactorSeparator => (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0),
         };
         ControllerConfig {
             adaptation,
@@ -266,9 +264,7 @@ impl Controller {
         self.last = None;
         self.mpc.reset();
         if !self.cfg.carry_over || force_operators {
-            self.adapter
-                .set_operators(&self.a0, &self.b0, &self.c0)
-                .expect("mean operators have the adapter's shapes");
+            self.adapter.set_operators(&self.a0, &self.b0, &self.c0).expect("mean operators have the adapter's shapes");
             self.model_dirty = true;
         }
     }

@@ -78,13 +78,7 @@ struct TaskData {
     windows: [Vec<usize>; 3],
 }
 
-fn collect_task(
-    system: System,
-    params: [f64; 2],
-    cfg: &DatasetConfig,
-    task: usize,
-    bar: &ProgressBar,
-) -> Result<TaskData> {
+fn collect_task(system: System, params: [f64; 2], cfg: &DatasetConfig, task: usize, bar: &ProgressBar) -> Result<TaskData> {
     let spec = system.spec();
     let (n, m) = (spec.n, spec.m);
     let plant_cfg = PlantConfig { noise: cfg.noise, seed: cfg.seed ^ 0xA5A5, ..cfg.plant.clone() };
@@ -178,10 +172,7 @@ fn window_stats(data: &[f64], dim: usize, starts: &[i64], span: usize, rows: usi
 
 pub fn generate(system: System, cfg: &DatasetConfig, progress: bool) -> Result<Dataset> {
     if cfg.num_tasks == 0 || cfg.train_windows == 0 {
-        return Err(MakoError::InvalidConfig {
-            what: "dataset".into(),
-            reason: "num_tasks and train_windows must be positive".into(),
-        });
+        return Err(MakoError::InvalidConfig { what: "dataset".into(), reason: "num_tasks and train_windows must be positive".into() });
     }
     let spec = system.spec();
     let (n, m) = (spec.n, spec.m);
@@ -201,7 +192,12 @@ pub fn generate(system: System, cfg: &DatasetConfig, progress: bool) -> Result<D
         }
         None => {
             let mut rng = Rng::new(cfg.seed);
-            (0..cfg.num_tasks).map(|_| { let v = system.sample_params(&mut rng); [v[0], v[1]] }).collect()
+            (0..cfg.num_tasks)
+                .map(|_| {
+                    let v = system.sample_params(&mut rng);
+                    [v[0], v[1]]
+                })
+                .collect()
         }
     };
     let total = (cfg.train_windows + cfg.val_windows + cfg.test_windows) * cfg.num_tasks;
@@ -212,11 +208,7 @@ pub fn generate(system: System, cfg: &DatasetConfig, progress: bool) -> Result<D
             .progress_chars("=> "),
     );
     bar.set_message(format!("{} dataset", spec.name));
-    let tasks: Vec<Result<TaskData>> = params
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| collect_task(system, *p, cfg, i, &bar))
-        .collect();
+    let tasks: Vec<Result<TaskData>> = params.par_iter().enumerate().map(|(i, p)| collect_task(system, *p, cfg, i, &bar)).collect();
     bar.finish_and_clear();
 
     let mut ds = Dataset { n, m, ..Default::default() };

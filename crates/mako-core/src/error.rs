@@ -35,11 +35,7 @@ pub type Result<T> = std::result::Result<T, MakoError>;
 /// Check that `v` has `expected` entries.
 pub fn check_len(what: &str, v: &[f64], expected: usize) -> Result<()> {
     if v.len() != expected {
-        return Err(MakoError::Shape {
-            what: what.to_string(),
-            expected: format!("({expected},)"),
-            got: format!("({},)", v.len()),
-        });
+        return Err(MakoError::Shape { what: what.to_string(), expected: format!("({expected},)"), got: format!("({},)", v.len()) });
     }
     Ok(())
 }

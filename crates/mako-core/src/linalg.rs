@@ -49,9 +49,7 @@ mod simd {
             1 => true,
             2 => false,
             _ => {
-                let ok = std::env::var_os("MAKO_NO_SIMD").is_none()
-                    && is_x86_feature_detected!("avx2")
-                    && is_x86_feature_detected!("fma");
+                let ok = std::env::var_os("MAKO_NO_SIMD").is_none() && is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
                 STATE.store(if ok { 1 } else { 2 }, Ordering::Relaxed);
                 ok
             }
@@ -160,7 +158,6 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     }
     (s[0] + s[1]) + (s[2] + s[3]) + tail
 }
-
 
 #[cfg(test)]
 mod tests {

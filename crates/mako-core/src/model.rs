@@ -119,9 +119,7 @@ fn format_err(path: &str, reason: impl Into<String>) -> MakoError {
 }
 
 fn meta_str<'a>(meta: &'a BTreeMap<String, String>, key: &str, path: &str) -> Result<&'a str> {
-    meta.get(key)
-        .map(|s| s.as_str())
-        .ok_or_else(|| format_err(path, format!("missing metadata key {key:?}")))
+    meta.get(key).map(|s| s.as_str()).ok_or_else(|| format_err(path, format!("missing metadata key {key:?}")))
 }
 
 fn meta_dim(meta: &BTreeMap<String, String>, key: &str, path: &str) -> Result<usize> {
@@ -133,34 +131,18 @@ fn meta_dim(meta: &BTreeMap<String, String>, key: &str, path: &str) -> Result<us
 }
 
 /// Fetch a tensor and check its dtype and shape.
-fn get_tensor<'a>(
-    st: &SafeTensors<'a>,
-    name: &str,
-    dtype: Dtype,
-    shape: &[usize],
-    shape_desc: &str,
-    path: &str,
-) -> Result<TensorView<'a>> {
+fn get_tensor<'a>(st: &SafeTensors<'a>, name: &str, dtype: Dtype, shape: &[usize], shape_desc: &str, path: &str) -> Result<TensorView<'a>> {
     let t = st.tensor(name).map_err(|_| format_err(path, format!("missing tensor {name}")))?;
     if t.dtype() != dtype {
-        return Err(format_err(
-            path,
-            format!("tensor {name} has dtype {:?}, expected {dtype:?}", t.dtype()),
-        ));
+        return Err(format_err(path, format!("tensor {name} has dtype {:?}, expected {dtype:?}", t.dtype())));
     }
     if t.shape() != shape {
-        return Err(format_err(
-            path,
-            format!("tensor {name} has shape {:?}, expected {shape:?} {shape_desc}", t.shape()),
-        ));
+        return Err(format_err(path, format!("tensor {name} has shape {:?}, expected {shape:?} {shape_desc}", t.shape())));
     }
     let numel: usize = shape.iter().product();
     let width = if dtype == Dtype::F64 { 8 } else { 4 };
     if t.data().len() != numel * width {
-        return Err(format_err(
-            path,
-            format!("tensor {name} holds {} bytes, expected {}", t.data().len(), numel * width),
-        ));
+        return Err(format_err(path, format!("tensor {name} holds {} bytes, expected {}", t.data().len(), numel * width)));
     }
     Ok(t)
 }
@@ -172,9 +154,7 @@ fn decode_f32(data: &[u8]) -> Vec<f64> {
 
 /// Little-endian F64 bytes → f64 (works on unaligned buffers).
 fn decode_f64(data: &[u8]) -> Vec<f64> {
-    data.chunks_exact(8)
-        .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-        .collect()
+    data.chunks_exact(8).map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect()
 }
 
 fn read_f32(st: &SafeTensors<'_>, name: &str, shape: &[usize], desc: &str, path: &str) -> Result<Vec<f64>> {
@@ -189,8 +169,7 @@ impl KoopmanModel {
     /// Read and validate a model file.
     pub fn load(path: &Path) -> Result<Self> {
         let label = path.display().to_string();
-        let bytes = std::fs::read(path)
-            .map_err(|e| MakoError::Io { path: label.clone(), reason: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| MakoError::Io { path: label.clone(), reason: e.to_string() })?;
         Self::from_bytes(&bytes, &label)
     }
 
@@ -198,18 +177,11 @@ impl KoopmanModel {
     /// source in errors and becomes [`KoopmanModel::path`]. The buffer need not be aligned.
     pub fn from_bytes(bytes: &[u8], label: &str) -> Result<Self> {
         let path = label;
-        let (_, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| format_err(path, format!("not a valid safetensors file: {e}")))?;
         let meta: BTreeMap<String, String> = match header.metadata() {
             Some(m) => m.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
-            None => {
-                return Err(format_err(
-                    path,
-                    format!("no __metadata__ header; not a {FORMAT_NAME} model file"),
-                ))
-            }
+            None => return Err(format_err(path, format!("no __metadata__ header; not a {FORMAT_NAME} model file"))),
         };
 
         // --- format and version -------------------------------------------------------
@@ -237,29 +209,19 @@ impl KoopmanModel {
         let num_tasks = meta_dim(&meta, "num_tasks", path)?;
 
         let widths_s = meta_str(&meta, "encoder_widths", path)?;
-        let widths: Vec<usize> = serde_json::from_str(widths_s).map_err(|e| {
-            format_err(path, format!("metadata encoder_widths = {widths_s:?} is not a JSON list of integers: {e}"))
-        })?;
+        let widths: Vec<usize> = serde_json::from_str(widths_s)
+            .map_err(|e| format_err(path, format!("metadata encoder_widths = {widths_s:?} is not a JSON list of integers: {e}")))?;
         if widths.len() < 2 {
-            return Err(format_err(
-                path,
-                format!("encoder_widths {widths:?} must list at least the input and output widths"),
-            ));
+            return Err(format_err(path, format!("encoder_widths {widths:?} must list at least the input and output widths")));
         }
         if widths.contains(&0) {
             return Err(format_err(path, format!("encoder_widths {widths:?} contains a zero width")));
         }
         if widths[0] != n {
-            return Err(format_err(
-                path,
-                format!("encoder_widths {widths:?} starts with {}, but n = {n}", widths[0]),
-            ));
+            return Err(format_err(path, format!("encoder_widths {widths:?} starts with {}, but n = {n}", widths[0])));
         }
         if widths[widths.len() - 1] != h {
-            return Err(format_err(
-                path,
-                format!("encoder_widths {widths:?} ends with {}, but h = {h}", widths[widths.len() - 1]),
-            ));
+            return Err(format_err(path, format!("encoder_widths {widths:?} ends with {}, but h = {h}", widths[widths.len() - 1])));
         }
         let activation = meta_str(&meta, "activation", path)?;
         if activation != "relu" {
@@ -284,9 +246,7 @@ impl KoopmanModel {
             if let Some(rest) = name.strip_prefix("encoder.") {
                 let known = rest
                     .split_once('.')
-                    .and_then(|(idx, what)| {
-                        idx.parse::<usize>().ok().map(|i| i < num_layers && (what == "weight" || what == "bias"))
-                    })
+                    .and_then(|(idx, what)| idx.parse::<usize>().ok().map(|i| i < num_layers && (what == "weight" || what == "bias")))
                     .unwrap_or(false);
                 if !known {
                     return Err(format_err(
@@ -361,10 +321,7 @@ impl KoopmanModel {
         };
         let finite_check = |what: &str, v: &[f64]| -> Result<()> {
             match v.iter().position(|x| !x.is_finite()) {
-                Some(i) => Err(format_err(
-                    path,
-                    format!("tensor {what} contains a non-finite value ({}) at flat index {i}", v[i]),
-                )),
+                Some(i) => Err(format_err(path, format!("tensor {what} contains a non-finite value ({}) at flat index {i}", v[i]))),
                 None => Ok(()),
             }
         };
@@ -625,12 +582,7 @@ mod tests {
             num_tasks: 2,
             encoder_widths: vec![2, 3, 2],
             encoder: vec![
-                EncoderLayer {
-                    in_dim: 2,
-                    out_dim: 3,
-                    weight: vec![1.0, 0.0, 0.0, 1.0, -1.0, -1.0],
-                    bias: vec![0.0, 0.5, 0.0],
-                },
+                EncoderLayer { in_dim: 2, out_dim: 3, weight: vec![1.0, 0.0, 0.0, 1.0, -1.0, -1.0], bias: vec![0.0, 0.5, 0.0] },
                 EncoderLayer { in_dim: 3, out_dim: 2, weight: vec![1.0, 1.0, 1.0, 2.0, 0.0, -1.0], bias: vec![0.1, -0.2] },
             ],
             a: vec![1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0],

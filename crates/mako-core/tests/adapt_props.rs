@@ -28,7 +28,6 @@ struct Case {
     rng: Rng,
 }
 
-
 /// `well_conditioned`: A = s·(orthogonal) + small noise, so that g_{k+1} = Ψ X excites
 /// every direction (the convergence claims need persistent excitation; monotonicity of V
 /// does not, and is tested on plain Gaussian A as well).
@@ -113,7 +112,7 @@ fn theorem1(seed: u64, h: usize, m: usize, n: usize, alpha: f64, steps: usize, c
     let cfg = AdaptConfig::new(Law::Nominal, alpha).unwrap();
     let mut ad = Adapter::new(h, m, n, &cs.a0, &cs.b0, &cs.c0, cfg).unwrap();
     let v0 = lyapunov(&cs, &ad);
-        let mut v_prev = v0;
+    let mut v_prev = v0;
     let mut last_xerr = f64::INFINITY;
     for k in 0..steps {
         let (gp, up, gn, xn) = data(&mut cs, None);
@@ -290,4 +289,3 @@ fn update_does_not_allocate() {
     }
     assert_eq!(allocs() - before, 0);
 }
-

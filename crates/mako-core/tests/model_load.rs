@@ -52,10 +52,7 @@ impl Spec {
                 format!("encoder.{i}.weight"),
                 Tensor { shape: vec![dout, din], data: Data::F32(random_f32(&mut rng, dout * din, scale)) },
             );
-            tensors.insert(
-                format!("encoder.{i}.bias"),
-                Tensor { shape: vec![dout], data: Data::F32(random_f32(&mut rng, dout, scale)) },
-            );
+            tensors.insert(format!("encoder.{i}.bias"), Tensor { shape: vec![dout], data: Data::F32(random_f32(&mut rng, dout, scale)) });
         }
         let mut put = |name: &str, shape: Vec<usize>, rng: &mut Rng| {
             let len = shape.iter().product();
@@ -64,9 +61,7 @@ impl Spec {
         put("operators.A", vec![TASKS, H, H], &mut rng);
         put("operators.B", vec![TASKS, H, M_IN], &mut rng);
         put("operators.C", vec![TASKS, N_STATE, H], &mut rng);
-        let f64s = |rng: &mut Rng, len: usize, lo: f64, hi: f64| -> Vec<f64> {
-            (0..len).map(|_| rng.uniform_range(lo, hi)).collect()
-        };
+        let f64s = |rng: &mut Rng, len: usize, lo: f64, hi: f64| -> Vec<f64> { (0..len).map(|_| rng.uniform_range(lo, hi)).collect() };
         for (name, len, lo, hi) in [
             ("norm.x_mean", N_STATE, -1.0, 1.0),
             ("norm.x_std", N_STATE, 0.5, 2.0),
@@ -112,10 +107,8 @@ impl Spec {
                 (name.clone(), dtype, t.shape.clone(), bytes)
             })
             .collect();
-        let views: Vec<(String, TensorView<'_>)> = raw
-            .iter()
-            .map(|(name, dtype, shape, bytes)| (name.clone(), TensorView::new(*dtype, shape.clone(), bytes).unwrap()))
-            .collect();
+        let views: Vec<(String, TensorView<'_>)> =
+            raw.iter().map(|(name, dtype, shape, bytes)| (name.clone(), TensorView::new(*dtype, shape.clone(), bytes).unwrap())).collect();
         safetensors::serialize(views, Some(self.meta.clone())).unwrap()
     }
 

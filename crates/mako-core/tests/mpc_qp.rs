@@ -21,7 +21,6 @@ struct Model {
     c: Vec<f64>,
 }
 
-
 /// A stable-ish model: Â = s·(orthogonal) + small noise, spectral radius below 1.
 fn model(rng: &mut Rng, h: usize, m: usize, n: usize) -> Model {
     let q = orthogonal(rng, h);
@@ -38,8 +37,7 @@ fn rollout(md: &Model, g0: &[f64], u: &[f64], hz: usize) -> Vec<Vec<f64>> {
     for t in 0..hz {
         let mut gn = vec![0.0; h];
         for i in 0..h {
-            gn[i] = (0..h).map(|l| md.a[i * h + l] * g[l]).sum::<f64>()
-                + (0..m).map(|j| md.b[i * m + j] * u[t * m + j]).sum::<f64>();
+            gn[i] = (0..h).map(|l| md.a[i * h + l] * g[l]).sum::<f64>() + (0..m).map(|j| md.b[i * m + j] * u[t * m + j]).sum::<f64>();
         }
         g = gn;
         ys.push((0..n).map(|i| (0..h).map(|l| md.c[i * h + l] * g[l]).sum()).collect());
@@ -207,8 +205,7 @@ fn box_qp(hm: &[f64], g: &[f64], lo: &[f64], hi: &[f64]) -> Vec<f64> {
     // Polish: free variables solve the reduced system with the active ones fixed.
     let gr = grad(&x);
     let tol = 1e-9;
-    let active: Vec<bool> =
-        (0..n).map(|i| (x[i] - lo[i] < tol && gr[i] > 0.0) || (hi[i] - x[i] < tol && gr[i] < 0.0)).collect();
+    let active: Vec<bool> = (0..n).map(|i| (x[i] - lo[i] < tol && gr[i] > 0.0) || (hi[i] - x[i] < tol && gr[i] < 0.0)).collect();
     let free: Vec<usize> = (0..n).filter(|&i| !active[i]).collect();
     if !free.is_empty() {
         let mut xa = x.clone();

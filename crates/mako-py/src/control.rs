@@ -12,8 +12,7 @@ use crate::model::PyKoopmanModel;
 use mako_core::adapt::{adapt_step, AdaptConfig};
 use mako_core::closed_loop::{run_jobs, Episode, Job};
 use mako_core::control::{
-    noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller,
-    ControllerConfig, StepReport,
+    noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller, ControllerConfig, StepReport,
 };
 use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver};
 use mako_core::{MakoError, PlantConfig, System};
@@ -54,22 +53,54 @@ impl PyControllerConfig {
     ) -> PyMakoResult<Self> {
         let sys = System::from_name(system)?;
         let mut c = ControllerConfig::for_system(sys, Adaptation::from_name(adaptation)?);
-        if let Some(v) = alpha { c.alpha = v; }
-        if let Some(v) = noise_set { c.noise_set = noise_set_from_name(v)?; }
-        if let Some(v) = eps_w { c.eps_w = v; }
-        if let Some(v) = eps_v { c.eps_v = v; }
-        if let Some(v) = q { c.q = v; }
-        if let Some(v) = r { c.r = v; }
-        if let Some(v) = horizon { c.horizon = v; }
-        if let Some(v) = terminal { c.mode = terminal_mode_from_name(v)?; }
-        if let Some(v) = terminal_components { c.terminal = terminal_components_from_name(v)?; }
-        if let Some(v) = end_weight { c.end_weight = v; }
-        if let Some(v) = penalize_first_move { c.penalize_first_move = v; }
-        if let Some(v) = max_iter { c.max_iter = v; }
-        if let Some(v) = carry_over { c.carry_over = v; }
-        if let Some(v) = solver { c.solver = QpSolver::from_name(v)?; }
-        if let Some(v) = as_max_iter { c.as_max_iter = v; }
-        if let Some(v) = infeasibility_shortcut { c.infeasibility_shortcut = v; }
+        if let Some(v) = alpha {
+            c.alpha = v;
+        }
+        if let Some(v) = noise_set {
+            c.noise_set = noise_set_from_name(v)?;
+        }
+        if let Some(v) = eps_w {
+            c.eps_w = v;
+        }
+        if let Some(v) = eps_v {
+            c.eps_v = v;
+        }
+        if let Some(v) = q {
+            c.q = v;
+        }
+        if let Some(v) = r {
+            c.r = v;
+        }
+        if let Some(v) = horizon {
+            c.horizon = v;
+        }
+        if let Some(v) = terminal {
+            c.mode = terminal_mode_from_name(v)?;
+        }
+        if let Some(v) = terminal_components {
+            c.terminal = terminal_components_from_name(v)?;
+        }
+        if let Some(v) = end_weight {
+            c.end_weight = v;
+        }
+        if let Some(v) = penalize_first_move {
+            c.penalize_first_move = v;
+        }
+        if let Some(v) = max_iter {
+            c.max_iter = v;
+        }
+        if let Some(v) = carry_over {
+            c.carry_over = v;
+        }
+        if let Some(v) = solver {
+            c.solver = QpSolver::from_name(v)?;
+        }
+        if let Some(v) = as_max_iter {
+            c.as_max_iter = v;
+        }
+        if let Some(v) = infeasibility_shortcut {
+            c.infeasibility_shortcut = v;
+        }
         Ok(PyControllerConfig { system: sys, inner: c })
     }
 
@@ -158,7 +189,10 @@ impl PyController {
         self.inner.last_step().map(|r| report_dict(py, r)).transpose()
     }
 
-    fn operators<'py>(&self, py: Python<'py>) -> PyMakoResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn operators<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyMakoResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
         let (a, b, c) = self.inner.operators();
         let k = self.inner.model();
         Ok((out2(py, a.to_vec(), k.h, k.h)?, out2(py, b.to_vec(), k.h, k.m)?, out2(py, c.to_vec(), k.n, k.h)?))
@@ -192,9 +226,8 @@ fn adapt<'py>(
     eps_w: f64,
     eps_v: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
-    let law = Adaptation::from_name(law)
-        .and_then(|a| Ok(a.law(noise_set_from_name(noise_set)?, eps_w, eps_v)))
-        .map_err(PyMakoError::from)?;
+    let law =
+        Adaptation::from_name(law).and_then(|a| Ok(a.law(noise_set_from_name(noise_set)?, eps_w, eps_v))).map_err(PyMakoError::from)?;
     let cfg = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
     // Shapes from the vectors: h = len(g_prev), m = len(u_prev), n = len(x_next).
     let (h, m, n) = (g_prev.len()?, u_prev.len()?, x_next.len()?);
@@ -253,9 +286,7 @@ fn solve_mpc<'py>(
     let cv = mat(&c, "C", n, h)?;
     let up = u_prev.map(|u| vec1(&u));
     let (g0v, rv) = (vec1(&g0), vec1(&r));
-    let (plan, info) = py
-        .detach(|| core_solve_mpc(&av, &bv, &cv, &g0v, &rv, up.as_deref(), &cfg))
-        .map_err(PyMakoError::from)?;
+    let (plan, info) = py.detach(|| core_solve_mpc(&av, &bv, &cv, &g0v, &rv, up.as_deref(), &cfg)).map_err(PyMakoError::from)?;
     Ok((out2(py, plan, horizon, m)?, mpc_info_dict(py, &info)?))
 }
 
@@ -327,10 +358,7 @@ fn run_closed_loop<'py>(
             }
         })
         .map_err(PyMakoError::from)?;
-    results
-        .into_iter()
-        .map(|eps| eps.into_iter().map(|ep| episode_dict(py, ep, n, m)).collect())
-        .collect()
+    results.into_iter().map(|eps| eps.into_iter().map(|ep| episode_dict(py, ep, n, m)).collect()).collect()
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {

@@ -43,12 +43,7 @@ pub fn out2<'py>(py: Python<'py>, v: Vec<f64>, rows: usize, cols: usize) -> PyMa
 
 pub fn check_cols(what: &str, cols: usize, expected: usize, rows: usize) -> PyMakoResult<()> {
     if cols != expected {
-        return Err(MakoError::Shape {
-            what: what.into(),
-            expected: format!("(T, {expected})"),
-            got: format!("({rows}, {cols})"),
-        }
-        .into());
+        return Err(MakoError::Shape { what: what.into(), expected: format!("(T, {expected})"), got: format!("({rows}, {cols})") }.into());
     }
     Ok(())
 }

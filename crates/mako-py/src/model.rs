@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
 use numpy::ndarray::Array3;
 use numpy::IntoPyArray;
+use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
 use crate::convert::{check_cols, out1, out2, vec1, vec2};
@@ -110,7 +110,10 @@ impl PyKoopmanModel {
         out2(py, out, rows, self.inner.h)
     }
 
-    fn mean_operators<'py>(&self, py: Python<'py>) -> PyMakoResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn mean_operators<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyMakoResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
         let (a, b, c) = self.inner.mean_operators();
         let (n, m, h) = (self.inner.n, self.inner.m, self.inner.h);
         Ok((out2(py, a, h, h)?, out2(py, b, h, m)?, out2(py, c, n, h)?))
@@ -127,7 +130,13 @@ impl PyKoopmanModel {
     }
 
     /// Normalized multi-step prediction of task `task`: x̂_1..x̂_T for x̄_0 and ū (T, m).
-    fn predict<'py>(&self, py: Python<'py>, task: usize, xbar0: PyReadonlyArray1<'_, f64>, ubar: PyReadonlyArray2<'_, f64>) -> PyMakoResult<Bound<'py, PyArray2<f64>>> {
+    fn predict<'py>(
+        &self,
+        py: Python<'py>,
+        task: usize,
+        xbar0: PyReadonlyArray1<'_, f64>,
+        ubar: PyReadonlyArray2<'_, f64>,
+    ) -> PyMakoResult<Bound<'py, PyArray2<f64>>> {
         let (u, rows, cols) = vec2(&ubar);
         check_cols("u", cols, self.inner.m, rows)?;
         let out = self.inner.predict(task, &vec1(&xbar0), &u)?;

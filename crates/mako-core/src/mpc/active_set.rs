@@ -173,15 +173,7 @@ impl ActiveSet {
 
     /// Solve the QP. `p`: full symmetric nu×nu row-major; `eq`: (E row-major n_eq×nu, d).
     /// Returns the status and the number of iterations (factorizations).
-    pub fn solve(
-        &mut self,
-        p: &[f64],
-        q: &[f64],
-        lo: &[f64],
-        hi: &[f64],
-        eq: Option<(&[f64], &[f64])>,
-        max_iter: u32,
-    ) -> (AsStatus, u32) {
+    pub fn solve(&mut self, p: &[f64], q: &[f64], lo: &[f64], hi: &[f64], eq: Option<(&[f64], &[f64])>, max_iter: u32) -> (AsStatus, u32) {
         let nu = self.nu;
         let n_eq = if eq.is_some() { self.n_eq } else { 0 };
         debug_assert_eq!(p.len(), nu * nu);

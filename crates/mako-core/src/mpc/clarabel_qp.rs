@@ -142,12 +142,10 @@ impl Qp {
     /// equality rows (the box rows' part is recomputed from it when it is re-checked).
     pub(crate) fn certificate(&self) -> Option<&[f64]> {
         let sol = &self.solver.as_ref()?.solution;
-        matches!(sol.status, SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible)
-            .then(|| &sol.z[..self.n_eq])
+        matches!(sol.status, SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible).then(|| &sol.z[..self.n_eq])
     }
 
     pub(crate) fn x(&self) -> &[f64] {
         &self.solver.as_ref().expect("solved").solution.x
     }
 }
-

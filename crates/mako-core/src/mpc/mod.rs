@@ -101,10 +101,7 @@ impl QpSolver {
         match s {
             "active_set" => Ok(QpSolver::ActiveSet),
             "clarabel" => Ok(QpSolver::Clarabel),
-            _ => Err(MakoError::InvalidConfig {
-                what: "solver".into(),
-                reason: format!("unknown value {s:?}; valid: {}", Self::NAMES),
-            }),
+            _ => Err(MakoError::InvalidConfig { what: "solver".into(), reason: format!("unknown value {s:?}; valid: {}", Self::NAMES) }),
         }
     }
 }
@@ -776,10 +773,7 @@ impl Mpc {
         check_finite("r", r)?;
         check_finite("u_prev", u_prev)?;
         if !self.has_model {
-            return Err(MakoError::InvalidConfig {
-                what: "Mpc".into(),
-                reason: "set_model must be called before solve".into(),
-            });
+            return Err(MakoError::InvalidConfig { what: "Mpc".into(), reason: "set_model must be called before solve".into() });
         }
         let t0 = Instant::now();
         if self.model_pending {
@@ -791,16 +785,7 @@ impl Mpc {
             condense::free_errors((h, n, hz), &self.a, &self.c, g0, r, &mut self.g_cur, &mut self.g_next, &mut self.err);
         }
         let up = self.cfg.penalize_first_move.then_some(u_prev);
-        condense::gradients(
-            (m, n, hz),
-            &self.markov,
-            &self.cfg.q,
-            &self.cfg.r,
-            &self.err,
-            up,
-            &mut self.hard.q,
-            &mut self.q_term,
-        );
+        condense::gradients((m, n, hz), &self.markov, &self.cfg.q, &self.cfg.r, &self.err, up, &mut self.hard.q, &mut self.q_term);
         let ew = self.cfg.end_weight;
         for i in 0..nu {
             self.soft.q[i] = self.hard.q[i] + ew * self.q_term[i];

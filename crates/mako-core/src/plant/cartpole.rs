@@ -14,8 +14,7 @@ pub fn step(x: &[f64], force: f64, params: [f64; 2], masscart: f64, out: &mut [f
     let (pos, vel, theta, theta_dot) = (x[0], x[1], x[2], x[3]);
     let (sintheta, costheta) = theta.sin_cos();
     let temp = (force + polemass_length * theta_dot * theta_dot * sintheta) / total_mass;
-    let thetaacc = (GRAVITY * sintheta - costheta * temp)
-        / (length * (4.0 / 3.0 - masspole * costheta * costheta / total_mass));
+    let thetaacc = (GRAVITY * sintheta - costheta * temp) / (length * (4.0 / 3.0 - masspole * costheta * costheta / total_mass));
     let xacc = temp - polemass_length * thetaacc * costheta / total_mass;
     out[0] = pos + TAU * vel;
     out[1] = vel + TAU * xacc;

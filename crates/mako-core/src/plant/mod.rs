@@ -52,10 +52,7 @@ impl System {
             "cartpole" => Ok(System::Cartpole),
             "grn" => Ok(System::Grn),
             "reactor_separator" => Ok(System::ReactorSeparator),
-            _ => Err(MakoError::UnknownSystem {
-                name: name.to_string(),
-                valid: SYSTEM_NAMES.join(", "),
-            }),
+            _ => Err(MakoError::UnknownSystem { name: name.to_string(), valid: SYSTEM_NAMES.join(", ") }),
         }
     }
 
@@ -134,11 +131,7 @@ impl System {
                 System::ReactorSeparator => (v <= 0.0).then_some("must be a positive temperature in K"),
             };
             if let Some(reason) = bad {
-                return Err(MakoError::InvalidParameter {
-                    name: names[i].to_string(),
-                    value: v,
-                    reason: reason.to_string(),
-                });
+                return Err(MakoError::InvalidParameter { name: names[i].to_string(), value: v, reason: reason.to_string() });
             }
         }
         Ok(())
@@ -147,9 +140,7 @@ impl System {
     /// Draw an initial state from the reset distribution of SPEC §1.
     pub fn sample_initial_state(self, rng: &mut Rng, out: &mut [f64]) {
         match self {
-            System::Cartpole => {
-                out.copy_from_slice(&[rng.uniform_range(-1.0, 1.0), 0.0, rng.uniform_range(-0.1, 0.1), 0.0])
-            }
+            System::Cartpole => out.copy_from_slice(&[rng.uniform_range(-1.0, 1.0), 0.0, rng.uniform_range(-0.1, 0.1), 0.0]),
             System::Grn => out.iter_mut().for_each(|v| *v = rng.uniform_range(0.0, 5.0)),
             System::ReactorSeparator => {
                 for (o, &s) in out.iter_mut().zip(reactor::X_S.iter()) {
@@ -210,11 +201,7 @@ impl Plant {
         let p = params.map(|p| p.to_vec()).unwrap_or_else(|| spec.nominal.clone());
         system.validate_params(&p)?;
         if !(config.masscart.is_finite() && config.masscart > 0.0) {
-            return Err(MakoError::InvalidParameter {
-                name: "masscart".into(),
-                value: config.masscart,
-                reason: "must be positive".into(),
-            });
+            return Err(MakoError::InvalidParameter { name: "masscart".into(), value: config.masscart, reason: "must be positive".into() });
         }
         if !(config.theta_threshold_deg.is_finite() && config.theta_threshold_deg > 0.0) {
             return Err(MakoError::InvalidParameter {
@@ -227,16 +214,7 @@ impl Plant {
         let mut u_high = [0.0; 3];
         u_low[..spec.m].copy_from_slice(&spec.u_low);
         u_high[..spec.m].copy_from_slice(&spec.u_high);
-        Ok(Plant {
-            system,
-            params: [p[0], p[1]],
-            rng: Rng::new(config.seed),
-            config,
-            n: spec.n,
-            m: spec.m,
-            u_low,
-            u_high,
-        })
+        Ok(Plant { system, params: [p[0], p[1]], rng: Rng::new(config.seed), config, n: spec.n, m: spec.m, u_low, u_high })
     }
 
     pub fn system(&self) -> System {
@@ -288,9 +266,7 @@ impl Plant {
                 let sigma = if noise { self.config.grn_sigma } else { 0.0 };
                 grn::step(x, &uc, self.params, sigma, &mut self.rng, out)
             }
-            System::ReactorSeparator => {
-                reactor::step(x, &uc, self.params, noise.then_some(&mut self.rng), out)
-            }
+            System::ReactorSeparator => reactor::step(x, &uc, self.params, noise.then_some(&mut self.rng), out),
         }
     }
 
@@ -310,11 +286,7 @@ impl Plant {
         check_len("x0", x0, self.n)?;
         check_finite("x0", x0)?;
         if us.len() % self.m != 0 {
-            return Err(MakoError::Shape {
-                what: "U".into(),
-                expected: format!("(T, {})", self.m),
-                got: format!("{} values", us.len()),
-            });
+            return Err(MakoError::Shape { what: "U".into(), expected: format!("(T, {})", self.m), got: format!("{} values", us.len()) });
         }
         check_finite("U", us)?;
         let t = us.len() / self.m;

@@ -65,17 +65,13 @@ fn derivative(x: &[f64; 9], q: &[f64; 3], t10: f64, t20: f64) -> [f64; 9] {
     [
         F10 * (XA10 - xa1) / V1 + FR * (xar - xa1) / V1 - r1t1 * xa1,
         F10 * (XB10 - xb1) / V1 + FR * (xbr - xb1) / V1 + r1t1 * xa1 - r2t1 * xb1,
-        F10 * (t10 - t1) / V1 + FR * (t3 - t1) / V1 - DH1 * r1t1 * xa1 / CP - DH2 * r2t1 * xb1 / CP
-            + q[0] / (RHO * CP * V1),
+        F10 * (t10 - t1) / V1 + FR * (t3 - t1) / V1 - DH1 * r1t1 * xa1 / CP - DH2 * r2t1 * xb1 / CP + q[0] / (RHO * CP * V1),
         f1 * (xa1 - xa2) / V2 + F20 * (XA20 - xa2) / V2 - r1t2 * xa2,
         f1 * (xb1 - xb2) / V2 + F20 * (XB20 - xb2) / V2 + r1t2 * xa2 - r2t2 * xb2,
-        f1 * (t1 - t2) / V2 + F20 * (t20 - t2) / V2 - DH1 * r1t2 * xa2 / CP - DH2 * r2t2 * xb2 / CP
-            + q[1] / (RHO * CP * V2),
+        f1 * (t1 - t2) / V2 + F20 * (t20 - t2) / V2 - DH1 * r1t2 * xa2 / CP - DH2 * r2t2 * xb2 / CP + q[1] / (RHO * CP * V2),
         f2 * (xa2 - xa3) / V3 - (FR + FP) * (xar - xa3) / V3,
         f2 * (xb2 - xb3) / V3 - (FR + FP) * (xbr - xb3) / V3,
-        f2 * (t2 - t3) / V3
-            + q[2] / (RHO * CP * V3)
-            + (FR + FP) * (xar * HVAP1 + xbr * HVAP2 + xcr * HVAP3) / (RHO * CP * V3),
+        f2 * (t2 - t3) / V3 + q[2] / (RHO * CP * V3) + (FR + FP) * (xar * HVAP1 + xbr * HVAP2 + xcr * HVAP3) / (RHO * CP * V3),
     ]
 }
 
