@@ -5,7 +5,7 @@ PIP := $(PY) -m pip
 SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 
-.PHONY: setup build demo test test-rust test-python bench lint clean models seeds
+.PHONY: setup build demo test test-rust test-python lint-rust bench lint clean models seeds
 
 $(STAMP): pyproject.toml training/pyproject.toml requirements-dev.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -30,8 +30,14 @@ test-rust:
 test-python: build
 	$(PY) -m pytest tests training/tests -p no:cacheprovider; rc=$$?; [ $$rc -eq 5 ] && rc=0; exit $$rc
 
-# The whole suite: Rust unit/integration/property tests, then pytest on the installed package.
-test: test-rust test-python
+# Formatting and lints of the Rust workspace (part of the suite).
+lint-rust:
+	cargo fmt --all --check
+	cargo clippy -p mako-core -p mako-py --all-targets --quiet -- -D warnings
+
+# The whole suite: Rust format/lints, unit/integration/property tests, then pytest on the
+# installed package.
+test: lint-rust test-rust test-python
 
 bench: build
 	cargo run -p mako-core --release --example bench_mpc
