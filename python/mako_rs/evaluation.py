@@ -301,14 +301,33 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
         return _NullBar()
 
 
+# Keys a recorded run's config.json adds to the EvalConfig fields (derived, not options).
+_RECORDED_ONLY = ("controllers", "wall_seconds")
+
+
 def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Evaluation options from a .toml or .json file (keys as EvalConfig fields)."""
+    """Evaluation options from a .toml or .json file (keys as EvalConfig fields), or the
+    `config.json` an evaluation wrote (its "config" section: running it again gives the
+    same episodes)."""
     p = Path(path)
     text = p.read_text()
     if p.suffix == ".json":
-        return json.loads(text)
+        d = json.loads(text)
+        if isinstance(d, dict) and isinstance(d.get("config"), dict) and "x0" in d:
+            d = {k: v for k, v in d["config"].items() if k not in _RECORDED_ONLY}
+        return d
     try:
         import tomllib  # type: ignore[import-not-found]
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
     return tomllib.loads(text)
+
+
+def config_from_dict(d: dict[str, Any]) -> EvalConfig:
+    """An EvalConfig from plain data (lists where the dataclass has tuples)."""
+    d = dict(d)
+    if d.get("methods") is not None:
+        d["methods"] = tuple(d["methods"])
+    if d.get("settings") is not None:
+        d["settings"] = tuple(tuple(float(v) for v in s) for s in d["settings"])
+    return EvalConfig(**d)
