@@ -22,7 +22,7 @@ build: setup
 
 # The main job on the shipped models.
 demo: build
-	$(VENV)/bin/mako demo --system $(SYSTEM)
+	$(VENV)/bin/mako demo --system $(SYSTEM) --force
 
 test-rust:
 	cargo test -p mako-core --quiet

@@ -190,7 +190,7 @@ class Published:
         g = nm.encode(x)
         nm.adapt(g, (x - nm.x_mean) / nm.x_std, nlp_ball)
         # The modelling layer rebuilt from the operators every step (no condensing by hand).
-        n, m, H, h = nm.n, nm.m, nm.H, nm.h
+        m, H, h = nm.m, nm.H, nm.h
         U = cp.Variable((H, m))
         G = cp.Variable((H + 1, h))
         cons = [G[0] == g, U >= np.tile(nm.lo, (H, 1)), U <= np.tile(nm.hi, (H, 1))]

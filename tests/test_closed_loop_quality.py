@@ -3,7 +3,6 @@ on the shipped models with the default controller, MAKO-Robust beats MAKO-frozen
 *median* episode (not only the mean) on the GRN and the reactor, and regulates there.
 CI-sized: a few settings away from the nominal one, 3 episodes each, full episodes."""
 
-import mako_rs as mk
 import numpy as np
 import pytest
 from mako_rs.evaluation import REGULATION_THRESHOLD, EvalConfig, evaluate, final_cost

@@ -14,9 +14,9 @@ from mako_rs.report import write_results
 @pytest.mark.parametrize("system", mk.SYSTEMS)
 @pytest.mark.parametrize("adaptation", ["none", "nominal", "robust"])
 def test_controller_config_round_trip(system, adaptation):
-    opts = dict(noise_set="box", eps_w=1e-3, terminal="soft", terminal_components="weighted",
-                penalize_first_move=False, solver="clarabel", as_max_iter=7, infeasibility_shortcut=False,
-                horizon=12, carry_over=False)
+    opts = {"noise_set": "box", "eps_w": 1e-3, "terminal": "soft", "terminal_components": "weighted",
+            "penalize_first_move": False, "solver": "clarabel", "as_max_iter": 7,
+            "infeasibility_shortcut": False, "horizon": 12, "carry_over": False}
     d = mk.controller_config(system, adaptation, **opts).to_dict()
     again = dict(d)
     cfg2 = mk.controller_config(again.pop("system"), again.pop("adaptation"), **again)
@@ -41,5 +41,5 @@ def test_recorded_eval_config_reproduces_the_run(tmp_path):
                      str(tmp_path / "b"), "--no-plots", "--no-progress"]) == 0
     rows_a = (tmp_path / "a" / "episodes.csv").read_text().splitlines()
     rows_b = (tmp_path / "b" / "episodes.csv").read_text().splitlines()
-    strip = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # noqa: E731 (timing columns)
+    strip = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]
     assert strip(rows_a) == strip(rows_b)

@@ -19,14 +19,74 @@ DEMO_SYSTEM = "cartpole"
 
 
 def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
-    """"0.1,0.5;0.15,0.75" -> ((0.1, 0.5), (0.15, 0.75))."""
+    """"0.1,0.5;0.15,0.75" -> ((0.1, 0.5), (0.15, 0.75)); an argparse type (bad text is a
+    usage error, exit 2, one line)."""
     if not text:
         return None
     out = []
     for part in text.split(";"):
-        vals = [float(v) for v in part.replace(" ", "").split(",") if v]
+        try:
+            vals = [float(v) for v in part.replace(" ", "").split(",") if v]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"bad setting {part!r}: expected two numbers 'p0,p1', settings separated by ';'") from None
+        if len(vals) != 2 or not all(np.isfinite(vals)):
+            raise argparse.ArgumentTypeError(f"bad setting {part!r}: expected two finite numbers 'p0,p1'")
         out.append(tuple(vals))
     return tuple(out)  # type: ignore[return-value]
+
+
+def _int_at_least(lo: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
+        return v
+
+    parse.__name__ = f"integer >= {lo}"
+    return parse
+
+
+_POSITIVE = _int_at_least(1)
+_NONNEG = _int_at_least(0)
+
+
+def _existing_file(text: str) -> Path:
+    p = Path(text)
+    if not p.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return p
+
+
+def _prepare_out(out: Path, force: bool) -> None:
+    """Fail before any work if the results cannot be written or would overwrite a run."""
+    if out.exists() and not out.is_dir():
+        raise MakoError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.glob("**/report.md")) and not force:
+        raise MakoError(f"--out {out}: already holds results (report.md); use --force to overwrite or "
+                        "choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".mako-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write results: {e.strerror}", str(out)) from None
+
+
+def _plots_available(wanted: bool) -> bool:
+    if not wanted:
+        return False
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        print("mako: matplotlib is not installed: writing tables without figures "
+              "(pip install 'mako-rs[plot]' for the figures, or pass --no-plots)", file=sys.stderr)
+        return False
+    return True
 
 
 def _eval_config(system: str, args: argparse.Namespace) -> Any:
@@ -34,14 +94,20 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
 
     opts: dict[str, Any] = {}
     if args.config:
-        opts.update(load_config_file(args.config))
+        try:
+            loaded = load_config_file(args.config)
+        except ValueError as e:  # JSON/TOML syntax
+            raise MakoError(f"--config {args.config}: not a valid config file ({e})") from None
+        if not isinstance(loaded, dict):
+            raise MakoError(f"--config {args.config}: expected a table of evaluation options")
+        opts.update(loaded)
         opts.pop("system", None)
     if args.methods:
         opts["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     elif "methods" in opts:
         opts["methods"] = tuple(opts["methods"])
     if args.settings:
-        opts["settings"] = _settings(args.settings)
+        opts["settings"] = args.settings
     elif "settings" in opts:
         opts["settings"] = tuple(tuple(s) for s in opts["settings"])
     for key in ("episodes", "steps", "seed", "threads"):
@@ -65,7 +131,7 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from mako_rs.evaluation import evaluate_many
+    from mako_rs.evaluation import EvaluationInterrupted, evaluate_many
     from mako_rs.report import write_results
 
     systems = list(SYSTEMS) if args.system == "all" else [args.system]
@@ -74,14 +140,24 @@ def cmd_eval(args: argparse.Namespace) -> int:
             raise MakoError(f"unknown system {s!r}; valid systems are {', '.join(SYSTEMS)} or all")
     out_root = Path(args.out)
     cfgs = [_eval_config(system, args) for system in systems]
+    _prepare_out(out_root, args.force)
+    plots = _plots_available(not args.no_plots)
+    interrupted = None
     with warnings.catch_warnings():
         warnings.simplefilter("always")
-        evs = evaluate_many(cfgs, progress=not args.no_progress)
+        try:
+            evs = evaluate_many(cfgs, progress=not args.no_progress)
+        except EvaluationInterrupted as e:
+            evs, interrupted = e.partial, e
     for system, ev in zip(systems, evs):
         out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
-        report = write_results(ev, out, plots=not args.no_plots)
+        report = write_results(ev, out, plots=plots and interrupted is None)
         print(f"{system}: report written to {report}")
         _print_summary(ev)
+    if interrupted is not None:
+        print(f"mako: interrupted: {interrupted.done} of {interrupted.total} runs finished; "
+              f"their episodes are in {out_root}", file=sys.stderr)
+        return 130
     return 0
 
 
@@ -154,12 +230,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
-    p.add_argument("--settings", help='parameter settings "p0,p1;p0,p1;..." (default: 9-point grid + nominal)')
-    p.add_argument("--episodes", type=int, help="episodes per setting (default 10)")
-    p.add_argument("--steps", type=int, help="steps per episode (default: the system's episode length)")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--threads", type=int, help="parallel runs (default: all cores)")
-    p.add_argument("--config", help="a .toml or .json file of evaluation options")
+    p.add_argument("--settings", type=_settings,
+                   help='parameter settings "p0,p1;p0,p1;..." (default: 9-point grid + nominal)')
+    p.add_argument("--episodes", type=_POSITIVE, help="episodes per setting (default 10)")
+    p.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: the system's episode length)")
+    p.add_argument("--seed", type=_NONNEG)
+    p.add_argument("--threads", type=_POSITIVE, help="parallel runs (default: all cores)")
+    p.add_argument("--config", type=_existing_file,
+                   help="a .toml or .json file of evaluation options, or a recorded run's config.json")
+    p.add_argument("--force", action="store_true", help="overwrite results already in --out")
     p.add_argument("--mako-model", help="MAKO model file, or several comma-separated (one per seed; default: the shipped one)")
     p.add_argument("--desko-model", help="DeSKO-style model file(s), as --mako-model")
     p.add_argument("--out", default="results", help="output directory (default results/)")
@@ -183,19 +262,19 @@ def build_parser() -> argparse.ArgumentParser:
     pg = sub.add_parser("dataset", help="generate a meta-training dataset (.npz)")
     pg.add_argument("system", choices=SYSTEMS)
     pg.add_argument("--out", required=True)
-    pg.add_argument("--tasks", type=int)
-    pg.add_argument("--train-windows", type=int, default=50_000)
-    pg.add_argument("--val-windows", type=int, default=5_000)
-    pg.add_argument("--test-windows", type=int, default=5_000)
-    pg.add_argument("--seed", type=int, default=0)
+    pg.add_argument("--tasks", type=_POSITIVE)
+    pg.add_argument("--train-windows", type=_POSITIVE, default=50_000)
+    pg.add_argument("--val-windows", type=_POSITIVE, default=5_000)
+    pg.add_argument("--test-windows", type=_POSITIVE, default=5_000)
+    pg.add_argument("--seed", type=_NONNEG, default=0)
     pg.add_argument("--nominal", action="store_true", help="one task at the nominal parameters (DeSKO data)")
     pg.add_argument("--no-noise", action="store_true")
     sub.add_parser("train", help="train a model (delegates to mako-train; see mako train --help)",
                    add_help=False)
     ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
     ps.add_argument("system", choices=SYSTEMS)
-    ps.add_argument("--steps", type=int, default=200)
-    ps.add_argument("--seed", type=int, default=0)
+    ps.add_argument("--steps", type=_POSITIVE, default=200)
+    ps.add_argument("--seed", type=_NONNEG, default=0)
     ps.add_argument("--no-noise", action="store_true")
     ps.add_argument("--out", default="trajectory.png")
     return ap
@@ -208,9 +287,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate}[args.cmd](args)
-    except MakoError as e:
+    except MakoError as e:  # bad input: one line, exit 2
         print(f"mako: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # I/O: the path and the reason, exit 1
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"mako: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("mako: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

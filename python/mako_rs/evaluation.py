@@ -8,7 +8,7 @@ import json
 import os
 import time
 import warnings
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,6 +49,15 @@ def regulated(system: str, tail_cost: float) -> bool:
 def collapsed(system: str, ep: dict[str, Any]) -> bool:
     return bool(ep["terminated"] or ep["diverged"]
                 or final_cost(ep) > COLLAPSE_FACTOR * REGULATION_THRESHOLD[system])
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during `evaluate_many`: `partial` holds the evaluations with the runs that
+    finished (unfinished settings have no episodes)."""
+
+    def __init__(self, partial: list[dict[str, Any]], done: int, total: int) -> None:
+        super().__init__(f"interrupted after {done} of {total} runs")
+        self.partial, self.done, self.total = partial, done, total
 
 
 class OutOfTrainingRangeWarning(UserWarning):
@@ -167,6 +176,9 @@ class _Plan:
 
     def result(self, threads: int, wall: float) -> dict[str, Any]:
         cfg = self.cfg
+        for per_setting in self.results.values():  # model order within a setting, whatever
+            for eps in per_setting:  # the schedule (a stable sort keeps episode order)
+                eps.sort(key=lambda e: e["model"])
         return {
             "config": {**asdict(cfg), "settings": self.settings, "steps": self.steps, "threads": threads,
                        "controllers": {m: c.to_dict() for m, c in self.ctrl_cfgs.items()},
@@ -198,16 +210,25 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True,
     label = plans[0].cfg.system if len(plans) == 1 else "+".join(p.cfg.system for p in plans)
     bar = _progress(len(tasks), f"{label} eval", progress)
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=threads) as pool:  # the GIL is released in Rust
-        for (pi, (method, _mi, si)), eps in zip(tasks, pool.map(lambda pt: plans[pt[0]].run(pt[1]), tasks)):
-            plans[pi].results[method][si].extend(eps)
+    pool = ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
+    futures = {pool.submit(plans[pi].run, t): (pi, t) for pi, t in tasks}
+    done = 0
+    try:
+        for fut in as_completed(futures):
+            pi, (method, _mi, si) = futures[fut]
+            plans[pi].results[method][si].extend(fut.result())
+            done += 1
             bar.update(1)
+    except KeyboardInterrupt:
+        # Stop promptly: drop the queued runs, keep the finished ones (in-flight runs end
+        # within one episode's time and are discarded).
+        pool.shutdown(wait=False, cancel_futures=True)
+        bar.close()
+        raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
+                                    done, len(tasks)) from None
+    pool.shutdown()
     bar.close()
     wall = time.perf_counter() - t0
-    for p in plans:  # episodes in model order within a setting, whatever the schedule
-        for per_setting in p.results.values():
-            for eps in per_setting:
-                eps.sort(key=lambda e: e["model"])
     return [p.result(threads, wall) for p in plans]
 
 
