@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mako_rs.exceptions import ShapeError
+from mako_rs.exceptions import InvalidParameterError, ShapeError
 
 
 def f64(a: object, what: str, ndim: int | tuple[int, ...]) -> np.ndarray:
@@ -16,3 +16,12 @@ def f64(a: object, what: str, ndim: int | tuple[int, ...]) -> np.ndarray:
     if arr.ndim not in dims:
         raise ShapeError(f"{what}: expected a {' or '.join(f'{d}-D' for d in dims)} array, got shape {arr.shape}")
     return arr
+
+
+def seed_arg(seed: object, what: str = "seed") -> int:
+    """A seed: an integer in [0, 2**64)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise InvalidParameterError(f"{what} must be an integer, got {seed!r}")
+    if not 0 <= int(seed) < 2**64:
+        raise InvalidParameterError(f"{what} must be in [0, 2**64), got {seed}")
+    return int(seed)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
-from mako_rs._arrays import f64
+from mako_rs._arrays import f64, seed_arg
 from mako_rs._plant import system_info
 
 FORMAT = "mako-dataset"
@@ -43,7 +43,7 @@ def generate_dataset(
     tp = None if task_params is None else f64(task_params, "task_params", 2)
     t0 = time.perf_counter()
     d = _core.generate_dataset(
-        system, num_tasks, train_windows, val_windows, test_windows, seed, noise, tp,
+        system, num_tasks, train_windows, val_windows, test_windows, seed_arg(seed), noise, tp,
         masscart, theta_threshold_deg, progress,
     )
     elapsed = time.perf_counter() - t0

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
-from mako_rs._arrays import f64
+from mako_rs._arrays import f64, seed_arg
 
 SYSTEMS: tuple[str, ...] = ("cartpole", "grn", "reactor_separator")
 
@@ -62,7 +62,7 @@ class Plant:
         theta_threshold_deg: float = 20.0,
     ) -> None:
         p = None if params is None else f64(params, "params", 1)
-        self._inner = _core.Plant(system, p, noise, seed, masscart, theta_threshold_deg)
+        self._inner = _core.Plant(system, p, noise, seed_arg(seed), masscart, theta_threshold_deg)
         self.info = system_info(system)
 
     system = property(lambda self: self._inner.system)
@@ -80,7 +80,7 @@ class Plant:
         self._inner.set_params(f64(params, "params", 1))
 
     def reseed(self, seed: int) -> None:
-        self._inner.reseed(seed)
+        self._inner.reseed(seed_arg(seed))
 
     def step(self, x: Any, u: Any) -> np.ndarray:
         return self._inner.step(f64(x, "x", 1), f64(np.atleast_1d(u), "u", 1))
@@ -98,7 +98,7 @@ class Plant:
         return self._inner.terminated(f64(x, "x", 1))
 
     def sample_initial_state(self, seed: int) -> np.ndarray:
-        return _core.sample_initial_state(self.system, seed)
+        return _core.sample_initial_state(self.system, seed_arg(seed))
 
     def __repr__(self) -> str:
         return f"Plant({self.system!r}, params={self.params.tolist()}, noise={self.noise})"

@@ -272,6 +272,8 @@ impl Controller {
     /// One control step from the measured physical state `x`; writes the physical input.
     pub fn step(&mut self, x: &[f64], u_out: &mut [f64]) -> Result<StepReport> {
         let (n, m) = (self.model.n, self.model.m);
+        // A failed step leaves no report behind: `last_step` never shows an older step.
+        self.last = None;
         check_vec("x", x, n)?;
         if u_out.len() != m {
             return Err(MakoError::Shape { what: "u_out".into(), expected: format!("({m},)"), got: format!("({},)", u_out.len()) });

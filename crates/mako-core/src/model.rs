@@ -40,6 +40,9 @@ pub const FORMAT_NAME: &str = "mako-koopman";
 pub const FORMAT_VERSION: &str = "1";
 
 /// One `nn.Linear` layer of the encoder: y = W x + b, W row-major (out_dim × in_dim).
+/// Smallest std entry a model file may hold (SPEC §2 floors std at 1e-6).
+pub const MIN_STD: f64 = 1e-12;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct EncoderLayer {
     pub in_dim: usize,
@@ -367,6 +370,21 @@ impl KoopmanModel {
             if let Some(i) = v.iter().position(|&s| s <= 0.0) {
                 return Err(format_err(path, format!("{name}[{i}] = {} is not positive", v[i])));
             }
+            // SPEC §2 floors std at 1e-6 when computing it; anything far below is corrupt
+            // (dividing by it overflows the normalized state).
+            if let Some(i) = v.iter().position(|&s| s < MIN_STD) {
+                return Err(format_err(path, format!("{name}[{i}] = {:e} is below {MIN_STD:e} (not a valid std)", v[i])));
+            }
+        }
+        // A model that names one of the shipped systems must have its dimensions.
+        if let Ok(sys) = crate::plant::System::from_name(&self.system) {
+            let spec = sys.spec();
+            if (n, m) != (spec.n, spec.m) {
+                return Err(format_err(
+                    path,
+                    format!("metadata says system {:?} (n={}, m={}), but the tensors have n={n}, m={m}", self.system, spec.n, spec.m),
+                ));
+            }
         }
         Ok(())
     }
@@ -574,7 +592,7 @@ mod tests {
     /// n = 2, m = 1, h = 2, widths [2, 3, 2], two tasks, hand-picked numbers.
     fn tiny() -> KoopmanModel {
         KoopmanModel {
-            system: "cartpole".into(),
+            system: "toy".into(), // not a shipped system: its dimensions are free
             kind: "mako".into(),
             n: 2,
             m: 1,
@@ -600,6 +618,18 @@ mod tests {
     #[test]
     fn tiny_is_consistent() {
         tiny().check().unwrap();
+    }
+
+    #[test]
+    fn shipped_system_names_must_match_dimensions_and_std_must_be_sane() {
+        let mut m = tiny();
+        m.system = "grn".into();
+        let err = m.check().unwrap_err().to_string();
+        assert!(err.contains("grn") && err.contains("n=2"), "{err}");
+        let mut m = tiny();
+        m.x_std[1] = 1e-320;
+        let err = m.check().unwrap_err().to_string();
+        assert!(err.contains("norm.x_std[1]") && err.contains("below"), "{err}");
     }
 
     #[test]

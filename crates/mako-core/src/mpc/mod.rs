@@ -171,6 +171,12 @@ impl MpcConfig {
         if self.horizon == 0 {
             return Err(bad("horizon", "must be at least 1"));
         }
+        if self.horizon > MAX_HORIZON {
+            return Err(bad(
+                "horizon",
+                &format!("{} exceeds the limit {MAX_HORIZON}: the condensed QP has m·H variables and dense m·H × m·H matrices, so cost and memory grow as H² to H³ (SPEC's H is 16)", self.horizon),
+            ));
+        }
         if self.max_iter == 0 {
             return Err(bad("max_iter", "must be at least 1"));
         }
@@ -205,6 +211,12 @@ impl MpcConfig {
         Ok(())
     }
 }
+
+/// Largest horizon accepted. The controller keeps about ten dense (m·H)² matrices and the
+/// active-set solver factors (m·H)³/6 per iteration: at H = 256 and m = 3 that is ~45 MB and
+/// ~80 Mflop per iteration — already far from real time (SPEC's H is 16); beyond it a typo
+/// (H = 10000: 7 GB per matrix) would exhaust memory instead of failing.
+pub const MAX_HORIZON: usize = 256;
 
 /// Margin of the infeasibility re-check, relative to 1 + ‖d‖∞: the smallest terminal
 /// residual that counts as proof (Clarabel's feasibility tolerance is 1e-8).

@@ -278,6 +278,7 @@ impl Plant {
         check_finite("u", u)?;
         let mut out = vec![0.0; self.n];
         self.step_into(x, u, &mut out);
+        check_output(&out, 0, x)?;
         Ok(out)
     }
 
@@ -296,6 +297,7 @@ impl Plant {
             let (done, rest) = xs.split_at_mut((k + 1) * self.n);
             let xk = &done[k * self.n..];
             self.step_into(xk, &us[k * self.m..(k + 1) * self.m], &mut rest[..self.n]);
+            check_output(&rest[..self.n], k, xk)?;
         }
         Ok(xs)
     }
@@ -379,5 +381,17 @@ mod tests {
         let c = Plant::new(System::ReactorSeparator, None, PlantConfig::default()).unwrap().step(&x, &u).unwrap();
         assert_eq!(a, b);
         assert_ne!(a, c);
+    }
+}
+
+/// The reference integrators are explicit Euler steps (SPEC §1); far outside the operating
+/// region (e.g. the reactor at high feed temperatures under maximal heating) they blow up.
+/// A non-finite plant output is an error naming the step and the state it came from.
+fn check_output(out: &[f64], step: usize, from: &[f64]) -> Result<()> {
+    match out.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => {
+            Err(MakoError::NonFinite { what: format!("plant state after step {step} (from x = {from:?}), component {i}"), index: i })
+        }
     }
 }
