@@ -33,3 +33,26 @@ def test_failed_step_leaves_no_stale_report():
     assert c.last_step is None
     c.step(np.ones(6))  # the controller is not poisoned
     assert c.last_step["status"] in ("Solved", "AlmostSolved")
+
+
+def test_dataset_paths_and_foreign_files(tmp_path):
+    with pytest.raises(ex.DatasetError, match=".npz"):
+        mk.generate_dataset("grn", tmp_path / "d.bin", train_windows=100, val_windows=50, test_windows=50)
+    with pytest.raises(ex.DatasetError, match="no such"):
+        mk.load_dataset(tmp_path / "missing.npz")
+    np.savez(tmp_path / "foreign.npz", a=np.zeros(3))
+    with pytest.raises(ex.DatasetError, match="not a mako dataset"):
+        mk.load_dataset(tmp_path / "foreign.npz")
+    with pytest.raises(ex.DatasetError, match="readable"):
+        mk.load_dataset(mk.pretrained_path("grn"))  # a model file
+    (tmp_path / "trunc.npz").write_bytes(b"PK\x03\x04garbage")
+    with pytest.raises(ex.DatasetError):
+        mk.load_dataset(tmp_path / "trunc.npz")
+
+
+def test_env_rejects_unknown_reset_options():
+    import gymnasium as gym
+
+    env = gym.make("mako/GRN-v0")
+    with pytest.raises(ex.ConfigError, match="paramz"):
+        env.reset(options={"paramz": [5, 5]})

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
 from mako_rs._plant import system_info
+from mako_rs.exceptions import DatasetError, MakoIOError
 
 FORMAT = "mako-dataset"
 FORMAT_VERSION = 1
@@ -41,6 +43,8 @@ def generate_dataset(
     """
     info = system_info(system)
     tp = None if task_params is None else f64(task_params, "task_params", 2)
+    if path is not None:
+        path = _writable_npz(path)
     t0 = time.perf_counter()
     d = _core.generate_dataset(
         system, num_tasks, train_windows, val_windows, test_windows, seed_arg(seed), noise, tp,
@@ -70,20 +74,51 @@ def generate_dataset(
         window=np.array(16, dtype=np.int64),
     )
     if path is not None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, **d)
+        # Written next to the target and renamed: an interrupted write never leaves a
+        # truncated file under the final name.
+        tmp = path.with_name(path.name + ".partial.npz")
+        try:
+            np.savez(tmp, **d)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
     return d
 
 
-def load_dataset(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a dataset .npz back into a dict of arrays (strings as Python str)."""
-    with np.load(path, allow_pickle=False) as z:
-        d = {k: z[k] for k in z.files}
-    for k in ("format", "system", "config"):
-        d[k] = str(d[k])
-    if d.get("format") != FORMAT:
-        from mako_rs.exceptions import ConfigError
+def _writable_npz(path: str | os.PathLike[str]) -> Path:
+    """Checked before any work: the path ends in .npz (numpy would append it silently) and
+    its folder can be created and written."""
+    p = Path(path)
+    if p.suffix != ".npz":
+        raise DatasetError(f"{p}: a dataset path must end in .npz")
+    if p.is_dir():
+        raise DatasetError(f"{p}: is a directory")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        probe = p.with_name(p.name + ".write-test")
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise MakoIOError(f"{p}: cannot write the dataset here ({e.strerror})") from None
+    return p
 
-        raise ConfigError(f"{path}: not a mako dataset (format={d.get('format')!r})")
+
+def load_dataset(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a dataset .npz back into a dict of arrays (strings as Python str). A missing,
+    foreign or damaged file is a DatasetError naming the path."""
+    p = Path(path)
+    if not p.is_file():
+        raise DatasetError(f"{p}: no such dataset file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise DatasetError(f"{p}: not a readable .npz file ({e})") from None
+    if "format" not in d or str(d["format"]) != FORMAT:
+        found = str(d["format"]) if "format" in d else "no format field"
+        raise DatasetError(f"{p}: not a mako dataset ({found}; docs/dataset_format.md)")
+    for k in ("format", "system", "config"):
+        if k not in d:
+            raise DatasetError(f"{p}: mako dataset without its {k!r} field")
+        d[k] = str(d[k])
     return d

@@ -61,6 +61,11 @@ class MakoEnv(gym.Env):  # type: ignore[misc]
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
+        unknown = set(options) - {"params", "x0"}
+        if unknown:
+            from mako_rs.exceptions import ConfigError
+
+            raise ConfigError(f"unknown reset option(s) {sorted(unknown)}; valid: ['params', 'x0']")
         if "params" in options:
             self._plant.set_params(options["params"])
         elif self._randomize:

@@ -23,9 +23,14 @@ __all__ = [
     "ShapeError",
     "SolverError",
     "UnknownMethodError",
+    "DatasetError",
     "UnknownSystemError",
 ]
 
 
 class UnknownMethodError(ConfigError):
     """An evaluation method name that is not one of the known methods."""
+
+
+class DatasetError(MakoError):
+    """A file that is not a readable mako dataset (missing, foreign, truncated)."""
