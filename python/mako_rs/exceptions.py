@@ -15,6 +15,7 @@ from mako_rs._core import (
 
 __all__ = [
     "ConfigError",
+    "DatasetError",
     "InvalidParameterError",
     "MakoError",
     "MakoIOError",
@@ -23,7 +24,6 @@ __all__ = [
     "ShapeError",
     "SolverError",
     "UnknownMethodError",
-    "DatasetError",
     "UnknownSystemError",
 ]
 
