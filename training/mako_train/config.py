@@ -1,6 +1,6 @@
 """Training configuration: frozen dataclasses, presets per system, ``key=value`` overrides.
 
-A configuration is data (DESIGN rule 9): :func:`preset` builds one from SPEC.md defaults,
+A configuration is data (DESIGN rule 9): :func:`preset` builds one from docs/spec.md defaults,
 :func:`override` returns a copy with ``--set key=value`` changes applied, and
 :func:`to_dict` / :func:`from_dict` give the JSON that every run records next to its model.
 

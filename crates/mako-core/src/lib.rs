@@ -1,6 +1,6 @@
 //! mako-core: the MAKO engine in pure Rust (no Python). Plants (SPEC §1), meta-training
 //! data (§2), the Koopman model (§3), online adaptation (§4), the condensed MPC (§5) and
-//! the closed loop. See `../shared/SPEC.md` for the equations each module implements.
+//! the closed loop. See `docs/spec.md` (the repository copy of the specification) for the equations each module implements.
 // Unsafe code is denied everywhere but in the one SIMD kernel (`linalg::simd`),
 // which allows it locally with the bounds it relies on asserted by its safe caller.
 #![deny(unsafe_code)]
