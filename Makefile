@@ -5,7 +5,7 @@ PIP := $(PY) -m pip
 SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 
-.PHONY: setup build demo test test-rust test-python lint-rust bench lint clean models seeds
+.PHONY: setup build demo test test-rust test-python lint-rust bench lint clean models seeds study l2-study eps-study
 
 $(STAMP): pyproject.toml training/pyproject.toml requirements-dev.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -70,9 +70,34 @@ models: build
 	  done; \
 	done
 
+# The study of docs/results.md: every system, all methods, 10 episodes per setting, the five
+# training seeds (runs/seed0 = the shipped models, `make seeds` the others), default solver.
+STUDY_SEEDS ?= 0 1 2 3 4
+comma := ,
+study: build
+	mkdir -p runs/seed0 && cp -n python/mako_rs/models/*_mako.* python/mako_rs/models/*_desko.* runs/seed0/
+	$(VENV)/bin/mako eval all --episodes 10 --force --out docs/results \
+	  --mako-model $(subst $(eval) ,$(comma),$(foreach S,$(STUDY_SEEDS),runs/seed$(S)/{system}_mako.safetensors)) \
+	  --desko-model $(subst $(eval) ,$(comma),$(foreach S,$(STUDY_SEEDS),runs/seed$(S)/{system}_desko.safetensors))
+
+# The encoder-L2 study (docs/studies/l2.md): l2 in {0, 1e-4, 1e-3} x seeds 0-2 per system (the
+# system's default l2 is runs/seedS; the others runs/l2_VALUE/seedS), then the closed loop.
+L2_SEEDS ?= 0 1 2
+l2-study: build
+	for S in $(L2_SEEDS); do for s in cartpole grn reactor_separator; do for v in 0 1e-4 1e-3; do \
+	  def=1e-3; [ $$s = grn ] && def=0; [ $$v = $$def ] && continue; d=runs/l2_$$v/seed$$S; \
+	  test -f $$d/$${s}_mako.safetensors || $(VENV)/bin/mako-train $$s --data data/$$s.npz --out $$d --preset $(PRESET) \
+	    --seed $$S --quiet --set mako.l2=$$v || exit 1; \
+	done; done; done
+	$(PY) benchmarks/l2_study.py --out docs/studies
+
+# The robust law's noise sets (docs/studies/robust_law.md), on the study's seeds 0-2.
+eps-study: build
+	$(PY) benchmarks/eps_study.py --out docs/studies
+
 # Extra training seeds for the multi-seed evaluation of docs/results.md (not shipped):
 # runs/seed$S/{system}_{kind}.safetensors, same datasets and preset as the shipped models.
-SEEDS ?= 1 2
+SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
 	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \

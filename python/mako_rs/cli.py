@@ -120,7 +120,8 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
     models = dict(opts.get("models", {}))
     for kind, given in (("mako", args.mako_model), ("desko", args.desko_model)):
         if given:
-            paths = [p for p in given.split(",") if p]
+            # "{system}" in a path stands for the system being evaluated (for `eval all`).
+            paths = [p.replace("{system}", system) for p in given.split(",") if p]
             models[kind] = paths[0] if len(paths) == 1 else paths
     opts["models"] = models
     known = {f.name for f in fields(EvalConfig)}
@@ -239,7 +240,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=_existing_file,
                    help="a .toml or .json file of evaluation options, or a recorded run's config.json")
     p.add_argument("--force", action="store_true", help="overwrite results already in --out")
-    p.add_argument("--mako-model", help="MAKO model file, or several comma-separated (one per seed; default: the shipped one)")
+    p.add_argument("--mako-model", help="MAKO model file, or several comma-separated (one per seed; default: the "
+                   "shipped one); {system} in a path is replaced by the system's name")
     p.add_argument("--desko-model", help="DeSKO-style model file(s), as --mako-model")
     p.add_argument("--out", default="results", help="output directory (default results/)")
     p.add_argument("--out-per-system", action="store_true", help="write into OUT/SYSTEM even for one system")
