@@ -13,7 +13,7 @@ from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
-from mako_rs.evaluation import METHOD_LABELS
+from mako_rs.evaluation import METHOD_LABELS, REGULATION_THRESHOLD
 
 
 def main() -> None:
@@ -34,50 +34,59 @@ def main() -> None:
               f"{col('desko', 'best_val_pred')} | {col('desko', 'best_test_pred')} | {times} s |")
     print()
     for path in sorted(root.glob("*/summary.csv")):
-        rows = list(csv.DictReader(path.open()))
-        full = json.loads((path.parent / "config.json").read_text())
-        cfg = full["config"]
-        seeds = {k: [m["metadata"].get("seed") for m in v.get("all", [v])] for k, v in full["models"].items()}
-        s = cfg["system"]
-        if cfg.get("controller"):
-            print(f"({path.parent.name}: controller options {cfg['controller']})\n")
-        methods = list(dict.fromkeys(r["method"] for r in rows))
-        names = mk.system_info(s).param_names
-        k = max(len(v) for v in seeds.values())
-        print(f"### {path.parent.name}: cumulative cost, mean ± std over {cfg['episodes']} episodes × {k} "
-              f"models (training seeds {seeds}) [steady-state stage cost]\n")
-        print("| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |")
-        print("|---|" + "---|" * len(methods))
-        by = {(r["method"], int(r["setting"])): r for r in rows}
-        for si, p in enumerate(cfg["settings"]):
-            label = ", ".join(f"{n}={v:g}" for n, v in zip(names, p))
-            if si == len(cfg["settings"]) - 1 and cfg.get("settings") and si == 9:
-                label += " (nominal)"
-            cells = []
-            for m in methods:
-                r = by[(m, si)]
-                c = f"{float(r['cost_mean']):.4g} ± {float(r['cost_std']):.2g} [{float(r['final_cost']):.2g}]"
-                if float(r["termination_rate"]) > 0:
-                    c += f" term {100 * float(r['termination_rate']):.0f}%"
-                cells.append(c)
-            print(f"| {label} | " + " | ".join(cells) + " |")
-        print()
-        print("| method | mean cumulative cost | settings with steady-state cost < threshold | "
-              "early terminations | hard / soft / fallback | step time median / p99 (ms) |")
-        print("|---|---|---|---|---|---|")
-        thr = {"cartpole": 0.01, "grn": 0.25, "reactor_separator": 0.02}[s]
+        system_table(path)
+
+
+def system_table(path: Path) -> None:
+    rows = list(csv.DictReader(path.open()))
+    eps = list(csv.DictReader((path.parent / "episodes.csv").open()))
+    full = json.loads((path.parent / "config.json").read_text())
+    cfg = full["config"]
+    seeds = {k: [m["metadata"].get("seed") for m in v.get("all", [v])] for k, v in full["models"].items()}
+    s = cfg["system"]
+    if cfg.get("controller"):
+        print(f"({path.parent.name}: controller options {cfg['controller']})\n")
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    names = mk.system_info(s).param_names
+    k = max(len(v) for v in seeds.values())
+    thr = REGULATION_THRESHOLD[s]
+    print(f"### {path.parent.name}: cumulative cost, median [mean] over {cfg['episodes']} episodes × {k} "
+          f"models (training seeds {seeds}); tail stage cost median; ✗ = not regulated (median tail ≥ {thr:g}); "
+          "(c: collapsed episodes)\n")
+    print("| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |")
+    print("|---|" + "---|" * len(methods))
+    by = {(r["method"], int(r["setting"])): r for r in rows}
+    for si, p in enumerate(cfg["settings"]):
+        label = ", ".join(f"{n}={v:g}" for n, v in zip(names, p))
+        if si == 9:
+            label += " (nominal)"
+        cells = []
         for m in methods:
-            rs = [by[(m, si)] for si in range(len(cfg["settings"]) - 1)]  # the 9-point grid
-            ok = sum(float(r["final_cost"]) < thr for r in rs)
-            allr = [by[(m, si)] for si in range(len(cfg["settings"]))]
-            print(f"| {METHOD_LABELS[m]} | {np.mean([float(r['cost_mean']) for r in allr]):.4g} | {ok} / 9 (< {thr}) | "
-                  f"{100 * np.mean([float(r['termination_rate']) for r in allr]):.0f} % | "
-                  f"{100 * np.mean([float(r['hard_frac']) for r in allr]):.0f} / "
-                  f"{100 * np.mean([float(r['soft_frac']) for r in allr]):.0f} / "
-                  f"{sum(int(r['fallbacks']) for r in allr)} | "
-                  f"{np.median([float(r['t_median_ms']) for r in allr]):.2f} / "
-                  f"{np.max([float(r['t_p99_ms']) for r in allr]):.2f} |")
-        print()
+            r = by[(m, si)]
+            c = (f"{float(r['cost_median']):.4g} [{float(r['cost_mean']):.4g}] "
+                 f"{float(r['final_cost_median']):.2g}{'' if r['regulated'] == 'True' else ' ✗'}")
+            if int(r["collapsed"]):
+                c += f" (c {r['collapsed']})"
+            cells.append(c)
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    print()
+    print("| method | median cumulative cost (all episodes) | mean | grid settings regulated | collapsed episodes | "
+          "early terminations | hard / soft / fallback | Clarabel fallbacks | step time median / p99 (ms) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for m in methods:
+        rs = [by[(m, si)] for si in range(len(cfg["settings"]) - 1)]  # the 9-point grid
+        allr = [by[(m, si)] for si in range(len(cfg["settings"]))]
+        costs = [float(e["total_cost"]) for e in eps if e["method"] == m]
+        ok = sum(r["regulated"] == "True" for r in rs)
+        print(f"| {METHOD_LABELS[m]} | {np.median(costs):.4g} | {np.mean(costs):.4g} | {ok} / 9 | "
+              f"{sum(int(r['collapsed']) for r in allr)} / {len(costs)} | "
+              f"{100 * np.mean([float(r['termination_rate']) for r in allr]):.0f} % | "
+              f"{100 * np.mean([float(r['hard_frac']) for r in allr]):.0f} / "
+              f"{100 * np.mean([float(r['soft_frac']) for r in allr]):.0f} / "
+              f"{sum(int(r['fallbacks']) for r in allr)} | {sum(int(r['clarabel_fallbacks']) for r in allr)} | "
+              f"{np.median([float(r['t_median_ms']) for r in allr]):.3f} / "
+              f"{np.max([float(r['t_p99_ms']) for r in allr]):.3f} |")
+    print()
 
 
 if __name__ == "__main__":
