@@ -9,7 +9,7 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use crate::control::{Controller, ControllerConfig, StepReport};
-use crate::error::{check_vec, MakoError, Result};
+use crate::error::{check_vec, Cancel, MakoError, Result};
 use crate::model::KoopmanModel;
 use crate::plant::{Plant, PlantConfig, System};
 
@@ -48,6 +48,11 @@ impl Episode {
 
 /// Run one episode from `x0` for at most `steps` steps.
 pub fn run_episode(plant: &mut Plant, ctrl: &mut Controller, x0: &[f64], steps: usize) -> Result<Episode> {
+    run_episode_cancellable(plant, ctrl, x0, steps, &Cancel::new())
+}
+
+/// `run_episode`, checking `cancel` before every step.
+pub fn run_episode_cancellable(plant: &mut Plant, ctrl: &mut Controller, x0: &[f64], steps: usize, cancel: &Cancel) -> Result<Episode> {
     let (n, m) = (plant.n(), plant.m());
     check_vec("x0", x0, n)?;
     let mut ep = Episode {
@@ -62,6 +67,7 @@ pub fn run_episode(plant: &mut Plant, ctrl: &mut Controller, x0: &[f64], steps: 
     let mut xn = vec![0.0; n];
     let mut u = vec![0.0; m];
     for _ in 0..steps {
+        cancel.check()?;
         let rep = ctrl.step(&x, &mut u)?;
         plant.step_into(&x, &u, &mut xn);
         if xn.iter().any(|v| !v.is_finite()) {
@@ -86,6 +92,17 @@ pub fn run_episode(plant: &mut Plant, ctrl: &mut Controller, x0: &[f64], steps: 
 
 /// Run one job: a fresh controller, its episodes in order.
 pub fn run_job(model: &Arc<KoopmanModel>, system: System, cfg: &ControllerConfig, job: &Job) -> Result<Vec<Episode>> {
+    run_job_cancellable(model, system, cfg, job, &Cancel::new())
+}
+
+/// `run_job` with a cancellation token.
+pub fn run_job_cancellable(
+    model: &Arc<KoopmanModel>,
+    system: System,
+    cfg: &ControllerConfig,
+    job: &Job,
+    cancel: &Cancel,
+) -> Result<Vec<Episode>> {
     let n = system.spec().n;
     if job.x0s.is_empty() || job.x0s.len() % n != 0 {
         return Err(MakoError::Shape { what: "x0s".into(), expected: format!("(E, {n})"), got: format!("{} values", job.x0s.len()) });
@@ -98,12 +115,23 @@ pub fn run_job(model: &Arc<KoopmanModel>, system: System, cfg: &ControllerConfig
         .map(|(e, x0)| {
             plant.reseed(job.seed.wrapping_add(e as u64));
             ctrl.reset(false);
-            run_episode(&mut plant, &mut ctrl, x0, job.steps)
+            run_episode_cancellable(&mut plant, &mut ctrl, x0, job.steps, cancel)
         })
         .collect()
 }
 
 /// Run many jobs in parallel (rayon); results in job order.
 pub fn run_jobs(model: &Arc<KoopmanModel>, system: System, cfg: &ControllerConfig, jobs: &[Job]) -> Result<Vec<Vec<Episode>>> {
-    jobs.par_iter().map(|j| run_job(model, system, cfg, j)).collect()
+    run_jobs_cancellable(model, system, cfg, jobs, &Cancel::new())
+}
+
+/// `run_jobs` with a cancellation token (checked before every control step).
+pub fn run_jobs_cancellable(
+    model: &Arc<KoopmanModel>,
+    system: System,
+    cfg: &ControllerConfig,
+    jobs: &[Job],
+    cancel: &Cancel,
+) -> Result<Vec<Vec<Episode>>> {
+    jobs.par_iter().map(|j| run_job_cancellable(model, system, cfg, j, cancel)).collect()
 }

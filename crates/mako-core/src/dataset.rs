@@ -9,7 +9,7 @@
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-use crate::error::{MakoError, Result};
+use crate::error::{Cancel, MakoError, Result};
 use crate::plant::{Plant, PlantConfig, System};
 use crate::rng::Rng;
 
@@ -78,7 +78,14 @@ struct TaskData {
     windows: [Vec<usize>; 3],
 }
 
-fn collect_task(system: System, params: [f64; 2], cfg: &DatasetConfig, task: usize, bar: &ProgressBar) -> Result<TaskData> {
+fn collect_task(
+    system: System,
+    params: [f64; 2],
+    cfg: &DatasetConfig,
+    task: usize,
+    bar: &ProgressBar,
+    cancel: &Cancel,
+) -> Result<TaskData> {
     let spec = system.spec();
     let (n, m) = (spec.n, spec.m);
     let plant_cfg = PlantConfig { noise: cfg.noise, seed: cfg.seed ^ 0xA5A5, ..cfg.plant.clone() };
@@ -101,6 +108,7 @@ fn collect_task(system: System, params: [f64; 2], cfg: &DatasetConfig, task: usi
                     reason: format!("task {task}: episodes keep ending before {WINDOW} states"),
                 });
             }
+            cancel.check()?;
             let start = out.x.len() / n;
             system.sample_initial_state(&mut rng, &mut xk);
             out.x.extend_from_slice(&xk);
@@ -171,11 +179,48 @@ fn window_stats(data: &[f64], dim: usize, starts: &[i64], span: usize, rows: usi
 }
 
 pub fn generate(system: System, cfg: &DatasetConfig, progress: bool) -> Result<Dataset> {
+    generate_cancellable(system, cfg, progress, &Cancel::new())
+}
+
+/// Bytes a dataset of this configuration needs while it is built and handed over (stored
+/// states and inputs, the window index, and one copy on the way out), a slight over-estimate.
+pub fn estimated_bytes(n: usize, m: usize, cfg: &DatasetConfig) -> f64 {
+    let windows = (cfg.train_windows as f64 + cfg.val_windows as f64 + cfg.test_windows as f64) * cfg.num_tasks as f64;
+    // Windows overlap in 15 of 16 states: about one stored state (n + m values) per window.
+    windows * ((n + m) as f64 * 8.0 + 8.0) * 2.5
+}
+
+/// Available memory (Linux /proc/meminfo MemAvailable), if known.
+fn available_bytes() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+/// `generate` with a cancellation token (checked before every episode). The memory the
+/// dataset needs is checked against the available memory before anything is allocated.
+pub fn generate_cancellable(system: System, cfg: &DatasetConfig, progress: bool, cancel: &Cancel) -> Result<Dataset> {
     if cfg.num_tasks == 0 || cfg.train_windows == 0 {
         return Err(MakoError::InvalidConfig { what: "dataset".into(), reason: "num_tasks and train_windows must be positive".into() });
     }
     let spec = system.spec();
     let (n, m) = (spec.n, spec.m);
+    let need = estimated_bytes(n, m, cfg);
+    if let Some(avail) = available_bytes() {
+        if need > avail {
+            return Err(MakoError::InvalidConfig {
+                what: "dataset".into(),
+                reason: format!(
+                    "{} tasks × {} windows would need about {:.1} GiB of memory, {:.1} GiB are available",
+                    cfg.num_tasks,
+                    cfg.train_windows + cfg.val_windows + cfg.test_windows,
+                    need / 1024f64.powi(3),
+                    avail / 1024f64.powi(3)
+                ),
+            });
+        }
+    }
     let params: Vec<[f64; 2]> = match &cfg.task_params {
         Some(p) => {
             if p.len() != cfg.num_tasks {
@@ -208,7 +253,7 @@ pub fn generate(system: System, cfg: &DatasetConfig, progress: bool) -> Result<D
             .progress_chars("=> "),
     );
     bar.set_message(format!("{} dataset", spec.name));
-    let tasks: Vec<Result<TaskData>> = params.par_iter().enumerate().map(|(i, p)| collect_task(system, *p, cfg, i, &bar)).collect();
+    let tasks: Vec<Result<TaskData>> = params.par_iter().enumerate().map(|(i, p)| collect_task(system, *p, cfg, i, &bar, cancel)).collect();
     bar.finish_and_clear();
 
     let mut ds = Dataset { n, m, ..Default::default() };

@@ -28,6 +28,36 @@ pub enum MakoError {
 
     #[error("solver failure: {reason}")]
     Solver { reason: String },
+
+    /// A long call was cancelled (Ctrl-C in Python) through its `Cancel` token.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// A cancellation token for long calls (dataset generation, closed-loop runs): the caller
+/// sets it from another thread; the work checks it between steps and returns
+/// `MakoError::Interrupted`.
+#[derive(Debug, Default)]
+pub struct Cancel(std::sync::atomic::AtomicBool);
+
+impl Cancel {
+    pub fn new() -> Self {
+        Cancel::default()
+    }
+    pub fn cancel(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed)
+    }
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+    /// `Err(Interrupted)` once cancelled.
+    pub fn check(&self) -> Result<()> {
+        if self.is_cancelled() {
+            Err(MakoError::Interrupted)
+        } else {
+            Ok(())
+        }
+    }
 }
 
 pub type Result<T> = std::result::Result<T, MakoError>;

@@ -16,6 +16,6 @@ pub mod mpc;
 pub mod plant;
 pub mod rng;
 
-pub use error::{MakoError, Result};
+pub use error::{Cancel, MakoError, Result};
 pub use model::KoopmanModel;
 pub use plant::{Plant, PlantConfig, System, SystemSpec};

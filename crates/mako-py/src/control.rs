@@ -7,10 +7,10 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{mat, out1, out2, vec1};
-use crate::errors::{PyMakoError, PyMakoResult};
+use crate::errors::{interruptible, PyMakoError, PyMakoResult};
 use crate::model::PyKoopmanModel;
 use mako_core::adapt::{adapt_step, AdaptConfig};
-use mako_core::closed_loop::{run_jobs, Episode, Job};
+use mako_core::closed_loop::{run_jobs_cancellable, Episode, Job};
 use mako_core::control::{
     noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller, ControllerConfig, StepReport,
 };
@@ -346,18 +346,16 @@ fn run_closed_loop<'py>(
     let jobs = parsed;
     let mdl: Arc<_> = model.inner.clone();
     let cfg = config.inner.clone();
-    let results = py
-        .detach(|| -> mako_core::Result<Vec<Vec<Episode>>> {
-            match threads {
-                Some(t) => rayon::ThreadPoolBuilder::new()
-                    .num_threads(t.max(1))
-                    .build()
-                    .map_err(|e| MakoError::InvalidConfig { what: "threads".into(), reason: e.to_string() })?
-                    .install(|| run_jobs(&mdl, sys, &cfg, &jobs)),
-                None => run_jobs(&mdl, sys, &cfg, &jobs),
-            }
-        })
-        .map_err(PyMakoError::from)?;
+    let results = interruptible(py, |cancel| -> mako_core::Result<Vec<Vec<Episode>>> {
+        match threads {
+            Some(t) => rayon::ThreadPoolBuilder::new()
+                .num_threads(t.max(1))
+                .build()
+                .map_err(|e| MakoError::InvalidConfig { what: "threads".into(), reason: e.to_string() })?
+                .install(|| run_jobs_cancellable(&mdl, sys, &cfg, &jobs, cancel)),
+            None => run_jobs_cancellable(&mdl, sys, &cfg, &jobs, cancel),
+        }
+    })?;
     results.into_iter().map(|eps| eps.into_iter().map(|ep| episode_dict(py, ep, n, m)).collect()).collect()
 }
 

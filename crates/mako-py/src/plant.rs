@@ -5,7 +5,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{check_cols, out1, out2, vec1, vec2};
-use crate::errors::{PyMakoError, PyMakoResult};
+use crate::errors::{interruptible, PyMakoError, PyMakoResult};
 use mako_core::dataset::{self, DatasetConfig};
 use mako_core::rng::Rng;
 use mako_core::{Plant, PlantConfig, System};
@@ -172,7 +172,7 @@ fn generate_dataset<'py>(
         task_params: tp,
     };
     Plant::new(sys, None, cfg.plant.clone()).map_err(PyMakoError::from)?; // validates plant options before the long run
-    let ds = py.detach(|| dataset::generate(sys, &cfg, progress)).map_err(PyMakoError::from)?;
+    let ds = interruptible(py, |cancel| dataset::generate_cancellable(sys, &cfg, progress, cancel))?;
     let d = PyDict::new(py);
     let rows = ds.x.len() / ds.n;
     d.set_item("task_params", out2(py, ds.task_params, cfg.num_tasks, 2)?)?;
