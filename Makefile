@@ -4,12 +4,20 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
+RUNTIME_STAMP := $(VENV)/.runtime-stamp
 
-.PHONY: setup build demo test test-rust test-python lint-rust bench lint clean models seeds study l2-study eps-study
+.PHONY: setup build demo test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study
 
-$(STAMP): pyproject.toml training/pyproject.toml requirements-dev.txt
+# The engine's runtime only (what `make demo` needs): maturin to build it, its dependencies
+# and the plot extra. No torch.
+$(RUNTIME_STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PIP) install -q -U pip
+	$(PIP) install -q "maturin>=1.9.4,<2" "numpy>=1.24" "gymnasium>=1.0" "matplotlib>=3.7" "tqdm>=4.66"
+	touch $(RUNTIME_STAMP)
+
+# Everything for the tests: dev tools and the training package (with its pinned torch).
+$(STAMP): $(RUNTIME_STAMP) pyproject.toml training/pyproject.toml requirements-dev.txt
 	$(PIP) install -q -r requirements-dev.txt
 	$(PIP) install -q -e ./training
 	touch $(STAMP)
@@ -20,8 +28,11 @@ setup: $(STAMP)
 build: setup
 	$(PY) -m maturin develop --release -q
 
-# The main job on the shipped models.
-demo: build
+build-runtime: $(RUNTIME_STAMP)
+	$(PY) -m maturin develop --release -q
+
+# The main job on the shipped models (engine and runtime dependencies only).
+demo: build-runtime
 	$(VENV)/bin/mako demo --system $(SYSTEM) --force
 
 test-rust:
@@ -29,6 +40,11 @@ test-rust:
 
 test-python: build
 	$(PY) -m pytest tests training/tests -p no:cacheprovider; rc=$$?; [ $$rc -eq 5 ] && rc=0; exit $$rc
+	cd /tmp && $(abspath $(PY)) -m mypy.stubtest mako_rs._core
+
+# The wheel in a fresh venv without torch, from outside the repository.
+test-wheel: build
+	PY=$(abspath $(PY)) bash .ci/test-wheel.sh
 
 # Formatting and lints of the Rust workspace (part of the suite).
 lint-rust:
@@ -37,7 +53,7 @@ lint-rust:
 
 # The whole suite: Rust format/lints, unit/integration/property tests, then pytest on the
 # installed package.
-test: lint-rust test-rust test-python
+test: lint-rust test-rust test-python test-wheel
 
 bench: build
 	cargo run -p mako-core --release --example bench_mpc

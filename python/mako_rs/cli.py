@@ -200,7 +200,8 @@ def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
     try:
         from mako_train.cli import main as train_main
     except ImportError:
-        print("training needs the training package: pip install ./training", file=sys.stderr)
+        print("mako: error: training needs the training package mako-train (PyTorch), which is not part "
+              "of the mako-rs wheel: from a clone of the repository, pip install ./training", file=sys.stderr)
         return 2
     return int(train_main(rest) or 0)
 
@@ -208,13 +209,15 @@ def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from mako_rs._plant import Plant
 
+    try:
+        import matplotlib
+    except ImportError:
+        raise MakoError("mako simulate draws a figure and needs matplotlib: pip install 'mako-rs[plot]'") from None
     p = Plant(args.system, noise=not args.no_noise, seed=args.seed)
     rng = np.random.default_rng(args.seed)
     x0 = p.sample_initial_state(args.seed)
     U = rng.uniform(p.u_low, p.u_high, size=(args.steps, p.m))
     X = p.simulate(x0, U)
-    import matplotlib
-
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
