@@ -170,6 +170,8 @@ pub struct Controller {
     r_bar: Vec<f64>,
     u_lo: Vec<f64>,
     u_hi: Vec<f64>,
+    u_lo_phys: Vec<f64>,
+    u_hi_phys: Vec<f64>,
     xbar: Vec<f64>,
     g_prev: Vec<f64>,
     g: Vec<f64>,
@@ -223,6 +225,8 @@ impl Controller {
             r_bar,
             u_lo,
             u_hi,
+            u_lo_phys: spec.u_low.clone(),
+            u_hi_phys: spec.u_high.clone(),
             xbar: vec![0.0; n],
             g_prev: vec![0.0; h],
             g: vec![0.0; h],
@@ -302,6 +306,11 @@ impl Controller {
             self.ubar_prev[i] = self.plan[i].clamp(self.u_lo[i], self.u_hi[i]);
         }
         self.model.denormalize_u(&self.ubar_prev, u_out);
+        // Denormalizing can leave the box by a rounding error (−5.6e-17 for a lower bound
+        // of 0): the applied input is clipped to the physical box as well.
+        for (u, (lo, hi)) in u_out.iter_mut().zip(self.u_lo_phys.iter().zip(&self.u_hi_phys)) {
+            *u = u.clamp(*lo, *hi);
+        }
         self.g_prev.copy_from_slice(&self.g);
         self.has_prev = true;
         let secs = |a: Instant, b: Instant| (b - a).as_secs_f64();

@@ -1,0 +1,18 @@
+"""A short soak per system (benchmarks/soak.py runs the 1e5-step version): every input
+finite and in the box over several episodes at random settings, and no memory growth."""
+
+import sys
+from pathlib import Path
+
+import mako_rs as mk
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from soak import soak  # noqa: E402
+
+
+@pytest.mark.parametrize("system", mk.SYSTEMS)
+def test_short_soak(system):
+    r = soak(system, steps=3000, block=1000, quiet=True)
+    assert r["episodes"] >= 5
+    assert r["rss_growth_mb"] < 20, r["blocks"]
