@@ -8,7 +8,7 @@ import mako_rs as mk
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from soak import soak  # noqa: E402
+from soak import soak
 
 
 @pytest.mark.parametrize("system", mk.SYSTEMS)

@@ -6,10 +6,28 @@ import numpy as np
 from numpy.typing import NDArray
 from typing_extensions import Self
 
-__all__ = ["MakoError", "UnknownSystemError", "ShapeError", "NonFiniteError", "InvalidParameterError",
-           "ConfigError", "ModelFormatError", "SolverError", "MakoIOError", "Plant", "system_info",
-           "sample_initial_state", "generate_dataset", "KoopmanModel", "ControllerConfig", "Controller",
-           "adapt", "solve_mpc", "run_closed_loop", "__version__"]
+__all__ = [
+    "ConfigError",
+    "Controller",
+    "ControllerConfig",
+    "InvalidParameterError",
+    "KoopmanModel",
+    "MakoError",
+    "MakoIOError",
+    "ModelFormatError",
+    "NonFiniteError",
+    "Plant",
+    "ShapeError",
+    "SolverError",
+    "UnknownSystemError",
+    "__version__",
+    "adapt",
+    "generate_dataset",
+    "run_closed_loop",
+    "sample_initial_state",
+    "solve_mpc",
+    "system_info",
+]
 
 __version__: str
 
