@@ -7,6 +7,9 @@ from numpy.typing import NDArray
 from typing_extensions import Self
 
 __all__ = [
+    "MAX_HORIZON",
+    "SYSTEMS",
+    "WINDOW",
     "ConfigError",
     "Controller",
     "ControllerConfig",
@@ -30,6 +33,9 @@ __all__ = [
 ]
 
 __version__: str
+SYSTEMS: list[str]
+WINDOW: int
+MAX_HORIZON: int
 
 class MakoError(Exception): ...
 class UnknownSystemError(MakoError): ...

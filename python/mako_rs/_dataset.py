@@ -71,7 +71,7 @@ def generate_dataset(
         format_version=np.array(FORMAT_VERSION, dtype=np.int64),
         system=np.array(system),
         config=np.array(json.dumps(config)),
-        window=np.array(16, dtype=np.int64),
+        window=np.array(_core.WINDOW, dtype=np.int64),
     )
     if path is not None:
         # Written next to the target and renamed: an interrupted write never leaves a

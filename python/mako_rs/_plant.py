@@ -10,7 +10,7 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
 
-SYSTEMS: tuple[str, ...] = ("cartpole", "grn", "reactor_separator")
+SYSTEMS: tuple[str, ...] = tuple(_core.SYSTEMS)  # from the core (one home per constant)
 
 
 @dataclass(frozen=True)

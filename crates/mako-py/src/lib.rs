@@ -16,5 +16,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     model::register(m)?;
     control::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // One home per constant: Python reads these from the core instead of restating them.
+    m.add("SYSTEMS", mako_core::System::ALL.iter().map(|s| s.name()).collect::<Vec<_>>())?;
+    m.add("WINDOW", mako_core::dataset::WINDOW)?;
+    m.add("MAX_HORIZON", mako_core::mpc::MAX_HORIZON)?;
     Ok(())
 }
