@@ -8,6 +8,8 @@ from mako_rs.exceptions import InvalidParameterError, ShapeError
 
 
 def f64(a: object, what: str, ndim: int | tuple[int, ...]) -> np.ndarray:
+    if np.iscomplexobj(a):  # numpy would drop the imaginary part with only a warning
+        raise ShapeError(f"{what}: expected real numbers, got a complex array")
     try:
         arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
     except (TypeError, ValueError) as e:
