@@ -25,6 +25,7 @@ __all__ = [
     "UnknownSystemError",
     "__version__",
     "adapt",
+    "derive_seed",
     "generate_dataset",
     "run_closed_loop",
     "sample_initial_state",
@@ -67,6 +68,7 @@ class Plant:
 
 def system_info(system: str) -> dict[str, Any]: ...
 def sample_initial_state(system: str, seed: int) -> _F64: ...
+def derive_seed(seed: int, stream: str, index: int) -> int: ...
 def generate_dataset(system: str, num_tasks: int | None = None, train_windows: int = 50000,
                      val_windows: int = 5000, test_windows: int = 5000, seed: int = 0,
                      noise: bool = True, task_params: _F64 | None = None, masscart: float = 1.4,

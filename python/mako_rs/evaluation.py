@@ -115,7 +115,8 @@ def validate(cfg: EvalConfig) -> None:
 
 def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:
     """The seeded initial states every method and setting starts from, (E, n)."""
-    return np.stack([_core.sample_initial_state(system, seed * 1_000_003 + e) for e in range(episodes)])
+    return np.stack([_core.sample_initial_state(system, _core.derive_seed(seed, "initial_state", e))
+                     for e in range(episodes)])
 
 
 def _models_for(cfg: EvalConfig, kind: str) -> list[KoopmanModel]:
@@ -166,7 +167,8 @@ class _Plan:
         method, mi, si = task
         cfg = self.cfg
         model = self.models[METHODS[method][0]][mi]
-        job = (np.asarray(self.settings[si], dtype=float), self.x0, self.steps, cfg.seed * 7919 + 101 * si)
+        job = (np.asarray(self.settings[si], dtype=float), self.x0, self.steps,
+               _core.derive_seed(cfg.seed, "plant_noise", si))
         eps = _core.run_closed_loop(model._inner, self.ctrl_cfgs[method], [job], noise=cfg.noise,
                                     masscart=cfg.masscart,
                                     theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]

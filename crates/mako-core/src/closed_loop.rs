@@ -13,6 +13,21 @@ use crate::error::{check_vec, Cancel, MakoError, Result};
 use crate::model::KoopmanModel;
 use crate::plant::{Plant, PlantConfig, System};
 
+/// The seeds of an evaluation, derived in one place from its seed: episode e's initial
+/// state (`SeedStream::InitialState`, index e, shared by every method and setting) and the
+/// plant noise of setting s (`SeedStream::PlantNoise`, index s; episode e of the setting
+/// then uses that seed + e).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SeedStream {
+    InitialState = 1,
+    PlantNoise = 2,
+}
+
+/// A seed of `stream` for `index`, from the evaluation seed (independent streams).
+pub fn derive_seed(seed: u64, stream: SeedStream, index: u64) -> u64 {
+    crate::rng::Rng::derive(seed ^ ((stream as u64) << 56), index).next_u64()
+}
+
 /// One parameter setting: its episodes' initial states, run with one controller.
 #[derive(Clone, Debug)]
 pub struct Job {

@@ -8,7 +8,7 @@ use crate::convert::{check_cols, out1, out2, vec1, vec2};
 use crate::errors::{interruptible, PyMakoError, PyMakoResult};
 use mako_core::dataset::{self, DatasetConfig};
 use mako_core::rng::Rng;
-use mako_core::{Plant, PlantConfig, System};
+use mako_core::{MakoError, Plant, PlantConfig, System};
 
 fn plant_config(noise: bool, seed: u64, masscart: f64, theta_threshold_deg: f64) -> PlantConfig {
     PlantConfig { noise, seed, masscart, theta_threshold_deg, ..PlantConfig::default() }
@@ -133,6 +133,24 @@ fn sample_initial_state<'py>(py: Python<'py>, system: &str, seed: u64) -> PyMako
     Ok(out1(py, x))
 }
 
+/// An evaluation seed (closed_loop::derive_seed): stream "initial_state" or "plant_noise".
+#[pyfunction]
+fn derive_seed(seed: u64, stream: &str, index: u64) -> PyMakoResult<u64> {
+    use mako_core::closed_loop::SeedStream;
+    let s = match stream {
+        "initial_state" => SeedStream::InitialState,
+        "plant_noise" => SeedStream::PlantNoise,
+        _ => {
+            return Err(MakoError::InvalidConfig {
+                what: "stream".into(),
+                reason: format!("unknown {stream:?}; valid: initial_state, plant_noise"),
+            }
+            .into())
+        }
+    };
+    Ok(mako_core::closed_loop::derive_seed(seed, s, index))
+}
+
 /// Generate a meta-training dataset; returns a dict of arrays (docs/dataset_format.md).
 #[pyfunction]
 #[pyo3(signature = (system, num_tasks=None, train_windows=50_000, val_windows=5_000, test_windows=5_000,
@@ -198,6 +216,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPlant>()?;
     m.add_function(wrap_pyfunction!(system_info, m)?)?;
     m.add_function(wrap_pyfunction!(sample_initial_state, m)?)?;
+    m.add_function(wrap_pyfunction!(derive_seed, m)?)?;
     m.add_function(wrap_pyfunction!(generate_dataset, m)?)?;
     Ok(())
 }
