@@ -168,8 +168,10 @@ def _print_summary(ev: dict[str, Any]) -> None:
     rows = summarize(ev)
     for m in ev["results"]:
         rs = [r for r in rows if r["method"] == m]
-        print(f"  {METHOD_LABELS[m]:<12} mean cumulative cost {np.mean([r['cost_mean'] for r in rs]):10.4g}"
-              f"   early terminations {100 * np.mean([r['termination_rate'] for r in rs]):5.1f} %"
+        costs = [e["total_cost"] for per in ev["results"][m] for e in per]
+        print(f"  {METHOD_LABELS[m]:<12} cumulative cost median {np.median(costs):9.4g} mean {np.mean(costs):9.4g}"
+              f"   settings regulated {sum(r['regulated'] for r in rs):2d}/{len(rs)}"
+              f"   collapsed {sum(r['collapsed'] for r in rs)}/{len(costs)}"
               f"   step time median {np.median([r['t_median_ms'] for r in rs]):.3f} ms")
 
 
