@@ -1,0 +1,88 @@
+"""The adaptation law is not invariant to the scale of the lifted state. Rescaling the
+lifted coordinates, g' = s·g (last encoder layer ×s, B ×s, C ÷s, A unchanged), gives a model
+with exactly the same predictions and the same MPC, yet a different adaptation: the law's
+step λ = (2−α)/max(‖[g; ū]‖², ‖g‖²) is a Kaczmarz projection in the Frobenius metric of the
+*scaled* operators, which in the original coordinates splits a correction between Â and B̂
+in the ratio ‖g‖² : ‖ū‖². A small ‖g‖ (e.g. an encoder shrunk by an L2 penalty) sends the
+corrections into the input gain B̂; a large one freezes B̂.
+
+This script writes the rescaled models, checks that their predictions agree, and runs
+MAKO-Robust and MAKO-frozen on the 10 settings for s ∈ {0.3, 1, 3}.
+
+    python benchmarks/scale_study.py [--systems grn,reactor_separator] [--episodes 3] [--seeds 0,1,2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import mako_rs as mk
+import numpy as np
+from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost, regulated
+from safetensors.numpy import load_file, save_file
+
+SCALES = (0.3, 1.0, 3.0)
+
+
+def rescaled(path: str, s: float, out: Path) -> str:
+    from safetensors import safe_open
+
+    with safe_open(path, "np") as f:
+        meta = f.metadata()
+    t = load_file(path)
+    last = max(int(k.split(".")[1]) for k in t if k.startswith("encoder.") and k.endswith(".weight"))
+    t[f"encoder.{last}.weight"] = (t[f"encoder.{last}.weight"] * s).astype(np.float32)
+    t[f"encoder.{last}.bias"] = (t[f"encoder.{last}.bias"] * s).astype(np.float32)
+    t["operators.B"] = (t["operators.B"] * s).astype(np.float32)
+    t["operators.C"] = (t["operators.C"] / s).astype(np.float32)
+    dst = out / f"{Path(path).stem}_s{s:g}.safetensors"
+    save_file(t, str(dst), metadata=meta)
+    return str(dst)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--systems", default="grn,reactor_separator")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--out", default="docs/studies")
+    args = ap.parse_args()
+    seeds = [int(v) for v in args.seeds.split(",")]
+    tmp = Path(tempfile.mkdtemp())
+    cfgs, keys = [], []
+    for system in args.systems.split(","):
+        base = [f"runs/seed{S}/{system}_mako.safetensors" for S in seeds]
+        for s in SCALES:
+            paths = [rescaled(p, s, tmp) if s != 1.0 else p for p in base]
+            # Same predictions (float32 rounding aside).
+            m0, m1 = mk.KoopmanModel.load(base[0]), mk.KoopmanModel.load(paths[0])
+            xb, ub = np.zeros(m0.n), np.full((15, m0.m), 0.3)
+            d = np.max(np.abs(m0.predict(0, xb, ub) - m1.predict(0, xb, ub)))
+            print(f"{system} s={s:g}: max prediction difference {d:.1e}")
+            for method in ("mako_robust", "mako_frozen"):
+                cfgs.append(EvalConfig(system=system, methods=(method,), episodes=args.episodes,
+                                       models={"mako": paths}))
+                keys.append((system, s, method))
+    evs = evaluate_many(cfgs, progress=True)
+    rows = []
+    for (system, s, method), ev in zip(keys, evs):
+        eps = [e for per in ev["results"][method] for e in per]
+        tails = [np.median([final_cost(e) for e in per]) for per in ev["results"][method][:9]]
+        rows.append({"system": system, "scale": s, "method": method,
+                     "median_cost": float(np.median([e["total_cost"] for e in eps])),
+                     "settings_regulated": int(sum(regulated(system, t) for t in tails)),
+                     "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps)})
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "scale_study.json").write_text(json.dumps(rows, indent=1))
+    print("\n| system | scale s of g | method | median cumulative cost | grid settings regulated | collapsed |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['system']} | {r['scale']:g} | {r['method']} | {r['median_cost']:.4g} | "
+              f"{r['settings_regulated']}/9 | {r['collapsed']}/{r['episodes']} |")
+
+
+if __name__ == "__main__":
+    main()
