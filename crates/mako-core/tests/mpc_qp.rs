@@ -568,3 +568,44 @@ fn set_model_allocates_nothing_and_solve_reports() {
     // Clarabel's own allocations inside solve, if any, are reported, not asserted.
     eprintln!("allocations in one solve ({:?}, {} iterations): {}", info.problem, info.iterations, allocs() - before);
 }
+
+// ---------------------------------------------------------------------------------------
+// the active-set solver against Clarabel, on the same problems
+
+#[test]
+fn active_set_agrees_with_clarabel_on_hard_and_soft_problems() {
+    use mako_core::mpc::QpSolver;
+    let (mut compared, mut hard_solved, mut active) = (0, 0, 0);
+    let mut worst: f64 = 0.0;
+    for seed in 1000..1200u64 {
+        for (mode, box_half) in [(TerminalMode::HardThenSoft, Some((0.3, 3.0))), (TerminalMode::SoftOnly, Some((0.05, 0.6)))] {
+            let mut p = problem(seed, box_half, mode);
+            p.cfg.terminal = if seed % 2 == 0 { TerminalComponents::All } else { TerminalComponents::Weighted };
+            p.cfg.penalize_first_move = seed % 3 == 0;
+            p.cfg.solver = QpSolver::Clarabel;
+            let (u_ref, info_ref) = run(&p);
+            p.cfg.solver = QpSolver::ActiveSet;
+            let (u, info) = run(&p);
+            assert_eq!(info.problem, info_ref.problem, "seed {seed} {mode:?}: {info:?} vs {info_ref:?}");
+            if info.problem == Problem::Fallback {
+                continue;
+            }
+            // Clarabel stops at its tolerances; the active-set point is exact to rounding, so
+            // it is never worse in the objective, and close in the plan.
+            let soft = info.problem == Problem::Soft;
+            let (j, j_ref) =
+                (cost(&p.md, &p.cfg, &p.g0, &p.r, &p.u_prev, &u, soft), cost(&p.md, &p.cfg, &p.g0, &p.r, &p.u_prev, &u_ref, soft));
+            assert!(j <= j_ref + 1e-9 * j_ref.abs().max(1.0), "seed {seed} {mode:?}: cost {j} > Clarabel's {j_ref}");
+            let e = rel_err(&u, &u_ref);
+            assert!(e < 1e-3, "seed {seed} {mode:?}: rel err {e:e} ({info:?})");
+            worst = worst.max(e);
+            compared += 1;
+            hard_solved += (info.problem == Problem::Hard) as usize;
+            let m = p.md.m;
+            active +=
+                u.iter().enumerate().any(|(i, v)| (v - p.cfg.u_low[i % m]).abs() < 1e-9 || (v - p.cfg.u_high[i % m]).abs() < 1e-9) as usize;
+        }
+    }
+    eprintln!("{compared} problems compared, {hard_solved} hard, {active} with active bounds; worst plan difference {worst:e}");
+    assert!(compared > 300 && hard_solved > 20 && active > 100, "{compared} {hard_solved} {active}");
+}
