@@ -38,7 +38,7 @@ def rescaled(path: str, s: float, out: Path) -> str:
     t[f"encoder.{last}.bias"] = (t[f"encoder.{last}.bias"] * s).astype(np.float32)
     t["operators.B"] = (t["operators.B"] * s).astype(np.float32)
     t["operators.C"] = (t["operators.C"] / s).astype(np.float32)
-    dst = out / f"{Path(path).stem}_s{s:g}.safetensors"
+    dst = out / f"{Path(path).parent.name}_{Path(path).stem}_s{s:g}.safetensors"  # one file per seed
     save_file(t, str(dst), metadata=meta)
     return str(dst)
 
@@ -62,6 +62,7 @@ def main() -> None:
             xb, ub = np.zeros(m0.n), np.full((15, m0.m), 0.3)
             d = np.max(np.abs(m0.predict(0, xb, ub) - m1.predict(0, xb, ub)))
             print(f"{system} s={s:g}: max prediction difference {d:.1e}")
+            assert d < 1e-5, "the rescaled model must predict the same"
             for method in ("mako_robust", "mako_frozen"):
                 cfgs.append(EvalConfig(system=system, methods=(method,), episodes=args.episodes,
                                        models={"mako": paths}))
