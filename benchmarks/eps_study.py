@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost
 
+# ε_w, ε_v values: the defaults (first) and values spanning the residuals the law sees
+# (median ‖g̃‖ ≈ 8e-4 GRN / 1e-2 reactor, ‖x̃‖ ≈ 1e-4 / 5e-2 on the shipped models).
 GRID = {
-    "grn": ([1e-6, 1e-4, 1e-3, 1e-2, 1e-1], [1e-4, 1e-3, 1e-2, 1e-1]),
-    "reactor_separator": ([1e-8, 1e-3, 1e-2, 3e-2, 1e-1], [1e-8, 1e-3, 1e-2, 3e-2, 1e-1]),
+    "grn": ([1e-6, 1e-3, 1e-2, 1e-1], [1e-4, 1e-3, 1e-2]),
+    "reactor_separator": ([1e-8, 1e-3, 1e-2, 1e-1], [1e-8, 1e-3, 1e-2, 1e-1]),
 }
 
 
@@ -43,7 +45,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--systems", default="grn,reactor_separator")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--sets", default="ball,box")
     ap.add_argument("--out", default="docs/studies")
     args = ap.parse_args()
