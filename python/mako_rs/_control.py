@@ -17,7 +17,7 @@ def controller_config(system: str, adaptation: str = "robust", **options: Any) -
     """The resolved configuration: SPEC defaults for ``system`` with ``options`` overriding
     (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
     end_weight, penalize_first_move, max_iter, carry_over, solver ("active_set" or
-    "clarabel"), as_max_iter, infeasibility_shortcut)."""
+    "clarabel"), as_max_iter, infeasibility_shortcut, input_weight)."""
     for key in ("q", "r"):
         if key in options and options[key] is not None:
             options[key] = [float(v) for v in np.atleast_1d(options[key])]

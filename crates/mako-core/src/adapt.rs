@@ -54,6 +54,11 @@ pub struct AdaptConfig {
     /// the update is skipped: the direction they carry is noise at double precision, and
     /// (2−α)/XᵀX would blow the step up.
     pub min_norm_sq: f64,
+    /// κ, the weight of the input in the regressor X = [g; κū] (1 = the paper's law). The
+    /// update is the projection onto {Ψ: ΨX = g_k} in the metric ‖ΔÂ‖² + ‖ΔB̂‖²/κ²: it
+    /// splits a correction between Â and B̂ as ‖g‖² : κ²‖ū‖², and is exactly the law of
+    /// the model with lifted coordinates rescaled by 1/κ (docs/studies/robust_law.md).
+    pub input_weight: f64,
 }
 
 impl AdaptConfig {
@@ -61,7 +66,7 @@ impl AdaptConfig {
 
     /// A validated configuration with the default degeneracy floor.
     pub fn new(law: Law, alpha: f64) -> Result<Self> {
-        let cfg = AdaptConfig { law, alpha, min_norm_sq: Self::DEFAULT_MIN_NORM_SQ };
+        let cfg = AdaptConfig { law, alpha, min_norm_sq: Self::DEFAULT_MIN_NORM_SQ, input_weight: 1.0 };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -78,6 +83,13 @@ impl AdaptConfig {
             return Err(MakoError::InvalidParameter {
                 name: "min_norm_sq".into(),
                 value: self.min_norm_sq,
+                reason: "must be a positive finite number".into(),
+            });
+        }
+        if !(self.input_weight.is_finite() && self.input_weight > 0.0) {
+            return Err(MakoError::InvalidParameter {
+                name: "input_weight".into(),
+                value: self.input_weight,
                 reason: "must be a positive finite number".into(),
             });
         }
@@ -164,7 +176,8 @@ fn update_slices(
         }
     }
 
-    let xx = dot(g_prev, g_prev) + dot(u_prev, u_prev);
+    let k2 = cfg.input_weight * cfg.input_weight;
+    let xx = dot(g_prev, g_prev) + k2 * dot(u_prev, u_prev);
     let gg = dot(g_next, g_next);
     let ok_psi = xx.is_finite() && xx >= cfg.min_norm_sq;
     let ok_c = gg.is_finite() && gg >= cfg.min_norm_sq;
@@ -188,7 +201,8 @@ fn update_slices(
                 continue;
             }
             a[i * h..(i + 1) * h].iter_mut().zip(g_prev).for_each(|(aij, &gj)| *aij += s * gj);
-            b[i * m..(i + 1) * m].iter_mut().zip(u_prev).for_each(|(bij, &uj)| *bij += s * uj);
+            let sb = s * k2;
+            b[i * m..(i + 1) * m].iter_mut().zip(u_prev).for_each(|(bij, &uj)| *bij += sb * uj);
         }
     }
     if do_c {

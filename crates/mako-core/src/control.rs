@@ -107,6 +107,8 @@ pub struct ControllerConfig {
     pub as_max_iter: u32,
     /// Re-check the last infeasibility certificate before solving the hard problem.
     pub infeasibility_shortcut: bool,
+    /// κ of the adaptation law (`AdaptConfig::input_weight`; 1 = the paper's law).
+    pub input_weight: f64,
 }
 
 impl ControllerConfig {
@@ -135,11 +137,15 @@ impl ControllerConfig {
             solver: QpSolver::ActiveSet,
             as_max_iter: 50,
             infeasibility_shortcut: true,
+            input_weight: 1.0,
         }
     }
 
     fn adapt_config(&self) -> Result<AdaptConfig> {
-        AdaptConfig::new(self.adaptation.law(self.noise_set, self.eps_w, self.eps_v), self.alpha)
+        let mut c = AdaptConfig::new(self.adaptation.law(self.noise_set, self.eps_w, self.eps_v), self.alpha)?;
+        c.input_weight = self.input_weight;
+        c.validate()?;
+        Ok(c)
     }
 }
 

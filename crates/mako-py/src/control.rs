@@ -30,7 +30,7 @@ impl PyControllerConfig {
     #[pyo3(signature = (system, adaptation="robust", *, alpha=None, noise_set=None, eps_w=None, eps_v=None,
                         q=None, r=None, horizon=None, terminal=None, terminal_components=None,
                         end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None,
-                        solver=None, as_max_iter=None, infeasibility_shortcut=None))]
+                        solver=None, as_max_iter=None, infeasibility_shortcut=None, input_weight=None))]
     fn new(
         system: &str,
         adaptation: &str,
@@ -50,6 +50,7 @@ impl PyControllerConfig {
         solver: Option<&str>,
         as_max_iter: Option<u32>,
         infeasibility_shortcut: Option<bool>,
+        input_weight: Option<f64>,
     ) -> PyMakoResult<Self> {
         let sys = System::from_name(system)?;
         let mut c = ControllerConfig::for_system(sys, Adaptation::from_name(adaptation)?);
@@ -101,6 +102,9 @@ impl PyControllerConfig {
         if let Some(v) = infeasibility_shortcut {
             c.infeasibility_shortcut = v;
         }
+        if let Some(v) = input_weight {
+            c.input_weight = v;
+        }
         Ok(PyControllerConfig { system: sys, inner: c })
     }
 
@@ -126,6 +130,7 @@ impl PyControllerConfig {
         d.set_item("solver", c.solver.as_str())?;
         d.set_item("as_max_iter", c.as_max_iter)?;
         d.set_item("infeasibility_shortcut", c.infeasibility_shortcut)?;
+        d.set_item("input_weight", c.input_weight)?;
         Ok(d)
     }
 }
