@@ -11,7 +11,7 @@ from mako_rs import _core
 from mako_rs.evaluation import initial_states
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from scale_study import rescaled  # noqa: E402
+from scale_study import rescaled
 
 
 def _episode(model, system, **opts):
