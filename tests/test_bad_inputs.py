@@ -73,7 +73,7 @@ def test_bad_array_argument(name, i, label, bad):
 
 
 def test_good_arguments_work():
-    for name, (f, args) in ENTRY.items():
+    for f, args in ENTRY.values():
         f(*args)  # the table's baseline must be valid, or the bad cases prove nothing
 
 
