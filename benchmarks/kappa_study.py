@@ -1,0 +1,56 @@
+"""The input weight κ of the adaptation law (X = [g; κū]; κ = 1 is the paper's law) on all
+three systems: MAKO-Robust with κ ∈ {3, 1, 1/3} on 3 training seeds, the 10 settings,
+against the same seeds and initial states. κ < 1 moves corrections from B̂ to Â (what the
+reactor preferred in scale_study.py), κ > 1 the other way.
+
+    python benchmarks/kappa_study.py [--systems cartpole,grn,reactor_separator] [--episodes 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost, regulated
+
+KAPPAS = (3.0, 1.0, 1 / 3)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--systems", default="cartpole,grn,reactor_separator")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--out", default="docs/studies")
+    args = ap.parse_args()
+    seeds = [int(v) for v in args.seeds.split(",")]
+    cfgs, keys = [], []
+    for system in args.systems.split(","):
+        models = {"mako": [f"runs/seed{S}/{system}_mako.safetensors" for S in seeds]}
+        for k in KAPPAS:
+            cfgs.append(EvalConfig(system=system, methods=("mako_robust",), episodes=args.episodes, models=models,
+                                   controller={"input_weight": k}))
+            keys.append((system, k))
+    evs = evaluate_many(cfgs, progress=True)
+    rows = []
+    for (system, k), ev in zip(keys, evs):
+        eps = [e for per in ev["results"]["mako_robust"] for e in per]
+        tails = [np.median([final_cost(e) for e in per]) for per in ev["results"]["mako_robust"][:9]]
+        rows.append({"system": system, "kappa": k,
+                     "median_cost": float(np.median([e["total_cost"] for e in eps])),
+                     "mean_cost": float(np.mean([e["total_cost"] for e in eps])),
+                     "settings_regulated": int(sum(regulated(system, t) for t in tails)),
+                     "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps)})
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "kappa_study.json").write_text(json.dumps(rows, indent=1))
+    print("\n| system | κ | median cumulative cost | mean | grid settings regulated | collapsed |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['system']} | {r['kappa']:.3g} | {r['median_cost']:.4g} | {r['mean_cost']:.4g} | "
+              f"{r['settings_regulated']}/9 | {r['collapsed']}/{r['episodes']} |")
+
+
+if __name__ == "__main__":
+    main()
