@@ -62,12 +62,13 @@ fn condense_once(
     let rw = vec![0.01; m];
     let (mut w0, mut w1) = (vec![0.0; h * (m + 1)], vec![0.0; h * (m + 1)]);
     let mut markov = vec![0.0; hz * n * m];
+    let mut y = vec![0.0; n * (m + 1)];
     let mut err = vec![0.0; hz * n];
     let nu = m * hz;
     let (mut ph, mut pt) = (vec![0.0; nu * nu], vec![0.0; nu * nu]);
     c.bench_function(id, |bch| {
         bch.iter(|| {
-            condense::markov_and_free((h, m, n, hz), &a, &b, &cm, Some((&g0, &r, &mut err[..])), &mut w0, &mut w1, &mut markov);
+            condense::markov_and_free((h, m, n, hz), &a, &b, &cm, Some((&g0, &r, &mut err[..])), &mut w0, &mut w1, &mut y, &mut markov);
             condense::hessians((m, n, hz), &markov, &q, &rw, true, &mut ph, &mut pt);
             black_box(&ph);
         })

@@ -28,6 +28,7 @@ pub fn markov_and_free(
     free: Option<(&[f64], &[f64], &mut [f64])>,
     w0: &mut [f64],
     w1: &mut [f64],
+    y: &mut [f64],
     markov: &mut [f64],
 ) {
     for j in 0..m {
@@ -46,24 +47,33 @@ pub fn markov_and_free(
         Some((_, r, err)) => (Some(r), Some(err)),
         None => (None, None),
     };
+    // Block 0 = Ĉ B̂; then per step one pass over Â for every vector and one pass over Ĉ
+    // (`linalg::matvec`, y[j·n + i] = (Ĉ v_j)_i) for the next block and the free error.
+    crate::linalg::matvec(c, n, h, &cur[..m * h], &mut y[..m * n]);
+    for i in 0..n {
+        for j in 0..m {
+            markov[i * m + j] = y[j * n + i];
+        }
+    }
     for t in 0..horizon {
-        let mk = &mut markov[t * n * m..(t + 1) * n * m];
-        for i in 0..n {
-            let ci = &c[i * h..(i + 1) * h];
-            for j in 0..m {
-                mk[i * m + j] = dot(ci, &cur[j * h..(j + 1) * h]);
+        // ĝ_{t+1} = Â ĝ_t (free response) always; B̂'s columns only while blocks remain.
+        let lo = if t + 1 < horizon { 0 } else { m };
+        if lo < k {
+            propagate(a, h, &cur[lo * h..k * h], &mut next[lo * h..k * h]);
+            std::mem::swap(&mut cur, &mut next);
+            crate::linalg::matvec(c, n, h, &cur[lo * h..k * h], &mut y[lo * n..k * n]);
+        }
+        if t + 1 < horizon {
+            let mk = &mut markov[(t + 1) * n * m..(t + 2) * n * m];
+            for i in 0..n {
+                for j in 0..m {
+                    mk[i * m + j] = y[j * n + i];
+                }
             }
         }
-        // ĝ_{t+1} = Â ĝ_t (free response) always; B̂'s columns only while blocks remain.
-        let (lo, hi) = if t + 1 < horizon { (0, k) } else { (m, k) };
-        if lo < hi {
-            propagate(a, h, &cur[lo * h..hi * h], &mut next[lo * h..hi * h]);
-            std::mem::swap(&mut cur, &mut next);
-        }
         if let (Some(r), Some(err)) = (r_err, err.as_deref_mut()) {
-            let g = &cur[m * h..(m + 1) * h];
             for i in 0..n {
-                err[t * n + i] = dot(&c[i * h..(i + 1) * h], g) - r[i];
+                err[t * n + i] = y[m * n + i] - r[i];
             }
         }
     }
@@ -79,7 +89,9 @@ pub fn markov_blocks(
     w1: &mut [f64],
     markov: &mut [f64],
 ) {
-    markov_and_free(dims, a, b, c, None, w0, w1, markov)
+    let (_, m, n, _) = dims;
+    let mut y = vec![0.0; n * (m + 1)]; // allocates: tests and one-off use only
+    markov_and_free(dims, a, b, c, None, w0, w1, &mut y, markov)
 }
 
 /// Dense Hessians (nu×nu row-major, nu = m·H, exactly symmetric by construction):
@@ -238,12 +250,15 @@ mod tests {
         let (mut w0, mut w1) = (vec![0.0; h * (m + 1)], vec![0.0; h * (m + 1)]);
         let (mut mk1, mut mk2) = (vec![0.0; hz * n * m], vec![0.0; hz * n * m]);
         let (mut e1, mut e2) = (vec![0.0; hz * n], vec![0.0; hz * n]);
-        markov_and_free((h, m, n, hz), &a, &b, &c, Some((&g0, &r, &mut e1)), &mut w0, &mut w1, &mut mk1);
+        let mut y = vec![0.0; n * (m + 1)];
+        markov_and_free((h, m, n, hz), &a, &b, &c, Some((&g0, &r, &mut e1)), &mut w0, &mut w1, &mut y, &mut mk1);
         markov_blocks((h, m, n, hz), &a, &b, &c, &mut w0, &mut w1, &mut mk2);
         let (mut gc, mut gn) = (vec![0.0; h], vec![0.0; h]);
         free_errors((h, n, hz), &a, &c, &g0, &r, &mut gc, &mut gn, &mut e2);
         assert_eq!(mk1, mk2);
-        assert_eq!(e1, e2);
+        for (a, b) in e1.iter().zip(&e2) {
+            assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
     }
 
     #[test]

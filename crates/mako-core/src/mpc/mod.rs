@@ -366,6 +366,8 @@ pub struct Mpc {
     markov: Vec<f64>,
     w0: Vec<f64>,
     w1: Vec<f64>,
+    /// Ĉ times the propagated vectors, n·(m+1).
+    y_c: Vec<f64>,
     p_hard: Vec<f64>,
     p_term: Vec<f64>,
     /// p_hard + e_w·p_term (full, for the active-set solver).
@@ -444,6 +446,7 @@ impl Mpc {
             markov: vec![0.0; hz * n * m],
             w0: vec![0.0; h * (m + 1)],
             w1: vec![0.0; h * (m + 1)],
+            y_c: vec![0.0; n * (m + 1)],
             p_hard: vec![0.0; nu * nu],
             p_term: vec![0.0; nu * nu],
             p_soft: vec![0.0; nu * nu],
@@ -791,7 +794,17 @@ impl Mpc {
         if self.model_pending {
             // A new model: Markov blocks and the free response in one pass over Â per step.
             let free = Some((g0, r, &mut self.err[..]));
-            condense::markov_and_free((h, m, n, hz), &self.a, &self.b, &self.c, free, &mut self.w0, &mut self.w1, &mut self.markov);
+            condense::markov_and_free(
+                (h, m, n, hz),
+                &self.a,
+                &self.b,
+                &self.c,
+                free,
+                &mut self.w0,
+                &mut self.w1,
+                &mut self.y_c,
+                &mut self.markov,
+            );
             self.finish_model();
         } else {
             condense::free_errors((h, n, hz), &self.a, &self.c, g0, r, &mut self.g_cur, &mut self.g_next, &mut self.err);
