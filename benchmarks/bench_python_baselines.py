@@ -22,8 +22,13 @@ configured soft-only. Prints median and p99 per system and the ratios; asserts n
 
 from __future__ import annotations
 
-import argparse
 import os
+
+# One thread for everybody: numpy's BLAS would otherwise use both cores against Rust's one.
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse
 import platform
 import time
 
