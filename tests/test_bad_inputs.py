@@ -92,6 +92,8 @@ OUT_OF_RANGE = [
     ("Controller model for another system", lambda: mk.Controller(CART, "grn")),
     ("Controller as_max_iter 0", lambda: mk.Controller(GRN, "grn", as_max_iter=0)),
     ("predict task out of range", lambda: GRN.predict(99, np.zeros(6), np.zeros((15, 3)))),
+    ("predict negative task", lambda: GRN.predict(-1, np.zeros(6), np.zeros((15, 3)))),
+    ("predict float task", lambda: GRN.predict(1.5, np.zeros(6), np.zeros((15, 3)))),
     ("dataset zero tasks", lambda: mk.generate_dataset("grn", None, num_tasks=0, progress=False)),
     ("dataset negative seed", lambda: mk.generate_dataset("grn", None, seed=-1, progress=False)),
     ("dataset task_params outside ranges", lambda: mk.generate_dataset(

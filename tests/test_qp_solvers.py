@@ -82,3 +82,9 @@ def test_matrix_arguments_are_checked_as_rows_by_cols():
     cfg = mk.controller_config("cartpole")
     with pytest.raises(mk.exceptions.ShapeError, match="x0s"):
         _core.run_closed_loop(model._inner, cfg, [(np.array([0.1, 0.5]), np.zeros((2, 6)), 5, 0)])
+
+
+def test_wrong_g0_length_is_blamed_on_g0():
+    A, B, C = mk.pretrained("grn").mean_operators()
+    with pytest.raises(mk.exceptions.ShapeError, match="g0"):
+        mk.solve_mpc(A, B, C, np.ones(5), np.zeros(6), np.ones(6), np.full(3, 0.01), -1.0, 1.0)

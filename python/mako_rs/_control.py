@@ -9,6 +9,7 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64
 from mako_rs._model import KoopmanModel
+from mako_rs.exceptions import ShapeError
 
 ADAPTATIONS = ("nominal", "robust", "none")
 
@@ -95,6 +96,9 @@ def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: 
         return [float(v) for v in (np.diag(a) if a.ndim == 2 else np.atleast_1d(a))]
 
     m = np.asarray(B).shape[1] if np.ndim(B) == 2 else 1
+    a_shape, g0_len = np.shape(A), np.size(g0)
+    if len(a_shape) == 2 and a_shape[0] == a_shape[1] and np.ndim(g0) == 1 and g0_len != a_shape[0]:
+        raise ShapeError(f"g0 has {g0_len} entries but A is {a_shape[0]}×{a_shape[1]}: expected ({a_shape[0]},)")
     lo = np.broadcast_to(np.asarray(u_low, dtype=float), (m,))
     hi = np.broadcast_to(np.asarray(u_high, dtype=float), (m,))
     up = None if u_prev is None else f64(np.atleast_1d(u_prev), "u_prev", 1)

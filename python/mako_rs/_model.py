@@ -84,7 +84,11 @@ class KoopmanModel:
 
     def predict(self, task: int, xbar0: Any, ubar: Any) -> np.ndarray:
         """Normalized predictions x̂_1..x̂_T of task ``task`` from x̄_0 under ū (T, m)."""
-        return self._inner.predict(task, f64(xbar0, "xbar0", 1), f64(ubar, "ubar", 2))
+        if isinstance(task, bool) or not isinstance(task, (int, np.integer)) or not 0 <= int(task) < self.num_tasks:
+            from mako_rs.exceptions import InvalidParameterError
+
+            raise InvalidParameterError(f"task must be an integer in [0, {self.num_tasks}), got {task!r}")
+        return self._inner.predict(int(task), f64(xbar0, "xbar0", 1), f64(ubar, "ubar", 2))
 
     def __repr__(self) -> str:
         return (f"KoopmanModel(system={self.system!r}, kind={self.kind!r}, n={self.n}, m={self.m}, "
