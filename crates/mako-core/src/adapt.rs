@@ -31,6 +31,25 @@ pub enum NoiseSet {
     Box,
 }
 
+impl NoiseSet {
+    /// Parse a name: `ball` or `box`.
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "ball" => Ok(NoiseSet::Ball),
+            "box" => Ok(NoiseSet::Box),
+            _ => Err(crate::error::bad_name("noise_set", s, "ball, box")),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            NoiseSet::Ball => "ball",
+            NoiseSet::Box => "box",
+        }
+    }
+}
+
 /// Which adaptation law runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Law {

@@ -53,33 +53,19 @@ impl Adaptation {
     }
 }
 
-fn bad_name(what: &str, got: &str, valid: &str) -> MakoError {
-    MakoError::InvalidConfig { what: what.into(), reason: format!("unknown value {got:?}; valid: {valid}") }
-}
-
+/// Parse a terminal mode (`TerminalMode::from_name`; kept for the bindings' imports).
 pub fn terminal_mode_from_name(s: &str) -> Result<TerminalMode> {
-    match s {
-        "hard_then_soft" => Ok(TerminalMode::HardThenSoft),
-        "soft" | "soft_only" => Ok(TerminalMode::SoftOnly),
-        "hard" | "hard_only" => Ok(TerminalMode::HardOnly),
-        _ => Err(bad_name("terminal", s, "hard_then_soft, soft, hard")),
-    }
+    TerminalMode::from_name(s)
 }
 
+/// Parse terminal components (`TerminalComponents::from_name`).
 pub fn terminal_components_from_name(s: &str) -> Result<TerminalComponents> {
-    match s {
-        "all" => Ok(TerminalComponents::All),
-        "weighted" => Ok(TerminalComponents::Weighted),
-        _ => Err(bad_name("terminal_components", s, "all, weighted")),
-    }
+    TerminalComponents::from_name(s)
 }
 
+/// Parse a noise set (`NoiseSet::from_name`).
 pub fn noise_set_from_name(s: &str) -> Result<NoiseSet> {
-    match s {
-        "ball" => Ok(NoiseSet::Ball),
-        "box" => Ok(NoiseSet::Box),
-        _ => Err(bad_name("noise_set", s, "ball, box")),
-    }
+    NoiseSet::from_name(s)
 }
 
 /// Full controller configuration. `for_system` gives SPEC's defaults (§4, §5, §9).

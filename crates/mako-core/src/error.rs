@@ -62,6 +62,12 @@ impl Cancel {
 
 pub type Result<T> = std::result::Result<T, MakoError>;
 
+/// The error for an unknown name of a configuration enum (each enum parses and prints its
+/// own canonical names, next to its definition).
+pub fn bad_name(what: &str, got: &str, valid: &str) -> MakoError {
+    MakoError::InvalidConfig { what: what.into(), reason: format!("unknown value {got:?}; valid: {valid}") }
+}
+
 /// Check that `v` has `expected` entries.
 pub fn check_len(what: &str, v: &[f64], expected: usize) -> Result<()> {
     if v.len() != expected {

@@ -115,7 +115,7 @@ impl PyControllerConfig {
         d.set_item("system", self.system.name())?;
         d.set_item("adaptation", c.adaptation.as_str())?;
         d.set_item("alpha", c.alpha)?;
-        d.set_item("noise_set", format!("{:?}", c.noise_set).to_lowercase())?;
+        d.set_item("noise_set", c.noise_set.as_str())?;
         d.set_item("eps_w", c.eps_w)?;
         d.set_item("eps_v", c.eps_v)?;
         d.set_item("q", c.q.clone())?;

@@ -48,7 +48,17 @@ pub enum TerminalMode {
 }
 
 impl TerminalMode {
-    /// The canonical name (`control::terminal_mode_from_name` reads it back).
+    /// Parse a name: `hard_then_soft`, `soft` (or `soft_only`), `hard` (or `hard_only`).
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "hard_then_soft" => Ok(TerminalMode::HardThenSoft),
+            "soft" | "soft_only" => Ok(TerminalMode::SoftOnly),
+            "hard" | "hard_only" => Ok(TerminalMode::HardOnly),
+            _ => Err(crate::error::bad_name("terminal", s, "hard_then_soft, soft, hard")),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
     pub fn as_str(self) -> &'static str {
         match self {
             TerminalMode::HardThenSoft => "hard_then_soft",
@@ -68,7 +78,16 @@ pub enum TerminalComponents {
 }
 
 impl TerminalComponents {
-    /// The canonical name (`control::terminal_components_from_name` reads it back).
+    /// Parse a name: `all` or `weighted`.
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "all" => Ok(TerminalComponents::All),
+            "weighted" => Ok(TerminalComponents::Weighted),
+            _ => Err(crate::error::bad_name("terminal_components", s, "all, weighted")),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
     pub fn as_str(self) -> &'static str {
         match self {
             TerminalComponents::All => "all",

@@ -334,6 +334,18 @@ impl Plant {
     }
 }
 
+/// The reference integrators are explicit Euler steps (SPEC §1); far outside the operating
+/// region (e.g. the reactor at high feed temperatures under maximal heating) they blow up.
+/// A non-finite plant output is an error naming the step and the state it came from.
+fn check_output(out: &[f64], step: usize, from: &[f64]) -> Result<()> {
+    match out.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => {
+            Err(MakoError::NonFinite { what: format!("plant state after step {step} (from x = {from:?}), component {i}"), index: i })
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -381,17 +393,5 @@ mod tests {
         let c = Plant::new(System::ReactorSeparator, None, PlantConfig::default()).unwrap().step(&x, &u).unwrap();
         assert_eq!(a, b);
         assert_ne!(a, c);
-    }
-}
-
-/// The reference integrators are explicit Euler steps (SPEC §1); far outside the operating
-/// region (e.g. the reactor at high feed temperatures under maximal heating) they blow up.
-/// A non-finite plant output is an error naming the step and the state it came from.
-fn check_output(out: &[f64], step: usize, from: &[f64]) -> Result<()> {
-    match out.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(i) => {
-            Err(MakoError::NonFinite { what: format!("plant state after step {step} (from x = {from:?}), component {i}"), index: i })
-        }
     }
 }
