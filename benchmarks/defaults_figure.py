@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost, regulated
+from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
 
 # system -> (old l2 folder, new l2 folder) under runs/: the new default is runs/seedS
 L2 = {"grn": ("l2_1e-3", None, "1e-3", "0"), "reactor_separator": ("l2_0", None, "0", "1e-3")}
@@ -47,10 +47,9 @@ def main() -> None:
     figs = {}
     for (system, l2, fm), ev in zip(keys, evs):
         eps = [e for per in ev["results"]["mako_robust"] for e in per]
-        tails = [np.median([final_cost(e) for e in per]) for per in ev["results"]["mako_robust"][:9]]
-        costs = [e["total_cost"] for e in eps]
-        print(f"| {system} | {l2} | {'on' if fm else 'off'} | {np.median(costs):.4g} | {np.mean(costs):.4g} | "
-              f"{sum(regulated(system, t) for t in tails)}/9 | {sum(collapsed(system, e) for e in eps)}/{len(eps)} |")
+        r = method_summary(ev, "mako_robust")
+        print(f"| {system} | {l2} | {'on' if fm else 'off'} | {r['median_cost']:.4g} | {r['mean_cost']:.4g} | "
+              f"{r['settings_regulated']}/9 | {r['collapsed']}/{r['episodes']} |")
         if system not in figs:
             figs[system] = plt.subplots(figsize=(7, 3.6))
         fig, ax = figs[system]

@@ -12,8 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost, regulated
+from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
 
 KAPPAS = (3.0, 1.0, 1 / 3)
 
@@ -36,13 +35,7 @@ def main() -> None:
     evs = evaluate_many(cfgs, progress=True)
     rows = []
     for (system, k), ev in zip(keys, evs):
-        eps = [e for per in ev["results"]["mako_robust"] for e in per]
-        tails = [np.median([final_cost(e) for e in per]) for per in ev["results"]["mako_robust"][:9]]
-        rows.append({"system": system, "kappa": k,
-                     "median_cost": float(np.median([e["total_cost"] for e in eps])),
-                     "mean_cost": float(np.mean([e["total_cost"] for e in eps])),
-                     "settings_regulated": int(sum(regulated(system, t) for t in tails)),
-                     "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps)})
+        rows.append({"system": system, "kappa": k, **method_summary(ev, "mako_robust")})
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "kappa_study.json").write_text(json.dumps(rows, indent=1))
     print("\n| system | κ | median cumulative cost | mean | grid settings regulated | collapsed |")

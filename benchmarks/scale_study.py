@@ -21,7 +21,7 @@ from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
-from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost, regulated
+from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
 from safetensors.numpy import load_file, save_file
 
 SCALES = (0.3, 1.0, 3.0)
@@ -70,12 +70,7 @@ def main() -> None:
     evs = evaluate_many(cfgs, progress=True)
     rows = []
     for (system, s, method), ev in zip(keys, evs):
-        eps = [e for per in ev["results"][method] for e in per]
-        tails = [np.median([final_cost(e) for e in per]) for per in ev["results"][method][:9]]
-        rows.append({"system": system, "scale": s, "method": method,
-                     "median_cost": float(np.median([e["total_cost"] for e in eps])),
-                     "settings_regulated": int(sum(regulated(system, t) for t in tails)),
-                     "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps)})
+        rows.append({"system": system, "scale": s, "method": method, **method_summary(ev, method)})
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "scale_study.json").write_text(json.dumps(rows, indent=1))
     print("\n| system | scale s of g | method | median cumulative cost | grid settings regulated | collapsed |")

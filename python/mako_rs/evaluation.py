@@ -275,6 +275,21 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
+def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:
+    """One method over all settings of an evaluation: median and mean cumulative cost over
+    every episode, grid settings regulated (the 9-point grid: every setting but the nominal
+    one when the default settings were used), collapsed episodes, episode count."""
+    system = ev["config"]["system"]
+    per = ev["results"][method]
+    eps = [e for es in per for e in es]
+    grid = per[:9] if ev["config"].get("settings") is None or len(per) == 10 else per
+    tails = [np.median([final_cost(e) for e in es]) for es in grid if es]
+    costs = [e["total_cost"] for e in eps]
+    return {"median_cost": float(np.median(costs)), "mean_cost": float(np.mean(costs)),
+            "settings_regulated": int(sum(regulated(system, t) for t in tails)),
+            "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps)}
+
+
 def final_cost(ep: dict[str, Any], frac: float = 0.1) -> float:
     """Mean stage cost over the last 10 % of the episode's steps (the steady state); the
     termination cost of 100 when the episode ended early."""
