@@ -26,10 +26,10 @@ setup: $(STAMP)
 
 # Release build of the Rust extension into the venv (maturin; debug Clarabel is slow).
 build: setup
-	$(PY) -m maturin develop --release -q
+	VIRTUAL_ENV=$(abspath $(VENV)) $(PY) -m maturin develop --release -q
 
 build-runtime: $(RUNTIME_STAMP)
-	$(PY) -m maturin develop --release -q
+	VIRTUAL_ENV=$(abspath $(VENV)) $(PY) -m maturin develop --release -q
 
 # The main job on the shipped models (engine and runtime dependencies only).
 demo: build-runtime
