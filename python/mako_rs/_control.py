@@ -19,10 +19,28 @@ def controller_config(system: str, adaptation: str = "robust", **options: Any) -
     (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
     end_weight, penalize_first_move, max_iter, carry_over, solver ("active_set" or
     "clarabel"), as_max_iter, infeasibility_shortcut, input_weight)."""
-    for key in ("q", "r"):
-        if key in options and options[key] is not None:
-            options[key] = [float(v) for v in np.atleast_1d(options[key])]
-    return _core.ControllerConfig(system, adaptation, **options)
+    from mako_rs.exceptions import ConfigError
+
+    unknown = sorted(set(options) - set(CONTROLLER_OPTIONS))
+    if unknown:
+        raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(CONTROLLER_OPTIONS)}")
+    if not isinstance(system, str) or not isinstance(adaptation, str):
+        raise ConfigError(f"system and adaptation must be names (str), got {system!r}, {adaptation!r}")
+    try:
+        for key in ("q", "r"):
+            if key in options and options[key] is not None:
+                options[key] = [float(v) for v in np.atleast_1d(options[key])]
+        return _core.ControllerConfig(system, adaptation, **options)
+    except (TypeError, ValueError) as e:  # a value of the wrong type
+        raise ConfigError(f"controller options: {e}") from None
+
+
+# Every keyword of the Rust ControllerConfig (crates/mako-py/src/control.rs).
+CONTROLLER_OPTIONS = (
+    "alpha", "noise_set", "eps_w", "eps_v", "q", "r", "horizon", "terminal", "terminal_components",
+    "end_weight", "penalize_first_move", "max_iter", "carry_over", "solver", "as_max_iter",
+    "infeasibility_shortcut", "input_weight",
+)
 
 
 class Controller:
@@ -33,6 +51,10 @@ class Controller:
 
     def __init__(self, model: KoopmanModel, system: str | None = None, adaptation: str = "robust",
                  **options: Any) -> None:
+        if not isinstance(model, KoopmanModel):
+            from mako_rs.exceptions import ConfigError
+
+            raise ConfigError(f"Controller needs a KoopmanModel (mk.pretrained or KoopmanModel.load), got {model!r}")
         self.model = model
         self.system = system or model.system
         self.config = controller_config(self.system, adaptation, **options)
