@@ -53,21 +53,6 @@ impl Adaptation {
     }
 }
 
-/// Parse a terminal mode (`TerminalMode::from_name`; kept for the bindings' imports).
-pub fn terminal_mode_from_name(s: &str) -> Result<TerminalMode> {
-    TerminalMode::from_name(s)
-}
-
-/// Parse terminal components (`TerminalComponents::from_name`).
-pub fn terminal_components_from_name(s: &str) -> Result<TerminalComponents> {
-    TerminalComponents::from_name(s)
-}
-
-/// Parse a noise set (`NoiseSet::from_name`).
-pub fn noise_set_from_name(s: &str) -> Result<NoiseSet> {
-    NoiseSet::from_name(s)
-}
-
 /// Full controller configuration. `for_system` gives SPEC's defaults (§4, §5, §9).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ControllerConfig {

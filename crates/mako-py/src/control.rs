@@ -7,14 +7,14 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{mat, out1, out2, vec1};
-use crate::errors::{interruptible, PyMakoError, PyMakoResult};
+use crate::errors::{PyMakoError, PyMakoResult};
+use crate::interrupt::interruptible;
 use crate::model::PyKoopmanModel;
+use mako_core::adapt::NoiseSet;
 use mako_core::adapt::{adapt_step, AdaptConfig};
 use mako_core::closed_loop::{run_jobs_cancellable, Episode, Job};
-use mako_core::control::{
-    noise_set_from_name, terminal_components_from_name, terminal_mode_from_name, Adaptation, Controller, ControllerConfig, StepReport,
-};
-use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver};
+use mako_core::control::{Adaptation, Controller, ControllerConfig, StepReport};
+use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
 use mako_core::{MakoError, PlantConfig, System};
 
 #[pyclass(name = "ControllerConfig", module = "mako_rs._core", frozen, skip_from_py_object)]
@@ -58,7 +58,7 @@ impl PyControllerConfig {
             c.alpha = v;
         }
         if let Some(v) = noise_set {
-            c.noise_set = noise_set_from_name(v)?;
+            c.noise_set = NoiseSet::from_name(v)?;
         }
         if let Some(v) = eps_w {
             c.eps_w = v;
@@ -76,10 +76,10 @@ impl PyControllerConfig {
             c.horizon = v;
         }
         if let Some(v) = terminal {
-            c.mode = terminal_mode_from_name(v)?;
+            c.mode = TerminalMode::from_name(v)?;
         }
         if let Some(v) = terminal_components {
-            c.terminal = terminal_components_from_name(v)?;
+            c.terminal = TerminalComponents::from_name(v)?;
         }
         if let Some(v) = end_weight {
             c.end_weight = v;
@@ -232,7 +232,7 @@ fn adapt<'py>(
     eps_v: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
     let law =
-        Adaptation::from_name(law).and_then(|a| Ok(a.law(noise_set_from_name(noise_set)?, eps_w, eps_v))).map_err(PyMakoError::from)?;
+        Adaptation::from_name(law).and_then(|a| Ok(a.law(NoiseSet::from_name(noise_set)?, eps_w, eps_v))).map_err(PyMakoError::from)?;
     let cfg = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
     // Shapes from the vectors: h = len(g_prev), m = len(u_prev), n = len(x_next).
     let (h, m, n) = (g_prev.len()?, u_prev.len()?, x_next.len()?);
@@ -279,8 +279,8 @@ fn solve_mpc<'py>(
     let m = rw.len();
     let mut cfg = MpcConfig::new(q, rw, u_low, u_high);
     cfg.horizon = horizon;
-    cfg.mode = terminal_mode_from_name(terminal).map_err(PyMakoError::from)?;
-    cfg.terminal = terminal_components_from_name(terminal_components).map_err(PyMakoError::from)?;
+    cfg.mode = TerminalMode::from_name(terminal).map_err(PyMakoError::from)?;
+    cfg.terminal = TerminalComponents::from_name(terminal_components).map_err(PyMakoError::from)?;
     cfg.end_weight = end_weight;
     cfg.penalize_first_move = penalize_first_move;
     cfg.max_iter = max_iter;

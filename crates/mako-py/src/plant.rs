@@ -5,7 +5,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{check_cols, out1, out2, vec1, vec2};
-use crate::errors::{interruptible, PyMakoError, PyMakoResult};
+use crate::errors::{PyMakoError, PyMakoResult};
+use crate::interrupt::interruptible;
 use mako_core::dataset::{self, DatasetConfig};
 use mako_core::rng::Rng;
 use mako_core::{MakoError, Plant, PlantConfig, System};
