@@ -14,6 +14,9 @@ pub(crate) struct Qp {
     pub(crate) solver: Option<DefaultSolver<f64>>,
     /// P and A changed since they were last pushed.
     pub(crate) dirty: bool,
+    /// The model changed since `load` last packed P and A (they are packed only when
+    /// Clarabel is about to run).
+    pub(crate) stale: bool,
     pub(crate) p_vals: Vec<f64>,
     pub(crate) a_vals: Vec<f64>,
     pub(crate) q: Vec<f64>,
@@ -27,12 +30,34 @@ impl Qp {
         Qp {
             solver: None,
             dirty: true,
+            stale: true,
             p_vals: vec![0.0; nu * (nu + 1) / 2],
             a_vals: vec![0.0; nu * (n_eq + 2)],
             q: vec![0.0; nu],
             b: vec![0.0; n_eq + 2 * nu],
             n_eq,
         }
+    }
+
+    /// Pack the dense P (nu×nu row-major) and the terminal rows E (n_eq×nu row-major) into
+    /// the CSC value buffers: P's upper triangle column by column, and per column of A the
+    /// n_eq terminal rows (the box rows are constant).
+    pub(crate) fn load(&mut self, nu: usize, p: &[f64], e: &[f64]) {
+        let mut k = 0;
+        for col in 0..nu {
+            for row in 0..=col {
+                self.p_vals[k] = p[row * nu + col];
+                k += 1;
+            }
+        }
+        let ne = self.n_eq;
+        for col in 0..nu {
+            for r in 0..ne {
+                self.a_vals[col * (ne + 2) + r] = e[r * nu + col];
+            }
+        }
+        self.stale = false;
+        self.dirty = true;
     }
 
     fn matrices(&self, nu: usize) -> (CscMatrix<f64>, CscMatrix<f64>) {

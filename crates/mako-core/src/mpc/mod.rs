@@ -23,6 +23,7 @@
 //! keeps every problem bounded even where P is only semidefinite.
 
 mod active_set;
+mod certificate;
 mod clarabel_qp;
 #[doc(hidden)]
 pub mod condense; // public for the benchmarks only (benches/kernels.rs)
@@ -32,6 +33,7 @@ use std::time::Instant;
 use clarabel::solver::SolverStatus;
 
 pub use active_set::{ActiveSet, AsStatus};
+use certificate::{Certificate, Terminal};
 use clarabel_qp::Qp;
 
 use crate::error::{check_finite, check_len, MakoError, Result};
@@ -237,12 +239,6 @@ impl MpcConfig {
 /// (H = 10000: 7 GB per matrix) would exhaust memory instead of failing.
 pub const MAX_HORIZON: usize = 256;
 
-/// Margin of the infeasibility re-check, relative to 1 + ‖d‖∞: the smallest terminal
-/// residual that counts as proof (Clarabel's feasibility tolerance is 1e-8).
-const CERT_MARGIN: f64 = 1e-6;
-/// Iteration cap of the dual Newton search for a certificate.
-const DUAL_MAX_ITER: u32 = 30;
-
 /// Which problem produced the applied plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Problem {
@@ -398,19 +394,8 @@ pub struct Mpc {
     q_term: Vec<f64>,
     as_hard: ActiveSet,
     as_soft: ActiveSet,
-    /// Workspace of `ls_certificate`: U_ref, U(y), its free set, F(y), the Newton
-    /// matrix, step and previous y.
-    u_ref: Vec<f64>,
-    u_fw: Vec<f64>,
-    free_fw: Vec<bool>,
-    f_dual: Vec<f64>,
-    jac: Vec<f64>,
-    dy: Vec<f64>,
-    y_old: Vec<f64>,
     /// Farkas certificate (terminal rows) of the last proven-infeasible hard problem.
-    cert: Vec<f64>,
-    has_cert: bool,
-    w_cert: Vec<f64>,
+    cert: Certificate,
     g_cur: Vec<f64>,
     g_next: Vec<f64>,
     err: Vec<f64>,
@@ -475,16 +460,7 @@ impl Mpc {
             q_term: vec![0.0; nu],
             as_hard: ActiveSet::new(nu, ne),
             as_soft: ActiveSet::new(nu, 0),
-            u_ref: vec![0.0; nu],
-            u_fw: vec![0.0; nu],
-            free_fw: vec![false; nu],
-            f_dual: vec![0.0; ne],
-            jac: vec![0.0; ne * ne],
-            dy: vec![0.0; ne],
-            y_old: vec![0.0; ne],
-            cert: vec![0.0; ne],
-            has_cert: false,
-            w_cert: vec![0.0; nu],
+            cert: Certificate::new(nu, ne),
             g_cur: vec![0.0; h],
             g_next: vec![0.0; h],
             err: vec![0.0; hz * n],
@@ -516,7 +492,7 @@ impl Mpc {
     /// Forget the previous plan and the solvers' warm starts (episode start).
     pub fn reset(&mut self) {
         self.has_plan = false;
-        self.has_cert = false;
+        self.cert.reset();
         self.as_hard.reset();
         self.as_soft.reset();
     }
@@ -547,7 +523,7 @@ impl Mpc {
     }
 
     /// Everything that depends on the model alone, after the Markov blocks are fresh:
-    /// Hessians, their CSC copies, the terminal rows.
+    /// Hessians and the terminal rows (Clarabel's CSC copies are packed only when it runs).
     fn finish_model(&mut self) {
         let (n, m, hz, nu) = (self.n, self.m, self.cfg.horizon, self.nu);
         condense::hessians(
@@ -559,197 +535,24 @@ impl Mpc {
             &mut self.p_hard,
             &mut self.p_term,
         );
-        // Upper triangles in CSC order: column c, rows 0..=c.
         let ew = self.cfg.end_weight;
         for (s, (ph, pt)) in self.p_soft.iter_mut().zip(self.p_hard.iter().zip(&self.p_term)) {
             *s = ph + ew * pt;
         }
-        let mut k = 0;
-        for col in 0..nu {
-            for row in 0..=col {
-                self.hard.p_vals[k] = self.p_hard[row * nu + col];
-                self.soft.p_vals[k] = self.p_soft[row * nu + col];
-                k += 1;
-            }
-        }
         // Terminal rows S_H[i, (j, p)] = M_{H−1−j}[i, p].
-        let ne = self.term_idx.len();
         for j in 0..hz {
             let mk = &self.markov[(hz - 1 - j) * n * m..(hz - j) * n * m];
             for p in 0..m {
                 let col = j * m + p;
                 for (e, &i) in self.term_idx.iter().enumerate() {
-                    self.hard.a_vals[col * (ne + 2) + e] = mk[i * m + p];
                     self.e_term[e * nu + col] = mk[i * m + p];
                 }
             }
         }
-        self.model_finite = self.hard.p_vals.iter().chain(&self.soft.p_vals).chain(&self.hard.a_vals).all(|v| v.is_finite());
-        self.hard.dirty = true;
-        self.soft.dirty = true;
+        self.model_finite = self.p_hard.iter().chain(&self.p_soft).chain(&self.e_term).all(|v| v.is_finite());
+        self.hard.stale = true;
+        self.soft.stale = true;
         self.model_pending = false;
-    }
-
-    /// Does the stored certificate y still prove the hard problem infeasible on the current
-    /// data? With E = S_H and d = −e_H, every U in the box has
-    /// yᵀ(EU − d) ≥ Σ_i min(w_i·lo_i, w_i·hi_i) − yᵀd, w = Eᵀy; if that lower bound (or the
-    /// same for −y) exceeds δ‖y‖, no U in the box gets the terminal residual below δ. δ is
-    /// far above Clarabel's feasibility tolerance, so a problem skipped here is one
-    /// Clarabel would also have reported infeasible.
-    fn certified_infeasible(&mut self) -> bool {
-        if !self.has_cert {
-            return false;
-        }
-        let (nu, ne) = (self.nu, self.term_idx.len());
-        let y = &self.cert;
-        let ynorm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !(ynorm > 0.0 && ynorm.is_finite()) {
-            return false;
-        }
-        self.w_cert.iter_mut().for_each(|w| *w = 0.0);
-        for e in 0..ne {
-            let row = &self.e_term[e * nu..(e + 1) * nu];
-            for (w, &v) in self.w_cert.iter_mut().zip(row) {
-                *w += y[e] * v;
-            }
-        }
-        let yd: f64 = (0..ne).map(|e| y[e] * self.hard.b[e]).sum();
-        let (mut lo_sum, mut hi_sum) = (0.0, 0.0);
-        for i in 0..nu {
-            let (a, b) = (self.w_cert[i] * self.lo_full[i], self.w_cert[i] * self.hi_full[i]);
-            lo_sum += a.min(b);
-            hi_sum += a.max(b);
-        }
-        let d_inf = self.hard.b[..ne].iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
-        let delta = CERT_MARGIN * (1.0 + d_inf) * ynorm;
-        let (min_r, max_r) = (lo_sum - yd, hi_sum - yd);
-        (min_r > delta || max_r < -delta) && min_r.is_finite() && max_r.is_finite()
-    }
-
-    /// A certificate of our own for the hard problem, when the active-set solver could not
-    /// solve it. The terminal residual y = S_H U − d of
-    /// U = argmin_{U in box} ½‖S_H U − d‖² + ½ρ‖U − U_ref‖² (U_ref the previous plan
-    /// shifted, ρ small) points from the reachable set to the target; it is found by a
-    /// semismooth Newton method on the dual, which has only n_eq unknowns:
-    /// U(y) = clip(U_ref − S_Hᵀy/ρ), F(y) = S_H U(y) − d − y = 0, Jacobian
-    /// −(I + S_F S_Fᵀ/ρ) (always definite), backtracking on the concave dual function.
-    /// The exact re-check of `certified_infeasible` then accepts y only if no U in the box
-    /// gets the residual below the margin; otherwise nothing is concluded.
-    /// Returns (proved, Newton iterations).
-    fn ls_certificate(&mut self) -> (bool, u32) {
-        let (nu, ne, m) = (self.nu, self.term_idx.len(), self.m);
-        if ne == 0 {
-            return (false, 0);
-        }
-        for i in 0..nu {
-            let src = if self.has_plan { self.plan[(i + m).min(nu - m + i % m)] } else { 0.0 };
-            self.u_ref[i] = src.clamp(self.lo_full[i], self.hi_full[i]);
-        }
-        let fro2: f64 = self.e_term.iter().map(|v| v * v).sum();
-        if !(fro2 > 0.0 && fro2.is_finite()) {
-            return (false, 0);
-        }
-        let d_inf = self.hard.b[..ne].iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
-        let tol = 1e-13 * (1.0 + d_inf);
-        if !self.has_cert {
-            self.cert.iter_mut().for_each(|v| *v = 0.0);
-        }
-        let mut iters = 0;
-        // Continuation in ρ: a large ρ converges in a few steps, each smaller one starts
-        // from the last solution; the re-check after each stage stops as soon as it proves.
-        for rho_rel in [1e-3, 1e-5, 1e-7] {
-            let rho = rho_rel * fro2 / nu as f64;
-            let (proved, it) = self.dual_newton(rho, tol);
-            iters += it;
-            if proved {
-                return (true, iters);
-            }
-        }
-        (false, iters)
-    }
-
-    /// One stage of `ls_certificate` at a fixed ρ, from y = `cert`; leaves the residual
-    /// S_H U(y) − d in `cert` and returns (proved, iterations).
-    fn dual_newton(&mut self, rho: f64, tol: f64) -> (bool, u32) {
-        let (nu, ne) = (self.nu, self.term_idx.len());
-        let mut theta = self.dual_eval(rho);
-        let mut iters = 0;
-        while iters < DUAL_MAX_ITER {
-            iters += 1;
-            let fnorm = self.f_dual.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-            if !fnorm.is_finite() {
-                return (false, iters);
-            }
-            if fnorm <= tol {
-                break;
-            }
-            // (I + S_F S_Fᵀ/ρ) Δ = F over the free variables of U(y).
-            for r in 0..ne {
-                for c in 0..=r {
-                    let (er, ec) = (&self.e_term[r * nu..(r + 1) * nu], &self.e_term[c * nu..(c + 1) * nu]);
-                    let mut v = 0.0;
-                    for i in 0..nu {
-                        if self.free_fw[i] {
-                            v += er[i] * ec[i];
-                        }
-                    }
-                    self.jac[r * ne + c] = v / rho + if r == c { 1.0 } else { 0.0 };
-                }
-            }
-            if !active_set::cholesky(&mut self.jac, ne) {
-                return (false, iters);
-            }
-            self.dy.copy_from_slice(&self.f_dual);
-            active_set::chol_solve(&self.jac, ne, &mut self.dy);
-            let slope: f64 = self.f_dual.iter().zip(&self.dy).map(|(a, b)| a * b).sum();
-            self.y_old.copy_from_slice(&self.cert);
-            let mut t = 1.0;
-            let mut accepted = false;
-            for _ in 0..30 {
-                for r in 0..ne {
-                    self.cert[r] = self.y_old[r] + t * self.dy[r];
-                }
-                let th = self.dual_eval(rho);
-                if th >= theta + 1e-4 * t * slope {
-                    theta = th;
-                    accepted = true;
-                    break;
-                }
-                t *= 0.5;
-            }
-            if !accepted {
-                break;
-            }
-        }
-        // y = S_H U(y) − d is what the re-check needs (equal to y at convergence); the
-        // next stage starts from it.
-        for r in 0..ne {
-            self.cert[r] += self.f_dual[r];
-        }
-        self.has_cert = self.cert.iter().all(|v| v.is_finite());
-        (self.has_cert && self.certified_infeasible(), iters)
-    }
-
-    /// At y = `cert`: U(y) into `u_fw`, its free set, F(y) into `f_dual`; returns Θ(y).
-    fn dual_eval(&mut self, rho: f64) -> f64 {
-        let (nu, ne) = (self.nu, self.term_idx.len());
-        let mut theta = 0.0;
-        for r in 0..ne {
-            theta -= 0.5 * self.cert[r] * self.cert[r] + self.cert[r] * self.hard.b[r];
-        }
-        for i in 0..nu {
-            let w: f64 = (0..ne).map(|r| self.e_term[r * nu + i] * self.cert[r]).sum();
-            let v = self.u_ref[i] - w / rho;
-            let u = v.clamp(self.lo_full[i], self.hi_full[i]);
-            self.free_fw[i] = v > self.lo_full[i] && v < self.hi_full[i];
-            self.u_fw[i] = u;
-            theta += w * u + 0.5 * rho * (u - self.u_ref[i]).powi(2);
-        }
-        for r in 0..ne {
-            let su: f64 = self.e_term[r * nu..(r + 1) * nu].iter().zip(&self.u_fw).map(|(a, b)| a * b).sum();
-            self.f_dual[r] = su - self.hard.b[r] - self.cert[r];
-        }
-        theta
     }
 
     /// Solve one problem with the configured solver (the active-set solver hands what it
@@ -777,7 +580,11 @@ impl Mpc {
             }
             if which == Problem::Hard && self.cfg.infeasibility_shortcut {
                 let t = Instant::now();
-                let (proved, it) = self.ls_certificate();
+                // Start the search from the previous plan shifted by one stage.
+                let (nu, m) = (self.nu, self.m);
+                let (plan, has_plan) = (&self.plan, self.has_plan);
+                let terminal = Terminal { e: &self.e_term, d: &self.hard.b[..self.term_idx.len()], lo: &self.lo_full, hi: &self.hi_full };
+                let (proved, it) = self.cert.search(&terminal, |i| if has_plan { plan[(i + m).min(nu - m + i % m)] } else { 0.0 });
                 info.solve_time += t.elapsed().as_secs_f64();
                 info.iterations += it;
                 if proved {
@@ -787,7 +594,12 @@ impl Mpc {
             }
             info.clarabel_fallbacks += 1;
         }
-        let qp = if which == Problem::Hard { &mut self.hard } else { &mut self.soft };
+        let (qp, p) = if which == Problem::Hard { (&mut self.hard, &self.p_hard) } else { (&mut self.soft, &self.p_soft) };
+        if qp.stale {
+            let t = Instant::now();
+            qp.load(nu, p, &self.e_term);
+            *build_time += t.elapsed().as_secs_f64();
+        }
         let (st, it, secs) = qp.run(nu, &self.cfg, self.model_finite, build_time);
         info.iterations += it;
         info.solve_time += secs;
@@ -860,7 +672,10 @@ impl Mpc {
         };
         let mut used: Option<(Problem, QpSolver)> = None;
         if try_hard {
-            if self.cfg.infeasibility_shortcut && self.model_finite && self.certified_infeasible() {
+            if self.cfg.infeasibility_shortcut && self.model_finite && {
+                let t = Terminal { e: &self.e_term, d: &self.hard.b[..self.term_idx.len()], lo: &self.lo_full, hi: &self.hi_full };
+                self.cert.proves_infeasible(&t)
+            } {
                 info.hard_status = Some(QpStatus::PrimalInfeasible);
                 info.status = QpStatus::PrimalInfeasible;
                 info.hard_certified = true;
@@ -872,8 +687,7 @@ impl Mpc {
                     used = Some((Problem::Hard, solver));
                 } else if let Some(z) = self.hard.certificate().filter(|_| solver == QpSolver::Clarabel) {
                     // Keep Clarabel's certificate for the next steps' re-check.
-                    self.cert.copy_from_slice(z);
-                    self.has_cert = self.cert.iter().all(|v| v.is_finite());
+                    self.cert.store(z);
                 }
             }
         }
