@@ -102,9 +102,8 @@ class NumpyModel:
         for t in range(1, H + 1):
             for j in range(t):
                 S[t - 1][:, j * m:(j + 1) * m] = markov[t - 1 - j]
-        wq = np.ones(H)
+        wq = np.ones(H)  # stage weights: t = 1..H−1 weight 1, the terminal e_w
         wq[H - 1] = self.ew
-        wq[:] = wq  # stage weights: t = 1..H−1 weight 1, the terminal e_w
         e = f - self.ref
         P = np.einsum("t,tia,i,tib->ab", wq, S, self.Q, S)
         q = np.einsum("t,tia,i,ti->a", wq, S, self.Q, e)

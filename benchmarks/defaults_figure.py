@@ -9,29 +9,24 @@ stage cost per step over all episodes, with the 25–75 % band) and prints the t
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
+from study_common import parser, seed_models, seeds_of
 
 # system -> (old l2 folder, new l2 folder) under runs/: the new default is runs/seedS
 L2 = {"grn": ("l2_1e-3", None, "1e-3", "0"), "reactor_separator": ("l2_0", None, "0", "1e-3")}
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--systems", default="grn,reactor_separator")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=5)
-    ap.add_argument("--out", default="docs/studies")
-    args = ap.parse_args()
-    seeds = [int(v) for v in args.seeds.split(",")]
+    args = parser(__doc__, "grn,reactor_separator", 5).parse_args()
+    seeds = seeds_of(args)
     cfgs, keys = [], []
     for system in args.systems.split(","):
         other, _, other_l2, default_l2 = L2[system]
         for label_l2, folder in ((other_l2, other), (default_l2, None)):
-            paths = [f"runs/{folder + '/' if folder else ''}seed{S}/{system}_mako.safetensors" for S in seeds]
+            paths = seed_models(system, seeds, folder)
             for fm in (False, True):
                 cfgs.append(EvalConfig(system=system, methods=("mako_robust",), episodes=args.episodes,
                                        models={"mako": paths}, controller={"penalize_first_move": fm}))

@@ -12,12 +12,9 @@ against the scale of g.
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 import numpy as np
 from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost
+from study_common import parser, save_rows, seed_models, seeds_of
 
 # ε_w, ε_v values: the defaults (first) and values spanning the residuals the law sees
 # (median ‖g̃‖ ≈ 8e-4 GRN / 1e-2 reactor, ‖x̃‖ ≈ 1e-4 / 5e-2 on the shipped models).
@@ -42,17 +39,13 @@ def stats(system: str, eps: list[dict]) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--systems", default="grn,reactor_separator")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=2)
+    ap = parser(__doc__, "grn,reactor_separator", 2)
     ap.add_argument("--sets", default="ball,box")
-    ap.add_argument("--out", default="docs/studies")
     args = ap.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = seeds_of(args)
     cfgs, keys = [], []
     for system in args.systems.split(","):
-        models = {"mako": [f"runs/seed{s}/{system}_mako.safetensors" for s in seeds]}
+        models = {"mako": seed_models(system, seeds)}
         opts: dict = {}
         for ns in args.sets.split(","):
             for ew in GRID[system][0]:
@@ -72,9 +65,7 @@ def main() -> None:
         eps = [e for per in ev["results"][method] for e in per]
         rows.append({"system": system, "name": name, **(o or {"noise_set": "-", "eps_w": 0.0, "eps_v": 0.0}),
                      **stats(system, eps)})
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "eps_study.json").write_text(json.dumps(rows, indent=1))
+    save_rows(rows, args.out, "eps_study.json")
     for system in args.systems.split(","):
         rs = [r for r in rows if r["system"] == system]
         nom = rs[0]

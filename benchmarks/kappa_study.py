@@ -8,26 +8,18 @@ reactor preferred in scale_study.py), κ > 1 the other way.
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
+from study_common import parser, save_rows, seed_models, seeds_of
 
 KAPPAS = (3.0, 1.0, 1 / 3)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--systems", default="cartpole,grn,reactor_separator")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--out", default="docs/studies")
-    args = ap.parse_args()
-    seeds = [int(v) for v in args.seeds.split(",")]
+    args = parser(__doc__, "cartpole,grn,reactor_separator", 3).parse_args()
+    seeds = seeds_of(args)
     cfgs, keys = [], []
     for system in args.systems.split(","):
-        models = {"mako": [f"runs/seed{S}/{system}_mako.safetensors" for S in seeds]}
+        models = {"mako": seed_models(system, seeds)}
         for k in KAPPAS:
             cfgs.append(EvalConfig(system=system, methods=("mako_robust",), episodes=args.episodes, models=models,
                                    controller={"input_weight": k}))
@@ -36,8 +28,7 @@ def main() -> None:
     rows = []
     for (system, k), ev in zip(keys, evs):
         rows.append({"system": system, "kappa": k, **method_summary(ev, "mako_robust")})
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    (Path(args.out) / "kappa_study.json").write_text(json.dumps(rows, indent=1))
+    save_rows(rows, args.out, "kappa_study.json")
     print("\n| system | κ | median cumulative cost | mean | grid settings regulated | collapsed |")
     print("|---|---|---|---|---|---|")
     for r in rows:

@@ -13,21 +13,15 @@ runs/l2_{value}/seed{S}/… for the others (see `make l2-study`).
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
-from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many, final_cost, regulated
+from mako_rs.evaluation import EvalConfig, evaluate_many, final_cost, method_summary
+from study_common import parser, save_rows, seed_models, seeds_of
 
 DEFAULT_L2 = {"cartpole": "1e-3", "grn": "0", "reactor_separator": "1e-3"}
 VALUES = ("0", "1e-4", "1e-3")
-
-
-def model_path(system: str, l2: str, seed: int) -> Path:
-    root = Path("runs") / (f"seed{seed}" if l2 == DEFAULT_L2[system] else f"l2_{l2}/seed{seed}")
-    return root / f"{system}_mako.safetensors"
 
 
 def g_scale(model: mk.KoopmanModel, states: np.ndarray, inputs: np.ndarray) -> tuple[float, float]:
@@ -37,23 +31,18 @@ def g_scale(model: mk.KoopmanModel, states: np.ndarray, inputs: np.ndarray) -> t
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--systems", default="grn,reactor_separator,cartpole")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=5)
-    ap.add_argument("--out", default="docs/studies")
-    args = ap.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
+    args = parser(__doc__, "grn,reactor_separator,cartpole", 5).parse_args()
+    seeds = seeds_of(args)
     cfgs, keys = [], []
     for system in args.systems.split(","):
         for l2 in VALUES:
-            paths = [model_path(system, l2, s) for s in seeds]
-            missing = [str(p) for p in paths if not p.exists()]
+            paths = seed_models(system, seeds, None if l2 == DEFAULT_L2[system] else f"l2_{l2}")
+            missing = [p for p in paths if not Path(p).exists()]
             if missing:
                 print(f"skipping {system} l2={l2}: missing {missing}")
                 continue
             cfgs.append(EvalConfig(system=system, methods=("mako_robust", "mako_frozen"), episodes=args.episodes,
-                                   models={"mako": [str(p) for p in paths]}))
+                                   models={"mako": paths}))
             keys.append((system, l2))
     evs = evaluate_many(cfgs, progress=True)
     rows = []
@@ -61,14 +50,9 @@ def main() -> None:
         models = [mk.KoopmanModel.load(p) for p in ev["config"]["models"]["mako"]]
         for method in ("mako_robust", "mako_frozen"):
             eps = [e for per in ev["results"][method] for e in per]
-            per_setting_tail = [np.median([final_cost(e) for e in per]) for per in ev["results"][method][:9]]
             row = {
-                "system": system, "l2": l2, "method": method,
-                "median_cost": float(np.median([e["total_cost"] for e in eps])),
-                "mean_cost": float(np.mean([e["total_cost"] for e in eps])),
+                "system": system, "l2": l2, "method": method, **method_summary(ev, method),
                 "median_tail": float(np.median([final_cost(e) for e in eps])),
-                "settings_regulated": int(sum(regulated(system, t) for t in per_setting_tail)),
-                "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps),
                 "per_seed_median": [float(np.median([e["total_cost"] for e in eps if e["model"] == k]))
                                     for k in range(len(models))],
             }
@@ -78,9 +62,7 @@ def main() -> None:
                 row["median_u_norm"] = float(np.median([s[1] for s in sc]))
                 row["test_pred"] = [float(m.metadata["metrics"]["best_test_pred"]) for m in models]
             rows.append(row)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "l2_study.json").write_text(json.dumps(rows, indent=1))
+    save_rows(rows, args.out, "l2_study.json")
     print("\n| system | l2 | method | median cum. cost (per seed) | mean | median tail | settings regulated | collapsed | median ‖g‖ / ‖ū‖ | test pred. error |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

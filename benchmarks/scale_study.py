@@ -14,8 +14,6 @@ MAKO-Robust and MAKO-frozen on the 10 settings for s ∈ {0.3, 1, 3}.
 
 from __future__ import annotations
 
-import argparse
-import json
 import tempfile
 from pathlib import Path
 
@@ -23,6 +21,7 @@ import mako_rs as mk
 import numpy as np
 from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
 from safetensors.numpy import load_file, save_file
+from study_common import parser, save_rows, seed_models, seeds_of
 
 SCALES = (0.3, 1.0, 3.0)
 
@@ -44,17 +43,12 @@ def rescaled(path: str, s: float, out: Path) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--systems", default="grn,reactor_separator")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--out", default="docs/studies")
-    args = ap.parse_args()
-    seeds = [int(v) for v in args.seeds.split(",")]
+    args = parser(__doc__, "grn,reactor_separator", 3).parse_args()
+    seeds = seeds_of(args)
     tmp = Path(tempfile.mkdtemp())
     cfgs, keys = [], []
     for system in args.systems.split(","):
-        base = [f"runs/seed{S}/{system}_mako.safetensors" for S in seeds]
+        base = seed_models(system, seeds)
         for s in SCALES:
             paths = [rescaled(p, s, tmp) if s != 1.0 else p for p in base]
             # Same predictions (float32 rounding aside).
@@ -71,8 +65,7 @@ def main() -> None:
     rows = []
     for (system, s, method), ev in zip(keys, evs):
         rows.append({"system": system, "scale": s, "method": method, **method_summary(ev, method)})
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    (Path(args.out) / "scale_study.json").write_text(json.dumps(rows, indent=1))
+    save_rows(rows, args.out, "scale_study.json")
     print("\n| system | scale s of g | method | median cumulative cost | grid settings regulated | collapsed |")
     print("|---|---|---|---|---|---|")
     for r in rows:

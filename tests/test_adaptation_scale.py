@@ -14,8 +14,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from scale_study import rescaled
 
 
-def _episode(model, system, **opts):
-    cfg = mk.controller_config(system, "robust", **opts)
+def _episode(model, system, adaptation="robust", **opts):
+    cfg = mk.controller_config(system, adaptation, **opts)
     job = (np.array([7.0, 3.0]), initial_states(system, 1, 2), 60, 3)
     return _core.run_closed_loop(model._inner, cfg, [job], noise=False, threads=1)[0][0]
 
@@ -25,10 +25,7 @@ def test_rescaled_lifting_equals_input_weight(tmp_path):
     m1 = mk.KoopmanModel.load(base)
     m3 = mk.KoopmanModel.load(rescaled(str(base), 3.0, tmp_path))
     # Same model for the MPC: the frozen controller gives the same episode (float32 aside).
-    f1 = _core.run_closed_loop(m1._inner, mk.controller_config("grn", "none"),
-                               [(np.array([7.0, 3.0]), initial_states("grn", 1, 2), 60, 3)], noise=False)[0][0]
-    f3 = _core.run_closed_loop(m3._inner, mk.controller_config("grn", "none"),
-                               [(np.array([7.0, 3.0]), initial_states("grn", 1, 2), 60, 3)], noise=False)[0][0]
+    f1, f3 = _episode(m1, "grn", "none"), _episode(m3, "grn", "none")
     np.testing.assert_allclose(f1["states"], f3["states"], atol=1e-3)  # float32 weights ×3
     # Adaptation on the rescaled model = the κ = 1/3 law on the original one ...
     a3 = _episode(m3, "grn")

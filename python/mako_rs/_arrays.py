@@ -27,3 +27,15 @@ def seed_arg(seed: object, what: str = "seed") -> int:
     if not 0 <= int(seed) < 2**64:
         raise InvalidParameterError(f"{what} must be in [0, 2**64), got {seed}")
     return int(seed)
+
+
+def ensure_writable_dir(folder: object) -> None:
+    """Create `folder` if needed and prove it writable with a probe file; OSError (with the
+    path) otherwise. Called before long work, so that nothing is lost at the end."""
+    from pathlib import Path
+
+    d = Path(folder)  # type: ignore[arg-type]
+    d.mkdir(parents=True, exist_ok=True)
+    probe = d / ".mako-write-test"
+    probe.write_bytes(b"")
+    probe.unlink()

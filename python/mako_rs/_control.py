@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -21,9 +22,10 @@ def controller_config(system: str, adaptation: str = "robust", **options: Any) -
     "clarabel"), as_max_iter, infeasibility_shortcut, input_weight)."""
     from mako_rs.exceptions import ConfigError
 
-    unknown = sorted(set(options) - set(CONTROLLER_OPTIONS))
+    valid = controller_options()
+    unknown = sorted(set(options) - set(valid))
     if unknown:
-        raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(CONTROLLER_OPTIONS)}")
+        raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(valid)}")
     if not isinstance(system, str) or not isinstance(adaptation, str):
         raise ConfigError(f"system and adaptation must be names (str), got {system!r}, {adaptation!r}")
     try:
@@ -35,12 +37,11 @@ def controller_config(system: str, adaptation: str = "robust", **options: Any) -
         raise ConfigError(f"controller options: {e}") from None
 
 
-# Every keyword of the Rust ControllerConfig (crates/mako-py/src/control.rs).
-CONTROLLER_OPTIONS = (
-    "alpha", "noise_set", "eps_w", "eps_v", "q", "r", "horizon", "terminal", "terminal_components",
-    "end_weight", "penalize_first_move", "max_iter", "carry_over", "solver", "as_max_iter",
-    "infeasibility_shortcut", "input_weight",
-)
+@functools.cache
+def controller_options() -> tuple[str, ...]:
+    """The option names the Rust ControllerConfig takes: those its `to_dict` reports (one
+    home for the list: crates/mako-py/src/control.rs)."""
+    return tuple(k for k in _core.ControllerConfig("cartpole").to_dict() if k not in ("system", "adaptation"))
 
 
 class Controller:

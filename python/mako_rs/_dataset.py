@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
-from mako_rs._arrays import f64, seed_arg
+from mako_rs._arrays import ensure_writable_dir, f64, seed_arg
 from mako_rs._plant import system_info
 from mako_rs.exceptions import DatasetError, MakoIOError
 
@@ -94,10 +94,7 @@ def _writable_npz(path: str | os.PathLike[str]) -> Path:
     if p.is_dir():
         raise DatasetError(f"{p}: is a directory")
     try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        probe = p.with_name(p.name + ".write-test")
-        probe.write_bytes(b"")
-        probe.unlink()
+        ensure_writable_dir(p.parent)
     except OSError as e:
         raise MakoIOError(f"{p}: cannot write the dataset here ({e.strerror})") from None
     return p

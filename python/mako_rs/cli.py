@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._arrays import ensure_writable_dir
 from mako_rs._plant import SYSTEMS
 from mako_rs.exceptions import MakoError
 
@@ -69,10 +70,7 @@ def _prepare_out(out: Path, force: bool) -> None:
         raise MakoError(f"--out {out}: already holds results (report.md); use --force to overwrite or "
                         "choose another --out")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".mako-write-test"
-        probe.write_text("")
-        probe.unlink()
+        ensure_writable_dir(out)
     except OSError as e:
         raise OSError(e.errno, f"cannot write results: {e.strerror}", str(out)) from None
 

@@ -182,7 +182,8 @@ class _Plan:
             for eps in per_setting:  # the schedule (a stable sort keeps episode order)
                 eps.sort(key=lambda e: e["model"])
         return {
-            "config": {**asdict(cfg), "settings": self.settings, "steps": self.steps, "threads": threads,
+            "config": {**asdict(cfg), "settings": self.settings, "default_settings": cfg.settings is None,
+                       "steps": self.steps, "threads": threads,
                        "controllers": {m: c.to_dict() for m, c in self.ctrl_cfgs.items()},
                        "wall_seconds": wall},
             "settings": self.settings,
@@ -282,7 +283,7 @@ def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:
     system = ev["config"]["system"]
     per = ev["results"][method]
     eps = [e for es in per for e in es]
-    grid = per[:9] if ev["config"].get("settings") is None or len(per) == 10 else per
+    grid = per[:-1] if ev["config"].get("default_settings") else per  # the nominal setting is last
     tails = [np.median([final_cost(e) for e in es]) for es in grid if es]
     costs = [e["total_cost"] for e in eps]
     return {"median_cost": float(np.median(costs)), "mean_cost": float(np.mean(costs)),
@@ -340,7 +341,7 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
 
 
 # Keys a recorded run's config.json adds to the EvalConfig fields (derived, not options).
-_RECORDED_ONLY = ("controllers", "wall_seconds")
+_RECORDED_ONLY = ("controllers", "wall_seconds", "default_settings")
 
 
 def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -41,20 +41,17 @@ def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(
         {"config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2, default=_json_default))
+    episodes = episode_rows(ev)
+    _write_csv(out / "episodes.csv", episodes)
+    (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default))
     if any(not eps for per in ev["results"].values() for eps in per):
         # An interrupted evaluation: the finished runs' episodes, no tables.
-        episodes = episode_rows(ev)
-        _write_csv(out / "episodes.csv", episodes)
-        (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default))
         report = out / "report.md"
         report.write_text(f"# mako evaluation: {ev['config']['system']} (interrupted)\n\n"
                           f"{len(episodes)} finished episodes in `episodes.csv`; rerun for the tables.\n")
         return report
     summary = summarize(ev)
-    episodes = episode_rows(ev)
     _write_csv(out / "summary.csv", summary)
-    _write_csv(out / "episodes.csv", episodes)
-    (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default))
     arrays: dict[str, np.ndarray] = {}
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
