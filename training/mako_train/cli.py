@@ -1,7 +1,10 @@
-"""``mako-train SYSTEM --data DATA.npz --out DIR [--kind mako|desko] [--preset …] …``
+"""``mako-train [SYSTEM] --data DATA.npz --out DIR [--kind mako|desko] [--preset …] …``
 
-Writes DIR/{SYSTEM}_{kind}.safetensors, .json (training record) and .png (curves).
-Any configuration value can be changed with ``--set key=value`` (dotted, e.g.
+Trains any system from its dataset alone: SYSTEM defaults to the dataset's ``system``
+(given, it must equal it). Writes DIR/{SYSTEM}_{kind}.safetensors, .json (training record)
+and .png (curves). The shipped systems (cartpole, grn, reactor_separator) have fixed
+presets; any other system's architecture scales with the dataset's dimensions
+(mako_train.config), so ``--print-config`` needs ``--data`` for it. Any configuration value can be changed with ``--set key=value`` (dotted, e.g.
 ``optim.lr=1e-3``, or a bare unambiguous name, e.g. ``lr=1e-3``; ``h``/``hidden`` go to
 the section of ``--kind``). ``--print-config`` shows the resolved configuration and exits.
 """
@@ -24,7 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("system", choices=SYSTEMS)
+    p.add_argument(
+        "system",
+        nargs="?",
+        default=None,
+        help=f"system name (default: the dataset's); shipped: {', '.join(SYSTEMS)}",
+    )
     p.add_argument("--data", type=Path, help="dataset .npz (docs/dataset_format.md)")
     p.add_argument("--out", type=Path, help="output directory")
     p.add_argument("--kind", choices=KINDS, default="mako")
@@ -52,9 +60,44 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _fail(message: str, code: int) -> int:
+    print(f"mako-train: {message}", file=sys.stderr)
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    cfg = preset(args.system, args.preset, kind=args.kind)
+    if not args.print_config and (args.data is None or args.out is None):
+        return _fail("--data and --out are required", 2)
+    dataset = None
+    if args.data is not None:
+        # heavy imports after argument checking, so --help is fast
+        from .data import DatasetFormatError, MakoDataset
+
+        try:
+            dataset = MakoDataset.load(args.data)
+        except (OSError, DatasetFormatError) as e:
+            return _fail(f"cannot read dataset: {e}", 1)
+        if args.system is not None and args.system != dataset.system:
+            return _fail(
+                f"dataset {args.data} is for system {dataset.system!r}, not {args.system!r} "
+                "(leave SYSTEM out to take the dataset's)",
+                2,
+            )
+    system = args.system if args.system is not None else dataset.system if dataset else None
+    if system is None:
+        return _fail("give SYSTEM or --data DATA.npz (whose system is then used)", 2)
+    if dataset is None and system not in SYSTEMS:
+        return _fail(
+            f"{system!r} is not a shipped system ({', '.join(SYSTEMS)}): its preset scales "
+            "with its dimensions, so --print-config needs --data DATA.npz",
+            2,
+        )
+    dims = {"n": dataset.n, "m": dataset.m} if dataset is not None else {}
+    try:
+        cfg = preset(system, args.preset, kind=args.kind, **dims)
+    except ValueError as e:
+        return _fail(str(e), 2)
     sets: dict[str, object] = {}
     if args.seed is not None:
         sets["seed"] = args.seed
@@ -71,25 +114,15 @@ def main(argv: list[str] | None = None) -> int:
         cfg = override(cfg, sets)
         cfg = override(cfg, args.assignments)
     except ValueError as e:
-        print(f"mako-train: {e}", file=sys.stderr)
-        return 2
+        return _fail(str(e), 2)
     if args.print_config:
         print(json.dumps(to_dict(cfg), indent=2))
         return 0
-    if args.data is None or args.out is None:
-        print("mako-train: --data and --out are required", file=sys.stderr)
-        return 2
+    assert dataset is not None and args.out is not None
 
-    # heavy imports after argument checking, so --help is fast
-    from .data import DatasetFormatError, MakoDataset
     from .export import export_all
     from .trainer import train
 
-    try:
-        dataset = MakoDataset.load(args.data)
-    except (OSError, DatasetFormatError) as e:
-        print(f"mako-train: cannot read dataset: {e}", file=sys.stderr)
-        return 1
     stem = args.stem or f"{cfg.system}_{cfg.kind}"
     args.out.mkdir(parents=True, exist_ok=True)
     ckpt = args.out / f"{stem}.best.pt" if args.checkpoint else None
@@ -102,8 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = train(cfg, dataset, checkpoint_path=ckpt)
     except ValueError as e:
-        print(f"mako-train: {e}", file=sys.stderr)
-        return 1
+        return _fail(str(e), 1)
     paths = export_all(result, args.out, stem)
     mt = result.metrics
     print(

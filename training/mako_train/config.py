@@ -4,32 +4,62 @@ A configuration is data (DESIGN rule 9): :func:`preset` builds one from docs/spe
 :func:`override` returns a copy with ``--set key=value`` changes applied, and
 :func:`to_dict` / :func:`from_dict` give the JSON that every run records next to its model.
 
-Presets (``preset(system, name)``):
+``TrainConfig.system`` is any name matching ``[A-Za-z0-9_.-]+`` (it becomes a file stem):
+one of the shipped systems (:data:`SYSTEMS`) or a user's own, named by its dataset.
+
+Presets (``preset(system, name, kind, seed, n=None, m=None)``):
 
 * ``full``  — the paper recipe (SPEC §3): 400 epochs, Adam lr 1e-4 decayed ×0.95 every 5
   epochs, batches of ⌈128/N⌉ windows per task, encoder (128, 128), h = 128 (cartpole, GRN)
   or 256 (reactor_separator), w_g = 1, full val/test sets.
-
-Every preset sets the encoder L2 coefficient per system (SPEC §3): 0 for the GRN, 1e-3 for
-cartpole and the reactor–separator (``--set mako.l2=1e-3`` restores the old GRN value).
 * ``quick`` — minutes on 2 CPU cores: lr 1e-3 decayed per epoch, capped steps per epoch,
   val/test subsampled to 10k windows each (a fixed seeded
   subset, the same number from every task). Same architecture as ``full``.
 * ``tiny``  — seconds, for CI: a small encoder and a few dozen steps.
+
+Every preset sets the encoder L2 coefficient per system (SPEC §3): 0 for the GRN, 1e-3 for
+cartpole and the reactor–separator (``--set mako.l2=1e-3`` restores the old GRN value).
+
+Any other system (a user's own, "bring your own system") gets the same optimizer, epochs
+and evaluation settings per preset, encoder L2 1e-3 (SPEC §3's value for the others), and
+an architecture that scales with its dimensions n (states) and m (inputs), which
+``preset`` then needs (the CLI takes them from the dataset, as it takes N, the number of
+tasks, and with it the ⌈128/N⌉ windows per task). With p2(v) the least power of two ≥ v:
+
+* ``full``/``quick``: MAKO h = p2(16·(n+m)) clamped to [32, 256] and hidden widths
+  (w, w) with w = max(64, h); DeSKO h = max(20, 2n), hidden (256,).
+  (The rule gives the shipped h for cartpole, 128, and the reactor, 256.)
+* ``tiny``: MAKO h = max(16, p2(2n)), hidden (w, w) with w = max(32, h); DeSKO
+  h = max(8, 2n), hidden (32,).
+
+The shipped systems keep their presets exactly (n and m are ignored for them); ``--set``
+overrides any value in either case.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-SYSTEMS = ("cartpole", "grn", "reactor_separator")
+SYSTEMS = ("cartpole", "grn", "reactor_separator")  # shipped systems, with fixed presets
+SYSTEM_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # any system: its name is a file stem
 KINDS = ("mako", "desko")
 PRESETS = ("full", "quick", "tiny")
+
+
+def check_system_name(system: object) -> str:
+    """``system`` if it is a valid system name (non-empty, ``[A-Za-z0-9_.-]+``), else ValueError."""
+    if not isinstance(system, str) or not SYSTEM_NAME.fullmatch(system):
+        raise ValueError(
+            f"invalid system name {system!r}: use a non-empty name of letters, digits, "
+            "'_', '.' and '-' (it becomes a file stem)"
+        )
+    return system
 
 
 @dataclass(frozen=True)
@@ -99,8 +129,7 @@ class TrainConfig:
     deterministic: bool = False  # torch.use_deterministic_algorithms (slower on CUDA)
 
     def __post_init__(self) -> None:
-        if self.system not in SYSTEMS:
-            raise ValueError(f"unknown system {self.system!r}; expected one of {SYSTEMS}")
+        check_system_name(self.system)
         if self.kind not in KINDS:
             raise ValueError(f"unknown kind {self.kind!r}; expected one of {KINDS}")
         if self.epochs < 1:
@@ -120,16 +149,61 @@ _H_FULL = {"cartpole": 128, "grn": 128, "reactor_separator": 256}
 # shrinks the encoder until it misreads p1 far from the training mean (closed loop 566 vs
 # 165 median cost); on the reactor it is what makes the mean model usable (9/9 vs 6/9).
 _L2_ENCODER = {"cartpole": 1e-3, "grn": 0.0, "reactor_separator": 1e-3}
+_L2_CUSTOM = 1e-3  # SPEC §3's value for the systems other than the GRN
 
 
-def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -> TrainConfig:
-    """The named preset for a system (see the module docstring)."""
-    if system not in SYSTEMS:
-        raise ValueError(f"unknown system {system!r}; expected one of {SYSTEMS}")
+def _pow2_at_least(v: int) -> int:
+    return 1 << max(0, (v - 1).bit_length())
+
+
+def _architecture(
+    system: str, name: str, n: int | None, m: int | None
+) -> tuple[MakoConfig, DeskoConfig]:
+    """Model sections of preset ``name``: fixed for a shipped system, else scaled by (n, m)."""
+    if system in SYSTEMS:
+        mako = MakoConfig(h=_H_FULL[system], l2=_L2_ENCODER[system])
+        desko = DeskoConfig()
+        if name == "tiny":
+            mako = dataclasses.replace(mako, hidden=(32, 32), h=16)
+            desko = dataclasses.replace(desko, hidden=(32,), h=8)
+        return mako, desko
+    if n is None or m is None or n < 1 or m < 1:
+        raise ValueError(
+            f"the preset of a custom system ({system!r}) scales with its dimensions: "
+            f"give n >= 1 and m >= 1 (got n={n}, m={m}), e.g. from its dataset"
+        )
+    if name == "tiny":
+        h = max(16, _pow2_at_least(2 * n))
+        w = max(32, h)
+        return (
+            MakoConfig(hidden=(w, w), h=h, l2=_L2_CUSTOM),
+            DeskoConfig(hidden=(32,), h=max(8, 2 * n)),
+        )
+    h = min(256, max(32, _pow2_at_least(16 * (n + m))))
+    w = max(64, h)
+    return (
+        MakoConfig(hidden=(w, w), h=h, l2=_L2_CUSTOM),
+        DeskoConfig(hidden=(256,), h=max(20, 2 * n)),
+    )
+
+
+def preset(
+    system: str,
+    name: str = "full",
+    kind: str = "mako",
+    seed: int = 0,
+    n: int | None = None,
+    m: int | None = None,
+) -> TrainConfig:
+    """The named preset for a system (see the module docstring).
+
+    ``n``, ``m`` (state and input dimensions) are required for a system outside
+    :data:`SYSTEMS`, whose architecture scales with them, and ignored for a shipped one.
+    """
+    check_system_name(system)
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; expected one of {PRESETS}")
-    mako = MakoConfig(h=_H_FULL[system], l2=_L2_ENCODER[system])
-    desko = DeskoConfig()
+    mako, desko = _architecture(system, name, n, m)
     if name == "full":
         return TrainConfig(
             system=system, kind=kind, preset=name, seed=seed, epochs=400, mako=mako, desko=desko
@@ -156,8 +230,8 @@ def preset(system: str, name: str = "full", kind: str = "mako", seed: int = 0) -
         seed=seed,
         epochs=4,
         optim=optim,
-        mako=dataclasses.replace(mako, hidden=(32, 32), h=16),
-        desko=dataclasses.replace(desko, hidden=(32,), h=8),
+        mako=mako,
+        desko=desko,
         eval_max_windows=600,
         progress=False,
         log_every=0,

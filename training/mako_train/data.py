@@ -23,9 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from .config import SYSTEM_NAME
+
 SPLITS = ("train", "val", "test")
 FORMAT = "mako-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the version written today; every version in READ_VERSIONS is read
+READ_VERSIONS = (1, 2)  # version 2 = version 1 + the `spec` key
 
 _REQUIRED = (
     "format",
@@ -90,11 +93,26 @@ class MakoDataset:
         if fmt != FORMAT:
             raise DatasetFormatError(f"{self.path}: format is {fmt!r}, expected {FORMAT!r}")
         version = int(arrays["format_version"])
-        if version != FORMAT_VERSION:
+        if version not in READ_VERSIONS:
             raise DatasetFormatError(
-                f"{self.path}: format_version {version}, this reader supports {FORMAT_VERSION}"
+                f"{self.path}: format_version {version}, this reader supports {READ_VERSIONS}"
             )
+        self.format_version = version
         self.system = _scalar_str(arrays["system"])
+        if not SYSTEM_NAME.fullmatch(self.system):
+            raise DatasetFormatError(
+                f"{self.path}: system {self.system!r} is not a valid name ([A-Za-z0-9_.-]+)"
+            )
+        # version 2: the system's description (mako_rs.SystemSpec) as JSON, kept verbatim
+        self.spec_json: str | None = None
+        self.spec: dict[str, Any] | None = None
+        if version >= 2:
+            if "spec" not in arrays:
+                raise DatasetFormatError(
+                    f"{self.path}: missing key 'spec' (required by format_version {version})"
+                )
+            self.spec_json = _scalar_str(arrays["spec"])
+            self.spec = self._parse_spec(self.spec_json)
         cfg_text = _scalar_str(arrays["config"])
         try:
             self.config: dict[str, Any] = json.loads(cfg_text) if cfg_text else {}
@@ -111,9 +129,14 @@ class MakoDataset:
         self.x_std = np.asarray(arrays["x_std"], dtype=np.float64)
         self.u_mean = np.asarray(arrays["u_mean"], dtype=np.float64)
         self.u_std = np.asarray(arrays["u_std"], dtype=np.float64)
-        if self.task_params.ndim != 2:
-            raise DatasetFormatError(f"{self.path}: task_params must be (N, p)")
+        if self.task_params.ndim != 2 or 0 in self.task_params.shape:
+            raise DatasetFormatError(
+                f"{self.path}: task_params has shape {self.task_params.shape}, expected (N, p) "
+                "with N >= 1 tasks and p >= 1 parameters"
+            )
         self.num_tasks = int(self.task_params.shape[0])
+        if self.spec is not None:
+            self._check_spec_against_arrays(self.spec)
         self.splits: dict[str, Split] = {}
         for name in SPLITS:
             w = np.asarray(arrays[f"{name}_windows"], dtype=np.int64)
@@ -129,6 +152,50 @@ class MakoDataset:
         if validate:
             self._validate()
 
+    def _parse_spec(self, text: str) -> dict[str, Any]:
+        """The `spec` JSON object; its full rules are mako_rs.SystemSpec's, checked there."""
+        try:
+            spec = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise DatasetFormatError(f"{self.path}: spec is not JSON: {e}") from None
+        if not isinstance(spec, dict):
+            raise DatasetFormatError(
+                f"{self.path}: spec is JSON {type(spec).__name__}, expected an object"
+            )
+        missing = [k for k in ("name", "state_dim", "input_dim") if k not in spec]
+        if missing:
+            raise DatasetFormatError(f"{self.path}: spec lacks keys {missing}")
+        if spec["name"] != self.system:
+            raise DatasetFormatError(
+                f"{self.path}: spec names system {spec['name']!r}, but system is {self.system!r}"
+            )
+        for k in ("state_dim", "input_dim"):
+            if not isinstance(spec[k], int) or isinstance(spec[k], bool) or spec[k] < 1:
+                raise DatasetFormatError(
+                    f"{self.path}: spec {k} = {spec[k]!r} is not a positive integer"
+                )
+        return spec
+
+    def _check_spec_against_arrays(self, spec: dict[str, Any]) -> None:
+        shapes = (self.x.shape, self.u.shape)
+        if self.x.ndim != 2 or self.u.ndim != 2:
+            raise DatasetFormatError(f"{self.path}: x {shapes[0]} and u {shapes[1]} are not 2-d")
+        if (spec["state_dim"], spec["input_dim"]) != (self.x.shape[1], self.u.shape[1]):
+            raise DatasetFormatError(
+                f"{self.path}: spec says state_dim={spec['state_dim']}, "
+                f"input_dim={spec['input_dim']}, but x is {shapes[0]} and u is {shapes[1]}"
+            )
+        names = spec.get("param_names")
+        if names is None:
+            return
+        if not isinstance(names, list) or not all(isinstance(v, str) for v in names):
+            raise DatasetFormatError(f"{self.path}: spec param_names is not a list of strings")
+        if names and len(names) != self.task_params.shape[1]:
+            raise DatasetFormatError(
+                f"{self.path}: spec has {len(names)} param_names, but task_params has "
+                f"{self.task_params.shape[1]} columns"
+            )
+
     @classmethod
     def load(cls, path: str | Path, validate: bool = True) -> MakoDataset:
         with np.load(path, allow_pickle=False) as z:
@@ -143,6 +210,12 @@ class MakoDataset:
     @property
     def m(self) -> int:
         return int(self.u.shape[1])
+
+    @property
+    def param_names(self) -> list[str] | None:
+        """Names of the p task parameters, from the spec (None: no spec or no names)."""
+        names = self.spec.get("param_names") if self.spec else None
+        return list(names) if names else None
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -175,6 +248,8 @@ class MakoDataset:
                 raise DatasetFormatError(f"{p}: {name} has shape {arr.shape}, expected ({dim},)")
             if not np.all(np.isfinite(arr)):
                 raise DatasetFormatError(f"{p}: {name} is not finite")
+        if not np.all(np.isfinite(self.task_params)):
+            raise DatasetFormatError(f"{p}: task_params has non-finite values")
         if np.any(self.x_std <= 0) or np.any(self.u_std <= 0):
             raise DatasetFormatError(f"{p}: a std entry is not positive")
         if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.u))):
@@ -190,6 +265,15 @@ class MakoDataset:
             raise DatasetFormatError(f"{p}: episode_start is not a valid row-offset array")
         if self.episode_split.shape != (E,):
             raise DatasetFormatError(f"{p}: episode_split shape {self.episode_split.shape}")
+        tasks = np.unique(self.episode_task)
+        if tasks.size != self.num_tasks or (
+            tasks.size and (tasks[0] != 0 or tasks[-1] != self.num_tasks - 1)
+        ):
+            raise DatasetFormatError(
+                f"{p}: task_params has N={self.num_tasks} rows, but episode_task holds "
+                f"tasks {tasks.tolist()[:10]}{' …' if tasks.size > 10 else ''} "
+                f"(expected every task 0..{self.num_tasks - 1})"
+            )
         for code, name in enumerate(SPLITS):
             s = self.splits[name]
             if s.size == 0:

@@ -3,7 +3,8 @@
 Files written next to each other by :func:`export_all`:
 ``{system}_{kind}.safetensors`` (the model), ``{system}_{kind}.json`` (training record:
 config, seed, metrics, history, dataset summary) and ``{system}_{kind}.png`` (validation
-and test prediction error per epoch, log y axis, paper Fig. 2 style).
+and test prediction error per epoch, log y axis, paper Fig. 2 style). The model's metadata
+carries the dataset's ``spec`` (format version 2) verbatim when it has one.
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ def model_tensors(model: KoopmanBase, norm: dict[str, np.ndarray]) -> dict[str, 
 
 def model_metadata(result: TrainResult) -> dict[str, str]:
     model, cfg = result.model, result.config
-    return {
+    meta = {
         "format": FORMAT,
         "format_version": str(FORMAT_VERSION),
         "system": cfg.system,
@@ -93,6 +94,14 @@ def model_metadata(result: TrainResult) -> dict[str, str]:
         "dataset": _dumps(result.dataset),
         "created_by": f"mako_train {__version__}",
     }
+    # a dataset of format version 2 describes its system: the file carries it verbatim
+    # (the Rust loader checks its dims against n, m), so a user's own system needs no other
+    # source to be controlled
+    if result.spec_json is not None:
+        meta["spec"] = result.spec_json
+    if result.param_names:
+        meta["param_names"] = json.dumps(result.param_names)
+    return meta
 
 
 def save_model(result: TrainResult, path: str | Path) -> Path:

@@ -50,6 +50,8 @@ class TrainResult:
     task_params: np.ndarray
     norm: dict[str, np.ndarray]
     final_state: dict[str, torch.Tensor] = field(repr=False, default_factory=dict)
+    spec_json: str | None = None  # the dataset's system description, verbatim (version 2)
+    param_names: list[str] | None = None  # names of the task parameters, from that spec
 
 
 @torch.no_grad()
@@ -268,4 +270,6 @@ def train(
         task_params=dataset.task_params.copy(),
         norm=norm,
         final_state=final_state,
+        spec_json=dataset.spec_json,
+        param_names=dataset.param_names,
     )

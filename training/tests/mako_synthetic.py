@@ -4,8 +4,36 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+
+def toy_spec(name: str, n: int, m: int, param_names: list[str]) -> dict[str, Any]:
+    """A system description with the keys of mako_rs.SystemSpec (dataset format version 2)."""
+    return {
+        "name": name,
+        "state_dim": n,
+        "input_dim": m,
+        "u_low": [-1.0] * m,
+        "u_high": [1.0] * m,
+        "x_ref": [0.0] * n,
+        "q": [1.0] * n,
+        "r": [0.1] * m,
+        "u_ref": None,
+        "alpha": 1.5,
+        "noise_set": "ball",
+        "eps_w": 1e-6,
+        "eps_v": 1e-4,
+        "horizon": 16,
+        "terminal": "hard_then_soft",
+        "terminal_components": "all",
+        "end_weight": 1.0,
+        "penalize_first_move": True,
+        "state_names": [f"x{i}" for i in range(n)],
+        "input_names": [f"u{i}" for i in range(m)],
+        "param_names": param_names,
+    }
 
 
 def make_linear_dataset(
@@ -17,8 +45,14 @@ def make_linear_dataset(
     length: int = 60,
     seed: int = 0,
     system: str = "cartpole",
+    num_params: int = 2,
+    spec: dict[str, Any] | None = None,
 ) -> Path:
-    """x_{k+1} = M_i x_k + N_i u_k per task i; Koopman-exact with the identity encoder."""
+    """x_{k+1} = M_i x_k + N_i u_k per task i; Koopman-exact with the identity encoder.
+
+    Format version 1, or version 2 when ``spec`` (a system description) is given.
+    Each task has ``num_params`` ≥ 2 parameters; the first two shape M_i and N_i.
+    """
     rng = np.random.default_rng(seed)
     H = 16
     # smooth, slowly rotating and decaying modes, like a sampled continuous-time plant
@@ -35,7 +69,7 @@ def make_linear_dataset(
     params = []
     row = 0
     for i in range(num_tasks):
-        th = rng.uniform(0.5, 1.5, size=2)
+        th = rng.uniform(0.5, 1.5, size=num_params)
         params.append(th)
         M = base * (0.97 + 0.03 * th[0] / 1.5)
         N = rng.normal(size=(n, m)) * 0.3 * th[1]
@@ -83,5 +117,8 @@ def make_linear_dataset(
     for s in ("train", "val", "test"):
         arrays[f"{s}_windows"] = np.array(win[s], dtype=np.int64)
         arrays[f"{s}_task"] = np.array(wtask[s], dtype=np.int32)
+    if spec is not None:
+        arrays["format_version"] = np.array(2, dtype=np.int64)
+        arrays["spec"] = np.array(json.dumps(spec))
     np.savez(path, **arrays)
     return path

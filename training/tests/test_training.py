@@ -77,8 +77,8 @@ def test_dataset_validation_rejects_bad_files(tmp_path: Path, linear_npz: Path) 
     bad["train_windows"][0] = arrays["episode_start"][1] - 3  # crosses an episode boundary
     with pytest.raises(DatasetFormatError, match="crosses"):
         MakoDataset(bad)
-    bad = dict(arrays, format_version=np.array(2))
-    with pytest.raises(DatasetFormatError, match="format_version"):
+    bad = dict(arrays, format_version=np.array(3))
+    with pytest.raises(DatasetFormatError, match="format_version 3"):
         MakoDataset(bad)
     bad = dict(arrays)
     del bad["x_std"]
@@ -234,6 +234,7 @@ def test_export_follows_model_format(tmp_path: Path, linear_npz: Path) -> None:
     assert all(bool(torch.isfinite(v).all()) for v in t.values())
 
     assert meta["format"] == "mako-koopman" and meta["format_version"] == "1"
+    assert "spec" not in meta and "param_names" not in meta  # a version-1 dataset has none
     assert (meta["system"], meta["kind"], meta["activation"]) == ("cartpole", "mako", "relu")
     assert (meta["n"], meta["m"], meta["h"], meta["num_tasks"], meta["seed"]) == (
         "4",
@@ -312,10 +313,12 @@ def test_cli_writes_the_three_files(
     assert rec["config"]["optim"]["lr"] == 2e-3 and rec["config"]["epochs"] == 2
     assert cli_main(["cartpole", "--preset", "tiny", "--print-config"]) == 0
     assert '"preset": "tiny"' in capsys.readouterr().out
+    # a SYSTEM that is not the dataset's is a usage error (the custom-system tests cover
+    # the message)
     assert (
         cli_main(
             ["grn", "--data", str(linear_npz), "--out", str(out), "--preset", "tiny", "--quiet"]
         )
-        == 1
+        == 2
     )
     assert cli_main(["cartpole", "--set", "bogus=1", "--print-config"]) == 2

@@ -13,6 +13,7 @@ import mako_train as mt
 import numpy as np
 import pytest
 import torch
+from safetensors import safe_open
 
 mk = pytest.importorskip("mako_rs")
 
@@ -38,6 +39,11 @@ def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str)
 
     rust = mk.KoopmanModel.load(str(paths["model"]))
     assert (rust.n, rust.m, rust.h, rust.num_tasks) == (ds.n, ds.m, 16, 2)
+    if ds.spec_json is not None:  # format version 2: the system's spec travels verbatim
+        # (and the Rust loader, which checks it against n and m, accepted the file above)
+        assert ds.spec is not None and ds.spec["name"] == system
+        with safe_open(str(paths["model"]), framework="pt") as f:
+            assert (f.metadata() or {}).get("spec") == ds.spec_json
     np.testing.assert_array_equal(rust.x_std, ds.x_std)
     rows = ds.x[ds.splits["test"].windows[:20]]
     with torch.no_grad():
