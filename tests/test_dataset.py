@@ -20,8 +20,9 @@ def small(tmp_path_factory):
 
 def test_format_and_counts(small):
     d = small
-    assert d["format"] == "mako-dataset" and int(d["format_version"]) == 1
+    assert d["format"] == "mako-dataset" and int(d["format_version"]) == 2
     assert d["system"] == "grn" and int(d["window"]) == H
+    assert mk.SystemSpec.from_json(d["spec"]) == mk.system_spec("grn")
     cfg = json.loads(d["config"])
     assert cfg["seed"] == 5 and cfg["num_tasks"] == 3
     assert d["x"].shape[1] == 6 and d["u"].shape == (d["x"].shape[0], 3)

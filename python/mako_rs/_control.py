@@ -10,29 +10,32 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64
 from mako_rs._model import KoopmanModel
-from mako_rs.exceptions import ShapeError
+from mako_rs._system import SystemSpec, system_spec
+from mako_rs.exceptions import ConfigError, ShapeError
 
 ADAPTATIONS = ("nominal", "robust", "none")
 
 
-def controller_config(system: str, adaptation: str = "robust", **options: Any) -> Any:
-    """The resolved configuration: SPEC defaults for ``system`` with ``options`` overriding
-    (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
+def controller_config(system: str | SystemSpec, adaptation: str = "robust", **options: Any) -> Any:
+    """The resolved configuration: the defaults of ``system`` (a shipped plant's name or a
+    :class:`SystemSpec`) with ``options`` overriding (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
     end_weight, penalize_first_move, max_iter, carry_over, solver ("active_set" or
     "clarabel"), as_max_iter, infeasibility_shortcut, input_weight)."""
-    from mako_rs.exceptions import ConfigError
-
     valid = controller_options()
     unknown = sorted(set(options) - set(valid))
     if unknown:
         raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(valid)}")
+    spec = None
+    if isinstance(system, SystemSpec):
+        spec, system = system.to_json(), system.name
     if not isinstance(system, str) or not isinstance(adaptation, str):
-        raise ConfigError(f"system and adaptation must be names (str), got {system!r}, {adaptation!r}")
+        raise ConfigError(f"system must be a name (str) or a SystemSpec and adaptation a name, "
+                          f"got {system!r}, {adaptation!r}")
     try:
         for key in ("q", "r"):
             if key in options and options[key] is not None:
                 options[key] = [float(v) for v in np.atleast_1d(options[key])]
-        return _core.ControllerConfig(system, adaptation, **options)
+        return _core.ControllerConfig(system, adaptation, spec=spec, **options)
     except (TypeError, ValueError) as e:  # a value of the wrong type
         raise ConfigError(f"controller options: {e}") from None
 
@@ -47,18 +50,24 @@ def controller_options() -> tuple[str, ...]:
 class Controller:
     """encode → adapt → MPC, one call per control step; physical units in and out.
 
-    ``adaptation``: "nominal", "robust" (default) or "none" (MAKO-frozen).
+    ``spec``: the plant (a :class:`SystemSpec`, or a shipped plant's name); ``None`` takes
+    the spec the model file carries, or the shipped plant the model was trained on. Input
+    bounds and the set point come from the spec. ``adaptation``: "nominal", "robust"
+    (default) or "none" (MAKO-frozen); ``options`` override the spec's controller defaults.
     """
 
-    def __init__(self, model: KoopmanModel, system: str | None = None, adaptation: str = "robust",
-                 **options: Any) -> None:
+    def __init__(self, model: KoopmanModel, spec: str | SystemSpec | None = None,
+                 adaptation: str = "robust", **options: Any) -> None:
         if not isinstance(model, KoopmanModel):
-            from mako_rs.exceptions import ConfigError
-
             raise ConfigError(f"Controller needs a KoopmanModel (mk.pretrained or KoopmanModel.load), got {model!r}")
         self.model = model
-        self.system = system or model.system
-        self.config = controller_config(self.system, adaptation, **options)
+        self.spec = resolve_spec(model, spec)
+        if (self.spec.state_dim, self.spec.input_dim) != (model.n, model.m):
+            raise ShapeError(
+                f"system {self.spec.name!r} has state_dim={self.spec.state_dim}, input_dim={self.spec.input_dim} "
+                f"but the model {model.path} has n={model.n}, m={model.m}")
+        self.system = self.spec.name
+        self.config = controller_config(self.spec, adaptation, **options)
         self._inner = _core.Controller(model._inner, self.config)
 
     def reset(self, reset_operators: bool = False) -> None:
@@ -83,6 +92,24 @@ class Controller:
 
     def config_dict(self) -> dict[str, Any]:
         return self.config.to_dict()
+
+
+def resolve_spec(model: KoopmanModel, spec: str | SystemSpec | None) -> SystemSpec:
+    """The plant a controller for ``model`` is built for (see :class:`Controller`)."""
+    if isinstance(spec, SystemSpec):
+        return spec
+    if isinstance(spec, str):
+        return system_spec(spec)
+    if spec is not None:
+        raise ConfigError(f"spec must be a SystemSpec, a shipped system's name or None, got {spec!r}")
+    if model.spec is not None:
+        return model.spec
+    try:
+        return system_spec(model.system)
+    except _core.UnknownSystemError:
+        raise ConfigError(
+            f"{model.path}: the model is for {model.system!r}, which is not a shipped plant, and the file "
+            "carries no system spec: pass one (Controller(model, spec))") from None
 
 
 def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next: Any,

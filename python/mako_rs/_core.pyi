@@ -27,10 +27,13 @@ __all__ = [
     "adapt",
     "derive_seed",
     "generate_dataset",
+    "index_episodes",
+    "resolve_system_spec",
     "run_closed_loop",
     "sample_initial_state",
     "solve_mpc",
     "system_info",
+    "system_spec",
 ]
 
 __version__: str
@@ -74,6 +77,9 @@ def generate_dataset(system: str, num_tasks: int | None = None, train_windows: i
                      noise: bool = True, task_params: _F64 | None = None, masscart: float = 1.4,
                      theta_threshold_deg: float = 20.0, progress: bool = True) -> dict[str, Any]: ...
 
+def index_episodes(x: _F64, u: _F64, episode_start: list[int], episode_task: list[int],
+                   episode_split: list[int], take: list[int] | None = None) -> dict[str, Any]: ...
+
 @final
 class KoopmanModel:
     @staticmethod
@@ -89,6 +95,7 @@ class KoopmanModel:
     path: str
     encoder_widths: list[int]
     metadata: dict[str, str]
+    spec: str | None
     x_mean: _F64
     x_std: _F64
     u_mean: _F64
@@ -101,7 +108,8 @@ class KoopmanModel:
 
 @final
 class ControllerConfig:
-    def __new__(cls, system: str, adaptation: str = "robust", *, alpha: float | None = None,
+    def __new__(cls, system: str, adaptation: str = "robust", *, spec: str | None = None,
+                 alpha: float | None = None,
                  noise_set: str | None = None, eps_w: float | None = None, eps_v: float | None = None,
                  q: list[float] | None = None, r: list[float] | None = None, horizon: int | None = None,
                  terminal: str | None = None, terminal_components: str | None = None,
@@ -132,3 +140,5 @@ def run_closed_loop(model: KoopmanModel, config: ControllerConfig,
                     jobs: list[tuple[_F64, _F64, int, int]], noise: bool = True, masscart: float = 1.4,
                     theta_threshold_deg: float = 20.0,
                     threads: int | None = None) -> list[list[dict[str, Any]]]: ...
+def resolve_system_spec(text: str) -> str: ...
+def system_spec(name: str) -> str: ...

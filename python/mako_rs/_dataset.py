@@ -1,5 +1,5 @@
 """Meta-training dataset generation (SPEC §2): Rust generates, numpy writes the .npz
-described in docs/dataset_format.md."""
+described in docs/dataset_format.md (version 2: version 1 plus the system's spec)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,12 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import ensure_writable_dir, f64, seed_arg
 from mako_rs._plant import system_info
+from mako_rs._system import SystemSpec, system_spec
 from mako_rs.exceptions import DatasetError, MakoIOError
 
 FORMAT = "mako-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 def generate_dataset(
@@ -66,10 +68,18 @@ def generate_dataset(
         "m": info.m,
         "generation_seconds": elapsed,
     }
+    return finish_dataset(d, system_spec(system), config, path)
+
+
+def finish_dataset(d: dict[str, Any], spec: SystemSpec, config: dict[str, Any],
+                   path: Path | None) -> dict[str, Any]:
+    """Add the format keys, the spec and the config to the arrays; write them to ``path``
+    (checked by :func:`_writable_npz` before the work) when given."""
     d.update(
         format=np.array(FORMAT),
         format_version=np.array(FORMAT_VERSION, dtype=np.int64),
-        system=np.array(system),
+        system=np.array(spec.name),
+        spec=np.array(spec.to_json()),
         config=np.array(json.dumps(config)),
         window=np.array(_core.WINDOW, dtype=np.int64),
     )
@@ -114,7 +124,10 @@ def load_dataset(path: str | os.PathLike[str]) -> dict[str, Any]:
     if "format" not in d or str(d["format"]) != FORMAT:
         found = str(d["format"]) if "format" in d else "no format field"
         raise DatasetError(f"{p}: not a mako dataset ({found}; docs/dataset_format.md)")
-    for k in ("format", "system", "config"):
+    version = int(d["format_version"]) if "format_version" in d else None
+    if version not in READABLE_VERSIONS:
+        raise DatasetError(f"{p}: dataset format_version {version}; this mako reads {READABLE_VERSIONS}")
+    for k in ("format", "system", "config") + (("spec",) if version >= 2 else ()):
         if k not in d:
             raise DatasetError(f"{p}: mako dataset without its {k!r} field")
         d[k] = str(d[k])

@@ -47,12 +47,20 @@ class KoopmanModel:
     u_std = property(lambda self: self._inner.u_std)
 
     @cached_property
+    def spec(self) -> Any:
+        """The :class:`~mako_rs.SystemSpec` the file carries (``spec`` metadata), or None."""
+        from mako_rs._system import SystemSpec
+
+        text = self._inner.spec
+        return None if text is None else SystemSpec.from_json(text)
+
+    @cached_property
     def metadata(self) -> dict[str, Any]:
         """The file's metadata; JSON-valued entries (config, metrics, ...) are decoded."""
         out: dict[str, Any] = {}
         for k, v in self._inner.metadata.items():
             try:
-                out[k] = json.loads(v) if k in ("config", "metrics", "history", "task_params", "encoder_widths") else v
+                out[k] = json.loads(v) if k in ("config", "metrics", "history", "task_params", "encoder_widths", "spec", "param_names") else v
             except json.JSONDecodeError:
                 out[k] = v
         return out

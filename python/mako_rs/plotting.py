@@ -93,15 +93,20 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Pa
 def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
     """Input trajectories of episode 0 at one setting (default: the last, nominal) against the box."""
     plt = _plt()
-    info = system_info(ev["config"]["system"])
+    spec = ev["config"].get("spec")  # a user's own system records its spec
+    if spec is None:
+        info = system_info(ev["config"]["system"])
+        m, u_low, u_high = info.m, info.u_low, info.u_high
+    else:
+        m, u_low, u_high = spec["input_dim"], spec["u_low"], spec["u_high"]
     si = len(ev["settings"]) - 1 if setting is None else setting
-    fig, axes = plt.subplots(info.m, 1, figsize=(7, 1.9 * info.m + 0.6), squeeze=False, sharex=True)
-    for i in range(info.m):
+    fig, axes = plt.subplots(m, 1, figsize=(7, 1.9 * m + 0.6), squeeze=False, sharex=True)
+    for i in range(m):
         ax = axes[i][0]
         for method, per_setting in ev["results"].items():
             u = np.asarray(per_setting[si][0]["inputs"])
             ax.plot(np.arange(len(u)), u[:, i], color=COLORS[method], lw=1, label=METHOD_LABELS[method])
-        for b in (info.u_low[i], info.u_high[i]):
+        for b in (u_low[i], u_high[i]):
             ax.axhline(b, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"u{i + 1}", fontsize=8)
     axes[0][0].legend(fontsize=7, ncol=4)

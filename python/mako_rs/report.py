@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs.evaluation import METHOD_LABELS, REGULATION_THRESHOLD, episode_rows, summarize
+from mako_rs.evaluation import METHOD_LABELS, episode_rows, regulation_threshold, summarize
 
 
 def _json_default(o: Any) -> Any:
@@ -106,7 +106,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
                 cell += f" (diverged {r['diverged']})"
             cells.append(cell)
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
-    thr = REGULATION_THRESHOLD[cfg["system"]]
+    thr = regulation_threshold(cfg["system"], cfg)
     lines += ["", "## Cumulative cost, median over episodes [collapsed episodes]", "",
               "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
@@ -117,12 +117,12 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
             cells.append(f"{r['cost_median']:.4g}" + (f" [{r['collapsed']}]" if r["collapsed"] else ""))
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", ("## Tail stage cost (mean over the last 10 % of steps): median over episodes "
-              f"(mean); regulated below {thr:g}"), "",
+              + (f"(mean); regulated below {thr:g}" if thr is not None else "(mean)")), "",
               "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
     for si in range(len(ev["settings"])):
         cells = [f"{by[(m, si)]['final_cost_median']:.3g} ({by[(m, si)]['final_cost']:.3g})"
-                 + ("" if by[(m, si)]["regulated"] else " ✗") for m in methods]
+                 + (" ✗" if by[(m, si)]["regulated"] is False else "") for m in methods]
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", "## Per method, over all settings", "",
               ("| method | mean cost | median of setting medians | settings regulated | collapsed episodes | "

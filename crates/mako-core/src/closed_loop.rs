@@ -118,12 +118,12 @@ pub fn run_job_cancellable(
     job: &Job,
     cancel: &Cancel,
 ) -> Result<Vec<Episode>> {
-    let n = system.spec().n;
+    let n = system.info().n;
     if job.x0s.is_empty() || job.x0s.len() % n != 0 {
         return Err(MakoError::Shape { what: "x0s".into(), expected: format!("(E, {n})"), got: format!("{} values", job.x0s.len()) });
     }
     let mut plant = Plant::new(system, Some(&job.params), job.plant.clone())?;
-    let mut ctrl = Controller::new(model.clone(), system, cfg.clone())?;
+    let mut ctrl = Controller::new(model.clone(), system.control_spec(), cfg.clone())?;
     job.x0s
         .chunks(n)
         .enumerate()

@@ -12,6 +12,7 @@ use crate::error::{check_vec, MakoError, Result};
 use crate::model::{EncoderScratch, KoopmanModel};
 use crate::mpc::{Mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
 use crate::plant::System;
+use crate::system::SystemSpec;
 
 /// Which adaptation law the controller runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -83,26 +84,27 @@ pub struct ControllerConfig {
 }
 
 impl ControllerConfig {
+    /// SPEC's defaults for a shipped plant (§4, §5, §9).
     pub fn for_system(system: System, adaptation: Adaptation) -> Self {
-        let (q, r, alpha, eps_w, eps_v, end_weight) = match system {
-            System::Cartpole => (vec![0.01, 0.0, 1.0, 0.2], vec![0.01], 1.995, 1e-6, 1e-4, 1.0),
-            System::Grn => (vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0], vec![0.01; 3], 1.1, 1e-6, 1e-4, 10.0),
-            System::ReactorSeparator => (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0),
-        };
+        Self::for_spec(&system.control_spec(), adaptation)
+    }
+
+    /// The defaults a system's spec carries (weights, α, ε, H, terminal, e_w, first-move
+    /// penalty), plus the solver's.
+    pub fn for_spec(spec: &SystemSpec, adaptation: Adaptation) -> Self {
         ControllerConfig {
             adaptation,
-            alpha,
-            noise_set: NoiseSet::Ball,
-            eps_w,
-            eps_v,
-            q,
-            r,
-            horizon: 16,
-            mode: TerminalMode::HardThenSoft,
-            terminal: TerminalComponents::All,
-            end_weight,
-            // SPEC §5: on by default (ours); `false` is the paper's form.
-            penalize_first_move: true,
+            alpha: spec.alpha,
+            noise_set: spec.noise_set,
+            eps_w: spec.eps_w,
+            eps_v: spec.eps_v,
+            q: spec.q.clone(),
+            r: spec.r.clone(),
+            horizon: spec.horizon,
+            mode: spec.mode,
+            terminal: spec.terminal,
+            end_weight: spec.end_weight,
+            penalize_first_move: spec.penalize_first_move,
             max_iter: 200,
             carry_over: true,
             solver: QpSolver::ActiveSet,
@@ -136,7 +138,7 @@ pub struct StepReport {
 
 pub struct Controller {
     model: Arc<KoopmanModel>,
-    system: System,
+    spec: SystemSpec,
     cfg: ControllerConfig,
     adapter: Adapter,
     mpc: Mpc,
@@ -153,6 +155,8 @@ pub struct Controller {
     g_prev: Vec<f64>,
     g: Vec<f64>,
     ubar_prev: Vec<f64>,
+    /// ū_ref normalized (the input before an episode's first step), if the spec sets one.
+    ubar_ref: Option<Vec<f64>>,
     plan: Vec<f64>,
     has_prev: bool,
     model_dirty: bool,
@@ -160,12 +164,14 @@ pub struct Controller {
 }
 
 impl Controller {
-    pub fn new(model: Arc<KoopmanModel>, system: System, cfg: ControllerConfig) -> Result<Self> {
-        let spec = system.spec();
+    /// A controller for the plant `spec` describes, with the model's operators and
+    /// normalization. The model's dimensions must be the spec's.
+    pub fn new(model: Arc<KoopmanModel>, spec: SystemSpec, cfg: ControllerConfig) -> Result<Self> {
+        spec.validate()?;
         if model.n != spec.n || model.m != spec.m {
             return Err(MakoError::Shape {
-                what: format!("model for {}", spec.name),
-                expected: format!("n={}, m={}", spec.n, spec.m),
+                what: format!("model {} for system {}", model.path, spec.name),
+                expected: format!("n={}, m={} (the spec's state_dim, input_dim)", spec.n, spec.m),
                 got: format!("n={}, m={} (model system {:?})", model.n, model.m, model.system),
             });
         }
@@ -173,7 +179,8 @@ impl Controller {
         let norm = |v: &[f64], mean: &[f64], std: &[f64]| -> Vec<f64> {
             v.iter().zip(mean.iter().zip(std)).map(|(x, (mu, s))| (x - mu) / s).collect()
         };
-        let r_bar = norm(&spec.x_s, &model.x_mean, &model.x_std);
+        let r_bar = norm(&spec.x_ref, &model.x_mean, &model.x_std);
+        let ubar_ref = spec.u_ref.as_ref().map(|u| norm(u, &model.u_mean, &model.u_std));
         let u_lo = norm(&spec.u_low, &model.u_mean, &model.u_std);
         let u_hi = norm(&spec.u_high, &model.u_mean, &model.u_std);
         let (a0, b0, c0) = model.mean_operators();
@@ -193,7 +200,6 @@ impl Controller {
         let scratch = model.scratch();
         Ok(Controller {
             scratch,
-            system,
             adapter,
             mpc,
             a0,
@@ -207,21 +213,23 @@ impl Controller {
             xbar: vec![0.0; n],
             g_prev: vec![0.0; h],
             g: vec![0.0; h],
-            ubar_prev: vec![0.0; m],
+            ubar_prev: ubar_ref.clone().unwrap_or_else(|| vec![0.0; m]),
+            ubar_ref,
             plan: vec![0.0; m * cfg.horizon],
             has_prev: false,
             model_dirty: false,
             last: None,
             cfg,
             model,
+            spec,
         })
     }
 
     pub fn model(&self) -> &Arc<KoopmanModel> {
         &self.model
     }
-    pub fn system(&self) -> System {
-        self.system
+    pub fn spec(&self) -> &SystemSpec {
+        &self.spec
     }
     pub fn config(&self) -> &ControllerConfig {
         &self.cfg
@@ -244,6 +252,9 @@ impl Controller {
         self.has_prev = false;
         self.last = None;
         self.mpc.reset();
+        if let Some(u) = &self.ubar_ref {
+            self.ubar_prev.copy_from_slice(u);
+        }
         if !self.cfg.carry_over || force_operators {
             self.adapter.set_operators(&self.a0, &self.b0, &self.c0).expect("mean operators have the adapter's shapes");
             self.model_dirty = true;

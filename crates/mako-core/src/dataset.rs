@@ -32,7 +32,7 @@ pub struct DatasetConfig {
 impl DatasetConfig {
     pub fn for_system(system: System) -> Self {
         DatasetConfig {
-            num_tasks: system.spec().num_tasks,
+            num_tasks: system.info().num_tasks,
             train_windows: 50_000,
             val_windows: 5_000,
             test_windows: 5_000,
@@ -86,7 +86,7 @@ fn collect_task(
     bar: &ProgressBar,
     cancel: &Cancel,
 ) -> Result<TaskData> {
-    let spec = system.spec();
+    let spec = system.info();
     let (n, m) = (spec.n, spec.m);
     let plant_cfg = PlantConfig { noise: cfg.noise, seed: cfg.seed ^ 0xA5A5, ..cfg.plant.clone() };
     let mut plant = Plant::new(system, Some(&params), plant_cfg)?;
@@ -204,7 +204,7 @@ pub fn generate_cancellable(system: System, cfg: &DatasetConfig, progress: bool,
     if cfg.num_tasks == 0 || cfg.train_windows == 0 {
         return Err(MakoError::InvalidConfig { what: "dataset".into(), reason: "num_tasks and train_windows must be positive".into() });
     }
-    let spec = system.spec();
+    let spec = system.info();
     let (n, m) = (spec.n, spec.m);
     let need = estimated_bytes(n, m, cfg);
     if let Some(avail) = available_bytes() {
@@ -276,13 +276,109 @@ pub fn generate_cancellable(system: System, cfg: &DatasetConfig, progress: bool,
         ds.x.extend_from_slice(&td.x);
         ds.u.extend_from_slice(&td.u);
     }
-    let rows = ds.x.len() / n;
-    let (xm, xs) = window_stats(&ds.x, n, &ds.windows[0], WINDOW, rows);
-    let (um, us) = window_stats(&ds.u, m, &ds.windows[0], WINDOW - 1, rows);
+    normalize(&mut ds);
+    Ok(ds)
+}
+
+/// Normalization of SPEC §2 over the training windows.
+fn normalize(ds: &mut Dataset) {
+    let rows = ds.x.len() / ds.n;
+    let (xm, xs) = window_stats(&ds.x, ds.n, &ds.windows[0], WINDOW, rows);
+    let (um, us) = window_stats(&ds.u, ds.m, &ds.windows[0], WINDOW - 1, rows);
     ds.x_mean = xm;
     ds.x_std = xs;
     ds.u_mean = um;
     ds.u_std = us;
+}
+
+/// Episodes collected elsewhere (a user's simulator, logged trajectories), indexed as the
+/// shipped data are: each episode `e` (rows `episode_start[e]..episode_start[e+1]` of `x`
+/// and `u`, `u`'s last row unused) gives `take[e]` windows from its first state on (all
+/// its windows when `take` is `None`), in the split `episode_split[e]`; then the
+/// normalization over the training windows. `task_params` is not touched here (N × p,
+/// any p). Every episode must hold at least one window and only finite values.
+pub fn index_episodes(
+    n: usize,
+    m: usize,
+    x: Vec<f64>,
+    u: Vec<f64>,
+    episode_start: Vec<i64>,
+    episode_task: Vec<i32>,
+    episode_split: Vec<u8>,
+    take: Option<&[usize]>,
+) -> Result<Dataset> {
+    let shape = |what: &str, expected: String, got: String| MakoError::Shape { what: what.into(), expected, got };
+    if n == 0 || m == 0 {
+        return Err(MakoError::InvalidConfig { what: "dataset".into(), reason: format!("n = {n} and m = {m} must be >= 1") });
+    }
+    let e_count = episode_task.len();
+    if e_count == 0 {
+        return Err(MakoError::InvalidConfig { what: "dataset".into(), reason: "no episodes".into() });
+    }
+    if episode_start.len() != e_count + 1 || episode_split.len() != e_count || take.is_some_and(|t| t.len() != e_count) {
+        return Err(shape(
+            "episode index",
+            format!("episode_start ({},), episode_split and take ({e_count},)", e_count + 1),
+            format!("({},), ({},), {:?}", episode_start.len(), episode_split.len(), take.map(|t| t.len())),
+        ));
+    }
+    let rows = x.len() / n;
+    if x.len() != rows * n || u.len() != rows * m {
+        return Err(shape("x, u", format!("(S, {n}) and (S, {m})"), format!("{} and {} values", x.len(), u.len())));
+    }
+    if episode_start[0] != 0 || episode_start[e_count] != rows as i64 {
+        return Err(shape(
+            "episode_start",
+            format!("from 0 to {rows}"),
+            format!("from {} to {}", episode_start[0], episode_start[e_count]),
+        ));
+    }
+    let mut ds = Dataset { n, m, ..Default::default() };
+    for e in 0..e_count {
+        let (a, b) = (episode_start[e], episode_start[e + 1]);
+        let len = b - a;
+        if len < WINDOW as i64 {
+            return Err(MakoError::InvalidConfig {
+                what: format!("episode {e}"),
+                reason: format!("has {len} states, fewer than one window ({WINDOW} states)"),
+            });
+        }
+        let (a, b) = (a as usize, b as usize);
+        if let Some(i) = x[a * n..b * n].iter().position(|v| !v.is_finite()) {
+            return Err(MakoError::NonFinite { what: format!("episode {e} states (row {})", i / n), index: i % n });
+        }
+        if let Some(i) = u[a * m..(b - 1) * m].iter().position(|v| !v.is_finite()) {
+            return Err(MakoError::NonFinite { what: format!("episode {e} inputs (row {})", i / m), index: i % m });
+        }
+        let split = episode_split[e] as usize;
+        if split > 2 {
+            return Err(MakoError::InvalidConfig { what: format!("episode {e}"), reason: format!("split {split} is not 0, 1 or 2") });
+        }
+        if episode_task[e] < 0 {
+            return Err(MakoError::InvalidConfig { what: format!("episode {e}"), reason: format!("task {} is negative", episode_task[e]) });
+        }
+        let avail = len as usize - WINDOW + 1;
+        let k = take.map_or(avail, |t| t[e]);
+        if k > avail {
+            return Err(MakoError::InvalidConfig { what: format!("episode {e}"), reason: format!("take {k} exceeds its {avail} windows") });
+        }
+        ds.windows[split].extend((0..k).map(|j| (a + j) as i64));
+        ds.window_task[split].extend(std::iter::repeat_n(episode_task[e], k));
+    }
+    if ds.windows[0].is_empty() {
+        return Err(MakoError::InvalidConfig { what: "dataset".into(), reason: "no training windows (no episode in split 0)".into() });
+    }
+    ds.x = x;
+    ds.u = u;
+    // The last input row of each episode is never used; it is stored as 0 (as generated).
+    for &end in &episode_start[1..] {
+        let r = end as usize - 1;
+        ds.u[r * m..(r + 1) * m].fill(0.0);
+    }
+    ds.episode_start = episode_start;
+    ds.episode_task = episode_task;
+    ds.episode_split = episode_split;
+    normalize(&mut ds);
     Ok(ds)
 }
 
@@ -292,6 +388,37 @@ mod tests {
 
     fn small(system: System) -> DatasetConfig {
         DatasetConfig { num_tasks: 3, train_windows: 500, val_windows: 50, test_windows: 50, ..DatasetConfig::for_system(system) }
+    }
+
+    #[test]
+    fn indexing_reproduces_generation() {
+        let ds = generate(System::Grn, &small(System::Grn), false).unwrap();
+        let e = ds.episode_task.len();
+        let take: Vec<usize> = (0..e)
+            .map(|i| {
+                let (a, b) = (ds.episode_start[i], ds.episode_start[i + 1]);
+                let s = ds.episode_split[i] as usize;
+                ds.windows[s].iter().filter(|&&w| w >= a && w < b).count()
+            })
+            .collect();
+        let re = index_episodes(
+            ds.n,
+            ds.m,
+            ds.x.clone(),
+            ds.u.clone(),
+            ds.episode_start.clone(),
+            ds.episode_task.clone(),
+            ds.episode_split.clone(),
+            Some(&take),
+        )
+        .unwrap();
+        assert_eq!(re.windows, ds.windows);
+        assert_eq!(re.window_task, ds.window_task);
+        assert_eq!((re.x_mean.clone(), re.x_std.clone()), (ds.x_mean.clone(), ds.x_std.clone()));
+        assert_eq!((re.u_mean.clone(), re.u_std.clone()), (ds.u_mean.clone(), ds.u_std.clone()));
+        assert_eq!(re.u, ds.u);
+        let short = index_episodes(2, 1, vec![0.0; 20], vec![0.0; 10], vec![0, 10], vec![0], vec![0], None);
+        assert!(short.unwrap_err().to_string().contains("episode 0"));
     }
 
     #[test]

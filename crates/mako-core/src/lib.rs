@@ -15,7 +15,9 @@ pub mod model;
 pub mod mpc;
 pub mod plant;
 pub mod rng;
+pub mod system;
 
 pub use error::{Cancel, MakoError, Result};
 pub use model::KoopmanModel;
-pub use plant::{Plant, PlantConfig, System, SystemSpec};
+pub use plant::{Plant, PlantConfig, PlantInfo, System};
+pub use system::SystemSpec;

@@ -376,9 +376,21 @@ impl KoopmanModel {
                 return Err(format_err(path, format!("{name}[{i}] = {:e} is below {MIN_STD:e} (not a valid std)", v[i])));
             }
         }
+        // The optional system description: parses, and agrees with the tensors and `system`.
+        if let Some(spec) = self.spec()? {
+            if (spec.n, spec.m) != (n, m) {
+                return Err(format_err(
+                    path,
+                    format!("metadata spec says state_dim={}, input_dim={}, but the tensors have n={n}, m={m}", spec.n, spec.m),
+                ));
+            }
+            if spec.name != self.system {
+                return Err(format_err(path, format!("metadata spec names system {:?}, but `system` is {:?}", spec.name, self.system)));
+            }
+        }
         // A model that names one of the shipped systems must have its dimensions.
         if let Ok(sys) = crate::plant::System::from_name(&self.system) {
-            let spec = sys.spec();
+            let spec = sys.info();
             if (n, m) != (spec.n, spec.m) {
                 return Err(format_err(
                     path,
@@ -387,6 +399,13 @@ impl KoopmanModel {
             }
         }
         Ok(())
+    }
+
+    /// The system description the file carries (`spec` metadata, docs/model_format.md), if
+    /// any. A malformed one is a `ModelFormat` error naming the file.
+    pub fn spec(&self) -> Result<Option<crate::system::SystemSpec>> {
+        let Some(text) = self.metadata.get("spec") else { return Ok(None) };
+        crate::system::SystemSpec::from_json_str(text).map(Some).map_err(|e| format_err(&self.path, format!("metadata spec: {e}")))
     }
 
     // -----------------------------------------------------------------------------------

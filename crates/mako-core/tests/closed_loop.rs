@@ -59,7 +59,7 @@ fn linear_cartpole() -> KoopmanModel {
 }
 
 fn jobs(steps: usize, episodes: usize) -> Vec<Job> {
-    let spec = System::Cartpole.spec();
+    let spec = System::Cartpole.info();
     spec.eval_grid
         .iter()
         .enumerate()

@@ -21,8 +21,8 @@ fn control_step_allocates_nothing() {
         let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
         let (n, m) = (model.n, model.m);
         let cfg = ControllerConfig::for_system(system, Adaptation::Robust);
-        let mut ctrl = Controller::new(model, system, cfg).unwrap();
-        let spec = system.spec();
+        let mut ctrl = Controller::new(model, system.control_spec(), cfg).unwrap();
+        let spec = system.info();
         let mut plant = Plant::new(system, Some(&spec.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
         let mut x = vec![0.0; n];
         system.sample_initial_state(&mut Rng::new(3), &mut x);

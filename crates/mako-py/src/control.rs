@@ -15,25 +15,41 @@ use mako_core::adapt::{adapt_step, AdaptConfig};
 use mako_core::closed_loop::{run_jobs_cancellable, Episode, Job};
 use mako_core::control::{Adaptation, Controller, ControllerConfig, StepReport};
 use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
-use mako_core::{MakoError, PlantConfig, System};
+use mako_core::{MakoError, PlantConfig, System, SystemSpec};
+
+/// The resolved spec (defaults filled in, validated) of a JSON text, as JSON.
+#[pyfunction]
+fn resolve_system_spec(text: &str) -> PyMakoResult<String> {
+    Ok(SystemSpec::from_json_str(text)?.to_json_string())
+}
+
+/// A shipped plant's spec, as JSON.
+#[pyfunction]
+fn system_spec(name: &str) -> PyMakoResult<String> {
+    Ok(System::from_name(name)?.control_spec().to_json_string())
+}
 
 #[pyclass(name = "ControllerConfig", module = "mako_rs._core", frozen, skip_from_py_object)]
 #[derive(Clone)]
 pub struct PyControllerConfig {
-    pub system: System,
+    /// The plant the controller is for.
+    pub spec: SystemSpec,
+    /// The shipped plant of that name, if it is one (what `run_closed_loop` simulates).
+    pub system: Option<System>,
     pub inner: ControllerConfig,
 }
 
 #[pymethods]
 impl PyControllerConfig {
     #[new]
-    #[pyo3(signature = (system, adaptation="robust", *, alpha=None, noise_set=None, eps_w=None, eps_v=None,
+    #[pyo3(signature = (system, adaptation="robust", *, spec=None, alpha=None, noise_set=None, eps_w=None, eps_v=None,
                         q=None, r=None, horizon=None, terminal=None, terminal_components=None,
                         end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None,
                         solver=None, as_max_iter=None, infeasibility_shortcut=None, input_weight=None))]
     fn new(
         system: &str,
         adaptation: &str,
+        spec: Option<&str>,
         alpha: Option<f64>,
         noise_set: Option<&str>,
         eps_w: Option<f64>,
@@ -52,8 +68,27 @@ impl PyControllerConfig {
         infeasibility_shortcut: Option<bool>,
         input_weight: Option<f64>,
     ) -> PyMakoResult<Self> {
-        let sys = System::from_name(system)?;
-        let mut c = ControllerConfig::for_system(sys, Adaptation::from_name(adaptation)?);
+        // `spec` (JSON of a SystemSpec) describes the plant; without it `system` names a
+        // shipped one.
+        let (spec, sys) = match spec {
+            Some(text) => {
+                let spec = SystemSpec::from_json_str(text)?;
+                if spec.name != system {
+                    return Err(MakoError::InvalidConfig {
+                        what: "controller config".into(),
+                        reason: format!("system {system:?} but the spec is {:?}", spec.name),
+                    }
+                    .into());
+                }
+                let sys = System::from_name(&spec.name).ok().filter(|s| (s.info().n, s.info().m) == (spec.n, spec.m));
+                (spec, sys)
+            }
+            None => {
+                let sys = System::from_name(system)?;
+                (sys.control_spec(), Some(sys))
+            }
+        };
+        let mut c = ControllerConfig::for_spec(&spec, Adaptation::from_name(adaptation)?);
         if let Some(v) = alpha {
             c.alpha = v;
         }
@@ -105,14 +140,14 @@ impl PyControllerConfig {
         if let Some(v) = input_weight {
             c.input_weight = v;
         }
-        Ok(PyControllerConfig { system: sys, inner: c })
+        Ok(PyControllerConfig { spec, system: sys, inner: c })
     }
 
     /// The resolved configuration as a dict (what a run records next to its results).
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let c = &self.inner;
         let d = PyDict::new(py);
-        d.set_item("system", self.system.name())?;
+        d.set_item("system", self.spec.name.as_str())?;
         d.set_item("adaptation", c.adaptation.as_str())?;
         d.set_item("alpha", c.alpha)?;
         d.set_item("noise_set", c.noise_set.as_str())?;
@@ -175,7 +210,7 @@ pub struct PyController {
 impl PyController {
     #[new]
     fn new(model: &PyKoopmanModel, config: &PyControllerConfig) -> PyMakoResult<Self> {
-        Ok(PyController { inner: Controller::new(model.inner.clone(), config.system, config.inner.clone())? })
+        Ok(PyController { inner: Controller::new(model.inner.clone(), config.spec.clone(), config.inner.clone())? })
     }
 
     #[pyo3(signature = (reset_operators=false))]
@@ -339,7 +374,12 @@ fn run_closed_loop<'py>(
     theta_threshold_deg: f64,
     threads: Option<usize>,
 ) -> PyResult<Vec<Vec<Bound<'py, PyDict>>>> {
-    let sys = config.system;
+    let sys = config.system.ok_or_else(|| {
+        PyMakoError::from(MakoError::InvalidConfig {
+            what: "run_closed_loop".into(),
+            reason: format!("{:?} is not a shipped plant: run a user's own plant from Python (mako_rs.run_episodes)", config.spec.name),
+        })
+    })?;
     let (n, m) = (model.inner.n, model.inner.m);
     let plant = PlantConfig { noise, seed: 0, masscart, theta_threshold_deg, ..PlantConfig::default() };
     let mut parsed = Vec::with_capacity(jobs.len());
@@ -370,5 +410,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(adapt, m)?)?;
     m.add_function(wrap_pyfunction!(solve_mpc, m)?)?;
     m.add_function(wrap_pyfunction!(run_closed_loop, m)?)?;
+    m.add_function(wrap_pyfunction!(resolve_system_spec, m)?)?;
+    m.add_function(wrap_pyfunction!(system_spec, m)?)?;
     Ok(())
 }

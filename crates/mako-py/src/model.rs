@@ -67,6 +67,12 @@ impl PyKoopmanModel {
     fn encoder_widths(&self) -> Vec<usize> {
         self.inner.encoder_widths.clone()
     }
+    /// The system description the file carries (JSON), or None.
+    #[getter]
+    fn spec(&self) -> PyMakoResult<Option<String>> {
+        Ok(self.inner.spec()?.map(|s| s.to_json_string()))
+    }
+
     #[getter]
     fn metadata(&self) -> std::collections::BTreeMap<String, String> {
         self.inner.metadata.clone()

@@ -105,7 +105,7 @@ impl PyPlant {
 /// Static facts of a system as a dict.
 #[pyfunction]
 fn system_info<'py>(py: Python<'py>, system: &str) -> PyResult<Bound<'py, PyDict>> {
-    let s = System::from_name(system).map_err(PyMakoError::from)?.spec();
+    let s = System::from_name(system).map_err(PyMakoError::from)?.info();
     let d = PyDict::new(py);
     d.set_item("name", s.name)?;
     d.set_item("n", s.n)?;
@@ -129,7 +129,7 @@ fn system_info<'py>(py: Python<'py>, system: &str) -> PyResult<Bound<'py, PyDict
 #[pyfunction]
 fn sample_initial_state<'py>(py: Python<'py>, system: &str, seed: u64) -> PyMakoResult<Bound<'py, PyArray1<f64>>> {
     let sys = System::from_name(system)?;
-    let mut x = vec![0.0; sys.spec().n];
+    let mut x = vec![0.0; sys.info().n];
     sys.sample_initial_state(&mut Rng::new(seed), &mut x);
     Ok(out1(py, x))
 }
@@ -191,10 +191,17 @@ fn generate_dataset<'py>(
         task_params: tp,
     };
     Plant::new(sys, None, cfg.plant.clone()).map_err(PyMakoError::from)?; // validates plant options before the long run
-    let ds = interruptible(py, |cancel| dataset::generate_cancellable(sys, &cfg, progress, cancel))?;
+    let mut ds = interruptible(py, |cancel| dataset::generate_cancellable(sys, &cfg, progress, cancel))?;
+    let tp = out2(py, std::mem::take(&mut ds.task_params), cfg.num_tasks, 2)?;
+    let d = dataset_dict(py, ds)?;
+    d.set_item("task_params", tp)?;
+    Ok(d)
+}
+
+/// Episodes, windows and normalization as numpy arrays (the keys of docs/dataset_format.md).
+fn dataset_dict(py: Python<'_>, ds: dataset::Dataset) -> PyResult<Bound<'_, PyDict>> {
     let d = PyDict::new(py);
     let rows = ds.x.len() / ds.n;
-    d.set_item("task_params", out2(py, ds.task_params, cfg.num_tasks, 2)?)?;
     d.set_item("x", out2(py, ds.x, rows, ds.n)?)?;
     d.set_item("u", out2(py, ds.u, rows, ds.m)?)?;
     d.set_item("episode_start", PyArray1::from_vec(py, ds.episode_start))?;
@@ -213,8 +220,39 @@ fn generate_dataset<'py>(
     Ok(d)
 }
 
+/// Index episodes collected elsewhere (windows per split, normalization): the core's
+/// `dataset::index_episodes`. `x` (S, n), `u` (S, m), `episode_start` (E+1,), `episode_task`
+/// and `episode_split` (E,), `take` (E,) windows per episode or None for all.
+#[pyfunction]
+#[pyo3(signature = (x, u, episode_start, episode_task, episode_split, take=None))]
+fn index_episodes<'py>(
+    py: Python<'py>,
+    x: PyReadonlyArray2<'_, f64>,
+    u: PyReadonlyArray2<'_, f64>,
+    episode_start: Vec<i64>,
+    episode_task: Vec<i32>,
+    episode_split: Vec<u8>,
+    take: Option<Vec<usize>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (xv, xr, n) = vec2(&x);
+    let (uv, ur, m) = vec2(&u);
+    if xr != ur {
+        return Err(PyMakoError::from(MakoError::Shape {
+            what: "u".into(),
+            expected: format!("({xr}, m): one row per state"),
+            got: format!("({ur}, {m})"),
+        })
+        .into());
+    }
+    let ds = py
+        .detach(|| dataset::index_episodes(n, m, xv, uv, episode_start, episode_task, episode_split, take.as_deref()))
+        .map_err(PyMakoError::from)?;
+    dataset_dict(py, ds)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPlant>()?;
+    m.add_function(wrap_pyfunction!(index_episodes, m)?)?;
     m.add_function(wrap_pyfunction!(system_info, m)?)?;
     m.add_function(wrap_pyfunction!(sample_initial_state, m)?)?;
     m.add_function(wrap_pyfunction!(derive_seed, m)?)?;

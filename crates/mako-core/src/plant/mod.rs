@@ -21,7 +21,7 @@ pub const SYSTEM_NAMES: [&str; 3] = ["cartpole", "grn", "reactor_separator"];
 
 /// Static facts about a system (SPEC §1): dimensions, input box, parameter ranges.
 #[derive(Clone, Debug)]
-pub struct SystemSpec {
+pub struct PlantInfo {
     pub name: &'static str,
     pub n: usize,
     pub m: usize,
@@ -64,9 +64,9 @@ impl System {
         }
     }
 
-    pub fn spec(self) -> SystemSpec {
+    pub fn info(self) -> PlantInfo {
         match self {
-            System::Cartpole => SystemSpec {
+            System::Cartpole => PlantInfo {
                 name: "cartpole",
                 n: 4,
                 m: 1,
@@ -82,7 +82,7 @@ impl System {
                 episode_len: 250,
                 num_tasks: 10,
             },
-            System::Grn => SystemSpec {
+            System::Grn => PlantInfo {
                 name: "grn",
                 n: 6,
                 m: 3,
@@ -98,7 +98,7 @@ impl System {
                 episode_len: 400,
                 num_tasks: 10,
             },
-            System::ReactorSeparator => SystemSpec {
+            System::ReactorSeparator => PlantInfo {
                 name: "reactor_separator",
                 n: 9,
                 m: 3,
@@ -122,7 +122,7 @@ impl System {
     pub fn validate_params(self, params: &[f64]) -> Result<()> {
         check_len("params", params, 2)?;
         check_finite("params", params)?;
-        let names = self.spec().param_names;
+        let names = self.info().param_names;
         for (i, &v) in params.iter().enumerate() {
             let bad = match self {
                 System::Cartpole => (v <= 0.0).then_some("must be positive"),
@@ -152,12 +152,12 @@ impl System {
 
     /// Draw one training task's parameters from the training ranges.
     pub fn sample_params(self, rng: &mut Rng) -> Vec<f64> {
-        let s = self.spec();
+        let s = self.info();
         s.train_low.iter().zip(&s.train_high).map(|(&lo, &hi)| rng.uniform_range(lo, hi)).collect()
     }
 
     pub fn in_training_range(self, params: &[f64]) -> bool {
-        let s = self.spec();
+        let s = self.info();
         params.iter().zip(s.train_low.iter().zip(&s.train_high)).all(|(&p, (&lo, &hi))| p >= lo && p <= hi)
     }
 }
@@ -197,7 +197,7 @@ pub struct Plant {
 impl Plant {
     /// `params = None` selects the nominal setting.
     pub fn new(system: System, params: Option<&[f64]>, config: PlantConfig) -> Result<Plant> {
-        let spec = system.spec();
+        let spec = system.info();
         let p = params.map(|p| p.to_vec()).unwrap_or_else(|| spec.nominal.clone());
         system.validate_params(&p)?;
         if !(config.masscart.is_finite() && config.masscart > 0.0) {

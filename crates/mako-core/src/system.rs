@@ -1,0 +1,380 @@
+//! What the controller needs to know of a plant, and nothing else (SPEC §4–5): the state
+//! and input dimensions, the input box ū_lo ≤ ū ≤ ū_hi in physical units, the set point
+//! x_ref (r̄ = (x_ref − x_mean)/x_std), the diagonal weights Q, R on normalized
+//! coordinates, and the defaults of the adaptation law (α, ε_w, ε_v) and of the MPC
+//! (H, terminal mode and components, e_w, first-move penalty) for this plant.
+//!
+//! The three shipped plants are instances ([`System::control_spec`]), so a user's own
+//! system and the benchmarks go through one code path: the controller depends on a spec and
+//! a model, never on a plant. A spec is data: it round-trips through JSON (the model file's
+//! optional `spec` metadata and the dataset's `spec` key, docs/model_format.md).
+
+use serde_json::{json, Map, Value};
+
+use crate::adapt::NoiseSet;
+use crate::error::{check_finite, check_len, MakoError, Result};
+use crate::mpc::{TerminalComponents, TerminalMode, MAX_HORIZON};
+use crate::plant::System;
+
+/// A plant as the controller sees it. Build with [`SystemSpec::new`] (defaults for the
+/// options) and check with [`SystemSpec::validate`]; the shipped plants' come from
+/// [`System::control_spec`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct SystemSpec {
+    /// A name safe as a file stem: `[A-Za-z0-9_.-]+`.
+    pub name: String,
+    pub n: usize,
+    pub m: usize,
+    /// The input box, physical units (low < high in every component).
+    pub u_low: Vec<f64>,
+    pub u_high: Vec<f64>,
+    /// The set point, physical units.
+    pub x_ref: Vec<f64>,
+    /// diag Q (length n) and diag R (length m), on normalized coordinates, ≥ 0.
+    pub q: Vec<f64>,
+    pub r: Vec<f64>,
+    /// The input held before an episode's first step (physical units): the first move is
+    /// penalized against it. `None` keeps the last applied input of the previous episode
+    /// (the training data's mean input before the first episode), as for the shipped plants.
+    pub u_ref: Option<Vec<f64>>,
+    pub alpha: f64,
+    pub noise_set: NoiseSet,
+    pub eps_w: f64,
+    pub eps_v: f64,
+    pub horizon: usize,
+    pub mode: TerminalMode,
+    pub terminal: TerminalComponents,
+    pub end_weight: f64,
+    pub penalize_first_move: bool,
+    /// Labels for tables and plots (default x0…, u0…); `param_names` may be empty.
+    pub state_names: Vec<String>,
+    pub input_names: Vec<String>,
+    pub param_names: Vec<String>,
+}
+
+/// Defaults of a user's own system (the shipped plants set theirs from SPEC §4–5).
+pub const DEFAULT_ALPHA: f64 = 1.5;
+pub const DEFAULT_EPS_W: f64 = 1e-6;
+pub const DEFAULT_EPS_V: f64 = 1e-4;
+
+fn invalid(what: &str, reason: impl Into<String>) -> MakoError {
+    MakoError::InvalidConfig { what: format!("system spec {what}"), reason: reason.into() }
+}
+
+impl SystemSpec {
+    /// A spec with this plant's facts and the default options; validated.
+    pub fn new(
+        name: &str,
+        n: usize,
+        m: usize,
+        u_low: Vec<f64>,
+        u_high: Vec<f64>,
+        x_ref: Vec<f64>,
+        q: Vec<f64>,
+        r: Vec<f64>,
+    ) -> Result<Self> {
+        let s = SystemSpec {
+            name: name.to_string(),
+            n,
+            m,
+            u_low,
+            u_high,
+            x_ref,
+            q,
+            r,
+            u_ref: None,
+            alpha: DEFAULT_ALPHA,
+            noise_set: NoiseSet::Ball,
+            eps_w: DEFAULT_EPS_W,
+            eps_v: DEFAULT_EPS_V,
+            horizon: 16,
+            mode: TerminalMode::HardThenSoft,
+            terminal: TerminalComponents::All,
+            end_weight: 1.0,
+            penalize_first_move: true,
+            state_names: (0..n).map(|i| format!("x{i}")).collect(),
+            input_names: (0..m).map(|i| format!("u{i}")).collect(),
+            param_names: Vec::new(),
+        };
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Every rule a spec obeys; each failure names the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c)) {
+            return Err(invalid("name", format!("{:?} must be non-empty and use only letters, digits, '_', '.', '-'", self.name)));
+        }
+        if self.n == 0 || self.m == 0 {
+            return Err(invalid("dimensions", format!("state_dim and input_dim must be >= 1, got {} and {}", self.n, self.m)));
+        }
+        let (n, m) = (self.n, self.m);
+        for (what, v, len) in
+            [("u_low", &self.u_low, m), ("u_high", &self.u_high, m), ("x_ref", &self.x_ref, n), ("q", &self.q, n), ("r", &self.r, m)]
+        {
+            check_len(&format!("spec.{what}"), v, len)?;
+            check_finite(&format!("spec.{what}"), v)?;
+        }
+        if let Some(i) = (0..m).find(|&i| self.u_low[i] >= self.u_high[i]) {
+            return Err(invalid("input box", format!("u_low[{i}] = {} must be < u_high[{i}] = {}", self.u_low[i], self.u_high[i])));
+        }
+        if let Some(i) = self.q.iter().position(|&w| w < 0.0) {
+            return Err(invalid("q", format!("q[{i}] = {} is negative (weights are >= 0)", self.q[i])));
+        }
+        if let Some(i) = self.r.iter().position(|&w| w < 0.0) {
+            return Err(invalid("r", format!("r[{i}] = {} is negative (weights are >= 0)", self.r[i])));
+        }
+        if let Some(u) = &self.u_ref {
+            check_len("spec.u_ref", u, m)?;
+            check_finite("spec.u_ref", u)?;
+            if let Some(i) = (0..m).find(|&i| u[i] < self.u_low[i] || u[i] > self.u_high[i]) {
+                return Err(invalid("u_ref", format!("u_ref[{i}] = {} lies outside [{}, {}]", u[i], self.u_low[i], self.u_high[i])));
+            }
+        }
+        if !(self.alpha > 0.0 && self.alpha < 2.0) {
+            return Err(invalid("alpha", format!("{} must lie in (0, 2) (SPEC §4)", self.alpha)));
+        }
+        for (what, v) in [("eps_w", self.eps_w), ("eps_v", self.eps_v)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(what, format!("{v} must be finite and >= 0")));
+            }
+        }
+        if self.horizon == 0 || self.horizon > MAX_HORIZON {
+            return Err(invalid("horizon", format!("{} must lie in 1..={MAX_HORIZON}", self.horizon)));
+        }
+        if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
+            return Err(invalid("end_weight", format!("{} must be finite and >= 0", self.end_weight)));
+        }
+        for (what, v, len) in [("state_names", &self.state_names, n), ("input_names", &self.input_names, m)] {
+            if v.len() != len {
+                return Err(invalid(what, format!("has {} names, expected {len}", v.len())));
+            }
+        }
+        Ok(())
+    }
+
+    /// The spec as a JSON object (the keys of the Python `SystemSpec`).
+    pub fn to_json(&self) -> Value {
+        json!({
+            "name": self.name,
+            "state_dim": self.n,
+            "input_dim": self.m,
+            "u_low": self.u_low,
+            "u_high": self.u_high,
+            "x_ref": self.x_ref,
+            "q": self.q,
+            "r": self.r,
+            "u_ref": self.u_ref,
+            "alpha": self.alpha,
+            "noise_set": self.noise_set.as_str(),
+            "eps_w": self.eps_w,
+            "eps_v": self.eps_v,
+            "horizon": self.horizon,
+            "terminal": self.mode.as_str(),
+            "terminal_components": self.terminal.as_str(),
+            "end_weight": self.end_weight,
+            "penalize_first_move": self.penalize_first_move,
+            "state_names": self.state_names,
+            "input_names": self.input_names,
+            "param_names": self.param_names,
+        })
+    }
+
+    /// Inverse of [`Self::to_json`]. The first eight keys are required, the options take
+    /// their defaults when absent or null; unknown keys are an error (a typo is not ignored).
+    pub fn from_json(v: &Value) -> Result<Self> {
+        let obj = v.as_object().ok_or_else(|| invalid("", "must be a JSON object"))?;
+        const KEYS: [&str; 21] = [
+            "name",
+            "state_dim",
+            "input_dim",
+            "u_low",
+            "u_high",
+            "x_ref",
+            "q",
+            "r",
+            "u_ref",
+            "alpha",
+            "noise_set",
+            "eps_w",
+            "eps_v",
+            "horizon",
+            "terminal",
+            "terminal_components",
+            "end_weight",
+            "penalize_first_move",
+            "state_names",
+            "input_names",
+            "param_names",
+        ];
+        if let Some(k) = obj.keys().find(|k| !KEYS.contains(&k.as_str())) {
+            return Err(invalid(k, format!("unknown key; valid keys: {}", KEYS.join(", "))));
+        }
+        let req = |k: &str| obj.get(k).filter(|v| !v.is_null()).ok_or_else(|| invalid(k, "is required"));
+        let name = req("name")?.as_str().ok_or_else(|| invalid("name", "must be a string"))?;
+        let dim =
+            |k: &str| -> Result<usize> { req(k)?.as_u64().map(|d| d as usize).ok_or_else(|| invalid(k, "must be a non-negative integer")) };
+        let vec = |k: &str, v: &Value| -> Result<Vec<f64>> {
+            let arr = v.as_array().ok_or_else(|| invalid(k, "must be a list of numbers"))?;
+            arr.iter().map(|x| x.as_f64().ok_or_else(|| invalid(k, format!("entry {x} is not a number")))).collect()
+        };
+        let mut s = SystemSpec::unchecked(name, dim("state_dim")?, dim("input_dim")?);
+        s.u_low = vec("u_low", req("u_low")?)?;
+        s.u_high = vec("u_high", req("u_high")?)?;
+        s.x_ref = vec("x_ref", req("x_ref")?)?;
+        s.q = vec("q", req("q")?)?;
+        s.r = vec("r", req("r")?)?;
+        s.apply_options(obj)?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// [`Self::from_json`] of a JSON text.
+    pub fn from_json_str(text: &str) -> Result<Self> {
+        let v: Value = serde_json::from_str(text).map_err(|e| invalid("", format!("is not JSON: {e}")))?;
+        Self::from_json(&v)
+    }
+
+    pub fn to_json_string(&self) -> String {
+        self.to_json().to_string()
+    }
+
+    /// Set the optional fields present (and not null) in `obj`; the rest keep their values.
+    pub fn apply_options(&mut self, obj: &Map<String, Value>) -> Result<()> {
+        let get = |k: &str| obj.get(k).filter(|v| !v.is_null());
+        let num = |k: &str, v: &Value| v.as_f64().ok_or_else(|| invalid(k, format!("{v} is not a number")));
+        let names = |k: &str, v: &Value| -> Result<Vec<String>> {
+            let arr = v.as_array().ok_or_else(|| invalid(k, "must be a list of strings"))?;
+            arr.iter().map(|x| x.as_str().map(String::from).ok_or_else(|| invalid(k, format!("entry {x} is not a string")))).collect()
+        };
+        if let Some(v) = get("u_ref") {
+            let arr = v.as_array().ok_or_else(|| invalid("u_ref", "must be a list of numbers or null"))?;
+            self.u_ref = Some(arr.iter().map(|x| num("u_ref", x)).collect::<Result<_>>()?);
+        }
+        if let Some(v) = get("alpha") {
+            self.alpha = num("alpha", v)?;
+        }
+        if let Some(v) = get("eps_w") {
+            self.eps_w = num("eps_w", v)?;
+        }
+        if let Some(v) = get("eps_v") {
+            self.eps_v = num("eps_v", v)?;
+        }
+        if let Some(v) = get("end_weight") {
+            self.end_weight = num("end_weight", v)?;
+        }
+        if let Some(v) = get("horizon") {
+            self.horizon = v.as_u64().ok_or_else(|| invalid("horizon", format!("{v} is not a non-negative integer")))? as usize;
+        }
+        if let Some(v) = get("penalize_first_move") {
+            self.penalize_first_move = v.as_bool().ok_or_else(|| invalid("penalize_first_move", format!("{v} is not a boolean")))?;
+        }
+        let text = |k: &str, v: &Value| v.as_str().map(String::from).ok_or_else(|| invalid(k, format!("{v} is not a string")));
+        if let Some(v) = get("noise_set") {
+            self.noise_set = NoiseSet::from_name(&text("noise_set", v)?)?;
+        }
+        if let Some(v) = get("terminal") {
+            self.mode = TerminalMode::from_name(&text("terminal", v)?)?;
+        }
+        if let Some(v) = get("terminal_components") {
+            self.terminal = TerminalComponents::from_name(&text("terminal_components", v)?)?;
+        }
+        if let Some(v) = get("state_names") {
+            self.state_names = names("state_names", v)?;
+        }
+        if let Some(v) = get("input_names") {
+            self.input_names = names("input_names", v)?;
+        }
+        if let Some(v) = get("param_names") {
+            self.param_names = names("param_names", v)?;
+        }
+        Ok(())
+    }
+
+    /// Default options and placeholder vectors, not validated (for builders that fill in
+    /// the facts next).
+    fn unchecked(name: &str, n: usize, m: usize) -> Self {
+        SystemSpec {
+            name: name.to_string(),
+            n,
+            m,
+            u_low: vec![-1.0; m],
+            u_high: vec![1.0; m],
+            x_ref: vec![0.0; n],
+            q: vec![1.0; n],
+            r: vec![1.0; m],
+            u_ref: None,
+            alpha: DEFAULT_ALPHA,
+            noise_set: NoiseSet::Ball,
+            eps_w: DEFAULT_EPS_W,
+            eps_v: DEFAULT_EPS_V,
+            horizon: 16,
+            mode: TerminalMode::HardThenSoft,
+            terminal: TerminalComponents::All,
+            end_weight: 1.0,
+            penalize_first_move: true,
+            state_names: (0..n).map(|i| format!("x{i}")).collect(),
+            input_names: (0..m).map(|i| format!("u{i}")).collect(),
+            param_names: Vec::new(),
+        }
+    }
+}
+
+impl System {
+    /// The shipped plant as the controller sees it: SPEC §1's box and set point, §4's
+    /// α and ε, §5's weights and e_w.
+    pub fn control_spec(self) -> SystemSpec {
+        let info = self.info();
+        let (q, r, alpha, eps_w, eps_v, end_weight) = match self {
+            System::Cartpole => (vec![0.01, 0.0, 1.0, 0.2], vec![0.01], 1.995, 1e-6, 1e-4, 1.0),
+            System::Grn => (vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0], vec![0.01; 3], 1.1, 1e-6, 1e-4, 10.0),
+            System::ReactorSeparator => (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0),
+        };
+        let mut s = SystemSpec::unchecked(info.name, info.n, info.m);
+        s.u_low = info.u_low.clone();
+        s.u_high = info.u_high.clone();
+        s.x_ref = info.x_s.clone();
+        s.q = q;
+        s.r = r;
+        s.alpha = alpha;
+        s.eps_w = eps_w;
+        s.eps_v = eps_v;
+        s.end_weight = end_weight;
+        s.state_names = info.state_names.iter().map(|s| s.to_string()).collect();
+        s.param_names = info.param_names.iter().map(|s| s.to_string()).collect();
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_specs_are_valid_and_round_trip() {
+        for sys in System::ALL {
+            let s = sys.control_spec();
+            s.validate().unwrap();
+            assert_eq!(SystemSpec::from_json(&s.to_json()).unwrap(), s);
+        }
+    }
+
+    #[test]
+    fn custom_spec_rules() {
+        let ok = || SystemSpec::new("tank", 2, 1, vec![0.0], vec![1.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]);
+        let s = ok().unwrap();
+        assert_eq!(s.alpha, DEFAULT_ALPHA);
+        assert_eq!(SystemSpec::from_json(&s.to_json()).unwrap(), s);
+        let bad_box = SystemSpec::new("tank", 2, 1, vec![1.0], vec![0.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]);
+        assert!(bad_box.unwrap_err().to_string().contains("u_low[0]"));
+        let bad_q = SystemSpec::new("tank", 2, 1, vec![0.0], vec![1.0], vec![0.5, 0.5], vec![1.0], vec![0.1]);
+        assert!(matches!(bad_q, Err(MakoError::Shape { .. })));
+        assert!(SystemSpec::new("a b", 2, 1, vec![0.0], vec![1.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]).is_err());
+        let mut j = s.to_json();
+        j["alpah"] = json!(1.0);
+        assert!(SystemSpec::from_json(&j).unwrap_err().to_string().contains("alpah"));
+        let mut j = s.to_json();
+        j["u_ref"] = json!([2.0]);
+        assert!(SystemSpec::from_json(&j).unwrap_err().to_string().contains("u_ref"));
+    }
+}

@@ -1,0 +1,316 @@
+"""Meta-training data of a user's own plant (SPEC §2 with the user's simulator or logs), in
+the dataset format of docs/dataset_format.md.
+
+* :func:`collect_dataset` runs a Python simulator: per task, episodes from ``reset`` under a
+  fresh uniform random input from the spec's box at every step, until ``episode_len`` steps
+  or ``done(x)``; episodes shorter than a window are dropped; each task gives exactly the
+  requested windows per split, the splits from separate episodes (as the shipped data).
+* :func:`write_dataset` indexes logged trajectories: whole episodes go to one split each.
+* :func:`collect_from_env` adapts a Gymnasium environment whose parameters can be set per
+  episode.
+
+Windows and normalization are computed by the core (``dataset::index_episodes``), the same
+code as for the shipped plants. Everything the user passes is checked before the long work
+starts, and the file is written atomically: an error or Ctrl-C leaves no file behind.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from mako_rs import _core
+from mako_rs._arrays import f64, seed_arg
+from mako_rs._dataset import _writable_npz, finish_dataset
+from mako_rs._system import SystemSpec
+from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
+
+WINDOW: int = _core.WINDOW
+
+StepFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.random.Generator], Any]
+ResetFn = Callable[[np.random.Generator, np.ndarray], Any]
+
+
+def _check_spec(spec: Any) -> SystemSpec:
+    if not isinstance(spec, SystemSpec):
+        raise ConfigError(f"spec must be a mako_rs.SystemSpec, got {type(spec).__name__}")
+    return spec
+
+
+def _task_params(task_params: Any) -> np.ndarray:
+    tp = f64(task_params, "task_params", (1, 2))
+    if tp.ndim == 1:
+        tp = tp[:, None]
+    if tp.shape[0] == 0 or tp.shape[1] == 0:
+        raise ShapeError(f"task_params: expected (N, p) with N, p >= 1, got shape {tp.shape}")
+    if not np.all(np.isfinite(tp)):
+        raise NonFiniteError(f"task_params: task {int(np.flatnonzero(~np.isfinite(tp).all(1))[0])} is not finite")
+    return tp
+
+
+def _state(value: Any, n: int, who: str) -> np.ndarray:
+    """A state returned by a user's callable: shape (n,), finite; else a clear error."""
+    try:
+        x = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ShapeError(f"{who} returned {type(value).__name__}, not a numeric array ({e})") from None
+    if x.shape != (n,):
+        x = x.reshape(-1) if x.size == n and x.ndim == 2 else x
+    if x.shape != (n,):
+        raise ShapeError(f"{who} returned shape {x.shape}, expected ({n},) (the spec's state_dim)")
+    if not np.all(np.isfinite(x)):
+        raise NonFiniteError(f"{who} returned a non-finite state {x}")
+    return x
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    from mako_rs.evaluation import _progress as bar
+
+    b = bar(total, desc, enabled)
+    if hasattr(b, "unit"):
+        b.unit = "window"
+    return b
+
+
+def collect_dataset(
+    spec: SystemSpec,
+    step: StepFn,
+    reset: ResetFn,
+    task_params: Any,
+    out: str | os.PathLike[str] | None = None,
+    *,
+    done: Callable[[np.ndarray], bool] | None = None,
+    episode_len: int = 200,
+    train_windows: int = 50_000,
+    val_windows: int = 5_000,
+    test_windows: int = 5_000,
+    seed: int = 0,
+    progress: bool = True,
+    max_attempts: int | None = None,
+) -> dict[str, Any]:
+    """Collect a multi-task dataset from a Python simulator; write it to ``out`` (.npz).
+
+    ``step(x, u, theta, rng) -> x_next`` advances one control step from state ``x`` under
+    input ``u`` at parameters ``theta`` (its noise, if any, from ``rng``);
+    ``reset(rng, theta) -> x0`` draws an initial state. ``task_params`` (N, p): one row per
+    task. Inputs are uniform draws from ``[spec.u_low, spec.u_high]``. Each task gives
+    ``train_windows``/``val_windows``/``test_windows`` windows of 16 states. Seeded: the
+    same arguments give the same file. Returns the arrays.
+    """
+    spec = _check_spec(spec)
+    tp = _task_params(task_params)
+    seed = seed_arg(seed)
+    for name, v in (("episode_len", episode_len), ("train_windows", train_windows)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ConfigError(f"{name} must be a positive integer, got {v!r}")
+    for name, v in (("val_windows", val_windows), ("test_windows", test_windows)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ConfigError(f"{name} must be a non-negative integer, got {v!r}")
+    if episode_len + 1 < WINDOW:
+        raise ConfigError(f"episode_len {episode_len} gives episodes shorter than a window ({WINDOW} states)")
+    for name, fn in (("step", step), ("reset", reset), ("done", done)):
+        if fn is not None and not callable(fn):
+            raise ConfigError(f"{name} must be callable, got {fn!r}")
+    path = None if out is None else _writable_npz(out)
+    n, m = spec.state_dim, spec.input_dim
+    lo, hi = np.asarray(spec.u_low), np.asarray(spec.u_high)
+    # One probe call of each callable before the long work: a wrong shape or a NaN is
+    # reported now, not after minutes.
+    probe = np.random.default_rng([seed, 2**32])
+    x = _state(reset(probe, tp[0].copy()), n, "reset(rng, theta)")
+    _state(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
+
+    targets = (int(train_windows), int(val_windows), int(test_windows))
+    limit = max_attempts or 1000 + 10 * sum(targets)
+    xs_all: list[np.ndarray] = []
+    us_all: list[np.ndarray] = []
+    ep_task: list[int] = []
+    ep_split: list[int] = []
+    ep_take: list[int] = []
+    bar = _progress(sum(targets) * len(tp), f"{spec.name} dataset", progress)
+    t0 = time.perf_counter()
+    steps = 0
+    try:
+        for task, theta in enumerate(tp):
+            input_rng = np.random.default_rng([seed, task, 0])
+            plant_rng = np.random.default_rng([seed, task, 1])
+            attempts = 0
+            for split, target in enumerate(targets):
+                have = 0
+                while have < target:
+                    attempts += 1
+                    if attempts > limit:
+                        raise DatasetError(
+                            f"task {task}: {attempts - 1} episodes and still short of windows; episodes keep "
+                            f"ending (done) before {WINDOW} states")
+                    who = f"task {task} episode {len(ep_task)}"
+                    x = _state(reset(plant_rng, theta.copy()), n, f"reset(rng, theta) ({who})")
+                    U = input_rng.uniform(lo, hi, size=(episode_len, m))
+                    X = np.empty((episode_len + 1, n))
+                    X[0] = x
+                    length = 1
+                    for k in range(episode_len):
+                        x = _state(step(x, U[k].copy(), theta.copy(), plant_rng), n,
+                                   f"step(x, u, theta, rng) ({who}, step {k})")
+                        X[length] = x
+                        length += 1
+                        if done is not None and done(x):
+                            break
+                    steps += length - 1
+                    if length < WINDOW:
+                        continue
+                    take = min(length - WINDOW + 1, target - have)
+                    xs_all.append(X[:length])
+                    us_all.append(np.vstack([U[: length - 1], np.zeros((1, m))]))
+                    ep_task.append(task)
+                    ep_split.append(split)
+                    ep_take.append(take)
+                    have += take
+                    bar.update(take)
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - t0
+    d = _core.index_episodes(np.concatenate(xs_all), np.concatenate(us_all), _starts(xs_all), ep_task,
+                             ep_split, ep_take)
+    d["task_params"] = tp
+    config = {
+        "source": "collect_dataset", "system": spec.name, "num_tasks": len(tp),
+        "train_windows": targets[0], "val_windows": targets[1], "test_windows": targets[2],
+        "episode_len": int(episode_len), "seed": seed, "early_stop": done is not None,
+        "n": n, "m": m, "steps": steps, "generation_seconds": elapsed,
+        "steps_per_second": steps / elapsed if elapsed > 0 else None,
+    }
+    return finish_dataset(d, spec, config, path)
+
+
+def _starts(xs: Sequence[np.ndarray]) -> list[int]:
+    return [0, *np.cumsum([len(x) for x in xs]).tolist()]
+
+
+def write_dataset(
+    spec: SystemSpec,
+    episodes: Sequence[tuple[Any, Any]],
+    episode_task: Sequence[int],
+    task_params: Any,
+    out: str | os.PathLike[str] | None = None,
+    *,
+    val_fraction: float = 0.1,
+    test_fraction: float = 0.1,
+    episode_split: Sequence[int] | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """A dataset from logged trajectories: ``episodes`` is a list of ``(X, U)`` with X of
+    (T+1, n) states and U of (T, m) inputs (U[k] applied at X[k]; a (T+1, m) U's last row
+    is ignored), ``episode_task`` the task of each, ``task_params`` (N, p).
+
+    Splits are by episode: per task, a seeded shuffle puts ``test_fraction`` and
+    ``val_fraction`` of its episodes (rounded, keeping at least one for training) into the
+    test and validation splits, or ``episode_split`` (0 train, 1 val, 2 test) gives them.
+    Every window of every episode is used. Normalization as for the shipped data.
+    """
+    spec = _check_spec(spec)
+    tp = _task_params(task_params)
+    seed = seed_arg(seed)
+    if not isinstance(episodes, (list, tuple)) or len(episodes) == 0:
+        raise DatasetError("episodes: an empty list (need at least one (X, U) episode per task)")
+    tasks = [int(t) for t in np.asarray(episode_task).reshape(-1)]
+    if len(tasks) != len(episodes):
+        raise ShapeError(f"episode_task has {len(tasks)} entries for {len(episodes)} episodes")
+    bad = [t for t in tasks if not 0 <= t < len(tp)]
+    if bad:
+        raise ConfigError(f"episode_task {bad[0]} is not a task of task_params (0..{len(tp) - 1})")
+    missing = sorted(set(range(len(tp))) - set(tasks))
+    if missing:
+        raise DatasetError(f"tasks {missing} of task_params have no episode")
+    for name, v in (("val_fraction", val_fraction), ("test_fraction", test_fraction)):
+        if not 0.0 <= float(v) < 1.0:
+            raise ConfigError(f"{name} must lie in [0, 1), got {v}")
+    n, m = spec.state_dim, spec.input_dim
+    xs, us = [], []
+    for e, ep in enumerate(episodes):
+        if not isinstance(ep, (tuple, list)) or len(ep) != 2:
+            raise ShapeError(f"episode {e}: expected an (X, U) pair")
+        X = f64(ep[0], f"episode {e} X", 2)
+        U = f64(ep[1], f"episode {e} U", 2)
+        if X.shape[1] != n:
+            raise ShapeError(f"episode {e}: X has shape {X.shape}, expected (T+1, {n}) (the spec's state_dim)")
+        if U.shape[1:] != (m,) or U.shape[0] not in (X.shape[0] - 1, X.shape[0]):
+            raise ShapeError(f"episode {e}: U has shape {U.shape}, expected ({X.shape[0] - 1}, {m}) for X of {X.shape}")
+        if X.shape[0] < WINDOW:
+            raise DatasetError(f"episode {e} has {X.shape[0]} states, fewer than one window ({WINDOW})")
+        for what, a in (("X", X), ("U", U[: X.shape[0] - 1])):
+            if not np.all(np.isfinite(a)):
+                r = int(np.flatnonzero(~np.isfinite(a).all(1))[0])
+                raise NonFiniteError(f"episode {e}: {what} row {r} is not finite")
+        xs.append(X)
+        us.append(np.vstack([U[: X.shape[0] - 1], np.zeros((1, m))]))
+    if episode_split is None:
+        splits = _split_episodes(tasks, len(tp), float(val_fraction), float(test_fraction), seed)
+    else:
+        splits = [int(s) for s in np.asarray(episode_split).reshape(-1)]
+        if len(splits) != len(episodes) or any(s not in (0, 1, 2) for s in splits):
+            raise ConfigError("episode_split: one of 0 (train), 1 (val), 2 (test) per episode")
+    no_train = sorted(set(range(len(tp))) - {t for t, s in zip(tasks, splits) if s == 0})
+    if no_train:
+        raise DatasetError(f"tasks {no_train} have no training episode")
+    d = _core.index_episodes(np.concatenate(xs), np.concatenate(us), _starts(xs), tasks, splits, None)
+    d["task_params"] = tp
+    config = {"source": "write_dataset", "system": spec.name, "num_tasks": len(tp), "episodes": len(xs),
+              "val_fraction": float(val_fraction), "test_fraction": float(test_fraction),
+              "explicit_splits": episode_split is not None, "seed": seed, "n": n, "m": m}
+    return finish_dataset(d, spec, config, None if out is None else _writable_npz(out))
+
+
+def _split_episodes(tasks: list[int], num_tasks: int, val: float, test: float, seed: int) -> list[int]:
+    splits = [0] * len(tasks)
+    rng = np.random.default_rng(seed)
+    for t in range(num_tasks):
+        idx = [i for i, ti in enumerate(tasks) if ti == t]
+        order = rng.permutation(len(idx))
+        k_test = min(round(test * len(idx)), len(idx) - 1)
+        k_val = min(round(val * len(idx)), len(idx) - 1 - k_test)
+        for j, o in enumerate(order):
+            splits[idx[o]] = 2 if j < k_test else 1 if j < k_test + k_val else 0
+    return splits
+
+
+def collect_from_env(
+    spec: SystemSpec,
+    env: Any,
+    set_params: Callable[[Any, np.ndarray], None],
+    task_params: Any,
+    out: str | os.PathLike[str] | None = None,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """:func:`collect_dataset` on a Gymnasium environment: ``set_params(env, theta)`` sets
+    the parameters before each episode's ``env.reset``; the observation is the state; an
+    episode ends at ``terminated``/``truncated`` or ``episode_len`` steps. (The environment
+    holds its own state: ``step`` ignores the ``x`` it is given and steps the env.)"""
+    ended = [False]
+
+    def reset(rng: np.random.Generator, theta: np.ndarray) -> Any:
+        set_params(env, theta)
+        obs, _info = env.reset(seed=int(rng.integers(2**31)))
+        ended[0] = False
+        return obs
+
+    def step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generator) -> Any:
+        obs, _r, terminated, truncated, _info = env.step(u.astype(np.float32) if _float32(env) else u)
+        ended[0] = bool(terminated or truncated)
+        return obs
+
+    user_done = kwargs.pop("done", None)
+
+    def done(x: np.ndarray) -> bool:
+        return ended[0] or bool(user_done and user_done(x))
+
+    return collect_dataset(spec, step, reset, task_params, out, done=done, **kwargs)
+
+
+def _float32(env: Any) -> bool:
+    space = getattr(env, "action_space", None)
+    return getattr(space, "dtype", None) == np.float32

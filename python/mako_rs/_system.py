@@ -1,0 +1,155 @@
+"""A plant as the controller sees it (the core's ``SystemSpec``, crates/mako-core/src/system.rs):
+dimensions, input box, set point, weights, and the adaptation/MPC defaults for it. The three
+shipped plants are instances (:func:`system_spec`); a user's own plant is one more."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from mako_rs import _core
+from mako_rs.exceptions import ConfigError, NonFiniteError, ShapeError
+
+_VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
+            "r": "input_dim", "u_ref": "input_dim"}
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """What the controller needs of a plant. Vectors are physical units except ``q``, ``r``
+    (diagonal weights on normalized coordinates, SPEC §5); a scalar is broadcast to the
+    dimension. Options left ``None`` take the core's defaults (α = 1.5, ε_w = 1e-6,
+    ε_v = 1e-4, H = 16, hard-then-soft terminal on all components, e_w = 1, first move
+    penalized against the last input); the resolved values are what the fields then hold.
+
+    ``u_ref``: the input held before an episode's first step (the first move is penalized
+    against it); ``None`` keeps the previous episode's last input.
+    """
+
+    name: str
+    state_dim: int
+    input_dim: int
+    u_low: Any
+    u_high: Any
+    x_ref: Any
+    q: Any
+    r: Any
+    u_ref: Any = None
+    alpha: float | None = None
+    noise_set: str | None = None
+    eps_w: float | None = None
+    eps_v: float | None = None
+    horizon: int | None = None
+    terminal: str | None = None
+    terminal_components: str | None = None
+    end_weight: float | None = None
+    penalize_first_move: bool | None = None
+    state_names: Any = None
+    input_names: Any = None
+    param_names: Any = None
+
+    def __post_init__(self) -> None:
+        raw: dict[str, Any] = {}
+        for f in fields(self):
+            raw[f.name] = getattr(self, f.name)
+        for key in ("state_dim", "input_dim"):
+            v = raw[key]
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ConfigError(f"SystemSpec {key} must be a positive integer, got {v!r}")
+            raw[key] = int(v)
+        if not isinstance(raw["name"], str):
+            raise ConfigError(f"SystemSpec name must be a str, got {raw['name']!r}")
+        for key, dim_key in _VECTORS.items():
+            if raw[key] is not None:
+                raw[key] = _vector(raw[key], key, raw[dim_key])
+        for key in ("state_names", "input_names", "param_names"):
+            if raw[key] is not None:
+                if isinstance(raw[key], str):
+                    raise ConfigError(f"SystemSpec {key} must be a list of names, got a str")
+                raw[key] = [str(s) for s in raw[key]]
+        for key in ("alpha", "eps_w", "eps_v", "end_weight"):
+            if raw[key] is not None:
+                try:
+                    raw[key] = float(raw[key])
+                except (TypeError, ValueError):
+                    raise ConfigError(f"SystemSpec {key} must be a number, got {raw[key]!r}") from None
+                if not math.isfinite(raw[key]):
+                    raise NonFiniteError(f"SystemSpec {key} = {raw[key]} is not finite")
+        resolved = json.loads(_core.resolve_system_spec(json.dumps(raw)))
+        for key, value in resolved.items():
+            object.__setattr__(self, key, tuple(value) if isinstance(value, list) else value)
+
+    # -------------------------------------------------------------- views
+    @property
+    def n(self) -> int:
+        return self.state_dim
+
+    @property
+    def m(self) -> int:
+        return self.input_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (the keys of the constructor)."""
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SystemSpec:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"unknown SystemSpec key(s) {unknown}; valid: {', '.join(sorted(names))}")
+        return cls(**d)
+
+    @classmethod
+    def from_json(cls, text: str) -> SystemSpec:
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"SystemSpec JSON: {e}") from None
+        if not isinstance(d, dict):
+            raise ConfigError("SystemSpec JSON must be an object")
+        return cls.from_dict(d)
+
+    def controller_options(self) -> dict[str, Any]:
+        """The ControllerConfig defaults this spec sets."""
+        keys = ("alpha", "noise_set", "eps_w", "eps_v", "horizon", "terminal", "terminal_components",
+                "end_weight", "penalize_first_move")
+        return {"q": list(self.q), "r": list(self.r), **{k: getattr(self, k) for k in keys}}
+
+
+def _vector(value: Any, what: str, dim: int) -> list[float]:
+    if np.iscomplexobj(value):
+        raise ShapeError(f"SystemSpec {what}: expected real numbers, got a complex value")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ShapeError(f"SystemSpec {what}: cannot convert to numbers ({e})") from None
+    if arr.ndim == 0:
+        arr = np.full(dim, float(arr))
+    if arr.shape != (dim,):
+        raise ShapeError(f"SystemSpec {what}: expected a scalar or shape ({dim},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        i = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise NonFiniteError(f"SystemSpec {what}[{i}] = {arr[i]} is not finite")
+    return [float(v) for v in arr]
+
+
+def system_spec(system: str) -> SystemSpec:
+    """The spec of a shipped plant (``"cartpole"``, ``"grn"``, ``"reactor_separator"``)."""
+    if not isinstance(system, str):
+        raise ConfigError(f"system must be a name (str), got {system!r}")
+    return SystemSpec.from_json(_core.system_spec(system))
+
+
+def as_spec(system: str | SystemSpec) -> SystemSpec:
+    """A spec from a shipped plant's name or a spec."""
+    if isinstance(system, SystemSpec):
+        return system
+    return system_spec(system)
