@@ -42,13 +42,28 @@ REGULATION_THRESHOLD = {"cartpole": 0.01, "grn": 0.25, "reactor_separator": 0.02
 COLLAPSE_FACTOR = 100.0
 
 
-def regulated(system: str, tail_cost: float) -> bool:
-    return bool(tail_cost < REGULATION_THRESHOLD[system])
+def regulation_threshold(system: str, config: dict[str, Any] | None = None) -> float | None:
+    """The threshold of a shipped system, or the one a user's evaluation records
+    (``config["regulation_threshold"]``, None when not given)."""
+    if config is not None and config.get("regulation_threshold") is not None:
+        return float(config["regulation_threshold"])
+    return REGULATION_THRESHOLD.get(system)
 
 
-def collapsed(system: str, ep: dict[str, Any]) -> bool:
+def regulated(system: str, tail_cost: float, threshold: float | None = None) -> bool | None:
+    """None for a system without a threshold (a user's own, when none was given)."""
+    thr = threshold if threshold is not None else REGULATION_THRESHOLD.get(system)
+    return None if thr is None else bool(tail_cost < thr)
+
+
+def collapsed(system: str, ep: dict[str, Any], threshold: float | None = None) -> bool:
+    thr = threshold if threshold is not None else REGULATION_THRESHOLD.get(system)
     return bool(ep["terminated"] or ep["diverged"]
-                or final_cost(ep) > COLLAPSE_FACTOR * REGULATION_THRESHOLD[system])
+                or (thr is not None and final_cost(ep) > COLLAPSE_FACTOR * thr))
+
+
+def _count(flags: list[bool | None]) -> int | None:
+    return None if any(f is None for f in flags) else int(sum(bool(f) for f in flags))
 
 
 class EvaluationInterrupted(KeyboardInterrupt):
@@ -119,14 +134,14 @@ def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:
                      for e in range(episodes)])
 
 
-def _models_for(cfg: EvalConfig, kind: str) -> list[KoopmanModel]:
+def _models_for(cfg: EvalConfig, kind: str, loaded: list[KoopmanModel] | None = None) -> list[KoopmanModel]:
     given = cfg.models.get(kind) or pretrained_path(cfg.system, kind)
     paths = [given] if isinstance(given, (str, os.PathLike)) else list(given)
     if not paths:
         raise ConfigError(f"no {kind} model given")
     out = []
-    for path in paths:
-        model = KoopmanModel.load(path)
+    for i, path in enumerate(paths):
+        model = KoopmanModel.load(path) if loaded is None else loaded[i]
         if model.system != cfg.system:
             raise ConfigError(f"{path} is a {model.system} model, not {cfg.system}")
         if model.kind != kind:
@@ -138,14 +153,14 @@ def _models_for(cfg: EvalConfig, kind: str) -> list[KoopmanModel]:
 class _Plan:
     """One system's evaluation, prepared: models, controller configs, runs."""
 
-    def __init__(self, cfg: EvalConfig) -> None:
+    def __init__(self, cfg: EvalConfig, loaded: dict[str, list[KoopmanModel]] | None = None) -> None:
         validate(cfg)
         self.cfg = cfg
         self.info = system_info(cfg.system)
         self.steps = cfg.steps or self.info.episode_len
         self.settings = cfg.resolved_settings()
         self.x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
-        self.models = {kind: _models_for(cfg, kind)
+        self.models = {kind: _models_for(cfg, kind, (loaded or {}).get(kind))
                        for kind in sorted({METHODS[m][0] for m in cfg.methods})}
         self.ctrl_cfgs = {}
         for method in cfg.methods:
@@ -201,12 +216,15 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     return evaluate_many([cfg], progress=progress)[0]
 
 
-def evaluate_many(cfgs: list[EvalConfig], progress: bool = True,
-                  threads: int | None = None) -> list[dict[str, Any]]:
+def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | None = None,
+                  models: list[dict[str, list[KoopmanModel]]] | None = None) -> list[dict[str, Any]]:
     """Several evaluations (e.g. every system) as one parallel job: all their runs go to
     one pool, longest first, so no core idles while one system's last runs finish. Each
-    run is seeded by its own job, so results do not depend on the scheduling."""
-    plans = [_Plan(c) for c in cfgs]
+    run is seeded by its own job, so results do not depend on the scheduling.
+
+    ``models``: per evaluation, kind -> the models of ``cfg.models`` already loaded (one per
+    path, in order; e.g. from bytes on a sweep worker that lacks the files)."""
+    plans = [_Plan(c, None if models is None else models[i]) for i, c in enumerate(cfgs)]
     threads = threads or max((c.threads or 0) for c in cfgs) or os.cpu_count() or 1
     tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
     tasks.sort(key=lambda pt: -plans[pt[0]].weight())
@@ -241,6 +259,7 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
     problem usage, fallback plans, Clarabel fallbacks of the active-set solver, certified
     hard problems and per-step time (median, p99)."""
     system = ev["config"]["system"]
+    thr = regulation_threshold(system, ev["config"])
     rows = []
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
@@ -257,9 +276,9 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "cost_median": float(np.median(costs)),
                 "final_cost": float(tails.mean()),
                 "final_cost_median": float(np.median(tails)),
-                "regulated": regulated(system, float(np.median(tails))),
-                "regulated_episodes": int(sum(regulated(system, v) for v in tails)),
-                "collapsed": int(sum(collapsed(system, e) for e in eps)),
+                "regulated": regulated(system, float(np.median(tails)), thr),
+                "regulated_episodes": _count([regulated(system, v, thr) for v in tails]),
+                "collapsed": int(sum(collapsed(system, e, thr) for e in eps)),
                 "episodes": len(eps),
                 "clarabel_fallbacks": int(sum(np.sum(e.get("clarabel_fallbacks", 0)) for e in eps)),
                 "hard_certified_frac": float(np.mean(np.concatenate(
@@ -281,14 +300,15 @@ def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:
     every episode, grid settings regulated (the 9-point grid: every setting but the nominal
     one when the default settings were used), collapsed episodes, episode count."""
     system = ev["config"]["system"]
+    thr = regulation_threshold(system, ev["config"])
     per = ev["results"][method]
     eps = [e for es in per for e in es]
     grid = per[:-1] if ev["config"].get("default_settings") else per  # the nominal setting is last
     tails = [np.median([final_cost(e) for e in es]) for es in grid if es]
     costs = [e["total_cost"] for e in eps]
     return {"median_cost": float(np.median(costs)), "mean_cost": float(np.mean(costs)),
-            "settings_regulated": int(sum(regulated(system, t) for t in tails)),
-            "collapsed": int(sum(collapsed(system, e) for e in eps)), "episodes": len(eps)}
+            "settings_regulated": _count([regulated(system, t, thr) for t in tails]),
+            "collapsed": int(sum(collapsed(system, e, thr) for e in eps)), "episodes": len(eps)}
 
 
 def final_cost(ep: dict[str, Any], frac: float = 0.1) -> float:
@@ -303,6 +323,7 @@ def final_cost(ep: dict[str, Any], frac: float = 0.1) -> float:
 
 def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
     system = ev["config"]["system"]
+    thr = regulation_threshold(system, ev["config"])
     rows = []
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
@@ -314,7 +335,7 @@ def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
                     "model": ep.get("model", 0), "episode": e, "total_cost": ep["total_cost"], "final_cost": final_cost(ep),
                     "steps": len(ep["costs"]),
                     "terminated": ep["terminated"], "diverged": ep["diverged"],
-                    "regulated": regulated(system, final_cost(ep)), "collapsed": collapsed(system, ep),
+                    "regulated": regulated(system, final_cost(ep), thr), "collapsed": collapsed(system, ep, thr),
                     "clarabel_fallbacks": int(np.sum(ep.get("clarabel_fallbacks", 0))),
                     "hard_steps": int(np.sum(probs == "hard")), "soft_steps": int(np.sum(probs == "soft")),
                     "fallback_count": int(np.sum(probs == "fallback")),
