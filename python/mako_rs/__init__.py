@@ -10,6 +10,7 @@ from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
 from mako_rs._model import KoopmanModel, pretrained, pretrained_path
 from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
+from mako_rs.sweep import sweep
 
 __all__ = [
     "SYSTEMS",
@@ -27,6 +28,7 @@ __all__ = [
     "pretrained_path",
     "simulate",
     "solve_mpc",
+    "sweep",
     "system_info",
 ]
 

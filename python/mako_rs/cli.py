@@ -1,4 +1,4 @@
-"""The `mako` command: eval (the main job), demo, dataset, train, simulate."""
+"""The `mako` command: eval (the main job), demo, dataset, train, simulate, sweep."""
 
 from __future__ import annotations
 
@@ -232,6 +232,27 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from mako_rs.sweep import SweepInterrupted, sweep
+
+    try:
+        res = sweep(args.spec, out=args.out, backend=args.backend, address=args.address, workers=args.workers,
+                    retries=args.retries, progress=not args.no_progress, plots=_plots_available(not args.no_plots))
+    except SweepInterrupted as e:
+        print(f"mako: interrupted: {len(e.outcome.finished)} cells finished in this run and are kept in "
+              f"{args.out}; run the same command again to finish the others", file=sys.stderr)
+        return 130
+    print(f"sweep: {res['cells']} cells ({res['ran']} run now, {res['skipped']} already finished) in "
+          f"{res['wall_seconds']:.1f} s; report written to {res['report']}")
+    if res["unfinished"]:
+        print(f"mako: {len(res['unfinished'])} cell(s) failed (listed in {Path(args.out) / 'failed.json'}); "
+              "run the same command again to retry them", file=sys.stderr)
+        for err in list(res["unfinished"].values())[:3]:
+            print(f"  {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
     p.add_argument("--settings", type=_settings,
@@ -276,6 +297,16 @@ def build_parser() -> argparse.ArgumentParser:
     pg.add_argument("--no-noise", action="store_true")
     sub.add_parser("train", help="train a model (delegates to mako-train; see mako train --help)",
                    add_help=False)
+    pw = sub.add_parser("sweep", help="a grid of evaluations from SPEC.toml, locally or on Ray (docs/sweeps.md)")
+    pw.add_argument("spec", type=_existing_file, help="the sweep specification (.toml or .json)")
+    pw.add_argument("--out", default="results/sweep", help="output directory; a rerun finishes what is missing")
+    pw.add_argument("--backend", choices=("local", "ray"), default="local")
+    pw.add_argument("--address", help="Ray cluster to join (e.g. auto or ray://host:10001); default: a local Ray")
+    pw.add_argument("--workers", type=_POSITIVE, help="cells at a time (local) or CPUs of a local Ray "
+                    "(default: all cores)")
+    pw.add_argument("--retries", type=_NONNEG, help="resubmissions of a cell lost with its worker (default 2)")
+    pw.add_argument("--no-plots", action="store_true")
+    pw.add_argument("--no-progress", action="store_true")
     ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
     ps.add_argument("system", choices=SYSTEMS)
     ps.add_argument("--steps", type=_POSITIVE, default=200)
@@ -291,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         return cmd_train(argparse.Namespace(), argv[1:])
     args = build_parser().parse_args(argv)
     try:
-        return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate}[args.cmd](args)
+        return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate,
+                "sweep": cmd_sweep}[args.cmd](args)
     except MakoError as e:  # bad input: one line, exit 2
         print(f"mako: error: {e}", file=sys.stderr)
         return 2

@@ -1,0 +1,196 @@
+"""A sweep's tables and figures, from its finished cells on disk: `sweep.csv` (one row per
+cell and episode), `sweep_cells.csv` (one row per cell and method), a sensitivity figure
+per swept option (`figures/sensitivity_OPTION.png`: median cumulative cost over the pooled
+episodes of every cell with that value, interquartile band, one panel per system) and
+`report.md`. Matplotlib is imported only for the figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs.sweep.cells import Cell, load_cell
+from mako_rs.sweep.spec import SPECIAL_KEYS, _fmt
+
+TIMING_COLUMNS = ("t_median_ms", "t_p99_ms")
+
+
+def table(cells: list[Cell], root: Path) -> list[dict[str, Any]]:
+    """One row per finished cell and episode: the cell, its swept values, the episode row."""
+    rows = []
+    dims: list[str] = []
+    for c in cells:
+        for k in c.values:
+            if k not in dims:
+                dims.append(k)
+    for c in cells:
+        d = root / "cells" / c.name
+        if not d.exists():
+            continue
+        _rec, eps = load_cell(d, c.id)
+        for e in eps:
+            rows.append({"cell": c.name, "system": c.config["system"],
+                         **{k: _fmt(c.values[k]) if isinstance(c.values.get(k), list) else c.values.get(k, "")
+                            for k in dims if k not in ("system", "method")},
+                         **e})
+    return rows
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    fields: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in fields:
+                fields.append(k)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, restval="")
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+
+
+def cell_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per cell and method: median/mean cumulative cost, collapsed and regulated
+    episodes."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["cell"], r["method"]), []).append(r)
+    out = []
+    for rs in groups.values():
+        costs = np.array([r["total_cost"] for r in rs], dtype=float)
+        head = {k: v for k, v in rs[0].items() if k in ("cell", "system", "method") or k not in _EPISODE_KEYS}
+        out.append({**head, "episodes": len(rs), "median_cost": float(np.median(costs)),
+                    "mean_cost": float(costs.mean()), "median_final_cost": float(np.median([r["final_cost"] for r in rs])),
+                    "collapsed": int(sum(bool(r["collapsed"]) for r in rs)),
+                    "regulated": int(sum(bool(r["regulated"]) for r in rs))})
+    return out
+
+
+_EPISODE_KEYS = {"setting", "model", "episode", "total_cost", "final_cost", "steps", "terminated", "diverged",
+                 "regulated", "collapsed", "clarabel_fallbacks", "hard_steps", "soft_steps", "fallback_count",
+                 *TIMING_COLUMNS}
+
+
+def swept_options(cells: list[Cell]) -> list[str]:
+    """Swept keys with more than one value that are options (not system/method/seed/...)."""
+    out = []
+    for c in cells:
+        for k in c.values:
+            if k not in out and k not in SPECIAL_KEYS and not k.startswith("models."):
+                out.append(k)
+    return [k for k in out if len({json.dumps(c.values.get(k)) for c in cells}) > 1]
+
+
+def _key(v: Any) -> Any:
+    return (0, v) if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, str(v))
+
+
+def marginals(rows: list[dict[str, Any]], option: str) -> dict[tuple[str, str], list[tuple[Any, dict[str, float]]]]:
+    """(system, method) -> [(value, {median, q25, q75, collapsed, episodes})] over the
+    episodes of every cell with that value of ``option``, the other options pooled."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    vals: dict[str, Any] = {}
+    for r in rows:
+        if r.get(option, "") == "":
+            continue
+        k = json.dumps(r[option])
+        vals[k] = r[option]
+        groups.setdefault((r["system"], r["method"], k), []).append(r)
+    out: dict[tuple[str, str], list[tuple[Any, dict[str, float]]]] = {}
+    for (system, method, k), rs in groups.items():
+        c = np.array([r["total_cost"] for r in rs], dtype=float)
+        out.setdefault((system, method), []).append((vals[k], {
+            "median": float(np.median(c)), "q25": float(np.percentile(c, 25)), "q75": float(np.percentile(c, 75)),
+            "collapsed": int(sum(bool(r["collapsed"]) for r in rs)), "episodes": len(rs)}))
+    for v in out.values():
+        v.sort(key=lambda t: _key(t[0]))
+    return out
+
+
+def figure(rows: list[dict[str, Any]], option: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = marginals(rows, option)
+    systems = sorted({s for s, _ in m})
+    fig, axes = plt.subplots(1, len(systems), figsize=(4.6 * len(systems), 3.6), squeeze=False)
+    for ax, system in zip(axes[0], systems):
+        for (s, method), pts in sorted(m.items()):
+            if s != system:
+                continue
+            xs = [p[0] for p in pts]
+            numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs)
+            pos = np.arange(len(xs)) if not numeric else np.array(xs, dtype=float)
+            med = [p[1]["median"] for p in pts]
+            ax.plot(pos, med, marker="o", label=method)
+            ax.fill_between(pos, [p[1]["q25"] for p in pts], [p[1]["q75"] for p in pts], alpha=0.2)
+            if numeric and min(xs) > 0 and max(xs) / min(xs) > 20:
+                ax.set_xscale("log")
+            if not numeric:
+                ax.set_xticks(pos, [str(x) for x in xs])
+        ax.set_yscale("log")
+        ax.set_title(system)
+        ax.set_xlabel(option)
+        ax.set_ylabel("cumulative cost (median, IQR)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"sensitivity to {option} (other swept options pooled)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def markdown(name: str, rows: list[dict[str, Any]], cells: list[Cell], options: list[str],
+             figures: list[tuple[str, str]], failed: dict[str, str], stats: dict[str, Any]) -> str:
+    lines = [f"# mako sweep: {name}", "",
+             (f"{len(cells)} cells, {len({r['cell'] for r in rows})} finished, {len(rows)} episodes. "
+              f"This run: {stats.get('ran', 0)} cells on the {stats.get('backend')} backend in "
+              f"{stats.get('wall_seconds', 0.0):.1f} s, {stats.get('skipped', 0)} already finished. "
+              "Resolved specification: `sweep_spec.json`."), ""]
+    for opt in options:
+        lines += [f"## {opt}", "", "Median cumulative cost [IQR] (collapsed / episodes), other swept options pooled.", "",
+                  "| system | method | " + opt + " | median | IQR | collapsed |", "|---|---|---|---|---|---|"]
+        for (system, method), pts in sorted(marginals(rows, opt).items()):
+            for v, s in pts:
+                lines.append(f"| {system} | {method} | {_fmt(v)} | {s['median']:.4g} | "
+                             f"{s['q25']:.3g}–{s['q75']:.3g} | {s['collapsed']} / {s['episodes']} |")
+        lines.append("")
+    if figures:
+        lines += ["## Figures", ""]
+        for title, f in figures:
+            lines += [f"![{title}]({f})", ""]
+    if failed:
+        lines += ["## Failed cells (rerun the sweep to retry them)", ""]
+        by = {c.id: c for c in cells}
+        for cid, err in failed.items():
+            lines.append(f"- `{by[cid].name}` ({by[cid].label}): {err}")
+        lines.append("")
+    lines += [("Files: `sweep.csv` (one row per cell and episode), `sweep_cells.csv` (per cell and method), "
+               "`cells/NAME/` (each cell in the evaluation's format, with `cell.json`), `failed.json`.")]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str], stats: dict[str, Any],
+                 plots: bool) -> Path:
+    rows = table(cells, out)
+    if rows:
+        write_csv(out / "sweep.csv", rows)
+        write_csv(out / "sweep_cells.csv", cell_rows(rows))
+    options = swept_options(cells)
+    figures: list[tuple[str, str]] = []
+    if plots and rows:
+        (out / "figures").mkdir(exist_ok=True)
+        for opt in options:
+            f = f"figures/sensitivity_{opt}.png"
+            figure(rows, opt, out / f)
+            figures.append((f"sensitivity to {opt}", f))
+    report = out / "report.md"
+    report.write_text(markdown(name, rows, cells, options, figures, failed, stats))
+    return report
