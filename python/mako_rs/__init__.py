@@ -5,11 +5,14 @@ package is its Python face. See DESIGN.md for the API.
 """
 
 from mako_rs import exceptions
+from mako_rs._collect import collect_dataset, collect_from_env, write_dataset
 from mako_rs._control import Controller, adapt, controller_config, solve_mpc
 from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
+from mako_rs._loop import quadratic_cost, run_episode, run_episodes
 from mako_rs._model import KoopmanModel, pretrained, pretrained_path
 from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
+from mako_rs._system import SystemSpec, system_spec
 from mako_rs.sweep import sweep
 
 __all__ = [
@@ -18,18 +21,26 @@ __all__ = [
     "KoopmanModel",
     "Plant",
     "SystemInfo",
+    "SystemSpec",
     "__version__",
     "adapt",
+    "collect_dataset",
+    "collect_from_env",
     "controller_config",
     "exceptions",
     "generate_dataset",
     "load_dataset",
     "pretrained",
     "pretrained_path",
+    "quadratic_cost",
+    "run_episode",
+    "run_episodes",
     "simulate",
     "solve_mpc",
     "sweep",
     "system_info",
+    "system_spec",
+    "write_dataset",
 ]
 
 try:  # Gymnasium is a runtime dependency; registering is cheap and idempotent.

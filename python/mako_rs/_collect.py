@@ -281,20 +281,31 @@ def _split_episodes(tasks: list[int], num_tasks: int, val: float, test: float, s
 def collect_from_env(
     spec: SystemSpec,
     env: Any,
-    set_params: Callable[[Any, np.ndarray], None],
     task_params: Any,
     out: str | os.PathLike[str] | None = None,
+    *,
+    set_params: Callable[[Any, np.ndarray], None] | None = None,
+    reset_options: Callable[[np.ndarray], dict[str, Any]] | None = None,
     **kwargs: Any,
 ) -> dict[str, Any]:
-    """:func:`collect_dataset` on a Gymnasium environment: ``set_params(env, theta)`` sets
-    the parameters before each episode's ``env.reset``; the observation is the state; an
-    episode ends at ``terminated``/``truncated`` or ``episode_len`` steps. (The environment
-    holds its own state: ``step`` ignores the ``x`` it is given and steps the env.)"""
+    """:func:`collect_dataset` on a Gymnasium environment whose parameters can be set per
+    episode: either ``set_params(env, theta)`` before each ``env.reset``, or
+    ``reset_options(theta)`` giving the ``options`` of ``env.reset`` (mako's own envs:
+    ``lambda th: {"params": th}``). The observation is the state; an episode ends at
+    ``terminated``/``truncated`` or ``episode_len`` steps. The environment holds its own
+    state: ``step`` ignores the ``x`` it is given and steps the env."""
+    if (set_params is None) == (reset_options is None):
+        raise ConfigError("collect_from_env needs exactly one of set_params(env, theta) and reset_options(theta)")
+    for name in ("reset", "step"):
+        if not callable(getattr(env, name, None)):
+            raise ConfigError(f"env has no {name}() method: not a Gymnasium environment ({type(env).__name__})")
     ended = [False]
 
     def reset(rng: np.random.Generator, theta: np.ndarray) -> Any:
-        set_params(env, theta)
-        obs, _info = env.reset(seed=int(rng.integers(2**31)))
+        if set_params is not None:
+            set_params(env, theta)
+        options = reset_options(theta) if reset_options is not None else None
+        obs, _info = env.reset(seed=int(rng.integers(2**31)), options=options)
         ended[0] = False
         return obs
 

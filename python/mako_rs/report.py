@@ -78,6 +78,11 @@ def _stack(seqs: list[np.ndarray]) -> np.ndarray:
     return a
 
 
+def _noise(cfg: dict[str, Any]) -> str:
+    """The shipped plants' noise switch; a user's plant (run from Python) has its own."""
+    return {True: "on", False: "off"}.get(cfg.get("noise"), "as the plant's step function has it")
+
+
 def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[tuple[str, str]]) -> str:
     cfg = ev["config"]
     methods = list(ev["results"])
@@ -85,9 +90,9 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         f"# mako evaluation: {cfg['system']}",
         "",
         (f"{len(ev['settings'])} parameter settings × {cfg['episodes']} episodes × {len(methods)} methods, "
-        f"{cfg['steps']} steps per episode, process noise {'on' if cfg['noise'] else 'off'}, seed {cfg['seed']}. "
+        f"{cfg['steps']} steps per episode, process noise {_noise(cfg)}, seed {cfg['seed']}. "
         f"Same initial states for every method (see `config.json`). Wall time {cfg['wall_seconds']:.1f} s "
-        f"on {cfg['threads']} threads."),
+        f"on {cfg.get('threads', 1)} threads."),
         "",
         "## Cumulative cost (mean ± std over episodes)",
         "",
