@@ -6,7 +6,7 @@ SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 RUNTIME_STAMP := $(VENV)/.runtime-stamp
 
-.PHONY: setup build demo test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study
+.PHONY: own-system setup build demo test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
 
 # The engine's runtime only (what `make demo` needs): maturin to build it, its dependencies
 # and the plot extra. No torch.
@@ -34,6 +34,10 @@ build-runtime: $(RUNTIME_STAMP)
 # The main job on the shipped models (engine and runtime dependencies only).
 demo: build-runtime
 	$(VENV)/bin/mako demo --system $(SYSTEM) --force
+
+# Bring your own system: examples/own_system end to end (collect, train on CPU, control).
+own-system: build
+	$(PY) examples/own_system/run.py --out runs/own_system
 
 test-rust:
 	cargo test -p mako-core --quiet
@@ -110,6 +114,13 @@ l2-study: build
 # The robust law's noise sets (docs/studies/robust_law.md), on the study's seeds 0-2.
 eps-study: build
 	$(PY) benchmarks/eps_study.py --out docs/studies
+
+# The sweep study of docs/sweeps.md: ε_w × ε_v × α for MAKO-Robust on GRN and the reactor,
+# seeds 0-2 (runs/seedS, `make seeds`), then its tables and heat map. BACKEND=ray for Ray.
+BACKEND ?= local
+sweep-study: build
+	$(VENV)/bin/mako sweep examples/sweeps/eps_alpha.toml --out results/sweeps/eps_alpha --backend $(BACKEND)
+	$(PY) benchmarks/sweep_study.py results/sweeps/eps_alpha --docs docs/sweeps
 
 # Extra training seeds for the multi-seed evaluation of docs/results.md (not shipped):
 # runs/seed$S/{system}_{kind}.safetensors, same datasets and preset as the shipped models.
