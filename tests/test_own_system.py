@@ -87,6 +87,24 @@ def test_spec_bounds_and_set_point_reach_the_controller():
     assert ev["system"] == "grn"
 
 
+def test_u_ref_is_the_input_before_each_episode():
+    """With a heavy move penalty the first input of every episode stays near u_ref."""
+    model = mk.pretrained("grn")
+    base = {**mk.system_spec("grn").to_dict(), "r": [100.0] * 3}
+    x = np.array([0.5, 0.3, 0.2, 3.0, 1.0, 2.0])
+    first = {}
+    for ref in (0.0, 1.0):
+        c = mk.Controller(model, mk.SystemSpec.from_dict({**base, "u_ref": [ref] * 3}), "none")
+        for episode in range(2):
+            c.reset()
+            u = c.step(x)
+            if episode == 1:
+                first[ref] = u
+            for _ in range(20):
+                u = c.step(np.abs(x + 0.1 * episode))
+    assert np.all(first[0.0] < 0.2) and np.all(first[1.0] > 0.8)
+
+
 @pytest.mark.parametrize("kwargs, error, words", [
     ({"u_low": 1.0, "u_high": 0.0}, ConfigError, "u_low[0]"),
     ({"u_low": [0.0, 0.0]}, ShapeError, "u_low"),
