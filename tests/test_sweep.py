@@ -23,6 +23,7 @@ from mako_rs.exceptions import MakoError
 from mako_rs.sweep import SweepFileError, SweepSpecError, load_cell, plan
 from mako_rs.sweep import sweep as run_sweep
 from mako_rs.sweep.report import TIMING_COLUMNS
+from mako_rs.sweep.report import comparable as episodes_of
 
 # Two systems × 2 α × 2 ε_w (MAKO-Robust) + MAKO at each α: 12 small cells.
 SMALL = {
@@ -37,19 +38,6 @@ def small(**changes) -> dict:
     d = json.loads(json.dumps(SMALL))
     d.update(changes)
     return d
-
-
-def episodes_of(out: Path) -> dict[str, list[dict]]:
-    """cell name -> its episode rows without the timing columns, and its trajectories."""
-    res = {}
-    for d in sorted((out / "cells").iterdir()):
-        if d.name.startswith("."):
-            continue
-        _rec, rows = load_cell(d)
-        with np.load(d / "trajectories.npz") as z:
-            traj = {k: z[k].tolist() for k in sorted(z.files) if not k.endswith("t_total")}
-        res[d.name] = [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows] + [traj]
-    return res
 
 
 def test_sweep_writes_every_cell_once_and_a_rerun_skips_them(tmp_path):

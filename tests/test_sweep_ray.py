@@ -18,7 +18,8 @@ ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'mako
                           "requirements-dev.txt installs it for the test suite)")
 
 from mako_rs.sweep import sweep as run_sweep
-from test_sweep import episodes_of, small, stub_spec
+from mako_rs.sweep.report import comparable as episodes_of
+from test_sweep import small, stub_spec
 
 
 @pytest.fixture(scope="module")

@@ -29,6 +29,7 @@ from mako_rs.sweep.cells import (
     make_cell,
     resolve,
     sha256_file,
+    weight,
 )
 from mako_rs.sweep.spec import SweepSpec, SweepSpecError, expand, load, parse
 from mako_rs.sweep.train import TrainingError, TrainJob, job_for
@@ -131,7 +132,8 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
             spec, cells, jobs = plan(spec)  # ids from the trained files' bytes
         _write_spec(out, spec, cells)
         store = CellStore(out)
-        todo = [c for c in cells if not store.done(c)]
+        model = _model_cache()
+        todo = sorted((c for c in cells if not store.done(c)), key=lambda c: -weight(c, model))
         bar = Progress(len(cells), len(cells) - len(todo), f"sweep {spec.name} ({backend})", progress)
         outcome = Outcome()
         try:
@@ -139,7 +141,6 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
                 if backend == "ray":
                     outcome = run_ray(todo, store, bar, address=address, num_cpus=workers, retries=retries)
                 else:
-                    model = _model_cache()
                     outcome = run_local(todo, store, model, bar, workers=workers)
         except SweepInterrupted as e:
             outcome = e.outcome

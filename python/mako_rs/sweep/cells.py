@@ -168,6 +168,19 @@ def check(cells: list[Cell], models: Any) -> None:
             raise SweepSpecError(f"cell {c.label or c.name}: {e}") from None
 
 
+def weight(cell: Cell, model: Any) -> float:
+    """Relative cost of a cell (to start the longest first): steps × episodes × settings ×
+    methods × models × h²."""
+    from mako_rs._plant import system_info
+
+    cfg = cell.config
+    info = system_info(cfg["system"])
+    settings = len(cfg["settings"]) if cfg.get("settings") is not None else len(info.eval_grid) + 1
+    h = max(model(p).h for p in cell.model_paths())
+    return float((cfg.get("steps") or info.episode_len) * cfg.get("episodes", 10) * settings
+                 * len(cfg["methods"]) * len(cell.model_paths()) * h * h)
+
+
 def run_cell(config: dict[str, Any], loaded: dict[str, list[Any]], threads: int = 1) -> dict[str, Any]:
     """One cell: the evaluation of ``config`` with its models already loaded (kind -> one
     KoopmanModel per path). What a local worker thread and a Ray task both call."""

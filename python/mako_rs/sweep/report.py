@@ -185,6 +185,11 @@ def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str]
         write_csv(out / "sweep_cells.csv", cell_rows(rows))
     options = swept_options(cells)
     figures: list[tuple[str, str]] = []
+    if plots:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:  # the tables still say everything; pip install 'mako-rs[plot]'
+            plots = False
     if plots and rows:
         (out / "figures").mkdir(exist_ok=True)
         for opt in options:
@@ -194,3 +199,18 @@ def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str]
     report = out / "report.md"
     report.write_text(markdown(name, rows, cells, options, figures, failed, stats))
     return report
+
+
+def comparable(out: Path) -> dict[str, list[Any]]:
+    """Every finished cell of a sweep folder: cell name -> its episode rows without the
+    timing columns, then its cost and input trajectories. Two runs of a sweep (another
+    backend, another machine) gave the same episodes when these are equal."""
+    res: dict[str, list[Any]] = {}
+    for d in sorted((Path(out) / "cells").iterdir()):
+        if d.name.startswith("."):
+            continue
+        _rec, rows = load_cell(d)
+        with np.load(d / "trajectories.npz") as z:
+            traj = {k: z[k].tolist() for k in sorted(z.files) if not k.endswith("t_total")}
+        res[d.name] = [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows] + [traj]
+    return res
