@@ -281,3 +281,14 @@ def test_a_real_tiny_training_run_through_the_sweep(tmp_path):
     res = run_sweep(d, tmp_path / "s", progress=False, plots=False)
     model = mk.KoopmanModel.load(tmp_path / "models" / "seed3" / "grn_mako.safetensors")
     assert model.system == "grn" and int(model.metadata["seed"]) == 3 and res["ran"] == 1
+
+
+def test_training_tasks_ask_for_a_gpu_when_the_cluster_has_one():
+    from mako_rs.sweep.spec import TrainSpec
+    from mako_rs.sweep.train import resources
+
+    assert resources(TrainSpec(), {"CPU": 16.0, "GPU": 4.0}) == (1, 1.0)
+    assert resources(TrainSpec(), {"CPU": 2.0}) == (2, 0.0)
+    assert resources(TrainSpec(), {"CPU": 1.0}) == (1, 0.0)
+    assert resources(TrainSpec(gpus=0.5), {"CPU": 8.0, "GPU": 1.0}) == (1, 0.5)
+    assert resources(TrainSpec(gpus=0), {"CPU": 8.0, "GPU": 1.0}) == (2, 0.0)

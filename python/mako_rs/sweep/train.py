@@ -100,13 +100,18 @@ def _ray_train(train: TrainSpec, job: TrainJob, data: bytes) -> dict[str, bytes]
         return _train_in_tmp(train, job, str(path))
 
 
+def resources(train: TrainSpec, cluster: dict[str, float]) -> tuple[int, float]:
+    """(CPUs, GPUs) of one training task: one GPU (and one CPU to feed it) when the
+    cluster has GPUs, else 2 CPUs (torch's threads), unless [train] gpus says otherwise."""
+    gpus = train.gpus if train.gpus is not None else (1.0 if cluster.get("GPU", 0) > 0 else 0.0)
+    return (1 if gpus else min(2, max(1, int(cluster.get("CPU", 1))))), float(gpus)
+
+
 def run_ray(jobs: list[TrainJob], train: TrainSpec, progress: bool) -> None:
     """Training runs as Ray tasks (Ray already initialized by the caller)."""
     import ray
 
-    res = ray.cluster_resources()
-    gpus = train.gpus if train.gpus is not None else (1.0 if res.get("GPU", 0) > 0 else 0.0)
-    cpus = 1 if gpus else min(2, int(res.get("CPU", 1)))
+    cpus, gpus = resources(train, ray.cluster_resources())
     task = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=2)(_ray_train)
     data_refs: dict[str, Any] = {}
     running = {}
