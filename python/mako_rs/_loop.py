@@ -51,7 +51,8 @@ def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps
     rng = rng if rng is not None else np.random.default_rng(0)
     th = np.asarray([] if theta is None else theta, dtype=float)
     x = _state(x0, n, "x0")
-    states, inputs, costs, reports = [x], [], [], []
+    states, inputs, costs = [x], [], []
+    reports: list[dict[str, Any]] = []
     terminated = diverged = False
     for k in range(int(steps)):
         u = controller.step(x)
@@ -67,7 +68,9 @@ def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps
         states.append(xn)
         inputs.append(u)
         costs.append(c)
-        reports.append(controller.last_step)
+        report = controller.last_step
+        assert report is not None  # a step that returned an input has its report
+        reports.append(report)
         x = xn
         if done is not None and done(xn):
             terminated = True
@@ -125,6 +128,7 @@ def run_episodes(models: KoopmanModel | dict[str, KoopmanModel], spec: SystemSpe
             raise ShapeError(f"x0s: expected (E, {n}), got shape {X0.shape}")
         x0 = np.broadcast_to(X0, (len(th), *X0.shape))
     else:
+        assert reset is not None
         x0 = np.array([[_state(reset(np.random.default_rng([seed, e]), t.copy()), n, "reset(rng, theta)")
                         for e in range(int(episodes))] for t in th])
     opts = dict(controller or {})

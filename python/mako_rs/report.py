@@ -80,7 +80,8 @@ def _stack(seqs: list[np.ndarray]) -> np.ndarray:
 
 def _noise(cfg: dict[str, Any]) -> str:
     """The shipped plants' noise switch; a user's plant (run from Python) has its own."""
-    return {True: "on", False: "off"}.get(cfg.get("noise"), "as the plant's step function has it")
+    noise = cfg.get("noise")
+    return "as the plant's step function has it" if noise is None else "on" if noise else "off"
 
 
 def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[tuple[str, str]]) -> str:
