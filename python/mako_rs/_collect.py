@@ -27,6 +27,7 @@ from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
 from mako_rs._dataset import _writable_npz, finish_dataset
 from mako_rs._system import SystemSpec
+from mako_rs.evaluation import _progress
 from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
 
 WINDOW: int = _core.WINDOW
@@ -65,15 +66,6 @@ def _state(value: Any, n: int, who: str) -> np.ndarray:
     if not np.all(np.isfinite(x)):
         raise NonFiniteError(f"{who} returned a non-finite state {x}")
     return x
-
-
-def _progress(total: int, desc: str, enabled: bool) -> Any:
-    from mako_rs.evaluation import _progress as bar
-
-    b = bar(total, desc, enabled)
-    if hasattr(b, "unit"):
-        b.unit = "window"
-    return b
 
 
 def collect_dataset(
@@ -131,7 +123,7 @@ def collect_dataset(
     ep_task: list[int] = []
     ep_split: list[int] = []
     ep_take: list[int] = []
-    bar = _progress(sum(targets) * len(tp), f"{spec.name} dataset", progress)
+    bar = _progress(sum(targets) * len(tp), f"{spec.name} dataset", progress, unit="window")
     t0 = time.perf_counter()
     steps = 0
     try:

@@ -20,11 +20,9 @@ from mako_rs._collect import _state
 from mako_rs._control import Controller
 from mako_rs._model import KoopmanModel
 from mako_rs._system import SystemSpec
+from mako_rs.evaluation import METHODS, _progress
 from mako_rs.exceptions import ConfigError, ShapeError, UnknownMethodError
 
-# method -> (model kind, adaptation law), as in the evaluation harness
-_METHODS = {"mako": ("mako", "nominal"), "mako_robust": ("mako", "robust"),
-            "mako_frozen": ("mako", "none"), "desko": ("desko", "none")}
 _REPORT_KEYS = ("iterations", "x_err_norm", "g_err_norm", "lambda", "t_encode", "t_adapt", "t_build",
                 "t_solve", "t_total")
 
@@ -105,14 +103,12 @@ def run_episodes(models: KoopmanModel | dict[str, KoopmanModel], spec: SystemSpe
     ``controller``: options for every controller. ``regulation_threshold``: the tail stage
     cost below which an episode counts as regulated (None: not reported).
     """
-    from mako_rs.evaluation import _progress
-
     if isinstance(models, KoopmanModel):
         models = {"mako": models}
-    bad = [m for m in methods if m not in _METHODS]
+    bad = [m for m in methods if m not in METHODS]
     if bad:
-        raise UnknownMethodError(f"unknown method(s) {bad}; valid: {', '.join(_METHODS)}")
-    missing = sorted({_METHODS[m][0] for m in methods} - set(models))
+        raise UnknownMethodError(f"unknown method(s) {bad}; valid: {', '.join(METHODS)}")
+    missing = sorted({METHODS[m][0] for m in methods} - set(models))
     if missing:
         raise ConfigError(f"methods {list(methods)} need a {' and a '.join(missing)} model")
     th = np.asarray(settings, dtype=float)
@@ -138,7 +134,7 @@ def run_episodes(models: KoopmanModel | dict[str, KoopmanModel], spec: SystemSpe
     t0 = time.perf_counter()
     try:
         for method in methods:
-            kind, law = _METHODS[method]
+            kind, law = METHODS[method]
             for si, theta in enumerate(th):
                 ctrl = Controller(models[kind], spec, law, **opts)
                 configs[method] = ctrl.config_dict()

@@ -117,12 +117,6 @@ class SystemSpec:
             raise ConfigError("SystemSpec JSON must be an object")
         return cls.from_dict(d)
 
-    def controller_options(self) -> dict[str, Any]:
-        """The ControllerConfig defaults this spec sets."""
-        keys = ("alpha", "noise_set", "eps_w", "eps_v", "horizon", "terminal", "terminal_components",
-                "end_weight", "penalize_first_move")
-        return {"q": list(self.q), "r": list(self.r), **{k: getattr(self, k) for k in keys}}
-
 
 def _vector(value: Any, what: str, dim: int) -> list[float]:
     if np.iscomplexobj(value):
@@ -146,10 +140,3 @@ def system_spec(system: str) -> SystemSpec:
     if not isinstance(system, str):
         raise ConfigError(f"system must be a name (str), got {system!r}")
     return SystemSpec.from_json(_core.system_spec(system))
-
-
-def as_spec(system: str | SystemSpec) -> SystemSpec:
-    """A spec from a shipped plant's name or a spec."""
-    if isinstance(system, SystemSpec):
-        return system
-    return system_spec(system)

@@ -52,12 +52,12 @@ def regulation_threshold(system: str, config: dict[str, Any] | None = None) -> f
 
 def regulated(system: str, tail_cost: float, threshold: float | None = None) -> bool | None:
     """None for a system without a threshold (a user's own, when none was given)."""
-    thr = threshold if threshold is not None else REGULATION_THRESHOLD.get(system)
+    thr = threshold if threshold is not None else regulation_threshold(system)
     return None if thr is None else bool(tail_cost < thr)
 
 
 def collapsed(system: str, ep: dict[str, Any], threshold: float | None = None) -> bool:
-    thr = threshold if threshold is not None else REGULATION_THRESHOLD.get(system)
+    thr = threshold if threshold is not None else regulation_threshold(system)
     return bool(ep["terminated"] or ep["diverged"]
                 or (thr is not None and final_cost(ep) > COLLAPSE_FACTOR * thr))
 
@@ -350,13 +350,13 @@ class _NullBar:
     def close(self) -> None: ...
 
 
-def _progress(total: int, desc: str, enabled: bool) -> Any:
+def _progress(total: int, desc: str, enabled: bool, unit: str = "run") -> Any:
     if not enabled:
         return _NullBar()
     try:
         from tqdm import tqdm
 
-        return tqdm(total=total, desc=desc, unit="run")
+        return tqdm(total=total, desc=desc, unit=unit)
     except ImportError:
         return _NullBar()
 
@@ -365,22 +365,27 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
 _RECORDED_ONLY = ("controllers", "wall_seconds", "default_settings")
 
 
-def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Evaluation options from a .toml or .json file (keys as EvalConfig fields), or the
-    `config.json` an evaluation wrote (its "config" section: running it again gives the
-    same episodes)."""
-    p = Path(path)
-    text = p.read_text()
-    if p.suffix == ".json":
-        d = json.loads(text)
-        if isinstance(d, dict) and isinstance(d.get("config"), dict) and "x0" in d:
-            d = {k: v for k, v in d["config"].items() if k not in _RECORDED_ONLY}
-        return d
+def parse_config_text(text: str, suffix: str) -> Any:
+    """The data of a configuration file: JSON for a ``.json`` suffix, TOML otherwise
+    (decoding errors are ValueErrors)."""
+    if suffix == ".json":
+        return json.loads(text)
     try:
         import tomllib  # type: ignore[import-not-found]
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
     return tomllib.loads(text)
+
+
+def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Evaluation options from a .toml or .json file (keys as EvalConfig fields), or the
+    `config.json` an evaluation wrote (its "config" section: running it again gives the
+    same episodes)."""
+    p = Path(path)
+    d = parse_config_text(p.read_text(), p.suffix)
+    if p.suffix == ".json" and isinstance(d, dict) and isinstance(d.get("config"), dict) and "x0" in d:
+        d = {k: v for k, v in d["config"].items() if k not in _RECORDED_ONLY}
+    return d
 
 
 def config_from_dict(d: dict[str, Any]) -> EvalConfig:

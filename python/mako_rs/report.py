@@ -23,13 +23,20 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Rows as CSV, the columns in order of first appearance (a row may lack some); written
+    next to the target and renamed, so a file is whole or absent. No rows: no file."""
     if not rows:
         return
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, restval="")
         w.writeheader()
         w.writerows(rows)
+    tmp.replace(path)
 
 
 def _setting_label(ev: dict[str, Any], si: int) -> str:
@@ -42,7 +49,7 @@ def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
     (out / "config.json").write_text(json.dumps(
         {"config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2, default=_json_default))
     episodes = episode_rows(ev)
-    _write_csv(out / "episodes.csv", episodes)
+    write_csv(out / "episodes.csv", episodes)
     (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default))
     if any(not eps for per in ev["results"].values() for eps in per):
         # An interrupted evaluation: the finished runs' episodes, no tables.
@@ -51,7 +58,7 @@ def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
                           f"{len(episodes)} finished episodes in `episodes.csv`; rerun for the tables.\n")
         return report
     summary = summarize(ev)
-    _write_csv(out / "summary.csv", summary)
+    write_csv(out / "summary.csv", summary)
     arrays: dict[str, np.ndarray] = {}
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):

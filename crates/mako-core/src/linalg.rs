@@ -160,17 +160,18 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    #[test]
-    fn matvec_matches_naive() {
-        for (rows, cols) in [(1usize, 1usize), (3, 7), (4, 4), (9, 13), (17, 8), (128, 6), (37, 128), (64, 130)] {
+    /// A batched-matvec kernel against the naive sum, for 1..=6 vectors of each shape (test
+    /// helper shared with the MPC's propagation).
+    pub(crate) fn check_against_naive(shapes: &[(usize, usize)], kernel: impl Fn(&[f64], usize, usize, &[f64], &mut [f64])) {
+        for &(rows, cols) in shapes {
             let a: Vec<f64> = (0..rows * cols).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
             for k in 1..=6usize {
                 let v: Vec<f64> = (0..k * cols).map(|i| ((i * 104_729) % 89) as f64 / 44.0 - 1.0).collect();
                 let mut out = vec![0.0; k * rows];
-                matvec(&a, rows, cols, &v, &mut out);
+                kernel(&a, rows, cols, &v, &mut out);
                 for j in 0..k {
                     for i in 0..rows {
                         let want: f64 = (0..cols).map(|l| a[i * cols + l] * v[j * cols + l]).sum();
@@ -180,6 +181,11 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn matvec_matches_naive() {
+        check_against_naive(&[(1, 1), (3, 7), (4, 4), (9, 13), (17, 8), (128, 6), (37, 128), (64, 130)], matvec);
     }
 
     #[test]

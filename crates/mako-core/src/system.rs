@@ -73,29 +73,7 @@ impl SystemSpec {
         q: Vec<f64>,
         r: Vec<f64>,
     ) -> Result<Self> {
-        let s = SystemSpec {
-            name: name.to_string(),
-            n,
-            m,
-            u_low,
-            u_high,
-            x_ref,
-            q,
-            r,
-            u_ref: None,
-            alpha: DEFAULT_ALPHA,
-            noise_set: NoiseSet::Ball,
-            eps_w: DEFAULT_EPS_W,
-            eps_v: DEFAULT_EPS_V,
-            horizon: 16,
-            mode: TerminalMode::HardThenSoft,
-            terminal: TerminalComponents::All,
-            end_weight: 1.0,
-            penalize_first_move: true,
-            state_names: (0..n).map(|i| format!("x{i}")).collect(),
-            input_names: (0..m).map(|i| format!("u{i}")).collect(),
-            param_names: Vec::new(),
-        };
+        let s = SystemSpec { u_low, u_high, x_ref, q, r, ..SystemSpec::unchecked(name, n, m) };
         s.validate()?;
         Ok(s)
     }
@@ -330,19 +308,21 @@ impl System {
             System::Grn => (vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0], vec![0.01; 3], 1.1, 1e-6, 1e-4, 10.0),
             System::ReactorSeparator => (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0),
         };
-        let mut s = SystemSpec::unchecked(info.name, info.n, info.m);
-        s.u_low = info.u_low.clone();
-        s.u_high = info.u_high.clone();
-        s.x_ref = info.x_s.clone();
-        s.q = q;
-        s.r = r;
-        s.alpha = alpha;
-        s.eps_w = eps_w;
-        s.eps_v = eps_v;
-        s.end_weight = end_weight;
-        s.state_names = info.state_names.iter().map(|s| s.to_string()).collect();
-        s.param_names = info.param_names.iter().map(|s| s.to_string()).collect();
-        s
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
+        SystemSpec {
+            u_low: info.u_low.clone(),
+            u_high: info.u_high.clone(),
+            x_ref: info.x_s.clone(),
+            q,
+            r,
+            alpha,
+            eps_w,
+            eps_v,
+            end_weight,
+            state_names: names(&info.state_names),
+            param_names: names(&info.param_names),
+            ..SystemSpec::unchecked(info.name, info.n, info.m)
+        }
     }
 }
 

@@ -89,57 +89,29 @@ impl PyControllerConfig {
             }
         };
         let mut c = ControllerConfig::for_spec(&spec, Adaptation::from_name(adaptation)?);
-        if let Some(v) = alpha {
-            c.alpha = v;
+        // Each option given overrides the spec's default.
+        macro_rules! set_given {
+            ($($field:ident = $value:expr),* $(,)?) => { $(if let Some(v) = $value { c.$field = v; })* };
         }
-        if let Some(v) = noise_set {
-            c.noise_set = NoiseSet::from_name(v)?;
-        }
-        if let Some(v) = eps_w {
-            c.eps_w = v;
-        }
-        if let Some(v) = eps_v {
-            c.eps_v = v;
-        }
-        if let Some(v) = q {
-            c.q = v;
-        }
-        if let Some(v) = r {
-            c.r = v;
-        }
-        if let Some(v) = horizon {
-            c.horizon = v;
-        }
-        if let Some(v) = terminal {
-            c.mode = TerminalMode::from_name(v)?;
-        }
-        if let Some(v) = terminal_components {
-            c.terminal = TerminalComponents::from_name(v)?;
-        }
-        if let Some(v) = end_weight {
-            c.end_weight = v;
-        }
-        if let Some(v) = penalize_first_move {
-            c.penalize_first_move = v;
-        }
-        if let Some(v) = max_iter {
-            c.max_iter = v;
-        }
-        if let Some(v) = carry_over {
-            c.carry_over = v;
-        }
-        if let Some(v) = solver {
-            c.solver = QpSolver::from_name(v)?;
-        }
-        if let Some(v) = as_max_iter {
-            c.as_max_iter = v;
-        }
-        if let Some(v) = infeasibility_shortcut {
-            c.infeasibility_shortcut = v;
-        }
-        if let Some(v) = input_weight {
-            c.input_weight = v;
-        }
+        set_given!(
+            alpha = alpha,
+            noise_set = noise_set.map(NoiseSet::from_name).transpose()?,
+            eps_w = eps_w,
+            eps_v = eps_v,
+            q = q,
+            r = r,
+            horizon = horizon,
+            mode = terminal.map(TerminalMode::from_name).transpose()?,
+            terminal = terminal_components.map(TerminalComponents::from_name).transpose()?,
+            end_weight = end_weight,
+            penalize_first_move = penalize_first_move,
+            max_iter = max_iter,
+            carry_over = carry_over,
+            solver = solver.map(QpSolver::from_name).transpose()?,
+            as_max_iter = as_max_iter,
+            infeasibility_shortcut = infeasibility_shortcut,
+            input_weight = input_weight,
+        );
         Ok(PyControllerConfig { spec, system: sys, inner: c })
     }
 

@@ -6,13 +6,13 @@ episodes of every cell with that value, interquartile band, one panel per system
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mako_rs.report import write_csv
 from mako_rs.sweep.cells import Cell, load_cell
 from mako_rs.sweep.spec import SPECIAL_KEYS, _fmt
 
@@ -38,20 +38,6 @@ def table(cells: list[Cell], root: Path) -> list[dict[str, Any]]:
                             for k in dims if k not in ("system", "method")},
                          **e})
     return rows
-
-
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    fields: list[str] = []
-    for r in rows:
-        for k in r:
-            if k not in fields:
-                fields.append(k)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, restval="")
-        w.writeheader()
-        w.writerows(rows)
-    tmp.replace(path)
 
 
 def cell_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

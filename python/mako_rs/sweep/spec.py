@@ -186,15 +186,10 @@ def load(path: str | os.PathLike[str]) -> SweepSpec:
         text = p.read_text()
     except OSError as e:
         raise OSError(e.errno, f"cannot read the sweep specification: {e.strerror}", str(p)) from None
+    from mako_rs.evaluation import parse_config_text
+
     try:
-        if p.suffix == ".json":
-            d = json.loads(text)
-        else:
-            try:
-                import tomllib  # type: ignore[import-not-found]
-            except ModuleNotFoundError:  # Python 3.10
-                import tomli as tomllib  # type: ignore[no-redef]
-            d = tomllib.loads(text)
+        d = parse_config_text(text, p.suffix)
     except ValueError as e:
         raise SweepSpecError(f"{p}: not a valid {'JSON' if p.suffix == '.json' else 'TOML'} file ({e})") from None
     return parse(d, base_dir=".")

@@ -222,21 +222,8 @@ mod tests {
     #[test]
     fn propagate_matches_naive() {
         // Every vector count 1..=6 and sizes with and without a tail of h % 8, h % 4.
-        for h in [1usize, 3, 4, 7, 8, 13, 16, 37, 128] {
-            let a: Vec<f64> = (0..h * h).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
-            for k in 1..=6usize {
-                let v: Vec<f64> = (0..k * h).map(|i| ((i * 104_729) % 89) as f64 / 44.0 - 1.0).collect();
-                let mut out = vec![0.0; k * h];
-                propagate(&a, h, &v, &mut out);
-                for j in 0..k {
-                    for i in 0..h {
-                        let want: f64 = (0..h).map(|l| a[i * h + l] * v[j * h + l]).sum();
-                        let got = out[j * h + i];
-                        assert!((got - want).abs() <= 1e-12 * (1.0 + want.abs()), "h {h} k {k}: {got} vs {want}");
-                    }
-                }
-            }
-        }
+        let shapes: Vec<(usize, usize)> = [1usize, 3, 4, 7, 8, 13, 16, 37, 128].iter().map(|&h| (h, h)).collect();
+        crate::linalg::tests::check_against_naive(&shapes, |a, h, _, v, out| propagate(a, h, v, out));
     }
 
     #[test]
