@@ -8,8 +8,8 @@ reactor preferred in scale_study.py), κ > 1 the other way.
 
 from __future__ import annotations
 
-from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
-from study_common import parser, save_rows, seed_models, seeds_of
+from mako_rs.evaluation import EvalConfig
+from study_common import parser, print_table, save_rows, seed_models, seeds_of, summary_rows
 
 KAPPAS = (3.0, 1.0, 1 / 3)
 
@@ -17,24 +17,20 @@ KAPPAS = (3.0, 1.0, 1 / 3)
 def main() -> None:
     args = parser(__doc__, "cartpole,grn,reactor_separator", 3).parse_args()
     seeds = seeds_of(args)
-    cfgs, keys = [], []
+    labelled = []
     for system in args.systems.split(","):
         models = {"mako": seed_models(system, seeds)}
         for k in KAPPAS:
-            cfgs.append(EvalConfig(system=system, methods=("mako_robust",), episodes=args.episodes, models=models,
-                                   controller={"input_weight": k}))
-            keys.append((system, k))
-    evs = evaluate_many(cfgs, progress=True)
-    rows = []
-    for (system, k), ev in zip(keys, evs):
-        rows.append({"system": system, "kappa": k, **method_summary(ev, "mako_robust")})
+            labelled.append(({"system": system, "kappa": k},
+                             EvalConfig(system=system, methods=("mako_robust",), episodes=args.episodes,
+                                        models=models, controller={"input_weight": k})))
+    rows = summary_rows(labelled)
     save_rows(rows, args.out, "kappa_study.json")
-    print("\n| system | κ | median cumulative cost | mean | grid settings regulated | collapsed |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['system']} | {r['kappa']:.3g} | {r['median_cost']:.4g} | {r['mean_cost']:.4g} | "
-              f"{r['settings_regulated']}/9 | {r['collapsed']}/{r['episodes']} |")
-
+    print_table(rows, [("system", lambda r: r["system"]), ("κ", lambda r: f"{r['kappa']:.3g}"),
+                       ("median cumulative cost", lambda r: f"{r['median_cost']:.4g}"),
+                       ("mean", lambda r: f"{r['mean_cost']:.4g}"),
+                       ("grid settings regulated", lambda r: f"{r['settings_regulated']}/9"),
+                       ("collapsed", lambda r: f"{r['collapsed']}/{r['episodes']}")])
 
 if __name__ == "__main__":
     main()

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
-from mako_rs.evaluation import EvalConfig, evaluate_many, method_summary
+from mako_rs.evaluation import EvalConfig
 from safetensors.numpy import load_file, save_file
-from study_common import parser, save_rows, seed_models, seeds_of
+from study_common import parser, print_table, save_rows, seed_models, seeds_of, summary_rows
 
 SCALES = (0.3, 1.0, 3.0)
 
@@ -46,7 +46,7 @@ def main() -> None:
     args = parser(__doc__, "grn,reactor_separator", 3).parse_args()
     seeds = seeds_of(args)
     tmp = Path(tempfile.mkdtemp())
-    cfgs, keys = [], []
+    labelled = []
     for system in args.systems.split(","):
         base = seed_models(system, seeds)
         for s in SCALES:
@@ -58,20 +58,16 @@ def main() -> None:
             print(f"{system} s={s:g}: max prediction difference {d:.1e}")
             assert d < 1e-5, "the rescaled model must predict the same"
             for method in ("mako_robust", "mako_frozen"):
-                cfgs.append(EvalConfig(system=system, methods=(method,), episodes=args.episodes,
-                                       models={"mako": paths}))
-                keys.append((system, s, method))
-    evs = evaluate_many(cfgs, progress=True)
-    rows = []
-    for (system, s, method), ev in zip(keys, evs):
-        rows.append({"system": system, "scale": s, "method": method, **method_summary(ev, method)})
+                labelled.append(({"system": system, "scale": s, "method": method},
+                                 EvalConfig(system=system, methods=(method,), episodes=args.episodes,
+                                            models={"mako": paths})))
+    rows = summary_rows(labelled)
     save_rows(rows, args.out, "scale_study.json")
-    print("\n| system | scale s of g | method | median cumulative cost | grid settings regulated | collapsed |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['system']} | {r['scale']:g} | {r['method']} | {r['median_cost']:.4g} | "
-              f"{r['settings_regulated']}/9 | {r['collapsed']}/{r['episodes']} |")
-
+    print_table(rows, [("system", lambda r: r["system"]), ("scale s of g", lambda r: f"{r['scale']:g}"),
+                       ("method", lambda r: r["method"]),
+                       ("median cumulative cost", lambda r: f"{r['median_cost']:.4g}"),
+                       ("grid settings regulated", lambda r: f"{r['settings_regulated']}/9"),
+                       ("collapsed", lambda r: f"{r['collapsed']}/{r['episodes']}")])
 
 if __name__ == "__main__":
     main()

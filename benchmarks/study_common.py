@@ -1,10 +1,12 @@
 """What the study scripts (l2, eps, scale, kappa, defaults) share: their command line, the
-training-seed model files, and writing their rows."""
+training-seed model files, evaluating labelled configurations, and writing and printing
+their rows."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,3 +34,20 @@ def seed_models(system: str, seeds: list[int], folder: str | None = None) -> lis
 def save_rows(rows: list[dict[str, Any]], out: str, name: str) -> None:
     Path(out).mkdir(parents=True, exist_ok=True)
     (Path(out) / name).write_text(json.dumps(rows, indent=1))
+
+
+def summary_rows(labelled: list[tuple[dict[str, Any], Any]]) -> list[dict[str, Any]]:
+    """Evaluate every (labels, EvalConfig) as one job; one row per config: its labels and
+    `method_summary` of its (single) method."""
+    from mako_rs.evaluation import evaluate_many, method_summary
+
+    evs = evaluate_many([cfg for _, cfg in labelled], progress=True)
+    return [{**labels, **method_summary(ev, cfg.methods[0])} for (labels, cfg), ev in zip(labelled, evs)]
+
+
+def print_table(rows: list[dict[str, Any]], columns: list[tuple[str, Callable[[dict[str, Any]], str]]]) -> None:
+    """A markdown table: one column per (header, cell of a row)."""
+    print("\n| " + " | ".join(h for h, _ in columns) + " |")
+    print("|" + "---|" * len(columns))
+    for r in rows:
+        print("| " + " | ".join(cell(r) for _, cell in columns) + " |")
