@@ -169,6 +169,7 @@ fn update_slices(
     c: &mut [f64],
     eg: &mut [f64],
     ex: &mut [f64],
+    prior: Option<&mut [f64]>,
     g_prev: &[f64],
     u_prev: &[f64],
     g_next: &[f64],
@@ -185,6 +186,12 @@ fn update_slices(
         ex[i] = x_next[i] - ex[i];
     }
     let mut info = AdaptInfo { g_err_norm: norm2(eg), x_err_norm: norm2(ex), ..AdaptInfo::default() };
+    // The a priori one-step output error of the operators before this update:
+    // x̄_k − Ĉ(Â g_{k−1} + B̂ ū_{k−1}) = x̃ + Ĉ g̃ (n×h, no second h×h product).
+    if let Some(e1) = prior {
+        crate::linalg::matvec(c, n, h, eg, e1);
+        e1.iter_mut().zip(ex.iter()).for_each(|(e, x)| *e += x);
+    }
 
     match cfg.law {
         Law::None => return info,
@@ -268,14 +275,26 @@ pub struct Adapter {
     c: Vec<f64>,
     eg: Vec<f64>,
     ex: Vec<f64>,
+    /// The last update's a priori one-step output error (see [`Adapter::prior_error`]).
+    prior: Vec<f64>,
 }
 
 impl Adapter {
     /// Start from Â (h×h), B̂ (h×m), Ĉ (n×h), row-major — usually the task means.
     pub fn new(h: usize, m: usize, n: usize, a: &[f64], b: &[f64], c: &[f64], config: AdaptConfig) -> Result<Self> {
         config.validate()?;
-        let mut ad =
-            Adapter { h, m, n, config, a: vec![0.0; h * h], b: vec![0.0; h * m], c: vec![0.0; n * h], eg: vec![0.0; h], ex: vec![0.0; n] };
+        let mut ad = Adapter {
+            h,
+            m,
+            n,
+            config,
+            a: vec![0.0; h * h],
+            b: vec![0.0; h * m],
+            c: vec![0.0; n * h],
+            eg: vec![0.0; h],
+            ex: vec![0.0; n],
+            prior: vec![0.0; n],
+        };
         ad.set_operators(a, b, c)?;
         Ok(ad)
     }
@@ -304,6 +323,7 @@ impl Adapter {
             &mut self.c,
             &mut self.eg,
             &mut self.ex,
+            Some(&mut self.prior),
             g_prev,
             u_prev,
             g_next,
@@ -311,6 +331,11 @@ impl Adapter {
         ))
     }
 
+    /// The last update's a priori one-step output error x̄_k − Ĉ(Â g_{k−1} + B̂ ū_{k−1}),
+    /// with the operators as they were before that update (normalized coordinates, length n).
+    pub fn prior_error(&self) -> &[f64] {
+        &self.prior
+    }
     pub fn a(&self) -> &[f64] {
         &self.a
     }
@@ -355,7 +380,7 @@ pub fn adapt_step(
     check_data(h, m, n, g_prev, u_prev, g_next, x_next)?;
     let mut eg = vec![0.0; h];
     let mut ex = vec![0.0; n];
-    Ok(update_slices(config, (h, m, n), a, b, c, &mut eg, &mut ex, g_prev, u_prev, g_next, x_next))
+    Ok(update_slices(config, (h, m, n), a, b, c, &mut eg, &mut ex, None, g_prev, u_prev, g_next, x_next))
 }
 
 #[cfg(test)]

@@ -81,6 +81,14 @@ pub struct ControllerConfig {
     pub infeasibility_shortcut: bool,
     /// κ of the adaptation law (`AdaptConfig::input_weight`; 1 = the paper's law).
     pub input_weight: f64,
+    /// The guard against harmful updates (see [`Guard`]): on by default for the adaptive laws.
+    pub guard: bool,
+    /// The guard falls back to the mean operators when the adapted model's averaged a priori
+    /// one-step error exceeds (1 + margin) × the frozen model's.
+    pub guard_margin: f64,
+    /// Time constant (steps) of the guard's exponential averages; it acts only after
+    /// `guard_window / 2` steps of evidence since the last fallback or episode start.
+    pub guard_window: f64,
 }
 
 impl ControllerConfig {
@@ -111,7 +119,21 @@ impl ControllerConfig {
             as_max_iter: 50,
             infeasibility_shortcut: true,
             input_weight: 1.0,
+            guard: true,
+            guard_margin: DEFAULT_GUARD_MARGIN,
+            guard_window: DEFAULT_GUARD_WINDOW,
         }
+    }
+
+    fn validate_guard(&self) -> Result<()> {
+        let bad = |name: &str, value: f64, reason: &str| MakoError::InvalidParameter { name: name.into(), value, reason: reason.into() };
+        if !(self.guard_margin.is_finite() && self.guard_margin >= 0.0) {
+            return Err(bad("guard_margin", self.guard_margin, "must be finite and >= 0"));
+        }
+        if !(self.guard_window.is_finite() && self.guard_window >= 1.0) {
+            return Err(bad("guard_window", self.guard_window, "must be finite and >= 1 (steps)"));
+        }
+        Ok(())
     }
 
     fn adapt_config(&self) -> Result<AdaptConfig> {
@@ -122,6 +144,105 @@ impl ControllerConfig {
     }
 }
 
+pub const DEFAULT_GUARD_MARGIN: f64 = 1.0;
+pub const DEFAULT_GUARD_WINDOW: f64 = 20.0;
+
+/// The guard against harmful updates. The adaptation law decreases the distance to *a*
+/// model consistent with each sample; nothing stops a sequence of samples (saturated inputs,
+/// a sensor glitch, a regime the encoder cannot represent) from dragging the operators to a
+/// model that predicts worse than the meta-model's means. The guard keeps the frozen mean
+/// model beside the adapted one and compares the two on the measured data, before each
+/// update, with the a priori one-step output error on the Q-weighted components
+///   e = Σ_i w_i (x̄_k,i − x̂_k,i)²,   x̂_k = Ĉ(Â g_{k−1} + B̂ ū_{k−1})   (w = q, or 1 if q = 0),
+/// averaged exponentially (time constant `guard_window`). When the adapted average exceeds
+/// (1 + margin) × the frozen one, the operators fall back to the means and the averages
+/// restart. The frozen prediction uses C₀A₀ (n×h) and C₀B₀ (n×m), formed once, so a step
+/// costs two n×h products: a few µs, no allocation.
+#[derive(Clone, Debug)]
+struct Guard {
+    enabled: bool,
+    margin: f64,
+    beta: f64,
+    warmup: u32,
+    floor: f64,
+    w: Vec<f64>,
+    ca0: Vec<f64>,
+    cb0: Vec<f64>,
+    pred: Vec<f64>,
+    e_adapted: f64,
+    e_frozen: f64,
+    steps: u32,
+}
+
+impl Guard {
+    fn new(cfg: &ControllerConfig, (h, m, n): (usize, usize, usize), a0: &[f64], b0: &[f64], c0: &[f64]) -> Self {
+        let mut ca0 = vec![0.0; n * h];
+        let mut cb0 = vec![0.0; n * m];
+        for i in 0..n {
+            for k in 0..h {
+                let cik = c0[i * h + k];
+                if cik != 0.0 {
+                    ca0[i * h..(i + 1) * h].iter_mut().zip(&a0[k * h..(k + 1) * h]).for_each(|(o, a)| *o += cik * a);
+                    cb0[i * m..(i + 1) * m].iter_mut().zip(&b0[k * m..(k + 1) * m]).for_each(|(o, b)| *o += cik * b);
+                }
+            }
+        }
+        let w = if cfg.q.iter().any(|&q| q > 0.0) { cfg.q.clone() } else { vec![1.0; n] };
+        Guard {
+            enabled: cfg.guard && cfg.adaptation != Adaptation::None,
+            margin: cfg.guard_margin,
+            beta: 1.0 - 1.0 / cfg.guard_window,
+            warmup: (cfg.guard_window / 2.0).ceil() as u32,
+            floor: 1e-12 * w.iter().sum::<f64>(),
+            w,
+            ca0,
+            cb0,
+            pred: vec![0.0; n],
+            e_adapted: 0.0,
+            e_frozen: 0.0,
+            steps: 0,
+        }
+    }
+
+    fn restart(&mut self) {
+        self.e_adapted = 0.0;
+        self.e_frozen = 0.0;
+        self.steps = 0;
+    }
+
+    /// Fold in one step's errors; true when the adapted model must fall back to the means.
+    fn observe(&mut self, prior_adapted: &[f64], g_prev: &[f64], u_prev: &[f64], xbar: &[f64]) -> bool {
+        let (n, h, m) = (self.w.len(), g_prev.len(), u_prev.len());
+        crate::linalg::matvec(&self.ca0, n, h, g_prev, &mut self.pred);
+        let (mut ea, mut ef) = (0.0, 0.0);
+        for i in 0..n {
+            let pf = self.pred[i] + self.cb0[i * m..(i + 1) * m].iter().zip(u_prev).map(|(b, u)| b * u).sum::<f64>();
+            ef += self.w[i] * (xbar[i] - pf).powi(2);
+            ea += self.w[i] * prior_adapted[i].powi(2);
+        }
+        if !ea.is_finite() {
+            return true; // the adapted model no longer predicts a finite output
+        }
+        if !ef.is_finite() {
+            return false;
+        }
+        let (b, first) = (self.beta, self.steps == 0);
+        self.e_adapted = if first { ea } else { b * self.e_adapted + (1.0 - b) * ea };
+        self.e_frozen = if first { ef } else { b * self.e_frozen + (1.0 - b) * ef };
+        self.steps += 1;
+        // The floor keeps rounding noise (an exact frozen model: e_frozen = 0) from acting.
+        self.steps >= self.warmup && self.e_adapted > (1.0 + self.margin) * self.e_frozen + self.floor
+    }
+
+    fn ratio(&self) -> f64 {
+        if self.e_frozen > 0.0 {
+            self.e_adapted / self.e_frozen
+        } else {
+            f64::NAN
+        }
+    }
+}
+
 /// What one control step did (SPEC §5: problem used, solver status and iterations, timings).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepReport {
@@ -129,6 +250,11 @@ pub struct StepReport {
     pub mpc: MpcInfo,
     pub adapted: bool,
     pub adapt: AdaptInfo,
+    /// The guard fell back to the mean operators at this step.
+    pub guard_reset: bool,
+    /// The guard's averaged error ratio adapted / frozen after this step (NaN when off or
+    /// before any evidence).
+    pub guard_ratio: f64,
     pub t_encode: f64,
     pub t_adapt: f64,
     pub t_build: f64,
@@ -142,6 +268,7 @@ pub struct Controller {
     cfg: ControllerConfig,
     adapter: Adapter,
     mpc: Mpc,
+    guard: Guard,
     scratch: EncoderScratch,
     a0: Vec<f64>,
     b0: Vec<f64>,
@@ -185,6 +312,8 @@ impl Controller {
         let u_hi = norm(&spec.u_high, &model.u_mean, &model.u_std);
         let (a0, b0, c0) = model.mean_operators();
         let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.adapt_config()?)?;
+        cfg.validate_guard()?;
+        let guard = Guard::new(&cfg, (h, m, n), &a0, &b0, &c0);
         let mut mcfg = MpcConfig::new(cfg.q.clone(), cfg.r.clone(), u_lo.clone(), u_hi.clone());
         mcfg.horizon = cfg.horizon;
         mcfg.mode = cfg.mode;
@@ -202,6 +331,7 @@ impl Controller {
             scratch,
             adapter,
             mpc,
+            guard,
             a0,
             b0,
             c0,
@@ -252,6 +382,7 @@ impl Controller {
         self.has_prev = false;
         self.last = None;
         self.mpc.reset();
+        self.guard.restart();
         if let Some(u) = &self.ubar_ref {
             self.ubar_prev.copy_from_slice(u);
         }
@@ -276,10 +407,17 @@ impl Controller {
         let t1 = Instant::now();
         let mut adapt = AdaptInfo::default();
         let mut adapted = false;
+        let mut guard_reset = false;
         if self.has_prev && self.cfg.adaptation != Adaptation::None {
             adapt = self.adapter.update(&self.g_prev, &self.ubar_prev, &self.g, &self.xbar)?;
             adapted = adapt.updated_psi || adapt.updated_c;
             self.model_dirty |= adapted;
+            if self.guard.enabled && self.guard.observe(self.adapter.prior_error(), &self.g_prev, &self.ubar_prev, &self.xbar) {
+                self.adapter.set_operators(&self.a0, &self.b0, &self.c0).expect("mean operators have the adapter's shapes");
+                self.guard.restart();
+                self.model_dirty = true;
+                guard_reset = true;
+            }
         }
         let t2 = Instant::now();
         if self.model_dirty {
@@ -306,6 +444,8 @@ impl Controller {
             mpc: info,
             adapted,
             adapt,
+            guard_reset,
+            guard_ratio: if self.guard.enabled { self.guard.ratio() } else { f64::NAN },
             t_encode: secs(t0, t1),
             t_adapt: secs(t1, t2),
             t_build: secs(t2, t3) + info.build_time,
@@ -314,5 +454,105 @@ impl Controller {
         };
         self.last = Some(report);
         Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::EncoderLayer;
+    use std::collections::BTreeMap;
+
+    /// x⁺ = A x + B u exactly, with an encoder that is the identity (ReLU of [x, −x], then the
+    /// difference): the mean operators are the true ones, so the frozen model is exact.
+    const A: [f64; 4] = [0.9, 0.1, 0.0, 0.8];
+    const B: [f64; 2] = [0.0, 0.5];
+
+    fn exact_model() -> Arc<KoopmanModel> {
+        let m = KoopmanModel {
+            system: "toy".into(),
+            kind: "mako".into(),
+            n: 2,
+            m: 1,
+            h: 2,
+            num_tasks: 1,
+            encoder_widths: vec![2, 4, 2],
+            encoder: vec![
+                EncoderLayer { in_dim: 2, out_dim: 4, weight: vec![1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, -1.0], bias: vec![0.0; 4] },
+                EncoderLayer { in_dim: 4, out_dim: 2, weight: vec![1.0, 0.0, -1.0, 0.0, 0.0, 1.0, 0.0, -1.0], bias: vec![0.0; 2] },
+            ],
+            a: A.to_vec(),
+            b: B.to_vec(),
+            c: vec![1.0, 0.0, 0.0, 1.0],
+            x_mean: vec![0.0; 2],
+            x_std: vec![1.0; 2],
+            u_mean: vec![0.0],
+            u_std: vec![1.0],
+            metadata: BTreeMap::new(),
+            path: "exact".into(),
+        };
+        m.check().unwrap();
+        Arc::new(m)
+    }
+
+    fn controller(guard: bool) -> Controller {
+        let spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![1.0, 0.0], vec![1.0, 0.0], vec![0.01]).unwrap();
+        let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Nominal);
+        cfg.alpha = 0.5; // a long step: the law follows every sample closely
+        cfg.mode = TerminalMode::SoftOnly;
+        cfg.guard = guard;
+        Controller::new(exact_model(), spec, cfg).unwrap()
+    }
+
+    /// Runs `steps` steps; the controller measures x + bias while `corrupt(k)`. Returns the
+    /// number of guard resets and the distance of the final operators to the means.
+    fn run(ctrl: &mut Controller, steps: usize, corrupt: impl Fn(usize) -> bool) -> (usize, f64) {
+        let (mut x, mut u, mut resets) = (vec![0.0, 0.0], vec![0.0], 0);
+        for k in 0..steps {
+            let meas: Vec<f64> = if corrupt(k) { vec![x[0] + 0.8 + 0.3 * (k as f64).sin(), x[1] - 0.5] } else { x.clone() };
+            let rep = ctrl.step(&meas, &mut u).unwrap();
+            resets += rep.guard_reset as usize;
+            x = vec![A[0] * x[0] + A[1] * x[1] + B[0] * u[0], A[2] * x[0] + A[3] * x[1] + B[1] * u[0]];
+        }
+        let (a, b, _) = ctrl.operators();
+        let dist = a.iter().zip(&A).chain(b.iter().zip(&B)).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt();
+        (resets, dist)
+    }
+
+    #[test]
+    fn guard_stays_quiet_on_exact_data() {
+        let mut ctrl = controller(true);
+        let (resets, dist) = run(&mut ctrl, 200, |_| false);
+        assert_eq!(resets, 0);
+        assert!(dist < 1e-9, "exact data must not move the exact operators: {dist}");
+    }
+
+    #[test]
+    fn guard_falls_back_after_a_harmful_sequence() {
+        // A faulty sensor for 40 steps (an offset the law fits), then clean data again: the
+        // adapted model now predicts the clean data worse than the (exact) frozen one.
+        let corrupt = |k: usize| (20..60).contains(&k);
+        let (resets_off, dist_off) = run(&mut controller(false), 120, corrupt);
+        assert_eq!(resets_off, 0);
+        assert!(dist_off > 1e-2, "the sequence must be harmful without the guard: {dist_off}");
+        let mut ctrl = controller(true);
+        let (resets, dist) = run(&mut ctrl, 120, corrupt);
+        assert!(resets >= 1, "the guard never fell back");
+        assert!(dist < dist_off / 10.0, "guard on: operators {dist} from the means, off: {dist_off}");
+    }
+
+    #[test]
+    fn guard_options_are_validated_and_off_for_frozen() {
+        let spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![0.0; 2], vec![1.0; 2], vec![0.01]).unwrap();
+        for (margin, window) in [(-1.0, 20.0), (f64::NAN, 20.0), (1.0, 0.5), (1.0, f64::INFINITY)] {
+            let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
+            (cfg.guard_margin, cfg.guard_window) = (margin, window);
+            assert!(Controller::new(exact_model(), spec.clone(), cfg).is_err(), "{margin} {window}");
+        }
+        let mut ctrl = Controller::new(exact_model(), spec.clone(), ControllerConfig::for_spec(&spec, Adaptation::None)).unwrap();
+        let mut u = [0.0];
+        ctrl.step(&[0.5, 0.0], &mut u).unwrap();
+        let rep = ctrl.step(&[0.4, 0.1], &mut u).unwrap();
+        assert!(!rep.guard_reset && rep.guard_ratio.is_nan());
     }
 }

@@ -45,7 +45,8 @@ impl PyControllerConfig {
     #[pyo3(signature = (system, adaptation="robust", *, spec=None, alpha=None, noise_set=None, eps_w=None, eps_v=None,
                         q=None, r=None, horizon=None, terminal=None, terminal_components=None,
                         end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None,
-                        solver=None, as_max_iter=None, infeasibility_shortcut=None, input_weight=None))]
+                        solver=None, as_max_iter=None, infeasibility_shortcut=None, input_weight=None,
+                        guard=None, guard_margin=None, guard_window=None))]
     fn new(
         system: &str,
         adaptation: &str,
@@ -67,6 +68,9 @@ impl PyControllerConfig {
         as_max_iter: Option<u32>,
         infeasibility_shortcut: Option<bool>,
         input_weight: Option<f64>,
+        guard: Option<bool>,
+        guard_margin: Option<f64>,
+        guard_window: Option<f64>,
     ) -> PyMakoResult<Self> {
         // `spec` (JSON of a SystemSpec) describes the plant; without it `system` names a
         // shipped one.
@@ -111,6 +115,9 @@ impl PyControllerConfig {
             as_max_iter = as_max_iter,
             infeasibility_shortcut = infeasibility_shortcut,
             input_weight = input_weight,
+            guard = guard,
+            guard_margin = guard_margin,
+            guard_window = guard_window,
         );
         Ok(PyControllerConfig { spec, system: sys, inner: c })
     }
@@ -138,6 +145,9 @@ impl PyControllerConfig {
         d.set_item("as_max_iter", c.as_max_iter)?;
         d.set_item("infeasibility_shortcut", c.infeasibility_shortcut)?;
         d.set_item("input_weight", c.input_weight)?;
+        d.set_item("guard", c.guard)?;
+        d.set_item("guard_margin", c.guard_margin)?;
+        d.set_item("guard_window", c.guard_window)?;
         Ok(d)
     }
 }
@@ -150,6 +160,8 @@ pub fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, 
     d.set_item("g_err_norm", r.adapt.g_err_norm)?;
     d.set_item("x_err_norm", r.adapt.x_err_norm)?;
     d.set_item("lambda", r.adapt.lambda)?;
+    d.set_item("guard_reset", r.guard_reset)?;
+    d.set_item("guard_ratio", r.guard_ratio)?;
     d.set_item("t_encode", r.t_encode)?;
     d.set_item("t_adapt", r.t_adapt)?;
     d.set_item("t_build", r.t_build)?;
@@ -324,6 +336,7 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;
     d.set_item("g_err_norm", col(|r| r.adapt.g_err_norm))?;
     d.set_item("lambda", col(|r| r.adapt.lambda))?;
+    d.set_item("guard_reset", col(|r| r.guard_reset as u8 as f64))?;
     d.set_item("t_encode", col(|r| r.t_encode))?;
     d.set_item("t_adapt", col(|r| r.t_adapt))?;
     d.set_item("t_build", col(|r| r.t_build))?;
