@@ -28,6 +28,7 @@ __all__ = [
     "derive_seed",
     "generate_dataset",
     "index_episodes",
+    "replay_prediction_error",
     "resolve_system_spec",
     "run_closed_loop",
     "sample_initial_state",
@@ -140,5 +141,9 @@ def run_closed_loop(model: KoopmanModel, config: ControllerConfig,
                     jobs: list[tuple[_F64, _F64, int, int]], noise: bool = True, masscart: float = 1.4,
                     theta_threshold_deg: float = 20.0,
                     threads: int | None = None) -> list[list[dict[str, Any]]]: ...
+def replay_prediction_error(model: KoopmanModel, episodes: list[tuple[_F64, _F64]], tasks: list[int],
+                            law: str, alpha: float, input_weight: float, noise_set: str, eps_w: float,
+                            eps_v: float, horizon: int = ..., stride: int = 1, carry_over: bool = True,
+                            max_steps: int | None = None) -> dict[str, Any]: ...
 def resolve_system_spec(text: str) -> str: ...
 def system_spec(name: str) -> str: ...

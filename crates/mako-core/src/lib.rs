@@ -1,6 +1,8 @@
 //! mako-core: the MAKO engine in pure Rust (no Python). Plants (SPEC §1), meta-training
-//! data (§2), the Koopman model (§3), online adaptation (§4), the condensed MPC (§5) and
-//! the closed loop. See `docs/spec.md` (the repository copy of the specification) for the equations each module implements.
+//! data (§2), the Koopman model (§3), online adaptation (§4), the condensed MPC (§5), the
+//! closed loop, and the replay of the adaptation law along logged data (`replay`). See
+//! `docs/spec.md` (the repository copy of the specification) for the equations each module
+//! implements.
 // Unsafe code is denied everywhere but in the one SIMD kernel (`linalg::simd`),
 // which allows it locally with the bounds it relies on asserted by its safe caller.
 #![deny(unsafe_code)]
@@ -14,6 +16,7 @@ pub mod linalg;
 pub mod model;
 pub mod mpc;
 pub mod plant;
+pub mod replay;
 pub mod rng;
 pub mod system;
 

@@ -9,6 +9,7 @@ mod errors;
 mod interrupt;
 mod model;
 mod plant;
+mod replay;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -16,6 +17,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     plant::register(m)?;
     model::register(m)?;
     control::register(m)?;
+    replay::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     // One home per constant: Python reads these from the core instead of restating them.
     m.add("SYSTEMS", mako_core::System::ALL.iter().map(|s| s.name()).collect::<Vec<_>>())?;
