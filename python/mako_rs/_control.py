@@ -16,12 +16,19 @@ from mako_rs.exceptions import ConfigError, ShapeError
 ADAPTATIONS = ("nominal", "robust", "none")
 
 
-def controller_config(system: str | SystemSpec, adaptation: str = "robust", **options: Any) -> Any:
+def controller_config(system: str | SystemSpec, adaptation: str = "robust", model: KoopmanModel | None = None,
+                      **options: Any) -> Any:
     """The resolved configuration: the defaults of ``system`` (a shipped plant's name or a
-    :class:`SystemSpec`) with ``options`` overriding (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
+    :class:`SystemSpec`), then, for the adaptive laws, the values a tuning recorded in
+    ``model`` (:mod:`mako_rs.tuning`), then ``options`` (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
     end_weight, penalize_first_move, max_iter, carry_over, solver ("active_set" or
-    "clarabel"), as_max_iter, infeasibility_shortcut, input_weight)."""
+    "clarabel"), as_max_iter, infeasibility_shortcut, input_weight, guard, guard_margin,
+    guard_window)."""
     valid = controller_options()
+    if model is not None and adaptation != "none":
+        from mako_rs.tuning import tuned_options
+
+        options = {**tuned_options(model), **options}
     unknown = sorted(set(options) - set(valid))
     if unknown:
         raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(valid)}")
@@ -67,7 +74,7 @@ class Controller:
                 f"system {self.spec.name!r} has state_dim={self.spec.state_dim}, input_dim={self.spec.input_dim} "
                 f"but the model {model.path} has n={model.n}, m={model.m}")
         self.system = self.spec.name
-        self.config = controller_config(self.spec, adaptation, **options)
+        self.config = controller_config(self.spec, adaptation, model, **options)
         self._inner = _core.Controller(model._inner, self.config)
 
     def reset(self, reset_operators: bool = False) -> None:

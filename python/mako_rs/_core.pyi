@@ -117,7 +117,9 @@ class ControllerConfig:
                  end_weight: float | None = None, penalize_first_move: bool | None = None,
                  max_iter: int | None = None, carry_over: bool | None = None,
                  solver: str | None = None, as_max_iter: int | None = None,
-                 infeasibility_shortcut: bool | None = None, input_weight: float | None = None) -> Self: ...
+                 infeasibility_shortcut: bool | None = None, input_weight: float | None = None,
+                 guard: bool | None = None, guard_margin: float | None = None,
+                 guard_window: float | None = None) -> Self: ...
     def to_dict(self) -> dict[str, Any]: ...
 
 @final

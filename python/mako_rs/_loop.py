@@ -18,6 +18,7 @@ import numpy as np
 
 from mako_rs._collect import _state
 from mako_rs._control import Controller
+from mako_rs._diagnose import warn_collapses
 from mako_rs._model import KoopmanModel
 from mako_rs._system import SystemSpec
 from mako_rs.evaluation import METHODS, _progress
@@ -81,6 +82,7 @@ def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps
         "solver": [r["solver"] for r in reports],
         "clarabel_fallbacks": np.array([r["clarabel_fallbacks"] for r in reports], dtype=float),
         "hard_certified": np.array([float(r["hard_certified"]) for r in reports]),
+        "guard_reset": np.array([float(r.get("guard_reset", False)) for r in reports]),
     }
     for key in _REPORT_KEYS:
         ep[key] = np.array([float(r[key]) for r in reports])
@@ -147,7 +149,7 @@ def run_episodes(models: KoopmanModel | dict[str, KoopmanModel], spec: SystemSpe
                 bar.update(1)
     finally:
         bar.close()
-    return {
+    ev = {
         "config": {"system": spec.name, "methods": list(methods), "settings": th.tolist(),
                    "episodes": int(x0.shape[1]), "steps": int(steps), "seed": seed,
                    "regulation_threshold": regulation_threshold, "spec": spec.to_dict(),
@@ -160,3 +162,5 @@ def run_episodes(models: KoopmanModel | dict[str, KoopmanModel], spec: SystemSpe
                        "all": [{"path": mdl.path, "metadata": mdl.metadata}]} for k, mdl in models.items()},
         "results": results,
     }
+    warn_collapses(ev, spec.u_low, spec.u_high, regulation_threshold, list(spec.input_names))
+    return ev

@@ -1,4 +1,4 @@
-"""The `mako` command: eval (the main job), demo, dataset, train, simulate, sweep."""
+"""The `mako` command: eval (the main job), demo, dataset, train, tune, simulate, sweep."""
 
 from __future__ import annotations
 
@@ -253,6 +253,72 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_plant(text: str) -> dict[str, Any]:
+    """A user's plant from ``path/to/plant.py`` or ``package.module``, optionally ``:object``
+    (an object with the same attributes): ``SPEC`` (a SystemSpec), ``step(x, u, theta, rng)``,
+    ``RESETS`` (a list of ``reset(rng, theta)``, one per start protocol), else
+    ``reset_rest``/``reset_near``, else ``reset``, and
+    optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold)."""
+    import importlib
+    import importlib.util
+
+    where, _, attr = text.partition(":") if not (len(text) > 1 and text[1] == ":") else (text, "", "")
+    try:
+        if where.endswith(".py"):
+            path = Path(where)
+            if not path.is_file():
+                raise MakoError(f"--plant: no such file {where}")
+            sys.path.insert(0, str(path.resolve().parent))
+            spec = importlib.util.spec_from_file_location(path.stem, path)
+            assert spec is not None and spec.loader is not None
+            mod: Any = importlib.util.module_from_spec(spec)
+            sys.modules[path.stem] = mod
+            spec.loader.exec_module(mod)
+        else:
+            mod = importlib.import_module(where)
+    except ImportError as e:
+        raise MakoError(f"--plant {text}: cannot import {where}: {e}") from None
+    obj = getattr(mod, attr) if attr else mod
+    get = lambda *names: next((getattr(obj, n) for n in names if hasattr(obj, n)), None)
+    plant = {"spec": get("SPEC", "spec"), "step": get("step"), "resets": get("RESETS", "resets"),
+             "cost": get("cost"), "done": get("done"), "threshold": get("REGULATED", "regulation_threshold")}
+    if plant["resets"] is None:  # start protocols reset_rest / reset_near, else the one reset
+        protocols = [getattr(obj, f"reset_{p}") for p in ("rest", "near") if hasattr(obj, f"reset_{p}")]
+        plant["resets"] = protocols or ([get("reset")] if get("reset") is not None else None)
+    missing = [k for k in ("spec", "step", "resets") if plant[k] is None]
+    if missing:
+        raise MakoError(f"--plant {text}: needs SPEC, step and RESETS or reset; missing {', '.join(missing)}")
+    return plant
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from mako_rs._model import KoopmanModel
+    from mako_rs.tuning import format_table, tune_adaptation, tune_from_replay
+
+    model = KoopmanModel.load(args.model)
+    settings = None if args.settings is None else [[float(v) for v in s.split(",")] for s in args.settings.split(";")]
+    if args.replay:
+        rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
+    elif args.plant:
+        pl = load_plant(args.plant)
+        rec = tune_adaptation(model, pl["spec"], pl["step"], list(pl["resets"]), settings=settings, law=args.law,
+                              episodes=args.episodes, steps=args.steps, cost=pl["cost"], done=pl["done"],
+                              regulation_threshold=pl["threshold"], seed=args.seed, write=not args.no_write,
+                              progress=not args.no_progress)
+    else:
+        rec = tune_adaptation(model, args.system, settings=settings, law=args.law, episodes=args.episodes,
+                              steps=args.steps, seed=args.seed, write=not args.no_write, progress=not args.no_progress)
+    table = format_table(rec)
+    print(table)
+    print(f"\nchosen {rec['chosen']} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
+          f"geometric-mean ratio to MAKO-frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
+          + ("" if rec["eligible"] else " -- NO candidate was as good as frozen everywhere")
+          + ("" if args.no_write else f"; recorded in {args.model}"))
+    if args.table:
+        Path(args.table).write_text(table + "\n")
+    return 0
+
+
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
     p.add_argument("--settings", type=_settings,
@@ -307,6 +373,21 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument("--retries", type=_NONNEG, help="resubmissions of a cell lost with its worker (default 2)")
     pw.add_argument("--no-plots", action="store_true")
     pw.add_argument("--no-progress", action="store_true")
+    pt = sub.add_parser("tune", help="choose a model's adaptation options in closed loop (README: When adaptation hurts)")
+    pt.add_argument("model", type=_existing_file, help="the MAKO model file (.safetensors); the choice is recorded in it")
+    pt.add_argument("--system", help="a shipped plant (default: the model's)")
+    pt.add_argument("--plant", help="a user's plant: path/to/plant.py or package.module[:object] with SPEC, step, "
+                    "RESETS or reset (and optionally cost, done, REGULATED)")
+    pt.add_argument("--replay", type=_existing_file, help="no simulator: score by the replayed prediction error on "
+                    "this dataset's test episodes (weaker than closed loop)")
+    pt.add_argument("--settings", help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
+    pt.add_argument("--episodes", type=_POSITIVE, default=2, help="episodes per setting and start protocol")
+    pt.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: shipped episode length; 200)")
+    pt.add_argument("--law", choices=("robust", "nominal"), default="robust")
+    pt.add_argument("--seed", type=_NONNEG, default=0)
+    pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
+    pt.add_argument("--table", help="also write the score table (markdown) to this file")
+    pt.add_argument("--no-progress", action="store_true")
     ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
     ps.add_argument("system", choices=SYSTEMS)
     ps.add_argument("--steps", type=_POSITIVE, default=200)
@@ -323,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate,
-                "sweep": cmd_sweep}[args.cmd](args)
+                "sweep": cmd_sweep, "tune": cmd_tune}[args.cmd](args)
     except MakoError as e:  # bad input: one line, exit 2
         print(f"mako: error: {e}", file=sys.stderr)
         return 2

@@ -17,8 +17,10 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._control import controller_config
+from mako_rs._diagnose import COLLAPSE_FACTOR, warn_collapses
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs._plant import SYSTEMS, system_info
+from mako_rs._system import system_spec
 from mako_rs.exceptions import ConfigError, UnknownMethodError, UnknownSystemError
 
 # method name -> (model kind, adaptation law)
@@ -39,7 +41,6 @@ METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "M
 # diverged, or its tail cost exceeds COLLAPSE_FACTOR × the threshold (GRN: |p1 − 6| > 5,
 # e.g. p1 sent to 0).
 REGULATION_THRESHOLD = {"cartpole": 0.01, "grn": 0.25, "reactor_separator": 0.02}
-COLLAPSE_FACTOR = 100.0
 
 
 def regulation_threshold(system: str, config: dict[str, Any] | None = None) -> float | None:
@@ -162,11 +163,12 @@ class _Plan:
         self.x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
         self.models = {kind: _models_for(cfg, kind, (loaded or {}).get(kind))
                        for kind in sorted({METHODS[m][0] for m in cfg.methods})}
+        # One configuration per method and model: a model file's tuned law is its default.
         self.ctrl_cfgs = {}
         for method in cfg.methods:
-            _kind, law = METHODS[method]
+            kind, law = METHODS[method]
             opts = {**cfg.controller, **cfg.method_options.get(method, {})}
-            self.ctrl_cfgs[method] = controller_config(cfg.system, law, **opts)
+            self.ctrl_cfgs[method] = [controller_config(cfg.system, law, mdl, **opts) for mdl in self.models[kind]]
         # One run = one method × model × setting (its episodes in order, one controller).
         self.tasks = [(method, mi, si) for method in cfg.methods
                       for mi in range(len(self.models[METHODS[method][0]])) for si in range(len(self.settings))]
@@ -184,7 +186,7 @@ class _Plan:
         model = self.models[METHODS[method][0]][mi]
         job = (np.asarray(self.settings[si], dtype=float), self.x0, self.steps,
                _core.derive_seed(cfg.seed, "plant_noise", si))
-        eps = _core.run_closed_loop(model._inner, self.ctrl_cfgs[method], [job], noise=cfg.noise,
+        eps = _core.run_closed_loop(model._inner, self.ctrl_cfgs[method][mi], [job], noise=cfg.noise,
                                     masscart=cfg.masscart,
                                     theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]
         for e in eps:
@@ -199,7 +201,9 @@ class _Plan:
         return {
             "config": {**asdict(cfg), "settings": self.settings, "default_settings": cfg.settings is None,
                        "steps": self.steps, "threads": threads,
-                       "controllers": {m: c.to_dict() for m, c in self.ctrl_cfgs.items()},
+                       "controllers": {m: cs[0].to_dict() for m, cs in self.ctrl_cfgs.items()},
+                       "controllers_per_model": {m: [c.to_dict() for c in cs] for m, cs in self.ctrl_cfgs.items()
+                                                 if len(cs) > 1 and any(c.to_dict() != cs[0].to_dict() for c in cs)},
                        "wall_seconds": wall},
             "settings": self.settings,
             "param_names": list(self.info.param_names),
@@ -250,7 +254,11 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     pool.shutdown()
     bar.close()
     wall = time.perf_counter() - t0
-    return [p.result(threads, wall) for p in plans]
+    out = [p.result(threads, wall) for p in plans]
+    for ev in out:
+        spec = system_spec(ev["config"]["system"])
+        warn_collapses(ev, spec.u_low, spec.u_high, regulation_threshold(spec.name), list(spec.input_names))
+    return out
 
 
 def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
@@ -281,6 +289,7 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "collapsed": int(sum(collapsed(system, e, thr) for e in eps)),
                 "episodes": len(eps),
                 "clarabel_fallbacks": int(sum(np.sum(e.get("clarabel_fallbacks", 0)) for e in eps)),
+                "guard_resets": int(sum(np.sum(e.get("guard_reset", 0)) for e in eps)),
                 "hard_certified_frac": float(np.mean(np.concatenate(
                     [np.asarray(e.get("hard_certified", [])) for e in eps]))) if probs.size else 0.0,
                 "termination_rate": float(np.mean([e["terminated"] for e in eps])),
@@ -362,7 +371,7 @@ def _progress(total: int, desc: str, enabled: bool, unit: str = "run") -> Any:
 
 
 # Keys a recorded run's config.json adds to the EvalConfig fields (derived, not options).
-_RECORDED_ONLY = ("controllers", "wall_seconds", "default_settings")
+_RECORDED_ONLY = ("controllers", "controllers_per_model", "wall_seconds", "default_settings")
 
 
 def parse_config_text(text: str, suffix: str) -> Any:

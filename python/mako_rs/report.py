@@ -139,9 +139,9 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", "## Per method, over all settings", "",
               ("| method | mean cost | median of setting medians | settings regulated | collapsed episodes | "
-               "early-termination rate | hard / soft / fallback steps | Clarabel fallbacks | "
+               "early-termination rate | hard / soft / fallback steps | Clarabel fallbacks | guard fallbacks | "
                "step time median / p99 (ms) |"),
-              "|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for m in methods:
         rs = [r for r in summary if r["method"] == m]
         lines.append(
@@ -152,6 +152,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
             f"{100 * np.mean([r['termination_rate'] for r in rs]):.0f} % | "
             f"{100 * np.mean([r['hard_frac'] for r in rs]):.1f} % / {100 * np.mean([r['soft_frac'] for r in rs]):.1f} % / "
             f"{sum(r['fallbacks'] for r in rs)} | {sum(r['clarabel_fallbacks'] for r in rs)} | "
+            f"{sum(r.get('guard_resets', 0) for r in rs)} | "
             f"{np.median([r['t_median_ms'] for r in rs]):.3f} / {np.max([r['t_p99_ms'] for r in rs]):.3f} |")
     lines += ["", "## Models", ""]
     for kind, info in ev["models"].items():

@@ -55,6 +55,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also keep DIR/STEM.best.pt, updated whenever validation improves",
     )
+    p.add_argument(
+        "--tune",
+        choices=("auto", "replay", "closed-loop", "none"),
+        default="auto",
+        help="after training a MAKO model, choose its adaptation options (alpha, input_weight, terminal) and "
+        "record them in the file: closed loop on the Rust plant for a shipped system, else by replaying the law "
+        "along the dataset's test episodes (auto, the default); none: keep the spec's defaults. Needs mako_rs",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.add_argument("--print-config", action="store_true", help="print the config and exit")
     return p
@@ -145,7 +153,30 @@ def main(argv: list[str] | None = None) -> int:
     )
     for kind, path in paths.items():
         print(f"wrote {kind}: {path}")
+    if cfg.kind == "mako" and args.tune != "none":
+        _tune(paths["model"], args.data, args.tune, args.quiet)
     return 0
+
+
+def _tune(model_path: Path, data: Path, how: str, quiet: bool) -> None:
+    """The adaptation law's options for the new model (mako_rs.tuning), recorded in the file."""
+    try:
+        import mako_rs as mk
+        from mako_rs.tuning import tune_adaptation, tune_from_replay
+    except ImportError:
+        print("note: mako_rs is not installed, so the adaptation options were not tuned (mako tune MODEL later)")
+        return
+    model = mk.KoopmanModel.load(model_path)
+    if how == "closed-loop" or (how == "auto" and model.system in mk.SYSTEMS):
+        rec = tune_adaptation(model, progress=not quiet)
+    else:
+        rec = tune_from_replay(model, data, progress=not quiet)
+    print(
+        f"adaptation tuned ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): {rec['chosen']}, "
+        f"geometric-mean ratio to frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
+        + ("" if rec["eligible"] else " (no candidate as good as frozen everywhere)")
+        + f"; recorded in {model_path}"
+    )
 
 
 if __name__ == "__main__":

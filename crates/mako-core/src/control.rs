@@ -144,7 +144,7 @@ impl ControllerConfig {
     }
 }
 
-pub const DEFAULT_GUARD_MARGIN: f64 = 1.0;
+pub const DEFAULT_GUARD_MARGIN: f64 = 3.0;
 pub const DEFAULT_GUARD_WINDOW: f64 = 20.0;
 
 /// The guard against harmful updates. The adaptation law decreases the distance to *a*

@@ -1,0 +1,87 @@
+"""Saying when control fails: one plain warning per method and setting whose episodes
+collapsed, naming what happened and what to try (README, "When adaptation hurts").
+
+An episode counts here when it diverged, terminated early, its tail stage cost exceeds
+COLLAPSE_FACTOR × the regulation threshold, or an input sat at one bound for most of the
+episode (PINNED_FRACTION of the steps) while the plant was not regulated (tail cost above
+the threshold; without a threshold: the tail cost is above half the cost of the first 10 %
+of the episode, i.e. the loop did not converge)."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+PINNED_FRACTION = 0.8
+COLLAPSE_FACTOR = 100.0
+_ADVICE_ADAPTIVE = ("try `mako tune MODEL` / mk.tune_adaptation (chooses alpha, input_weight, terminal in closed loop), "
+                    "or by hand a larger alpha (a smaller step), input_weight=0.3, terminal='soft'; "
+                    "compare with mako_frozen (README: When adaptation hurts)")
+_ADVICE_FIXED = ("the model itself does not control this setting: terminal='soft', more training tasks or data near "
+                 "the set point, or a setting inside the training range")
+
+
+class CollapseWarning(UserWarning):
+    """Episodes of a method at a setting collapsed (diverged, terminated, far from the set
+    point, or with an input pinned at a bound)."""
+
+
+def pinned(inputs: Any, u_low: Any, u_high: Any) -> tuple[float, int, str]:
+    """The largest fraction of steps one input component spent at one bound, with that
+    component and the bound's name."""
+    u = np.asarray(inputs, dtype=float)
+    if u.size == 0:
+        return 0.0, 0, "lower"
+    u = u.reshape(len(u), -1)
+    lo, hi = np.asarray(u_low, dtype=float), np.asarray(u_high, dtype=float)
+    tol = 1e-6 * (hi - lo)
+    at_lo = np.mean(u <= lo + tol, axis=0)
+    at_hi = np.mean(u >= hi - tol, axis=0)
+    i_lo, i_hi = int(np.argmax(at_lo)), int(np.argmax(at_hi))
+    if at_lo[i_lo] >= at_hi[i_hi]:
+        return float(at_lo[i_lo]), i_lo, "lower"
+    return float(at_hi[i_hi]), i_hi, "upper"
+
+
+def collapse_reason(ep: dict[str, Any], u_low: Any, u_high: Any, threshold: float | None,
+                    input_names: list[str] | None = None) -> str | None:
+    """Why the episode collapsed, in a few words, or None when it did not."""
+    if ep.get("diverged"):
+        return "diverged"
+    if ep.get("terminated"):
+        return "terminated early"
+    c = np.asarray(ep["costs"], dtype=float)
+    if c.size == 0:
+        return None
+    k = max(1, round(0.1 * c.size))
+    tail, head = float(c[-k:].mean()), float(c[:k].mean())
+    if threshold is not None and tail > COLLAPSE_FACTOR * threshold:
+        return f"tail cost {tail:.3g} > {COLLAPSE_FACTOR:g}x the threshold {threshold:g}"
+    frac, i, bound = pinned(ep["inputs"], u_low, u_high)
+    unsettled = tail >= threshold if threshold is not None else tail >= 0.5 * head and tail > 0
+    if frac >= PINNED_FRACTION and unsettled:
+        name = input_names[i] if input_names and i < len(input_names) else f"u{i}"
+        return f"input {name} at its {bound} bound for {100 * frac:.0f} % of steps"
+    return None
+
+
+def warn_collapses(ev: dict[str, Any], u_low: Any, u_high: Any, threshold: float | None,
+                   input_names: list[str] | None = None) -> int:
+    """One warning per (method, setting) of an evaluation with collapsed episodes; returns
+    how many were issued."""
+    issued = 0
+    names = ev.get("param_names") or []
+    for method, per_setting in ev["results"].items():
+        for si, eps in enumerate(per_setting):
+            reasons = [r for r in (collapse_reason(e, u_low, u_high, threshold, input_names) for e in eps) if r]
+            if not reasons:
+                continue
+            setting = ", ".join(f"{n}={v:g}" for n, v in zip(names, ev["settings"][si])) or str(ev["settings"][si])
+            common = max(set(reasons), key=reasons.count)
+            advice = _ADVICE_FIXED if method in ("mako_frozen", "desko") else _ADVICE_ADAPTIVE
+            warnings.warn(f"{ev['config']['system']}: {method} collapsed in {len(reasons)} of {len(eps)} episodes at "
+                          f"setting {si} ({setting}), e.g. {common}; {advice}", CollapseWarning, stacklevel=3)
+            issued += 1
+    return issued

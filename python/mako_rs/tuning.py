@@ -1,0 +1,317 @@
+"""Choosing the adaptation law's options for a model from data, judged in closed loop.
+
+The law's step margin α, the input weight κ (``input_weight``) and the MPC's terminal mode
+decide whether online adaptation helps or hurts, and the right values depend on the plant
+and its model (docs/studies/adaptation_any_plant.md). :func:`tune_adaptation` runs short
+closed-loop episodes for a grid of candidates at the model's training tasks and a few
+interpolated settings, scores each candidate by its median cost relative to MAKO-frozen's
+per setting, and picks, among the candidates that are nowhere worse than frozen and collapse
+no more often, the one with the lowest geometric mean ratio. Where only logged data exists,
+:func:`tune_from_replay` scores candidates by their replayed prediction error instead (a
+weaker criterion: prediction error alone does not choose a law, see the docs).
+
+The choice is written into the model file (``adaptation_tuning`` metadata, with the whole
+score table), and every controller built for that model uses it as its default for the
+adaptive laws; explicit options still win. MAKO-frozen, the reference, keeps the spec's
+defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mako_rs._model import KoopmanModel
+from mako_rs._system import SystemSpec, system_spec
+from mako_rs.exceptions import ConfigError, MakoIOError
+
+METADATA_KEY = "adaptation_tuning"
+# The options a tuning may set (controller option names).
+TUNED_OPTIONS = ("alpha", "input_weight", "terminal")
+DEFAULT_ALPHAS = (1.1, 1.5, 1.9, 1.98, 1.995)
+DEFAULT_INPUT_WEIGHTS = (1.0, 0.3)
+# A candidate may be at most this much worse than frozen at any setting and stay eligible
+# (the episodes are short and few: ratios move by a few per cent between seeds).
+TOLERANCE = 0.02
+
+
+class TuningWarning(UserWarning):
+    """No candidate was as good as MAKO-frozen everywhere: adaptation hurts on this model."""
+
+
+def tuned_options(model: KoopmanModel) -> dict[str, Any]:
+    """The controller options a tuning recorded in ``model`` (empty for an untuned file)."""
+    rec = tuning_record(model)
+    if not rec:
+        return {}
+    chosen = rec.get("chosen", {})
+    return {k: chosen[k] for k in TUNED_OPTIONS if k in chosen}
+
+
+def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
+    """The whole tuning record of a model file (chosen values, rule, score table), or None."""
+    text = model.metadata.get(METADATA_KEY)
+    if text is None:
+        return None
+    try:
+        return json.loads(text) if isinstance(text, str) else dict(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{model.path}: metadata {METADATA_KEY} is not valid JSON: {e}") from None
+
+
+def candidate_grid(spec: SystemSpec, alphas: Sequence[float] = DEFAULT_ALPHAS,
+                   input_weights: Sequence[float] = DEFAULT_INPUT_WEIGHTS,
+                   terminals: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """α × κ × terminal mode (the spec's mode and soft), the spec's own α always included."""
+    modes = list(dict.fromkeys(terminals if terminals is not None else (spec.terminal, "soft")))
+    al = sorted({float(a) for a in alphas} | {float(spec.alpha)})
+    return [{"alpha": a, "input_weight": float(k), "terminal": t} for t in modes for k in input_weights for a in al]
+
+
+def tuning_settings(model: KoopmanModel, max_tasks: int = 6, extra: int = 2) -> list[tuple[float, ...]]:
+    """Up to ``max_tasks`` of the model's training tasks (spread over the list), their mean
+    and ``extra`` midpoints between tasks: settings the model was built for."""
+    tasks = np.asarray(model.metadata.get("task_params") or [], dtype=float)
+    if tasks.ndim != 2 or len(tasks) == 0:
+        raise ConfigError(f"{model.path}: the model records no task_params; pass settings=[...]")
+    idx = np.unique(np.linspace(0, len(tasks) - 1, min(max_tasks, len(tasks))).round().astype(int))
+    out = [tuple(map(float, tasks[i])) for i in idx] + [tuple(map(float, tasks.mean(axis=0)))]
+    for j in range(min(extra, len(idx) - 1)):
+        out.append(tuple(map(float, (tasks[idx[j]] + tasks[idx[-1 - j]]) / 2)))
+    return out
+
+
+def _select(rows: list[dict[str, Any]], tol: float) -> tuple[dict[str, Any], bool]:
+    """Eligible: no setting worse than the reference by more than ``tol`` and no more
+    collapses; best geometric mean ratio among them, ties (within 0.5 %) to the larger α
+    (the smaller step). None eligible: the least harmful (smallest worst ratio)."""
+    for r in rows:
+        r["eligible"] = bool(r["ratio_max"] <= 1.0 + tol and r["collapsed"] <= r["reference_collapsed"])
+    ok = [r for r in rows if r["eligible"]]
+    if not ok:
+        return min(rows, key=lambda r: (r["ratio_max"], r["ratio_gmean"])), False
+    best = min(r["ratio_gmean"] for r in ok)
+    close = [r for r in ok if r["ratio_gmean"] <= best * 1.005]
+    return max(close, key=lambda r: (r["candidate"]["alpha"], -r["ratio_gmean"])), True
+
+
+def _ratios(cand: list[float], ref: list[float]) -> list[float]:
+    # A small floor keeps settings where both costs are ~0 from dominating the ratios.
+    floor = 1e-9 * max(max(ref), 1e-300)
+    return [(c + floor) / (f + floor) for c, f in zip(cand, ref)]
+
+
+def _score(cands: list[dict[str, Any]], costs: list[list[float]], collapses: list[int],
+           ref_costs: list[float], ref_collapses: int, tol: float) -> tuple[list[dict[str, Any]], dict[str, Any], bool]:
+    rows = []
+    for cand, med, col in zip(cands, costs, collapses):
+        rat = _ratios(med, ref_costs)
+        rows.append({"candidate": cand, "median_cost": med, "ratios": rat, "ratio_max": float(max(rat)),
+                     "ratio_gmean": float(math.exp(np.mean(np.log(rat)))), "collapsed": int(col),
+                     "reference_collapsed": int(ref_collapses)})
+    chosen, ok = _select(rows, tol)
+    return rows, chosen, ok
+
+
+def _medians_shipped(model: KoopmanModel, system: str, settings: list[tuple[float, ...]], opts: list[dict[str, Any]],
+                     law: str, episodes: int, steps: int | None, seed: int, progress: bool) -> list[tuple[list[float], int]]:
+    from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many
+
+    method = {"robust": "mako_robust", "nominal": "mako", "none": "mako_frozen"}[law]
+    cfgs = [EvalConfig(system=system, methods=(method if o else "mako_frozen",), settings=tuple(settings),
+                       episodes=episodes, steps=steps, seed=seed, method_options={method: o} if o else {})
+            for o in opts]
+    evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [model]} for _ in cfgs])
+    out = []
+    for ev in evs:
+        (per,) = ev["results"].values()
+        out.append(([float(np.median([e["total_cost"] for e in eps])) for eps in per],
+                    int(sum(collapsed(system, e) for eps in per for e in eps))))
+    return out
+
+
+def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., Any], resets: list[Callable[..., Any]],
+                    settings: list[tuple[float, ...]], opts: list[dict[str, Any]], law: str, episodes: int, steps: int,
+                    cost: Any, done: Any, seed: int, threshold: float | None, progress: bool) -> list[tuple[list[float], int]]:
+    from mako_rs._loop import run_episodes
+    from mako_rs.evaluation import _progress, collapsed
+
+    method = {"robust": "mako_robust", "nominal": "mako", "none": "mako_frozen"}[law]
+    bar = _progress(len(opts), f"{spec.name} tuning", progress, unit="candidate")
+    out = []
+    try:
+        for o in opts:
+            meds, col = [], 0
+            for reset in resets:
+                ev = run_episodes(model, spec, step, settings, reset=reset, methods=(method if o else "mako_frozen",),
+                                  episodes=episodes, steps=steps, cost=cost, done=done, seed=seed, controller=o or None,
+                                  regulation_threshold=threshold, progress=False)
+                (per,) = ev["results"].values()
+                meds += [float(np.median([e["total_cost"] for e in eps])) for eps in per]
+                col += int(sum(collapsed(spec.name, e, threshold) for eps in per for e in eps))
+            out.append((meds, col))
+            bar.update(1)
+    finally:
+        bar.close()
+    return out
+
+
+def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None, step: Callable[..., Any] | None = None,
+                    reset: Callable[..., Any] | Sequence[Callable[..., Any]] | None = None, *,
+                    settings: Any = None, candidates: list[dict[str, Any]] | None = None, law: str = "robust",
+                    episodes: int = 2, steps: int | None = None, cost: Any = None, done: Any = None,
+                    regulation_threshold: float | None = None, seed: int = 0, tolerance: float = TOLERANCE,
+                    write: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Tune α, κ and the terminal mode of ``model``'s adaptive controllers in closed loop.
+
+    ``system``: a shipped plant's name (simulated by the Rust plants; ``step``/``reset`` not
+    needed), or the :class:`SystemSpec` of a user's plant with its ``step(x, u, θ, rng)``
+    and ``reset(rng, θ)`` (a list of resets: several start protocols, every one scored);
+    None: the spec the model file carries, or its shipped plant. ``settings``: parameter
+    settings (default: :func:`tuning_settings`). ``write``: record the choice in the model
+    file, so that controllers of that file default to it.
+
+    Returns the record: ``chosen`` options, ``eligible`` (False when adaptation was worse
+    than frozen somewhere for every candidate), the rule and the score table.
+    """
+    if not isinstance(model, KoopmanModel):
+        raise ConfigError(f"tune_adaptation needs a KoopmanModel, got {model!r}")
+    if law not in ("robust", "nominal"):
+        raise ConfigError(f"law must be 'robust' or 'nominal', got {law!r}")
+    from mako_rs._control import resolve_spec
+    from mako_rs._plant import SYSTEMS
+
+    spec = resolve_spec(model, system)
+    shipped = step is None and spec.name in SYSTEMS
+    if not shipped and (step is None or reset is None):
+        raise ConfigError(f"{spec.name!r} is not a shipped plant: pass its step(x, u, theta, rng) and reset(rng, theta)")
+    th = [tuple(map(float, np.atleast_1d(s))) for s in (settings if settings is not None else tuning_settings(model))]
+    cands = candidates if candidates is not None else candidate_grid(spec)
+    for c in cands:
+        bad = sorted(set(c) - set(TUNED_OPTIONS))
+        if bad:
+            raise ConfigError(f"candidate options {bad} cannot be tuned; valid: {', '.join(TUNED_OPTIONS)}")
+    t0 = time.perf_counter()
+    opts: list[dict[str, Any]] = [{}] + [dict(c) for c in cands]  # {} = the frozen reference
+    if shipped:
+        res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
+    else:
+        resets = list(reset) if isinstance(reset, (list, tuple)) else [reset]
+        res = _medians_python(model, spec, step, resets, th, opts, law, episodes, steps or 200, cost, done, seed,  # type: ignore[arg-type]
+                              regulation_threshold, progress)
+    (ref, ref_col), rest = res[0], res[1:]
+    rows, chosen, ok = _score(cands, [r[0] for r in rest], [r[1] for r in rest], ref, ref_col, tolerance)
+    record = {
+        "version": 1, "method": "closed_loop", "law": law, "reference": "mako_frozen",
+        "rule": (f"eligible: median cost <= (1 + {tolerance}) x MAKO-frozen's at every setting and no more collapsed "
+                 "episodes; chosen: the lowest geometric-mean ratio among them (ties within 0.5 % to the larger "
+                 "alpha); none eligible: the smallest worst-setting ratio"),
+        "chosen": dict(chosen["candidate"]), "eligible": ok, "ratio_gmean": chosen["ratio_gmean"],
+        "ratio_max": chosen["ratio_max"], "settings": [list(s) for s in th], "episodes": episodes,
+        "steps": steps, "seed": seed, "protocols": 1 if shipped else len(resets),
+        "reference_median_cost": ref, "reference_collapsed": ref_col, "table": rows,
+        "seconds": time.perf_counter() - t0,
+    }
+    _conclude(model, record, write)
+    return record
+
+
+def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict[str, Any]] | None = None,
+                     split: str = "test", tolerance: float = TOLERANCE, write: bool = True,
+                     progress: bool = True) -> dict[str, Any]:
+    """Tune α and κ from logged data only: the law replayed along held-out episodes from the
+    mean operators, scored by the ratio of adapted to frozen 15-step prediction error per
+    task, with the same rule as :func:`tune_adaptation` (no task worse than frozen). Weaker
+    than closed loop: a law that predicts better can still control worse."""
+    from mako_rs._replay import replay_table
+
+    spec = model.spec
+    if spec is None:
+        spec = system_spec(model.system)
+    cands = candidates if candidates is not None else [
+        {"alpha": c["alpha"], "input_weight": c["input_weight"]} for c in candidate_grid(spec, terminals=[spec.terminal])]
+    t0 = time.perf_counter()
+    table = replay_table(model, dataset, cands, split=split, progress=progress)
+    rows = []
+    for cand, r in zip(cands, table):
+        rat = [float(v) for v in r["ratio_per_task"]]
+        rows.append({"candidate": cand, "ratios": rat, "ratio_max": float(max(rat)),
+                     "ratio_gmean": float(math.exp(np.mean(np.log(np.maximum(rat, 1e-300))))),
+                     "collapsed": 0, "reference_collapsed": 0})
+    chosen, ok = _select(rows, tolerance)
+    record = {
+        "version": 1, "method": "replay", "law": "robust", "reference": "mako_frozen",
+        "rule": (f"eligible: replayed 15-step prediction error <= (1 + {tolerance}) x the mean operators' on every "
+                 "task; chosen: the lowest geometric-mean ratio (ties within 0.5 % to the larger alpha)"),
+        "chosen": dict(chosen["candidate"]), "eligible": ok, "ratio_gmean": chosen["ratio_gmean"],
+        "ratio_max": chosen["ratio_max"], "split": split, "table": rows, "seconds": time.perf_counter() - t0,
+    }
+    _conclude(model, record, write)
+    return record
+
+
+def _conclude(model: KoopmanModel, record: dict[str, Any], write: bool) -> None:
+    if not record["eligible"]:
+        warnings.warn(
+            f"{model.path}: no candidate was as good as MAKO-frozen at every setting (best worst-setting ratio "
+            f"{record['ratio_max']:.2f}); kept the least harmful {record['chosen']} -- consider adaptation='none' "
+            "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=3)
+    if write:
+        write_tuning(model.path, record)
+
+
+def format_table(record: dict[str, Any]) -> str:
+    """The score table as markdown (chosen row marked)."""
+    lines = ["| alpha | input_weight | terminal | geo-mean ratio | worst ratio | collapsed | eligible |",
+             "|---|---|---|---|---|---|---|"]
+    for r in record["table"]:
+        c = r["candidate"]
+        mark = " **chosen**" if c == record["chosen"] else ""
+        lines.append(f"| {c['alpha']} | {c['input_weight']} | {c.get('terminal', '-')} | {r['ratio_gmean']:.3f} | "
+                     f"{r['ratio_max']:.3f} | {r['collapsed']} (frozen {r['reference_collapsed']}) | "
+                     f"{'yes' if r['eligible'] else 'no'}{mark} |")
+    return "\n".join(lines)
+
+
+def write_tuning(path: str | os.PathLike[str], record: dict[str, Any] | None) -> None:
+    """Set (or with None remove) the ``adaptation_tuning`` metadata of a model file in place:
+    the safetensors header is rewritten, the tensors are copied verbatim, atomically."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise MakoIOError(f"{p}: cannot read the model file: {e}") from None
+    if len(data) < 8:
+        raise ConfigError(f"{p}: not a safetensors file")
+    (hlen,) = struct.unpack("<Q", data[:8])
+    try:
+        header = json.loads(data[8:8 + hlen])
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: not a safetensors header: {e}") from None
+    meta = header.setdefault("__metadata__", {})
+    if record is None:
+        meta.pop(METADATA_KEY, None)
+    else:
+        meta[METADATA_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
+    tmp = p.with_name(p.name + ".tmp")
+    try:
+        tmp.write_bytes(struct.pack("<Q", len(text)) + text + data[8 + hlen:])
+        KoopmanModel.load(tmp)  # the engine must read what was written
+        os.replace(tmp, p)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise MakoIOError(f"{p}: cannot write the model file: {e}") from None
+    except Exception:
+        tmp.unlink(missing_ok=True)
+        raise
