@@ -47,7 +47,9 @@ SPEC = mk.SystemSpec(
     u_low=U_BOX[0],
     u_high=U_BOX[1],
     x_ref=[R_REF, 0.0, 0.0, 0.0],  # the ball still, the beam level
-    q=[1.0, 0.0, 0.0, 0.0],  # regulate the ball's position
+    # the ball's position; the small weights on its speed and the beam's angle and rate give
+    # the unstable plant's plan some damping (with q = [1, 0, 0, 0] no method regulates from rest)
+    q=[1.0, 0.1, 0.1, 0.1],
     r=0.01,
     state_names=["r", "r_dot", "alpha", "alpha_dot"],
     input_names=["torque"],

@@ -1,0 +1,162 @@
+"""A family of five plants nobody tuned mako for (common.PLANTS): for each, collect
+multi-task data from its Python simulator, meta-train a MAKO model (quick preset, CPU),
+and control it with MAKO-Robust, MAKO (nominal law) and MAKO-frozen at its five parameter
+settings from both start protocols (from rest, near the set point).
+
+    python examples/plant_family/run.py [--plants thermal dc_motor] [--out runs/plant_family]
+        [--episodes 5] [--steps N] [--label before] [--controller KEY=VALUE ...] [--skip-train]
+
+A plant whose model file exists is not collected nor trained again (delete the folder to
+retrain). Writes OUT/<plant>/eval_<label>_<protocol>.json; table.py prints them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import mako_rs as mk
+import numpy as np
+from mako_rs.evaluation import summarize
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import PLANTS, PROTOCOLS, check_reachable, load_plant, reset_for, where  # noqa: E402
+
+METHODS = ("mako_robust", "mako", "mako_frozen")
+ROW_KEYS = ("cost_median", "cost_mean", "cost_std", "final_cost_median", "regulated", "regulated_episodes",
+            "collapsed", "diverged", "episodes", "fallbacks", "steps_mean")
+
+
+def option_value(text: str) -> Any:
+    """A controller option's value from the command line: JSON (numbers, true/false,
+    lists), else the string itself (solver=clarabel)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def controller_options(pairs: list[str]) -> dict[str, Any]:
+    opts = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--controller wants KEY=VALUE, got {pair!r}")
+        opts[key.strip()] = option_value(value.strip())
+    return opts
+
+
+def prepare(plant: ModuleType, folder: Path, args: argparse.Namespace) -> tuple[mk.KoopmanModel, dict]:
+    """The plant's model: the existing file, else collect + train (timings in timing.json)."""
+    name = plant.SPEC.name
+    path = folder / f"{name}_mako.safetensors"
+    timing_file = folder / "timing.json"
+    if path.exists():
+        timing = json.loads(timing_file.read_text()) if timing_file.exists() else {}
+        print(f"[{name}] reusing {path}")
+        return mk.KoopmanModel.load(path), timing
+    if args.skip_train:
+        raise SystemExit(f"[{name}] --skip-train but no model at {path}")
+    folder.mkdir(parents=True, exist_ok=True)
+    data = folder / f"{name}.npz"
+    t0 = time.perf_counter()
+    d = mk.collect_dataset(plant.SPEC, plant.step, plant.reset, plant.task_params(args.tasks, args.seed), data,
+                           done=getattr(plant, "done", None), train_windows=args.train_windows,
+                           val_windows=args.train_windows // 10, test_windows=args.train_windows // 10,
+                           seed=args.seed, progress=False)
+    cfg = json.loads(str(d["config"]))
+    timing = {"collect_s": time.perf_counter() - t0, "sim_steps": cfg["steps"]}
+    print(f"[{name}] dataset: {args.tasks} tasks, {cfg['steps']} simulator steps, {timing['collect_s']:.1f} s")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "mako_train", "--data", str(data), "--out", str(folder),
+                    "--preset", args.preset, "--seed", str(args.seed), "--quiet"], check=True)
+    timing["train_s"] = time.perf_counter() - t0
+    print(f"[{name}] trained in {timing['train_s']:.1f} s")
+    timing_file.write_text(json.dumps(timing, indent=1))
+    return mk.KoopmanModel.load(path), timing
+
+
+def evaluate(plant: ModuleType, model: mk.KoopmanModel, protocol: str, args: argparse.Namespace,
+             opts: dict[str, Any]) -> dict[str, Any]:
+    """All methods at the plant's settings from one start protocol, summarized."""
+    steps = args.steps or plant.STEPS
+    t0 = time.perf_counter()
+    ev = mk.run_episodes(model, plant.SPEC, plant.step, plant.SETTINGS, reset=reset_for(plant, protocol),
+                         methods=METHODS, episodes=args.episodes, steps=steps, cost=plant.cost, seed=args.seed,
+                         controller=opts, regulation_threshold=plant.REGULATED, progress=False)
+    seconds = time.perf_counter() - t0
+    rows = {(r["method"], r["setting"]): r for r in summarize(ev)}
+    settings = []
+    for si, th in enumerate(plant.SETTINGS):
+        per = {m: {k: rows[(m, si)][k] for k in ROW_KEYS} for m in METHODS}
+        for m in METHODS:
+            per[m]["episode_costs"] = [e["total_cost"] for e in ev["results"][m][si]]
+        frozen = per["mako_frozen"]["cost_median"]
+        settings.append({"params": list(th), "where": where(th, plant.NOMINAL, plant.TRAIN_RANGE),
+                         "methods": per, "ratio": per["mako_robust"]["cost_median"] / frozen if frozen > 0 else None})
+    return {"plant": plant.SPEC.name, "protocol": protocol, "label": args.label, "controller": opts,
+            "resolved_controller": ev["config"]["controllers"], "episodes": args.episodes, "steps": steps,
+            "seed": args.seed, "regulation_threshold": plant.REGULATED, "param_names": list(plant.SPEC.param_names),
+            "eval_s": seconds, "settings": settings}
+
+
+def show(res: dict[str, Any]) -> None:
+    print(f"  {res['protocol']:<5} {'setting':<18}{'robust':>11}{'mako':>11}{'frozen':>11}  ratio  collapsed r/n/f  regulated r/n/f")
+    for s in res["settings"]:
+        m = s["methods"]
+        costs = "".join(f"{m[k]['cost_median']:>11.3g}" for k in METHODS)
+        ratio = "  -  " if s["ratio"] is None else f"{s['ratio']:5.2f}"
+        coll = "/".join(str(m[k]["collapsed"]) for k in METHODS)
+        reg = "/".join(str(m[k]["regulated_episodes"]) for k in METHODS)
+        print(f"        {str(tuple(s['params'])) + ' ' + s['where'][:3]:<18}{costs}  {ratio}  {coll:<15}  {reg}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--plants", nargs="+", default=list(PLANTS), choices=PLANTS)
+    p.add_argument("--protocols", nargs="+", default=list(PROTOCOLS), choices=PROTOCOLS)
+    p.add_argument("--out", type=Path, default=Path("runs/plant_family"))
+    p.add_argument("--episodes", type=int, default=5, help="per setting and method")
+    p.add_argument("--steps", type=int, default=None, help="per episode (default: the plant's STEPS)")
+    p.add_argument("--label", default="before", help="names the eval files: eval_<label>_<protocol>.json")
+    p.add_argument("--controller", action="append", default=[], metavar="KEY=VALUE",
+                   help="controller option for every controller (repeatable), e.g. alpha=1.2")
+    p.add_argument("--skip-train", action="store_true", help="never train: fail when a model file is missing")
+    p.add_argument("--preset", default="quick", choices=("tiny", "quick", "full"))
+    p.add_argument("--tasks", type=int, default=8)
+    p.add_argument("--train-windows", type=int, default=5000, help="per task")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    opts = controller_options(args.controller)
+    for name in args.plants:
+        plant = load_plant(name)
+        for problem in check_reachable(plant):
+            print(f"warning: {problem}")
+        folder = args.out / name
+        model, timing = prepare(plant, folder, args)
+        for protocol in args.protocols:
+            res = evaluate(plant, model, protocol, args, opts)
+            res["timing"] = {**timing, "eval_s": res["eval_s"]}
+            path = folder / f"eval_{args.label}_{protocol}.json"
+            path.write_text(json.dumps(res, indent=1, default=_jsonable))
+            print(f"[{name}] {protocol}: {res['eval_s']:.1f} s -> {path}")
+            show(res)
+    return 0
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(f"not JSON: {type(v).__name__}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
