@@ -75,7 +75,7 @@ def prepare(plant: ModuleType, folder: Path, args: argparse.Namespace) -> tuple[
     print(f"[{name}] dataset: {args.tasks} tasks, {cfg['steps']} simulator steps, {timing['collect_s']:.1f} s")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mako_train", "--data", str(data), "--out", str(folder),
-                    "--preset", args.preset, "--seed", str(args.seed), "--quiet"], check=True)
+                    "--preset", args.preset, "--seed", str(args.seed), "--quiet", "--tune", "none"], check=True)
     timing["train_s"] = time.perf_counter() - t0
     print(f"[{name}] trained in {timing['train_s']:.1f} s")
     timing_file.write_text(json.dumps(timing, indent=1))

@@ -384,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--episodes", type=_POSITIVE, default=2, help="episodes per setting and start protocol")
     pt.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: shipped episode length; 200)")
     pt.add_argument("--law", choices=("robust", "nominal"), default="robust")
-    pt.add_argument("--seed", type=_NONNEG, default=0)
+    pt.add_argument("--seed", type=_NONNEG, default=1, help="of the episodes (default 1: held out from eval's 0)")
     pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
     pt.add_argument("--table", help="also write the score table (markdown) to this file")
     pt.add_argument("--no-progress", action="store_true")

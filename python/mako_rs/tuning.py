@@ -169,7 +169,7 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
                     reset: Callable[..., Any] | Sequence[Callable[..., Any]] | None = None, *,
                     settings: Any = None, candidates: list[dict[str, Any]] | None = None, law: str = "robust",
                     episodes: int = 2, steps: int | None = None, cost: Any = None, done: Any = None,
-                    regulation_threshold: float | None = None, seed: int = 0, tolerance: float = TOLERANCE,
+                    regulation_threshold: float | None = None, seed: int = 1, tolerance: float = TOLERANCE,
                     write: bool = True, progress: bool = True) -> dict[str, Any]:
     """Tune α, κ and the terminal mode of ``model``'s adaptive controllers in closed loop.
 
@@ -177,8 +177,9 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     needed), or the :class:`SystemSpec` of a user's plant with its ``step(x, u, θ, rng)``
     and ``reset(rng, θ)`` (a list of resets: several start protocols, every one scored);
     None: the spec the model file carries, or its shipped plant. ``settings``: parameter
-    settings (default: :func:`tuning_settings`). ``write``: record the choice in the model
-    file, so that controllers of that file default to it.
+    settings (default: :func:`tuning_settings`). ``seed``: of the initial states and noise
+    (default 1, so that an evaluation with its default seed 0 is held out). ``write``:
+    record the choice in the model file, so that controllers of that file default to it.
 
     Returns the record: ``chosen`` options, ``eligible`` (False when adaptation was worse
     than frozen somewhere for every candidate), the rule and the score table.

@@ -167,10 +167,14 @@ def _tune(model_path: Path, data: Path, how: str, quiet: bool) -> None:
         print("note: mako_rs is not installed, so the adaptation options were not tuned (mako tune MODEL later)")
         return
     model = mk.KoopmanModel.load(model_path)
-    if how == "closed-loop" or (how == "auto" and model.system in mk.SYSTEMS):
-        rec = tune_adaptation(model, progress=not quiet)
-    else:
-        rec = tune_from_replay(model, data, progress=not quiet)
+    try:
+        if how == "closed-loop" or (how == "auto" and model.system in mk.SYSTEMS):
+            rec = tune_adaptation(model, progress=not quiet)
+        else:
+            rec = tune_from_replay(model, data, progress=not quiet)
+    except (mk.exceptions.MakoError, AttributeError) as e:  # the model is written: keep it
+        print(f"note: the adaptation options were not tuned ({e}); the spec's defaults apply (mako tune MODEL later)")
+        return
     print(
         f"adaptation tuned ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): {rec['chosen']}, "
         f"geometric-mean ratio to frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
