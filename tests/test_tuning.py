@@ -167,3 +167,37 @@ def test_shipped_evaluation_is_quiet_when_healthy():
         ev = evaluate(EvalConfig(system="grn", methods=("mako_robust",), settings=((5.0, 5.0),), episodes=2),
                       progress=False)
     assert all(np.isfinite(e["total_cost"]) for e in ev["results"]["mako_robust"][0])
+
+
+def test_tuner_prefers_the_small_step_where_large_steps_predict_better_but_control_worse(tmp_path):
+    """x1 (controlled, noisy) has exact operators; x2 (not weighted by Q) decays at a rate c the
+    task means get wrong. A large step fixes x2's prediction, so it predicts the closed loop's
+    own data better, but it also fits x1's noise into x1's operators and controls worse."""
+    spec = mk.SystemSpec("two_mode", state_dim=2, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[0.5, 0.0],
+                         q=[1.0, 0.0], r=0.01, terminal="soft", param_names=["c"])
+    cs = (0.3, 0.99)
+    A = np.array([[[0.9, 0.0], [0.0, c]] for c in cs])
+    meta = {"task_params": json.dumps([[c] for c in cs]), "spec": spec.to_json(), "system": spec.name}
+    model = mk.KoopmanModel.load(write_model(tmp_path / "m.safetensors", spec.name, [(np.eye(2), np.zeros(2))], A,
+                                             np.array([[[0.5], [0.0]]] * 2), np.array([np.eye(2)] * 2),
+                                             np.zeros(2), np.ones(2), np.zeros(1), np.ones(1), metadata=meta))
+
+    def step(x, u, theta, rng):
+        return np.array([0.9 * x[0] + 0.5 * np.clip(u[0], -1, 1) + 0.02 * rng.standard_normal(), theta[0] * x[1]])
+
+    def reset(rng, theta):
+        return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-2, 2)])
+
+    settings = [[c] for c in cs]
+    one_step, cost = {}, {}
+    for a in (1.0, 1.999):
+        ev = mk.run_episodes(model, spec, step, settings, reset=reset, methods=("mako_robust",), episodes=3,
+                             steps=150, controller={"alpha": a}, seed=1, progress=False)
+        eps = [e for es in ev["results"]["mako_robust"] for e in es]
+        one_step[a] = np.mean([np.mean(e["g_err_norm"][1:]) for e in eps])  # a priori, every state (ψ = id)
+        cost[a] = np.median([e["total_cost"] for e in eps])
+    assert one_step[1.0] < 0.5 * one_step[1.999] and cost[1.0] > 1.3 * cost[1.999], (one_step, cost)
+    cands = [{"alpha": a, "input_weight": 1.0, "terminal": "soft"} for a in (1.0, 1.999)]
+    rec = tuning.tune_adaptation(model, spec, step, reset, settings=settings, candidates=cands, episodes=3, steps=150,
+                                 write=False, progress=False)
+    assert rec["chosen"]["alpha"] == 1.999, tuning.format_table(rec)

@@ -26,7 +26,7 @@ import numpy as np
 from mako_rs.evaluation import summarize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PLANTS, PROTOCOLS, check_reachable, load_plant, reset_for, where  # noqa: E402
+from common import PLANTS, PROTOCOLS, check_reachable, load_plant, reset_for, where
 
 METHODS = ("mako_robust", "mako", "mako_frozen")
 ROW_KEYS = ("cost_median", "cost_mean", "cost_std", "final_cost_median", "regulated", "regulated_episodes",
@@ -82,6 +82,29 @@ def prepare(plant: ModuleType, folder: Path, args: argparse.Namespace) -> tuple[
     return mk.KoopmanModel.load(path), timing
 
 
+def tuned(plant: ModuleType, model: mk.KoopmanModel, folder: Path, retune: bool) -> mk.KoopmanModel:
+    """A copy of the model with its adaptation options tuned in closed loop (mk.tune_adaptation:
+    both start protocols, at the training tasks, seed 1, held out from the evaluation's 0);
+    the score table goes to tuning.md."""
+    import shutil
+
+    from mako_rs.tuning import format_table
+
+    path = folder / f"{plant.SPEC.name}_mako_tuned.safetensors"
+    if retune or not path.exists():
+        shutil.copyfile(model.path, path)
+        t0 = time.perf_counter()
+        rec = mk.tune_adaptation(mk.KoopmanModel.load(path), plant.SPEC, plant.step,
+                                 [reset_for(plant, p) for p in PROTOCOLS], steps=plant.STEPS, cost=plant.cost,
+                                 done=getattr(plant, "done", None), regulation_threshold=plant.REGULATED,
+                                 progress=False)
+        (folder / "tuning.md").write_text(f"chosen {rec['chosen']} in {time.perf_counter() - t0:.1f} s\n\n"
+                                          + format_table(rec) + "\n")
+        print(f"[{plant.SPEC.name}] tuned in {time.perf_counter() - t0:.1f} s: {rec['chosen']} "
+              f"(geo-mean ratio {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f})")
+    return mk.KoopmanModel.load(path)
+
+
 def evaluate(plant: ModuleType, model: mk.KoopmanModel, protocol: str, args: argparse.Namespace,
              opts: dict[str, Any]) -> dict[str, Any]:
     """All methods at the plant's settings from one start protocol, summarized."""
@@ -128,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", action="append", default=[], metavar="KEY=VALUE",
                    help="controller option for every controller (repeatable), e.g. alpha=1.2")
     p.add_argument("--skip-train", action="store_true", help="never train: fail when a model file is missing")
+    p.add_argument("--tune", action="store_true", help="evaluate a copy of the model tuned in closed loop "
+                   "(mk.tune_adaptation; reused when it exists unless --retune)")
+    p.add_argument("--retune", action="store_true")
     p.add_argument("--preset", default="quick", choices=("tiny", "quick", "full"))
     p.add_argument("--tasks", type=int, default=8)
     p.add_argument("--train-windows", type=int, default=5000, help="per task")
@@ -140,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"warning: {problem}")
         folder = args.out / name
         model, timing = prepare(plant, folder, args)
+        if args.tune or args.retune:
+            model = tuned(plant, model, folder, args.retune)
         for protocol in args.protocols:
             res = evaluate(plant, model, protocol, args, opts)
             res["timing"] = {**timing, "eval_s": res["eval_s"]}

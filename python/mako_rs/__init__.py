@@ -14,6 +14,7 @@ from mako_rs._model import KoopmanModel, pretrained, pretrained_path
 from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.sweep import sweep
+from mako_rs.tuning import tune_adaptation, tune_from_replay
 
 __all__ = [
     "SYSTEMS",
@@ -40,6 +41,8 @@ __all__ = [
     "sweep",
     "system_info",
     "system_spec",
+    "tune_adaptation",
+    "tune_from_replay",
     "write_dataset",
 ]
 
