@@ -73,7 +73,9 @@ clean:
 
 # Rebuild the shipped models (python/mako_rs/models) from scratch: datasets (SPEC §2,
 # seed 0; DeSKO: nominal parameters only, as many windows as MAKO gets in total, seed 1),
-# then the quick preset, seed 0. Takes ~15 min on 2 idle cores.
+# then the quick preset, seed 0. Takes ~15 min on 2 idle cores. The shipped models keep the
+# paper's hand-chosen adaptation options (--tune none): closed-loop tuning was no better beyond
+# seed noise on any of the three systems (docs/studies/adaptation_any_plant.md).
 PRESET ?= quick
 models: build
 	mkdir -p data runs/$(PRESET)
@@ -82,7 +84,7 @@ models: build
 	  test -f data/$$s.npz || $(VENV)/bin/mako dataset $$s --out data/$$s.npz --seed 0; \
 	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
 	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
-	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 --tune none || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
 	  for k in mako desko; do \
 	    cp runs/$(PRESET)/$${s}_$$k.safetensors runs/$(PRESET)/$${s}_$$k.json python/mako_rs/models/; \
@@ -127,6 +129,6 @@ sweep-study: build
 SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
-	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune none || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
 	done; done

@@ -84,7 +84,8 @@ def prepare(plant: ModuleType, folder: Path, args: argparse.Namespace) -> tuple[
 
 def tuned(plant: ModuleType, model: mk.KoopmanModel, folder: Path, retune: bool) -> mk.KoopmanModel:
     """A copy of the model with its adaptation options tuned in closed loop (mk.tune_adaptation:
-    both start protocols, at the training tasks, seed 1, held out from the evaluation's 0);
+    both start protocols, at the training tasks, seed 1, held out from the evaluation's 0; like
+    the evaluation, without the data-collection stop `done`);
     the score table goes to tuning.md."""
     import shutil
 
@@ -96,7 +97,7 @@ def tuned(plant: ModuleType, model: mk.KoopmanModel, folder: Path, retune: bool)
         t0 = time.perf_counter()
         rec = mk.tune_adaptation(mk.KoopmanModel.load(path), plant.SPEC, plant.step,
                                  [reset_for(plant, p) for p in PROTOCOLS], steps=plant.STEPS, cost=plant.cost,
-                                 done=getattr(plant, "done", None), regulation_threshold=plant.REGULATED,
+                                 regulation_threshold=plant.REGULATED,
                                  progress=False)
         (folder / "tuning.md").write_text(f"chosen {rec['chosen']} in {time.perf_counter() - t0:.1f} s\n\n"
                                           + format_table(rec) + "\n")

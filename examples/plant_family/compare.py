@@ -1,0 +1,49 @@
+"""Two labels of the family's evaluations side by side (e.g. before and after the tuning
+work): per plant and start protocol, the largest and the geometric-mean ratio of
+MAKO-Robust's median cost to MAKO-frozen's over the five settings, and collapsed episodes.
+
+    python examples/plant_family/compare.py [--out runs/plant_family] [--labels before after]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import PLANTS  # noqa: E402
+from table import load  # noqa: E402
+
+
+def summary(res: dict) -> tuple[float, float, int, int]:
+    ratios = [s["ratio"] for s in res["settings"] if s["ratio"] is not None]
+    col = [sum(s["methods"][m]["collapsed"] for s in res["settings"]) for m in ("mako_robust", "mako_frozen")]
+    return max(ratios), math.exp(sum(math.log(r) for r in ratios) / len(ratios)), col[0], col[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("runs/plant_family"))
+    p.add_argument("--labels", nargs=2, default=["before", "after"])
+    p.add_argument("--plants", nargs="+", default=list(PLANTS), choices=PLANTS)
+    args = p.parse_args(argv)
+    a, b = ({(r["plant"], r["protocol"]): r for r in load(args.out, lab, args.plants)} for lab in args.labels)
+    la, lb = args.labels
+    print(f"| plant | protocol | max ratio {la} | {lb} | geo-mean ratio {la} | {lb} | "
+          f"collapsed robust/frozen {la} | {lb} | chosen in {lb} |")
+    print("|---|---|---:|---:|---:|---:|---|---|---|")
+    for key in a:
+        if key not in b:
+            continue
+        (ma, ga, ca, fa), (mb, gb, cb, fb) = summary(a[key]), summary(b[key])
+        chosen = {k: v for k, v in b[key]["resolved_controller"]["mako_robust"].items()
+                  if k in ("alpha", "input_weight", "terminal")}
+        print(f"| {key[0]} | {key[1]} | {ma:.3g} | {mb:.3g} | {ga:.3g} | {gb:.3g} | {ca}/{fa} | {cb}/{fb} | "
+              f"α={chosen['alpha']}, κ={chosen['input_weight']}, {chosen['terminal']} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
