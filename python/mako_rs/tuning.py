@@ -203,12 +203,20 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
             raise ConfigError(f"candidate options {bad} cannot be tuned; valid: {', '.join(TUNED_OPTIONS)}")
     t0 = time.perf_counter()
     opts: list[dict[str, Any]] = [{}] + [dict(c) for c in cands]  # {} = the frozen reference
-    if shipped:
-        res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
-    else:
-        resets = list(reset) if isinstance(reset, (list, tuple)) else [reset]
-        res = _medians_python(model, spec, step, resets, th, opts, law, episodes, steps or 200, cost, done, seed,  # type: ignore[arg-type]
-                              regulation_threshold, progress)
+    resets = list(reset) if isinstance(reset, (list, tuple)) else [reset]
+    from mako_rs._diagnose import CollapseWarning
+    from mako_rs.evaluation import OutOfTrainingRangeWarning
+
+    with warnings.catch_warnings():
+        # Candidates that collapse are what the score table reports; one warning per bad
+        # candidate would bury the result.
+        warnings.simplefilter("ignore", CollapseWarning)
+        warnings.simplefilter("ignore", OutOfTrainingRangeWarning)
+        if shipped:
+            res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
+        else:
+            res = _medians_python(model, spec, step, resets, th, opts, law, episodes, steps or 200, cost, done,  # type: ignore[arg-type]
+                                  seed, regulation_threshold, progress)
     (ref, ref_col), rest = res[0], res[1:]
     rows, chosen, ok = _score(cands, [r[0] for r in rest], [r[1] for r in rest], ref, ref_col, tolerance)
     record = {
