@@ -23,7 +23,8 @@ class SystemSpec:
     """What the controller needs of a plant. Vectors are physical units except ``q``, ``r``
     (diagonal weights on normalized coordinates, SPEC §5); a scalar is broadcast to the
     dimension. Options left ``None`` take the core's defaults (α = 1.5, ε_w = 1e-6,
-    ε_v = 1e-4, H = 16, hard-then-soft terminal on all components, e_w = 1, first move
+    ε_v = 1e-4, H = 16, the soft terminal problem (docs/spec.md §5; the
+    shipped plants keep the paper's hard-then-soft) on all components, e_w = 1, first move
     penalized against the last input); the resolved values are what the fields then hold.
 
     ``u_ref``: the input held before an episode's first step (the first move is penalized

@@ -71,8 +71,9 @@ def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
 def candidate_grid(spec: SystemSpec, alphas: Sequence[float] = DEFAULT_ALPHAS,
                    input_weights: Sequence[float] = DEFAULT_INPUT_WEIGHTS,
                    terminals: Sequence[str] | None = None) -> list[dict[str, Any]]:
-    """α × κ × terminal mode (the spec's mode and soft), the spec's own α always included."""
-    modes = list(dict.fromkeys(terminals if terminals is not None else (spec.terminal, "soft")))
+    """α × κ × terminal mode (the spec's, soft and hard-then-soft), the spec's own α always
+    included."""
+    modes = list(dict.fromkeys(terminals if terminals is not None else (spec.terminal, "soft", "hard_then_soft")))
     al = sorted({float(a) for a in alphas} | {float(spec.alpha)})
     return [{"alpha": a, "input_weight": float(k), "terminal": t} for t in modes for k in input_weights for a in al]
 

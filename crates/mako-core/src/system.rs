@@ -287,7 +287,9 @@ impl SystemSpec {
             eps_w: DEFAULT_EPS_W,
             eps_v: DEFAULT_EPS_V,
             horizon: 16,
-            mode: TerminalMode::HardThenSoft,
+            // A user's plant: soft (docs/spec.md §5 — hard-then-soft is the paper's form and
+            // stays the shipped plants' default, set in `control_spec`).
+            mode: TerminalMode::SoftOnly,
             terminal: TerminalComponents::All,
             end_weight: 1.0,
             penalize_first_move: true,
@@ -319,6 +321,7 @@ impl System {
             eps_w,
             eps_v,
             end_weight,
+            mode: TerminalMode::HardThenSoft,
             state_names: names(&info.state_names),
             param_names: names(&info.param_names),
             ..SystemSpec::unchecked(info.name, info.n, info.m)
@@ -344,6 +347,8 @@ mod tests {
         let ok = || SystemSpec::new("tank", 2, 1, vec![0.0], vec![1.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]);
         let s = ok().unwrap();
         assert_eq!(s.alpha, DEFAULT_ALPHA);
+        assert_eq!(s.mode, TerminalMode::SoftOnly, "a user's plant defaults to the soft terminal problem");
+        assert!(System::ALL.iter().all(|sys| sys.control_spec().mode == TerminalMode::HardThenSoft));
         assert_eq!(SystemSpec::from_json(&s.to_json()).unwrap(), s);
         let bad_box = SystemSpec::new("tank", 2, 1, vec![1.0], vec![0.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]);
         assert!(bad_box.unwrap_err().to_string().contains("u_low[0]"));
