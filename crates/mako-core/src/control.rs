@@ -144,7 +144,7 @@ impl ControllerConfig {
     }
 }
 
-pub const DEFAULT_GUARD_MARGIN: f64 = 3.0;
+pub const DEFAULT_GUARD_MARGIN: f64 = 9.0;
 pub const DEFAULT_GUARD_WINDOW: f64 = 20.0;
 
 /// The guard against harmful updates. The adaptation law decreases the distance to *a*
@@ -497,8 +497,11 @@ mod tests {
 
     fn controller(guard: bool) -> Controller {
         let spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![1.0, 0.0], vec![1.0, 0.0], vec![0.01]).unwrap();
-        let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Nominal);
+        let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
         cfg.alpha = 0.5; // a long step: the law follows every sample closely
+                         // The robust law's dead zone: residuals below ε no longer update, so what a fault
+                         // taught the operators is never unlearned on clean data.
+        (cfg.eps_w, cfg.eps_v) = (0.02, 0.02);
         cfg.mode = TerminalMode::SoftOnly;
         cfg.guard = guard;
         Controller::new(exact_model(), spec, cfg).unwrap()
@@ -532,11 +535,11 @@ mod tests {
         // A faulty sensor for 40 steps (an offset the law fits), then clean data again: the
         // adapted model now predicts the clean data worse than the (exact) frozen one.
         let corrupt = |k: usize| (20..60).contains(&k);
-        let (resets_off, dist_off) = run(&mut controller(false), 120, corrupt);
+        let (resets_off, dist_off) = run(&mut controller(false), 400, corrupt);
         assert_eq!(resets_off, 0);
         assert!(dist_off > 1e-2, "the sequence must be harmful without the guard: {dist_off}");
         let mut ctrl = controller(true);
-        let (resets, dist) = run(&mut ctrl, 120, corrupt);
+        let (resets, dist) = run(&mut ctrl, 400, corrupt);
         assert!(resets >= 1, "the guard never fell back");
         assert!(dist < dist_off / 10.0, "guard on: operators {dist} from the means, off: {dist_off}");
     }
