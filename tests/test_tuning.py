@@ -152,7 +152,7 @@ def test_collapse_warning_fires_on_a_collapsed_run_and_not_on_a_healthy_one(tmp_
     with warnings.catch_warnings():
         warnings.simplefilter("error", CollapseWarning)
         mk.run_episodes(model, spec, step, [(0.1, 0.5)], **kw)
-    with pytest.warns(CollapseWarning, match=r"mako_frozen collapsed in 2 of 2 episodes at setting 0 .*terminated"):
+    with pytest.warns(CollapseWarning, match=r"mako_frozen lost control in 2 of 2 episodes at setting 0 .*terminated"):
         ev = mk.run_episodes(model, spec, wrong_sign, [(0.1, 0.5)], **kw)
     with pytest.warns(CollapseWarning) as rec:
         assert warn_collapses(ev, spec.u_low, spec.u_high, 0.01) == 1

@@ -81,7 +81,7 @@ def warn_collapses(ev: dict[str, Any], u_low: Any, u_high: Any, threshold: float
             setting = ", ".join(f"{n}={v:g}" for n, v in zip(names, ev["settings"][si])) or str(ev["settings"][si])
             common = max(set(reasons), key=reasons.count)
             advice = _ADVICE_FIXED if method in ("mako_frozen", "desko") else _ADVICE_ADAPTIVE
-            warnings.warn(f"{ev['config']['system']}: {method} collapsed in {len(reasons)} of {len(eps)} episodes at "
+            warnings.warn(f"{ev['config']['system']}: {method} lost control in {len(reasons)} of {len(eps)} episodes at "
                           f"setting {si} ({setting}), e.g. {common}; {advice}", CollapseWarning, stacklevel=3)
             issued += 1
     return issued

@@ -397,8 +397,15 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line_warning(message: Any, category: type[Warning], filename: str, lineno: int, file: Any = None,
+                      line: str | None = None) -> None:
+    """Warnings on the command line as one plain line (no source location, no code line)."""
+    print(f"mako: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    warnings.showwarning = _one_line_warning
     if argv and argv[0] == "train":
         return cmd_train(argparse.Namespace(), argv[1:])
     args = build_parser().parse_args(argv)
