@@ -201,3 +201,27 @@ def test_tuner_prefers_the_small_step_where_large_steps_predict_better_but_contr
     rec = tuning.tune_adaptation(model, spec, step, reset, settings=settings, candidates=cands, episodes=3, steps=150,
                                  write=False, progress=False)
     assert rec["chosen"]["alpha"] == 1.999, tuning.format_table(rec)
+
+
+def test_mako_tune_command_line(tmp_path, capsys):
+    from mako_rs.cli import main
+
+    model = _scalar_model(tmp_path)
+    plant = tmp_path / "toy_plant.py"
+    plant.write_text(
+        "import numpy as np\nimport mako_rs as mk\n"
+        f"SPEC = mk.SystemSpec.from_json({SPEC.to_json()!r})\n"
+        "def step(x, u, theta, rng):\n"
+        "    return np.array([theta[0] * x[0] + theta[1] * np.clip(u[0], -1, 1)])\n"
+        "def reset(rng, theta):\n"
+        "    return rng.uniform(-0.2, 0.2, size=1)\n")
+    before = tuning.tuning_record(model)
+    args = ["tune", model.path, "--plant", str(plant), "--episodes", "1", "--steps", "40", "--no-progress"]
+    assert main([*args, "--no-write"]) == 0
+    assert "chosen" in capsys.readouterr().out
+    assert tuning.tuning_record(mk.KoopmanModel.load(model.path)) == before is None
+    table = tmp_path / "table.md"
+    assert main([*args, "--table", str(table)]) == 0
+    assert tuning.tuning_record(mk.KoopmanModel.load(model.path))["method"] == "closed_loop"
+    assert "| alpha |" in table.read_text()
+    assert main(["tune", model.path, "--plant", str(tmp_path / "missing.py")]) == 2
