@@ -13,17 +13,23 @@ from types import ModuleType
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-PLANTS = ("mass_spring", "thermal", "chemostat", "dc_motor", "ball_beam")
+PLANTS = ("mass_spring", "thermal", "chemostat", "dc_motor", "ball_beam", "quad_tank", "cstr")
 PROTOCOLS = ("rest", "near")
 Range = Sequence[tuple[float, float]]
 Rhs = Callable[[np.ndarray, float, np.ndarray], np.ndarray]
 
 
 def advance(rhs: Rhs, x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generator, *,
-            dt: float, substeps: int, u_box: tuple[float, float], noise: Sequence[float]) -> np.ndarray:
+            dt: float, substeps: int, u_box: tuple[float, float] | tuple[Sequence[float], Sequence[float]],
+            noise: Sequence[float]) -> np.ndarray:
     """One control step of ``dt``: the input clipped to its box and held, ``substeps`` RK4
-    steps of ``rhs(x, u, theta)``, then Gaussian process noise (std ``noise`` per state)."""
-    uu = float(np.clip(np.asarray(u, dtype=float).reshape(-1)[0], *u_box))
+    steps of ``rhs(x, u, theta)``, then Gaussian process noise (std ``noise`` per state).
+    A scalar box (low, high) passes ``rhs`` a float (m = 1); a box of vectors (lows, highs)
+    passes the input vector of dimension m."""
+    if np.ndim(u_box[0]) == 0:
+        uu = float(np.clip(np.asarray(u, dtype=float).reshape(-1)[0], *u_box))
+    else:
+        uu = np.clip(np.asarray(u, dtype=float).reshape(-1), *u_box)
     th = np.asarray(theta, dtype=float)
     z = np.asarray(x, dtype=float).copy()
     h = dt / substeps
@@ -73,7 +79,17 @@ def reset_for(plant: ModuleType, protocol: str) -> Callable[[np.random.Generator
 
 
 def check_reachable(plant: ModuleType) -> list[str]:
-    """The settings whose set-point input ``plant.u_steady(θ)`` lies outside the input box."""
-    lo, hi = plant.SPEC.u_low[0], plant.SPEC.u_high[0]
-    return [f"{plant.SPEC.name} {th}: u_ss = {plant.u_steady(np.asarray(th)):.3f} outside [{lo}, {hi}]"
-            for th in plant.SETTINGS if not lo <= plant.u_steady(np.asarray(th)) <= hi]
+    """The settings whose set-point input ``plant.u_steady(θ)`` lies outside the input box
+    (a float for m = 1, a vector of dimension m otherwise)."""
+    if plant.SPEC.input_dim == 1:
+        lo, hi = plant.SPEC.u_low[0], plant.SPEC.u_high[0]
+        return [f"{plant.SPEC.name} {th}: u_ss = {plant.u_steady(np.asarray(th)):.3f} outside [{lo}, {hi}]"
+                for th in plant.SETTINGS if not lo <= plant.u_steady(np.asarray(th)) <= hi]
+    lo, hi = np.asarray(plant.SPEC.u_low), np.asarray(plant.SPEC.u_high)
+    out = []
+    for th in plant.SETTINGS:
+        u = np.asarray(plant.u_steady(np.asarray(th)), dtype=float)
+        if not np.all((lo <= u) & (u <= hi)):
+            out.append(f"{plant.SPEC.name} {th}: u_ss = {np.round(u, 3).tolist()} outside "
+                       f"[{lo.tolist()}, {hi.tolist()}]")
+    return out
