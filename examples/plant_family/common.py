@@ -13,7 +13,7 @@ from types import ModuleType
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-PLANTS = ("mass_spring", "thermal", "chemostat", "dc_motor", "ball_beam", "quad_tank", "cstr")
+PLANTS = ("mass_spring", "thermal", "chemostat", "dc_motor", "ball_beam", "ball_beam_pos", "quad_tank", "cstr")
 PROTOCOLS = ("rest", "near")
 Range = Sequence[tuple[float, float]]
 Rhs = Callable[[np.ndarray, float, np.ndarray], np.ndarray]
