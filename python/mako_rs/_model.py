@@ -16,6 +16,9 @@ from mako_rs._arrays import f64
 from mako_rs.exceptions import ConfigError, UnknownSystemError
 
 KINDS = ("mako", "desko")
+# Metadata entries whose values are JSON (docs/model_format.md).
+_JSON_METADATA = ("config", "metrics", "history", "task_params", "encoder_widths", "spec", "param_names",
+                  "adaptation_tuning")
 
 
 class KoopmanModel:
@@ -60,7 +63,7 @@ class KoopmanModel:
         out: dict[str, Any] = {}
         for k, v in self._inner.metadata.items():
             try:
-                out[k] = json.loads(v) if k in ("config", "metrics", "history", "task_params", "encoder_widths", "spec", "param_names") else v
+                out[k] = json.loads(v) if k in _JSON_METADATA else v
             except json.JSONDecodeError:
                 out[k] = v
         return out

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs._model import KoopmanModel
-from mako_rs._system import SystemSpec, system_spec
+from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, MakoIOError
 
 METADATA_KEY = "adaptation_tuning"
@@ -59,13 +59,10 @@ def tuned_options(model: KoopmanModel) -> dict[str, Any]:
 
 def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
     """The whole tuning record of a model file (chosen values, rule, score table), or None."""
-    text = model.metadata.get(METADATA_KEY)
-    if text is None:
-        return None
-    try:
-        return json.loads(text) if isinstance(text, str) else dict(text)
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{model.path}: metadata {METADATA_KEY} is not valid JSON: {e}") from None
+    rec = model.metadata.get(METADATA_KEY)  # decoded by KoopmanModel.metadata
+    if rec is not None and not isinstance(rec, dict):
+        raise ConfigError(f"{model.path}: metadata {METADATA_KEY} is not a JSON object")
+    return rec
 
 
 def candidate_grid(spec: SystemSpec, alphas: Sequence[float] = DEFAULT_ALPHAS,
@@ -111,25 +108,37 @@ def _ratios(cand: list[float], ref: list[float]) -> list[float]:
     return [(c + floor) / (f + floor) for c, f in zip(cand, ref)]
 
 
+def _row(cand: dict[str, Any], ratios: list[float], collapsed: int, reference_collapsed: int,
+         **extra: Any) -> dict[str, Any]:
+    """One candidate's line of the score table (closed loop or replay)."""
+    return {"candidate": cand, **extra, "ratios": ratios, "ratio_max": float(max(ratios)),
+            "ratio_gmean": float(math.exp(np.mean(np.log(np.maximum(ratios, 1e-300))))),
+            "collapsed": int(collapsed), "reference_collapsed": int(reference_collapsed)}
+
+
 def _score(cands: list[dict[str, Any]], costs: list[list[float]], collapses: list[int],
            ref_costs: list[float], ref_collapses: int, tol: float) -> tuple[list[dict[str, Any]], dict[str, Any], bool]:
-    rows = []
-    for cand, med, col in zip(cands, costs, collapses):
-        rat = _ratios(med, ref_costs)
-        rows.append({"candidate": cand, "median_cost": med, "ratios": rat, "ratio_max": float(max(rat)),
-                     "ratio_gmean": float(math.exp(np.mean(np.log(rat)))), "collapsed": int(col),
-                     "reference_collapsed": int(ref_collapses)})
+    rows = [_row(cand, _ratios(med, ref_costs), col, ref_collapses, median_cost=med)
+            for cand, med, col in zip(cands, costs, collapses)]
     chosen, ok = _select(rows, tol)
     return rows, chosen, ok
+
+
+def _method(law: str, options: dict[str, Any]) -> str:
+    """The harness method of a candidate (its options) or of the frozen reference ({})."""
+    from mako_rs.evaluation import METHODS
+
+    if not options:
+        return "mako_frozen"
+    return next(name for name, (kind, lw) in METHODS.items() if kind == "mako" and lw == law)
 
 
 def _medians_shipped(model: KoopmanModel, system: str, settings: list[tuple[float, ...]], opts: list[dict[str, Any]],
                      law: str, episodes: int, steps: int | None, seed: int, progress: bool) -> list[tuple[list[float], int]]:
     from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many
 
-    method = {"robust": "mako_robust", "nominal": "mako", "none": "mako_frozen"}[law]
-    cfgs = [EvalConfig(system=system, methods=(method if o else "mako_frozen",), settings=tuple(settings),
-                       episodes=episodes, steps=steps, seed=seed, method_options={method: o} if o else {})
+    cfgs = [EvalConfig(system=system, methods=(_method(law, o),), settings=tuple(settings), episodes=episodes,
+                       steps=steps, seed=seed, method_options={_method(law, o): o} if o else {})
             for o in opts]
     evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [model]} for _ in cfgs])
     out = []
@@ -146,14 +155,13 @@ def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., A
     from mako_rs._loop import run_episodes
     from mako_rs.evaluation import _progress, collapsed
 
-    method = {"robust": "mako_robust", "nominal": "mako", "none": "mako_frozen"}[law]
     bar = _progress(len(opts), f"{spec.name} tuning", progress, unit="candidate")
     out = []
     try:
         for o in opts:
             meds, col = [], 0
             for reset in resets:
-                ev = run_episodes(model, spec, step, settings, reset=reset, methods=(method if o else "mako_frozen",),
+                ev = run_episodes(model, spec, step, settings, reset=reset, methods=(_method(law, o),),
                                   episodes=episodes, steps=steps, cost=cost, done=done, seed=seed, controller=o or None,
                                   regulation_threshold=threshold, progress=False)
                 (per,) = ev["results"].values()
@@ -242,21 +250,15 @@ def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict
     mean operators, scored by the ratio of adapted to frozen 15-step prediction error per
     task, with the same rule as :func:`tune_adaptation` (no task worse than frozen). Weaker
     than closed loop: a law that predicts better can still control worse."""
+    from mako_rs._control import resolve_spec
     from mako_rs._replay import replay_table
 
-    spec = model.spec
-    if spec is None:
-        spec = system_spec(model.system)
+    spec = resolve_spec(model, None)
     cands = candidates if candidates is not None else [
         {"alpha": c["alpha"], "input_weight": c["input_weight"]} for c in candidate_grid(spec, terminals=[spec.terminal])]
     t0 = time.perf_counter()
     table = replay_table(model, dataset, cands, split=split, progress=progress)
-    rows = []
-    for cand, r in zip(cands, table):
-        rat = [float(v) for v in r["ratio_per_task"]]
-        rows.append({"candidate": cand, "ratios": rat, "ratio_max": float(max(rat)),
-                     "ratio_gmean": float(math.exp(np.mean(np.log(np.maximum(rat, 1e-300))))),
-                     "collapsed": 0, "reference_collapsed": 0})
+    rows = [_row(cand, [float(v) for v in r["ratio_per_task"]], 0, 0) for cand, r in zip(cands, table)]
     chosen, ok = _select(rows, tolerance)
     record = {
         "version": 1, "method": "replay", "law": "robust", "reference": "mako_frozen",
