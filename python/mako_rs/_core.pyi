@@ -7,6 +7,7 @@ from numpy.typing import NDArray
 from typing_extensions import Self
 
 __all__ = [
+    "CancelToken",
     "MAX_HORIZON",
     "SYSTEMS",
     "WINDOW",
@@ -36,6 +37,12 @@ __all__ = [
     "system_info",
     "system_spec",
 ]
+
+class CancelToken:
+    def __init__(self) -> None: ...
+    def cancel(self) -> None: ...
+    @property
+    def cancelled(self) -> bool: ...
 
 __version__: str
 SYSTEMS: list[str]
@@ -142,7 +149,8 @@ def solve_mpc(a: _F64, b: _F64, c: _F64, g0: _F64, r: _F64, q: list[float], rw: 
 def run_closed_loop(model: KoopmanModel, config: ControllerConfig,
                     jobs: list[tuple[_F64, _F64, int, int]], noise: bool = True, masscart: float = 1.4,
                     theta_threshold_deg: float = 20.0,
-                    threads: int | None = None) -> list[list[dict[str, Any]]]: ...
+                    threads: int | None = None,
+                    cancel: CancelToken | None = None) -> list[list[dict[str, Any]]]: ...
 def replay_prediction_error(model: KoopmanModel, episodes: list[tuple[_F64, _F64]], tasks: list[int],
                             law: str, alpha: float, input_weight: float, noise_set: str, eps_w: float,
                             eps_v: float, horizon: int = ..., stride: int = 1, carry_over: bool = True,

@@ -180,7 +180,7 @@ class _Plan:
         h = max(ms[0].h for ms in self.models.values())
         return float(self.steps * self.cfg.episodes * h * h)
 
-    def run(self, task: tuple[str, int, int]) -> list[dict[str, Any]]:
+    def run(self, task: tuple[str, int, int], cancel: Any = None) -> list[dict[str, Any]]:
         method, mi, si = task
         cfg = self.cfg
         model = self.models[METHODS[method][0]][mi]
@@ -188,7 +188,7 @@ class _Plan:
                _core.derive_seed(cfg.seed, "plant_noise", si))
         eps = _core.run_closed_loop(model._inner, self.ctrl_cfgs[method][mi], [job], noise=cfg.noise,
                                     masscart=cfg.masscart,
-                                    theta_threshold_deg=cfg.theta_threshold_deg, threads=1)[0]
+                                    theta_threshold_deg=cfg.theta_threshold_deg, threads=1, cancel=cancel)[0]
         for e in eps:
             e["model"] = mi
         return eps
@@ -221,13 +221,18 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
 
 
 def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | None = None,
-                  models: list[dict[str, list[KoopmanModel]]] | None = None) -> list[dict[str, Any]]:
+                  models: list[dict[str, list[KoopmanModel]]] | None = None,
+                  cancel: Any = None) -> list[dict[str, Any]]:
     """Several evaluations (e.g. every system) as one parallel job: all their runs go to
     one pool, longest first, so no core idles while one system's last runs finish. Each
     run is seeded by its own job, so results do not depend on the scheduling.
 
     ``models``: per evaluation, kind -> the models of ``cfg.models`` already loaded (one per
-    path, in order; e.g. from bytes on a sweep worker that lacks the files)."""
+    path, in order; e.g. from bytes on a sweep worker that lacks the files).
+
+    ``cancel``: a ``_core.CancelToken``; cancelling it (from another thread) stops the
+    in-flight runs at their next control step, as Ctrl-C does, and raises
+    :class:`EvaluationInterrupted` with the finished runs."""
     plans = [_Plan(c, None if models is None else models[i]) for i, c in enumerate(cfgs)]
     threads = threads or max((c.threads or 0) for c in cfgs) or os.cpu_count() or 1
     tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
@@ -235,8 +240,9 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     label = plans[0].cfg.system if len(plans) == 1 else "+".join(p.cfg.system for p in plans)
     bar = _progress(len(tasks), f"{label} eval", progress)
     t0 = time.perf_counter()
+    token = cancel if cancel is not None else _core.CancelToken()
     pool = ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
-    futures = {pool.submit(plans[pi].run, t): (pi, t) for pi, t in tasks}
+    futures = {pool.submit(plans[pi].run, t, token): (pi, t) for pi, t in tasks}
     done = 0
     try:
         for fut in as_completed(futures):
@@ -245,9 +251,11 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
             done += 1
             bar.update(1)
     except KeyboardInterrupt:
-        # Stop promptly: drop the queued runs, keep the finished ones (in-flight runs end
-        # within one episode's time and are discarded).
-        pool.shutdown(wait=False, cancel_futures=True)
+        # Stop promptly: drop the queued runs, stop the in-flight ones at their next control
+        # step (through the shared token: worker threads never see the signal), keep the
+        # finished ones.
+        token.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
         bar.close()
         raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
                                     done, len(tasks)) from None

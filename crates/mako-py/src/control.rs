@@ -8,7 +8,7 @@ use pyo3::types::PyDict;
 
 use crate::convert::{mat, out1, out2, vec1};
 use crate::errors::{PyMakoError, PyMakoResult};
-use crate::interrupt::interruptible;
+use crate::interrupt::{interruptible_with, PyCancelToken};
 use crate::model::PyKoopmanModel;
 use mako_core::adapt::NoiseSet;
 use mako_core::adapt::{adapt_step, AdaptConfig};
@@ -348,7 +348,7 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
 /// Run closed-loop jobs in parallel with the GIL released. Each job: (params (2,), x0s (E, n),
 /// steps, seed). Returns, per job, a list of episode dicts.
 #[pyfunction]
-#[pyo3(signature = (model, config, jobs, noise=true, masscart=1.4, theta_threshold_deg=20.0, threads=None))]
+#[pyo3(signature = (model, config, jobs, noise=true, masscart=1.4, theta_threshold_deg=20.0, threads=None, cancel=None))]
 fn run_closed_loop<'py>(
     py: Python<'py>,
     model: &PyKoopmanModel,
@@ -358,6 +358,7 @@ fn run_closed_loop<'py>(
     masscart: f64,
     theta_threshold_deg: f64,
     threads: Option<usize>,
+    cancel: Option<&PyCancelToken>,
 ) -> PyResult<Vec<Vec<Bound<'py, PyDict>>>> {
     let sys = config.system.ok_or_else(|| {
         PyMakoError::from(MakoError::InvalidConfig {
@@ -376,7 +377,7 @@ fn run_closed_loop<'py>(
     let jobs = parsed;
     let mdl: Arc<_> = model.inner.clone();
     let cfg = config.inner.clone();
-    let results = interruptible(py, |cancel| -> mako_core::Result<Vec<Vec<Episode>>> {
+    let results = interruptible_with(py, cancel, |cancel| -> mako_core::Result<Vec<Vec<Episode>>> {
         match threads {
             Some(t) => rayon::ThreadPoolBuilder::new()
                 .num_threads(t.max(1))

@@ -18,6 +18,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     model::register(m)?;
     control::register(m)?;
     replay::register(m)?;
+    interrupt::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     // One home per constant: Python reads these from the core instead of restating them.
     m.add("SYSTEMS", mako_core::System::ALL.iter().map(|s| s.name()).collect::<Vec<_>>())?;
