@@ -107,14 +107,20 @@ def _jobs(n_jobs=3, episodes=2, steps=60):
     jobs = []
     for j in range(n_jobs):
         x0s = np.stack([mk.Plant("cartpole").sample_initial_state(100 * j + e) for e in range(episodes)])
-        jobs.append((np.array([0.05 + 0.05 * j, 0.5]), x0s, steps, 7 + j))
+        jobs.append((np.array([0.05 + 0.05 * j, 0.5]), x0s, episodes, steps, j))
     return jobs
+
+
+def _run(model, cfg, jobs, **kw):
+    eps, cancelled = _core.run_batch("cartpole", (model._inner, cfg), jobs, seed=7, **kw)
+    assert not cancelled
+    return eps
 
 
 def test_closed_loop_deterministic_across_threads(lin_model):
     cfg = mk.controller_config("cartpole", "robust")
-    a = _core.run_closed_loop(lin_model._inner, cfg, _jobs(), noise=True, threads=1)
-    b = _core.run_closed_loop(lin_model._inner, cfg, _jobs(), noise=True, threads=2)
+    a = _run(lin_model, cfg, _jobs(), noise=True, threads=1)
+    b = _run(lin_model, cfg, _jobs(), noise=True, threads=2)
     assert len(a) == 3 and all(len(r) == 2 for r in a)
     for ra, rb in zip(a, b):
         for ea, eb in zip(ra, rb):
@@ -130,7 +136,7 @@ def test_closed_loop_matches_python_loop(lin_model):
     """The Rust loop does what a Python loop over Controller.step and Plant.step does."""
     cfg = mk.controller_config("cartpole", "nominal")
     x0 = mk.Plant("cartpole").sample_initial_state(3)
-    res = _core.run_closed_loop(lin_model._inner, cfg, [(np.array([0.1, 0.5]), x0[None], 40, 0)], noise=False)
+    res = _run(lin_model, cfg, [(np.array([0.1, 0.5]), x0[None], 1, 40, 0)], noise=False)
     ctrl = mk.Controller(lin_model, "cartpole", adaptation="nominal")
     plant = mk.Plant("cartpole", [0.1, 0.5])
     x = x0
@@ -142,6 +148,6 @@ def test_closed_loop_matches_python_loop(lin_model):
 def test_early_termination(lin_model):
     cfg = mk.controller_config("cartpole", "none", q=[0.0, 0.0, 0.0, 0.0], r=[1.0])
     x0 = np.array([[0.0, 0.0, 0.3, 0.0]])
-    res = _core.run_closed_loop(lin_model._inner, cfg, [(np.array([0.1, 0.5]), x0, 250, 0)], noise=False)
+    res = _run(lin_model, cfg, [(np.array([0.1, 0.5]), x0, 1, 250, 0)], noise=False)
     ep = res[0][0]
     assert ep["terminated"] and ep["costs"][-1] == 100.0 and len(ep["costs"]) < 250

@@ -16,8 +16,10 @@ def _run(system, **options):
     cfg = mk.controller_config(system, "robust", **options)
     info = mk.system_info(system)
     x0 = initial_states(system, 2, 3)
-    jobs = [(np.asarray(p, float), x0, STEPS[system], 11) for p in info.eval_grid[::4]]
-    return _core.run_closed_loop(model._inner, cfg, jobs, noise=True, threads=1)
+    jobs = [(np.asarray(p, float), x0, len(x0), STEPS[system], si) for si, p in enumerate(info.eval_grid[::4])]
+    eps, cancelled = _core.run_batch(system, (model._inner, cfg), jobs, seed=11, noise=True, threads=1)
+    assert not cancelled
+    return eps
 
 
 @pytest.mark.parametrize("system", mk.SYSTEMS)
@@ -81,7 +83,7 @@ def test_matrix_arguments_are_checked_as_rows_by_cols():
     model = mk.pretrained("cartpole")
     cfg = mk.controller_config("cartpole")
     with pytest.raises(mk.exceptions.ShapeError, match="x0s"):
-        _core.run_closed_loop(model._inner, cfg, [(np.array([0.1, 0.5]), np.zeros((2, 6)), 5, 0)])
+        _core.run_batch("cartpole", (model._inner, cfg), [(np.array([0.1, 0.5]), np.zeros((2, 6)), 2, 5, 0)])
 
 
 def test_wrong_g0_length_is_blamed_on_g0():

@@ -11,7 +11,7 @@ from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
 from mako_rs._loop import quadratic_cost, run_episode, run_episodes
 from mako_rs._model import KoopmanModel, pretrained, pretrained_path
-from mako_rs._plant import SYSTEMS, Plant, SystemInfo, simulate, system_info
+from mako_rs._plant import SYSTEMS, Plant, System, SystemInfo, simulate, system, system_info
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.sweep import sweep
 from mako_rs.tuning import tune_adaptation, tune_from_replay
@@ -21,6 +21,7 @@ __all__ = [
     "Controller",
     "KoopmanModel",
     "Plant",
+    "System",
     "SystemInfo",
     "SystemSpec",
     "__version__",
@@ -39,6 +40,7 @@ __all__ = [
     "simulate",
     "solve_mpc",
     "sweep",
+    "system",
     "system_info",
     "system_spec",
     "tune_adaptation",

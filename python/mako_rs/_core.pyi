@@ -7,10 +7,10 @@ from numpy.typing import NDArray
 from typing_extensions import Self
 
 __all__ = [
-    "CancelToken",
     "MAX_HORIZON",
     "SYSTEMS",
     "WINDOW",
+    "CancelToken",
     "ConfigError",
     "Controller",
     "ControllerConfig",
@@ -31,15 +31,16 @@ __all__ = [
     "index_episodes",
     "replay_prediction_error",
     "resolve_system_spec",
-    "run_closed_loop",
+    "run_batch",
     "sample_initial_state",
     "solve_mpc",
     "system_info",
     "system_spec",
 ]
 
+@final
 class CancelToken:
-    def __init__(self) -> None: ...
+    def __new__(cls) -> Self: ...
     def cancel(self) -> None: ...
     @property
     def cancelled(self) -> bool: ...
@@ -146,11 +147,10 @@ def solve_mpc(a: _F64, b: _F64, c: _F64, g0: _F64, r: _F64, q: list[float], rw: 
               end_weight: float = 1.0, terminal_components: str = "all", u_prev: _F64 | None = None,
               penalize_first_move: bool = False, max_iter: int = 200,
               solver: str = "active_set") -> tuple[_F64, dict[str, Any]]: ...
-def run_closed_loop(model: KoopmanModel, config: ControllerConfig,
-                    jobs: list[tuple[_F64, _F64, int, int]], noise: bool = True, masscart: float = 1.4,
-                    theta_threshold_deg: float = 20.0,
-                    threads: int | None = None,
-                    cancel: CancelToken | None = None) -> list[list[dict[str, Any]]]: ...
+def run_batch(plant: Any, controller: Any, jobs: list[tuple[_F64, _F64 | None, int, int, int]], seed: int = 0,
+              noise: bool = True, masscart: float = 1.4, theta_threshold_deg: float = 20.0,
+              threads: int | None = None,
+              cancel: CancelToken | None = None) -> tuple[list[list[dict[str, Any]]], bool]: ...
 def replay_prediction_error(model: KoopmanModel, episodes: list[tuple[_F64, _F64]], tasks: list[int],
                             law: str, alpha: float, input_weight: float, noise_set: str, eps_w: float,
                             eps_v: float, horizon: int = ..., stride: int = 1, carry_over: bool = True,

@@ -1,14 +1,21 @@
-"""Plants of SPEC §1 (simulated in Rust) and helpers on system facts."""
+"""Plants of SPEC §1 (simulated in Rust), helpers on system facts, and :class:`System`:
+a plant in the form every closed-loop tool accepts (a shipped one or a user's own)."""
 
 from __future__ import annotations
 
+import inspect
+import sys
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
+from mako_rs.exceptions import ConfigError, ShapeError, UnknownSystemError
 
 SYSTEMS: tuple[str, ...] = tuple(_core.SYSTEMS)  # from the core (one home per constant)
 
@@ -109,3 +116,207 @@ def simulate(
 ) -> np.ndarray:
     """States (T+1, n) from ``x0`` under the inputs ``U`` of shape (T, m)."""
     return Plant(system, params, noise=noise, seed=seed, **options).simulate(x0, U)
+
+
+# --------------------------------------------------------------------- systems
+def _never(x: np.ndarray) -> bool:
+    return False
+
+
+def reset_caller(reset: Callable[..., Any]) -> Callable[[np.ndarray, np.random.Generator], Any]:
+    """``reset`` as ``reset(theta, rng)``: the order of every user callback (θ, then the
+    generator last, as in ``step(x, u, theta, rng)``). The old order ``reset(rng, theta)``,
+    recognized by its first parameter's name (``rng``, ``generator``, ``gen``), still works
+    and warns (DeprecationWarning)."""
+    try:
+        first = next(iter(inspect.signature(reset).parameters), "")
+    except (TypeError, ValueError):  # a builtin without a signature
+        return reset
+    if first.lower() in ("rng", "generator", "gen", "random", "random_state"):
+        warnings.warn(f"{getattr(reset, '__qualname__', reset)!s}: reset(rng, theta) is deprecated; "
+                      "write reset(theta, rng) (the argument order of step(x, u, theta, rng))",
+                      DeprecationWarning, stacklevel=3)
+        return lambda theta, rng: reset(rng, theta)
+    return reset
+
+
+class System:
+    """A plant the closed-loop tools can run: what the controller needs of it (``spec``)
+    and how it moves. Accepted wherever a shipped system's name is (``mk.run_episodes``,
+    the evaluation harness, ``mako eval --plant module:object``, a sweep's
+    ``system = "module:object"``).
+
+    - ``step(x, u, theta, rng) -> x_next``: one control step at parameters ``theta``;
+      ``rng`` (a numpy Generator) is the episode's own, seeded from the evaluation's seed,
+      the setting and the episode, for process noise.
+    - ``reset(theta, rng) -> x0``: an initial state (``reset(rng, theta)`` still works,
+      with a DeprecationWarning).
+    - ``done(x) -> bool``: the episode ends at ``x`` (default: never).
+    - ``cost(x, u) -> float``: the stage cost of reaching ``x`` (default: the MPC's own
+      quadratic cost in the model's normalized coordinates, ``mk.quadratic_cost``).
+    - ``settings`` (S, p): the parameter settings evaluated by default.
+    - ``regulation_threshold``: the tail stage cost below which an episode counts as
+      regulated (None: not reported).
+    - ``train_low``, ``train_high``: the parameter range the models were trained on, if
+      known (settings outside it are warned about).
+
+    :func:`system` gives a shipped plant in the same form (simulated by the Rust plants).
+    """
+
+    def __init__(self, spec: Any, step: Callable[..., Any], reset: Callable[..., Any] | None = None,
+                 done: Callable[[np.ndarray], bool] | None = None,
+                 cost: Callable[[np.ndarray, np.ndarray], float] | None = None, settings: Any = None,
+                 regulation_threshold: float | None = None, *, train_low: Any = None, train_high: Any = None) -> None:
+        from mako_rs._system import SystemSpec
+
+        if not isinstance(spec, SystemSpec):
+            raise ConfigError(f"System needs a SystemSpec, got {type(spec).__name__}")
+        for name, fn in (("step", step), ("reset", reset), ("done", done), ("cost", cost)):
+            if fn is not None and not callable(fn):
+                raise ConfigError(f"System {name} must be callable, got {type(fn).__name__}")
+        if step is None:
+            raise ConfigError("System needs step(x, u, theta, rng)")
+        self.spec = spec
+        self.step = step
+        self.reset = None if reset is None else reset_caller(reset)
+        self.done = done
+        self.cost = cost
+        self.settings = None if settings is None else _settings(settings, "settings")
+        self.regulation_threshold = None if regulation_threshold is None else float(regulation_threshold)
+        self.train_low = None if train_low is None else f64(np.atleast_1d(train_low), "train_low", 1)
+        self.train_high = None if train_high is None else f64(np.atleast_1d(train_high), "train_high", 1)
+        self.shipped: str | None = None  # the Rust plant of that name runs it
+        self.ref: str | None = None  # "module:object" when loaded by reference
+
+    name = property(lambda self: self.spec.name)
+    n = property(lambda self: self.spec.state_dim)
+    m = property(lambda self: self.spec.input_dim)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(self.spec.param_names)
+
+    def in_training_range(self, params: Any) -> bool | None:
+        """None when the training range is not known."""
+        if self.train_low is None or self.train_high is None:
+            return None
+        p = np.asarray(params, dtype=float)
+        return bool(p.shape == self.train_low.shape and np.all(p >= self.train_low) and np.all(p <= self.train_high))
+
+    def __repr__(self) -> str:
+        return f"System({self.name!r}{', shipped' if self.shipped else ''})"
+
+
+def _settings(value: Any, what: str) -> np.ndarray:
+    try:
+        th = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ShapeError(f"{what}: cannot convert to numbers ({e})") from None
+    th = th.reshape(-1, 1) if th.ndim == 1 else th
+    if th.ndim != 2 or th.shape[0] == 0:
+        raise ShapeError(f"{what}: expected (S, p), got shape {np.shape(value)}")
+    if not np.all(np.isfinite(th)):
+        raise ShapeError(f"{what}: every parameter must be finite")
+    return th
+
+
+def system(name: str) -> System:
+    """A shipped plant as a :class:`System`: its spec, its Rust plant (``step``, ``reset``,
+    ``done``, ``cost`` call it, noise off), the evaluation grid plus the nominal setting,
+    its regulation threshold and training range."""
+    from mako_rs._system import system_spec
+
+    if name not in SYSTEMS:
+        raise UnknownSystemError(f"unknown system {name!r}; valid systems are {', '.join(SYSTEMS)}")
+    info = system_info(name)
+    plants: dict[tuple[float, ...], Plant] = {}
+
+    def plant(theta: Any) -> Plant:
+        key = tuple(float(v) for v in np.atleast_1d(theta))
+        if key not in plants:
+            plants[key] = Plant(name, key)
+        return plants[key]
+
+    def step(x: Any, u: Any, theta: Any, rng: Any = None) -> np.ndarray:
+        return plant(theta).step(x, u)
+
+    def reset(theta: Any, rng: np.random.Generator) -> np.ndarray:
+        return _core.sample_initial_state(name, int(rng.integers(2**63)))
+
+    from mako_rs.evaluation import REGULATION_THRESHOLD
+
+    s = System(system_spec(name), step, reset, done=lambda x: plant(info.nominal_params).terminated(x),
+               cost=lambda x, u: plant(info.nominal_params).stage_cost(x),
+               settings=np.vstack([info.eval_grid, info.nominal_params]),
+               regulation_threshold=REGULATION_THRESHOLD[name], train_low=info.train_low, train_high=info.train_high)
+    s.shipped = name
+    return s
+
+
+def resolve_system(obj: Any) -> System:
+    """A :class:`System` from a System, a shipped plant's name, or a reference to one:
+    ``"module:object"``, ``"path/to/file.py:object"`` (a System, or a function returning
+    one), or ``"module"`` / ``"path/to/file.py"`` alone (its ``SYSTEM``, else a System
+    built from its ``SPEC``, ``step``, ``reset`` and optional ``done``, ``cost``,
+    ``SETTINGS``, ``REGULATED``)."""
+    if isinstance(obj, System):
+        return obj
+    if not isinstance(obj, str):
+        raise ConfigError(f"system must be a System, a shipped system's name or 'module:object', got {obj!r}")
+    if obj in SYSTEMS:
+        return system(obj)
+    where, _, attr = obj.rpartition(":") if ":" in obj else (obj, "", "")
+    if ":" not in obj and not obj.endswith(".py") and "." not in obj:
+        raise UnknownSystemError(f"unknown system {obj!r}; valid systems are {', '.join(SYSTEMS)}, "
+                                 "or a System given as 'module:object' or 'file.py:object'")
+    mod = _import(where, obj)
+    if attr:
+        target = getattr(mod, attr, None)
+        if target is None:
+            raise ConfigError(f"system {obj!r}: {where} has no attribute {attr!r}")
+        if not isinstance(target, System) and callable(target) and not inspect.ismodule(target):
+            target = target()
+    else:
+        target = getattr(mod, "SYSTEM", None) or _system_from_module(mod, obj)
+    if not isinstance(target, System):
+        target = _system_from_module(target, obj)
+    target.ref = obj
+    return target
+
+
+def _import(where: str, ref: str) -> Any:
+    try:
+        if where.endswith(".py"):
+            path = Path(where)
+            if not path.is_file():
+                raise ConfigError(f"system {ref!r}: no file {where}")
+            import importlib.util
+
+            mod_name = f"_mako_plant_{path.stem}_{abs(hash(str(path.resolve())))}"
+            mod = sys.modules.get(mod_name)
+            if mod is None:
+                sys.path.insert(0, str(path.resolve().parent))  # the plant's own helper modules
+                spec = importlib.util.spec_from_file_location(mod_name, path)
+                assert spec is not None and spec.loader is not None
+                mod = importlib.util.module_from_spec(spec)
+                sys.modules[mod_name] = mod
+                spec.loader.exec_module(mod)
+            return mod
+        return importlib.import_module(where)
+    except ImportError as e:
+        raise ConfigError(f"system {ref!r}: cannot import {where} ({e})") from None
+
+
+def _system_from_module(obj: Any, ref: str) -> System:
+    """A System from an object with SPEC, step, reset (or RESETS: the first), done, cost,
+    SETTINGS, REGULATED (the attributes `mako tune --plant` reads)."""
+    get = lambda *names: next((getattr(obj, n) for n in names if getattr(obj, n, None) is not None), None)
+    spec, step = get("SPEC", "spec"), get("step")
+    resets = get("RESETS", "resets")
+    reset = get("reset", "reset_rest") or (resets[0] if resets else None)
+    missing = [k for k, v in (("SPEC", spec), ("step", step), ("reset", reset)) if v is None]
+    if missing:
+        raise ConfigError(f"system {ref!r} is neither a mako_rs.System nor a plant module "
+                          f"(SPEC, step, reset): missing {', '.join(missing)}")
+    return System(spec, step, reset, done=get("done"), cost=get("cost"), settings=get("SETTINGS", "settings"),
+                  regulation_threshold=get("REGULATED", "regulation_threshold"))

@@ -133,9 +133,22 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from mako_rs.evaluation import EvaluationInterrupted, evaluate_many
     from mako_rs.report import write_results
 
-    systems = list(SYSTEMS) if args.system == "all" else [args.system]
+    if args.config and not args.system and not args.plant:  # the system the config names
+        from mako_rs.evaluation import load_config_file
+
+        named = load_config_file(args.config).get("system")
+        if isinstance(named, str):
+            args.system, args.plant = (named, None) if named in SYSTEMS or named == "all" else (None, named)
+    if args.plant:
+        if args.system:
+            raise MakoError(f"give a shipped system ({args.system!r}) or --plant, not both")
+        systems = [args.plant]
+    elif not args.system:
+        raise MakoError(f"give a system ({', '.join(SYSTEMS)} or all) or --plant REF")
+    else:
+        systems = list(SYSTEMS) if args.system == "all" else [args.system]
     for s in systems:
-        if s not in SYSTEMS:
+        if s not in SYSTEMS and not args.plant:
             raise MakoError(f"unknown system {s!r}; valid systems are {', '.join(SYSTEMS)} or all")
     out_root = Path(args.out)
     cfgs = [_eval_config(system, args) for system in systems]
@@ -148,7 +161,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             evs = evaluate_many(cfgs, progress=not args.no_progress)
         except EvaluationInterrupted as e:
             evs, interrupted = e.partial, e
-    for system, ev in zip(systems, evs):
+    for ev in evs:
+        system = ev["config"]["system"]
         out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
         report = write_results(ev, out, plots=plots and interrupted is None)
         print(f"{system}: report written to {report}")
@@ -161,13 +175,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _print_summary(ev: dict[str, Any]) -> None:
-    from mako_rs.evaluation import METHOD_LABELS, summarize
+    from mako_rs.evaluation import method_label, summarize
 
     rows = summarize(ev)
     for m in ev["results"]:
         rs = [r for r in rows if r["method"] == m]
         costs = [e["total_cost"] for per in ev["results"][m] for e in per]
-        print(f"  {METHOD_LABELS[m]:<12} cumulative cost median {np.median(costs):9.4g} mean {np.mean(costs):9.4g}"
+        print(f"  {method_label(m):<12} cumulative cost median {np.median(costs):9.4g} mean {np.mean(costs):9.4g}"
               f"   settings regulated {sum(r['regulated'] for r in rs):2d}/{len(rs)}"
               f"   collapsed {sum(r['collapsed'] for r in rs)}/{len(costs)}"
               f"   step time median {np.median([r['t_median_ms'] for r in rs]):.3f} ms")
@@ -346,7 +360,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mako", description="meta-adaptive Koopman MPC")
     sub = ap.add_subparsers(dest="cmd", required=True)
     pe = sub.add_parser("eval", help="closed-loop evaluation against baselines (SPEC §7)")
-    pe.add_argument("system", help=f"{', '.join(SYSTEMS)} or all")
+    pe.add_argument("system", nargs="?", help=f"{', '.join(SYSTEMS)} or all (or --plant)")
+    pe.add_argument("--plant", metavar="REF",
+                    help="a user's plant instead of a shipped system: 'module:object' or 'file.py:object' "
+                         "(a mako_rs.System), or a plant file with SPEC, step, reset (give --mako-model)")
     _eval_args(pe)
     pd = sub.add_parser("demo", help=f"the main job on the shipped models (default system {DEMO_SYSTEM})")
     pd.add_argument("--system", default=DEMO_SYSTEM)

@@ -9,7 +9,7 @@ import os
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +19,8 @@ from mako_rs import _core
 from mako_rs._control import controller_config
 from mako_rs._diagnose import COLLAPSE_FACTOR, warn_collapses
 from mako_rs._model import KoopmanModel, pretrained_path
-from mako_rs._plant import SYSTEMS, system_info
-from mako_rs._system import system_spec
-from mako_rs.exceptions import ConfigError, UnknownMethodError, UnknownSystemError
+from mako_rs._plant import System, resolve_system
+from mako_rs.exceptions import ConfigError, ShapeError, UnknownMethodError
 
 # method name -> (model kind, adaptation law)
 METHODS: dict[str, tuple[str, str]] = {
@@ -32,6 +31,11 @@ METHODS: dict[str, tuple[str, str]] = {
 }
 METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen",
                  "desko": "DeSKO-style"}
+
+
+def method_label(method: str) -> str:
+    """A method's label in tables and figures (a policy's: its name)."""
+    return METHOD_LABELS.get(method, method)
 
 
 # Steady state: the mean stage cost over the last 10 % of an episode ("tail stage cost").
@@ -82,14 +86,16 @@ class OutOfTrainingRangeWarning(UserWarning):
 
 @dataclass(frozen=True)
 class EvalConfig:
-    system: str
+    # a shipped system's name, a System, or a reference "module:object" / "file.py:object"
+    # to one (mako_rs.System)
+    system: Any
     methods: tuple[str, ...] = tuple(METHODS)
-    # None: the 9-point grid plus the nominal setting
-    settings: tuple[tuple[float, float], ...] | None = None
+    # None: the system's settings (shipped: the 9-point grid plus the nominal setting)
+    settings: tuple[tuple[float, ...], ...] | None = None
     episodes: int = 10
     steps: int | None = None  # None: the system's episode length
     seed: int = 0
-    noise: bool = True
+    noise: bool = True  # the shipped plants' process noise (a user's plant draws its own)
     threads: int | None = None  # None: all cores
     # kind -> model file, or a list of files (e.g. one per training seed: every one is
     # evaluated and its episodes pooled); default: the shipped model
@@ -98,33 +104,67 @@ class EvalConfig:
     method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     masscart: float = 1.4
     theta_threshold_deg: float = 20.0
+    # extra controllers: method name -> "module:object" of a factory(theta) of policies
+    # (objects with step(x) -> u and optionally reset()); callables via evaluate(policies=)
+    policies: dict[str, str] = field(default_factory=dict)
+    # None: the system's (shipped: REGULATION_THRESHOLD)
+    regulation_threshold: float | None = None
 
-    def resolved_settings(self) -> list[tuple[float, float]]:
+    def resolved_system(self) -> System:
+        return resolve_system(self.system)
+
+    def system_name(self) -> str:
+        return self.system if isinstance(self.system, str) and ":" not in self.system else self.resolved_system().name
+
+    def resolved_settings(self, system: System | None = None) -> list[tuple[float, ...]]:
         if self.settings is not None:
-            return [tuple(map(float, s)) for s in self.settings]  # type: ignore[misc]
-        info = system_info(self.system)
-        grid = [tuple(map(float, p)) for p in info.eval_grid]
-        return grid + [tuple(map(float, info.nominal_params))]  # type: ignore[list-item]
+            return [tuple(map(float, s)) for s in self.settings]
+        sys_ = system or self.resolved_system()
+        if sys_.settings is None:
+            raise ConfigError(f"{sys_.name}: no settings given and the System has none")
+        return [tuple(map(float, p)) for p in sys_.settings]
 
 
-def validate(cfg: EvalConfig) -> None:
-    if cfg.system not in SYSTEMS:
-        raise UnknownSystemError(f"unknown system {cfg.system!r}; valid systems are {', '.join(SYSTEMS)}")
-    bad = [m for m in cfg.methods if m not in METHODS]
+def _policy_factory(ref: Any, method: str) -> Any:
+    """A policy factory from a callable or a "module:object" reference."""
+    if callable(ref):
+        return ref
+    if not isinstance(ref, str) or ":" not in ref:
+        raise ConfigError(f"policy {method!r}: expected a factory(theta) or 'module:object', got {ref!r}")
+    import importlib
+
+    where, _, attr = ref.rpartition(":")
+    try:
+        obj = getattr(importlib.import_module(where), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"policy {method!r}: cannot load {ref!r} ({e})") from None
+    if not callable(obj):
+        raise ConfigError(f"policy {method!r}: {ref!r} is not callable")
+    return obj
+
+
+def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
+    system = cfg.resolved_system()
+    names = [*METHODS, *cfg.policies, *(p for p in (policies or {}) if p not in cfg.policies)]
+    clash = sorted((set(cfg.policies) | set(policies or {})) & set(METHODS))
+    if clash:
+        raise ConfigError(f"policy name(s) {clash} are method names; pick others")
+    bad = [m for m in cfg.methods if m not in names]
     if bad:
-        raise UnknownMethodError(f"unknown method(s) {', '.join(bad)}; valid methods are {', '.join(METHODS)}")
+        raise UnknownMethodError(f"unknown method(s) {', '.join(bad)}; valid methods are {', '.join(names)}")
     if not cfg.methods:
         raise ConfigError("no method selected")
     if cfg.episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {cfg.episodes}")
-    info = system_info(cfg.system)
-    for s in cfg.resolved_settings():
-        if len(s) != 2:
-            raise ConfigError(f"a setting needs 2 parameters {info.param_names}, got {s}")
-        if not info.in_training_range(s):
+    p = len(system.param_names) or (len(system.train_low) if system.train_low is not None else None)
+    for s in cfg.resolved_settings(system):
+        if p is not None and len(s) != p:
+            raise ConfigError(f"a {system.name} setting needs {p} parameter(s) {list(system.param_names)}, got {list(s)}")
+        if system.in_training_range(s) is False:
+            names_ = list(system.param_names) or [f"theta{i}" for i in range(len(s))]
             warnings.warn(
-                f"{cfg.system} setting {dict(zip(info.param_names, s))} lies outside the training "
-                f"range {dict(zip(info.param_names, zip(info.train_low, info.train_high)))}",
+                f"{system.name} setting {dict(zip(names_, s))} lies outside the training "
+                f"range {dict(zip(names_, zip(system.train_low.tolist(), system.train_high.tolist())))}",  # type: ignore[union-attr]
                 OutOfTrainingRangeWarning, stacklevel=2,
             )
 
@@ -135,79 +175,162 @@ def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:
                      for e in range(episodes)])
 
 
-def _models_for(cfg: EvalConfig, kind: str, loaded: list[KoopmanModel] | None = None) -> list[KoopmanModel]:
-    given = cfg.models.get(kind) or pretrained_path(cfg.system, kind)
+def _models_for(cfg: EvalConfig, system: System, kind: str,
+                loaded: list[KoopmanModel] | None = None) -> list[KoopmanModel]:
+    given = cfg.models.get(kind)
+    if not given:
+        if system.shipped is None:
+            raise ConfigError(f"{system.name} is not a shipped system: give its {kind} model (models={{'{kind}': path}})")
+        given = pretrained_path(system.shipped, kind)
     paths = [given] if isinstance(given, (str, os.PathLike)) else list(given)
     if not paths:
         raise ConfigError(f"no {kind} model given")
     out = []
     for i, path in enumerate(paths):
         model = KoopmanModel.load(path) if loaded is None else loaded[i]
-        if model.system != cfg.system:
-            raise ConfigError(f"{path} is a {model.system} model, not {cfg.system}")
+        if model.system != system.name:
+            raise ConfigError(f"{path} is a {model.system} model, not {system.name}")
         if model.kind != kind:
             raise ConfigError(f"{path} is a {model.kind} model, given as {kind}")
+        if (model.n, model.m) != (system.n, system.m):
+            raise ShapeError(f"{path} has n={model.n}, m={model.m} but {system.name} has "
+                             f"state_dim={system.n}, input_dim={system.m}")
         out.append(model)
     return out
 
 
-class _Plan:
-    """One system's evaluation, prepared: models, controller configs, runs."""
+def quadratic_cost(spec: Any, model: KoopmanModel) -> Any:
+    """The MPC's own stage cost on a reached state: Σ_i q_i ((x_i − x_ref,i)/x_std,i)²."""
+    q = np.asarray(spec.q)
+    ref = np.asarray(spec.x_ref)
+    std = np.asarray(model.x_std)
+    return lambda x, u: float(np.sum(q * ((x - ref) / std) ** 2))
 
-    def __init__(self, cfg: EvalConfig, loaded: dict[str, list[KoopmanModel]] | None = None) -> None:
-        validate(cfg)
+
+class _PlantCallbacks:
+    """A user's System as the core's Python plant: n, m, step, reset, done, cost."""
+
+    def __init__(self, system: System, cost: Any) -> None:
+        self.n, self.m = system.n, system.m
+        self.step = system.step
+        self.reset = system.reset if system.reset is not None else self._no_reset
+        self.done = system.done if system.done is not None else (lambda x: False)
+        self.cost = cost
+        self._name = system.name
+
+    def _no_reset(self, theta: Any, rng: Any) -> Any:
+        raise ConfigError(f"{self._name}: the System has no reset(theta, rng); give initial states (x0s)")
+
+
+class _Plan:
+    """One evaluation, prepared: the system, models, controller configs, runs."""
+
+    def __init__(self, cfg: EvalConfig, loaded: dict[str, list[KoopmanModel]] | None = None,
+                 policies: dict[str, Any] | None = None, x0s: Any = None) -> None:
+        validate(cfg, policies)
         self.cfg = cfg
-        self.info = system_info(cfg.system)
-        self.steps = cfg.steps or self.info.episode_len
-        self.settings = cfg.resolved_settings()
-        self.x0 = initial_states(cfg.system, cfg.episodes, cfg.seed)
-        self.models = {kind: _models_for(cfg, kind, (loaded or {}).get(kind))
-                       for kind in sorted({METHODS[m][0] for m in cfg.methods})}
+        self.system = sys_ = cfg.resolved_system()
+        self.steps = cfg.steps or (_episode_len(sys_.shipped) if sys_.shipped else None)
+        if self.steps is None:
+            raise ConfigError(f"{sys_.name}: give the episode length (steps)")
+        self.settings = cfg.resolved_settings(sys_)
+        self.policies = {m: _policy_factory({**cfg.policies, **(policies or {})}[m], m)
+                         for m in cfg.methods if m not in METHODS}
+        if x0s is not None:
+            X0 = np.asarray(x0s, dtype=float)
+            if X0.ndim != 2 or X0.shape[1] != sys_.n or X0.shape[0] != cfg.episodes:
+                raise ShapeError(f"x0s: expected ({cfg.episodes}, {sys_.n}), got shape {X0.shape}")
+            self.x0: np.ndarray | None = X0
+        elif sys_.shipped:
+            self.x0 = initial_states(sys_.shipped, cfg.episodes, cfg.seed)
+        else:
+            self.x0 = None  # drawn per setting by the System's reset (recorded from the runs)
+        kinds = sorted({METHODS[m][0] for m in cfg.methods if m in METHODS})
+        if not kinds and sys_.cost is None and not sys_.shipped:
+            kinds_for_cost = ["mako"] if cfg.models.get("mako") else []
+            if not kinds_for_cost:
+                raise ConfigError(f"{sys_.name}: the System has no cost(x, u) and no model gives the default one")
+            kinds = kinds_for_cost
+        self.models = {kind: _models_for(cfg, sys_, kind, (loaded or {}).get(kind)) for kind in kinds}
         # One configuration per method and model: a model file's tuned law is its default.
+        target: Any = sys_.shipped or sys_.spec
         self.ctrl_cfgs = {}
         for method in cfg.methods:
-            kind, law = METHODS[method]
-            opts = {**cfg.controller, **cfg.method_options.get(method, {})}
-            self.ctrl_cfgs[method] = [controller_config(cfg.system, law, mdl, **opts) for mdl in self.models[kind]]
+            if method in METHODS:
+                kind, law = METHODS[method]
+                opts = {**cfg.controller, **cfg.method_options.get(method, {})}
+                self.ctrl_cfgs[method] = [controller_config(target, law, mdl, **opts) for mdl in self.models[kind]]
         # One run = one method × model × setting (its episodes in order, one controller).
         self.tasks = [(method, mi, si) for method in cfg.methods
-                      for mi in range(len(self.models[METHODS[method][0]])) for si in range(len(self.settings))]
+                      for mi in range(len(self.models[METHODS[method][0]]) if method in METHODS else 1)
+                      for si in range(len(self.settings))]
         self.results: dict[str, list[list[dict[str, Any]]]] = {
             m: [[] for _ in self.settings] for m in cfg.methods}
 
     def weight(self) -> float:
         """Relative cost of one run (for longest-first scheduling): steps × h²."""
-        h = max(ms[0].h for ms in self.models.values())
+        h = max((ms[0].h for ms in self.models.values()), default=1)
         return float(self.steps * self.cfg.episodes * h * h)
+
+    def _plant(self, model: KoopmanModel | None) -> Any:
+        sys_ = self.system
+        if sys_.shipped:
+            return sys_.shipped
+        cost = sys_.cost
+        if cost is None:  # the MPC's quadratic cost in the model's normalized coordinates
+            cost = quadratic_cost(sys_.spec, model if model is not None else next(iter(self.models.values()))[0])
+        return _PlantCallbacks(sys_, cost)
 
     def run(self, task: tuple[str, int, int], cancel: Any = None) -> list[dict[str, Any]]:
         method, mi, si = task
         cfg = self.cfg
-        model = self.models[METHODS[method][0]][mi]
-        job = (np.asarray(self.settings[si], dtype=float), self.x0, self.steps,
-               _core.derive_seed(cfg.seed, "plant_noise", si))
-        eps = _core.run_closed_loop(model._inner, self.ctrl_cfgs[method][mi], [job], noise=cfg.noise,
-                                    masscart=cfg.masscart,
-                                    theta_threshold_deg=cfg.theta_threshold_deg, threads=1, cancel=cancel)[0]
+        if method in METHODS:
+            model: KoopmanModel | None = self.models[METHODS[method][0]][mi]
+            assert model is not None
+            controller: Any = (model._inner, self.ctrl_cfgs[method][mi])
+        else:
+            model, controller = None, self.policies[method]
+        job = (np.asarray(self.settings[si], dtype=float), self.x0, cfg.episodes, self.steps, si)
+        (eps,), cancelled = _core.run_batch(self._plant(model), controller, [job], seed=cfg.seed, noise=cfg.noise,
+                                            masscart=cfg.masscart, theta_threshold_deg=cfg.theta_threshold_deg,
+                                            threads=1, cancel=cancel)
+        if cancelled:
+            raise KeyboardInterrupt
         for e in eps:
             e["model"] = mi
         return eps
 
     def result(self, threads: int, wall: float) -> dict[str, Any]:
-        cfg = self.cfg
+        cfg, sys_ = self.cfg, self.system
         for per_setting in self.results.values():  # model order within a setting, whatever
             for eps in per_setting:  # the schedule (a stable sort keeps episode order)
                 eps.sort(key=lambda e: e["model"])
+        recorded = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+        recorded = json.loads(json.dumps({**recorded, "system": None}, default=_jsonable))
+        if self.x0 is not None:
+            x0: Any = self.x0
+        else:  # a user's reset: per setting, from the first method that ran there
+            x0 = [next((np.array([e["states"][0] for e in eps]) for per in self.results.values()
+                        for eps in [per[si]] if eps), None) for si in range(len(self.settings))]
+        config = {**recorded, "system": sys_.name, "settings": self.settings,
+                  "default_settings": cfg.settings is None and bool(sys_.shipped),
+                  "steps": self.steps, "threads": threads,
+                  "controllers": {m: cs[0].to_dict() for m, cs in self.ctrl_cfgs.items()},
+                  "controllers_per_model": {m: [c.to_dict() for c in cs] for m, cs in self.ctrl_cfgs.items()
+                                            if len(cs) > 1 and any(c.to_dict() != cs[0].to_dict() for c in cs)},
+                  "wall_seconds": wall}
+        if not sys_.shipped:
+            config["plant"] = sys_.ref
+            config["spec"] = sys_.spec.to_dict()
+            config["regulation_threshold"] = (cfg.regulation_threshold if cfg.regulation_threshold is not None
+                                              else sys_.regulation_threshold)
+            config["policies"] = {m: (cfg.policies.get(m) or getattr(f, "__qualname__", repr(f)))
+                                  for m, f in self.policies.items()}
         return {
-            "config": {**asdict(cfg), "settings": self.settings, "default_settings": cfg.settings is None,
-                       "steps": self.steps, "threads": threads,
-                       "controllers": {m: cs[0].to_dict() for m, cs in self.ctrl_cfgs.items()},
-                       "controllers_per_model": {m: [c.to_dict() for c in cs] for m, cs in self.ctrl_cfgs.items()
-                                                 if len(cs) > 1 and any(c.to_dict() != cs[0].to_dict() for c in cs)},
-                       "wall_seconds": wall},
+            "config": config,
             "settings": self.settings,
-            "param_names": list(self.info.param_names),
-            "x0": self.x0,
+            "param_names": list(sys_.param_names) or [f"theta{i}" for i in range(len(self.settings[0]))],
+            "x0": x0,
             "models": {k: {"path": ms[0].path, "metadata": ms[0].metadata,
                            "all": [{"path": m.path, "metadata": m.metadata} for m in ms]}
                        for k, ms in self.models.items()},
@@ -215,14 +338,35 @@ class _Plan:
         }
 
 
-def evaluate(cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
-    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}."""
-    return evaluate_many([cfg], progress=progress)[0]
+def _episode_len(name: str) -> int:
+    from mako_rs._plant import system_info
+
+    return system_info(name).episode_len
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, os.PathLike):
+        return os.fspath(v)
+    if callable(v):
+        return getattr(v, "__qualname__", repr(v))
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return repr(v)
+
+
+def evaluate(cfg: EvalConfig, progress: bool = True, policies: dict[str, Any] | None = None,
+             x0s: Any = None) -> dict[str, Any]:
+    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}.
+    ``policies``: extra controllers, method name -> ``factory(theta)`` (name them in
+    ``cfg.methods``). ``x0s`` (E, n): the initial states of every setting (default: the
+    system's reset, seeded)."""
+    return evaluate_many([cfg], progress=progress, policies=[policies or {}], x0s=[x0s])[0]
 
 
 def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | None = None,
                   models: list[dict[str, list[KoopmanModel]]] | None = None,
-                  cancel: Any = None) -> list[dict[str, Any]]:
+                  cancel: Any = None, policies: list[dict[str, Any]] | None = None,
+                  x0s: list[Any] | None = None) -> list[dict[str, Any]]:
     """Several evaluations (e.g. every system) as one parallel job: all their runs go to
     one pool, longest first, so no core idles while one system's last runs finish. Each
     run is seeded by its own job, so results do not depend on the scheduling.
@@ -233,11 +377,14 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     ``cancel``: a ``_core.CancelToken``; cancelling it (from another thread) stops the
     in-flight runs at their next control step, as Ctrl-C does, and raises
     :class:`EvaluationInterrupted` with the finished runs."""
-    plans = [_Plan(c, None if models is None else models[i]) for i, c in enumerate(cfgs)]
-    threads = threads or max((c.threads or 0) for c in cfgs) or os.cpu_count() or 1
+    plans = [_Plan(c, None if models is None else models[i], None if policies is None else policies[i],
+                   None if x0s is None else x0s[i]) for i, c in enumerate(cfgs)]
+    # Runs with a Python part hold the GIL: one worker (more would only contend for it).
+    rust_only = all(p.system.shipped and not p.policies for p in plans)
+    threads = threads or max((c.threads or 0) for c in cfgs) or (os.cpu_count() or 1 if rust_only else 1)
     tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
     tasks.sort(key=lambda pt: -plans[pt[0]].weight())
-    label = plans[0].cfg.system if len(plans) == 1 else "+".join(p.cfg.system for p in plans)
+    label = "+".join(p.system.name for p in plans)
     bar = _progress(len(tasks), f"{label} eval", progress)
     t0 = time.perf_counter()
     token = cancel if cancel is not None else _core.CancelToken()
@@ -263,9 +410,10 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     bar.close()
     wall = time.perf_counter() - t0
     out = [p.result(threads, wall) for p in plans]
-    for ev in out:
-        spec = system_spec(ev["config"]["system"])
-        warn_collapses(ev, spec.u_low, spec.u_high, regulation_threshold(spec.name), list(spec.input_names))
+    for p, ev in zip(plans, out):
+        spec = p.system.spec
+        warn_collapses(ev, spec.u_low, spec.u_high, regulation_threshold(spec.name, ev["config"]),
+                       list(spec.input_names))
     return out
 
 
@@ -379,7 +527,7 @@ def _progress(total: int, desc: str, enabled: bool, unit: str = "run") -> Any:
 
 
 # Keys a recorded run's config.json adds to the EvalConfig fields (derived, not options).
-_RECORDED_ONLY = ("controllers", "controllers_per_model", "wall_seconds", "default_settings")
+_RECORDED_ONLY = ("controllers", "controllers_per_model", "wall_seconds", "default_settings", "plant", "spec")
 
 
 def parse_config_text(text: str, suffix: str) -> Any:
@@ -401,7 +549,10 @@ def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
     d = parse_config_text(p.read_text(), p.suffix)
     if p.suffix == ".json" and isinstance(d, dict) and isinstance(d.get("config"), dict) and "x0" in d:
-        d = {k: v for k, v in d["config"].items() if k not in _RECORDED_ONLY}
+        rec = d["config"]
+        d = {k: v for k, v in rec.items() if k not in _RECORDED_ONLY}
+        if rec.get("plant"):  # a user's plant, recorded by its reference
+            d["system"] = rec["plant"]
     return d
 
 

@@ -8,9 +8,15 @@ from typing import Any
 import numpy as np
 
 from mako_rs._plant import system_info
-from mako_rs.evaluation import METHOD_LABELS
+from mako_rs.evaluation import method_label
 
 COLORS = {"mako": "tab:blue", "mako_robust": "tab:green", "mako_frozen": "tab:gray", "desko": "tab:red"}
+_OTHER = ("tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+
+
+def color(method: str) -> str:
+    """A method's color (a policy's: the next of a fixed cycle, by name)."""
+    return COLORS.get(method) or _OTHER[sum(map(ord, method)) % len(_OTHER)]
 
 
 def _plt() -> Any:
@@ -55,8 +61,8 @@ def stage_costs(ev: dict[str, Any], path: Path) -> None:
             with np.errstate(all="ignore"):
                 mean = np.nanmean(c, 0)
                 lo, hi = np.nanpercentile(c, 10, 0), np.nanpercentile(c, 90, 0)
-            ax.plot(t, mean, color=COLORS[method], lw=1.2, label=METHOD_LABELS[method])
-            ax.fill_between(t, lo, hi, color=COLORS[method], alpha=0.15, lw=0)
+            ax.plot(t, mean, color=color(method), lw=1.2, label=method_label(method))
+            ax.fill_between(t, lo, hi, color=color(method), alpha=0.15, lw=0)
         ax.set_yscale("log")
         ax.set_title(_label(ev, si), fontsize=8)
         ax.tick_params(labelsize=7)
@@ -80,7 +86,7 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Pa
         x = np.arange(k) + (j - (len(methods) - 1) / 2) * w
         mean = [by[(m, si)]["cost_mean"] for si in range(k)]
         std = [by[(m, si)]["cost_std"] for si in range(k)]
-        ax.bar(x, mean, w, yerr=std, color=COLORS[m], label=METHOD_LABELS[m], capsize=2)
+        ax.bar(x, mean, w, yerr=std, color=color(m), label=method_label(m), capsize=2)
     ax.set_xticks(np.arange(k))
     ax.set_xticklabels([_label(ev, si).replace(", ", "\n") for si in range(k)], fontsize=7)
     ax.set_yscale("log")
@@ -105,7 +111,7 @@ def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
         ax = axes[i][0]
         for method, per_setting in ev["results"].items():
             u = np.asarray(per_setting[si][0]["inputs"])
-            ax.plot(np.arange(len(u)), u[:, i], color=COLORS[method], lw=1, label=METHOD_LABELS[method])
+            ax.plot(np.arange(len(u)), u[:, i], color=color(method), lw=1, label=method_label(method))
         for b in (u_low[i], u_high[i]):
             ax.axhline(b, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"u{i + 1}", fontsize=8)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs.evaluation import METHOD_LABELS, episode_rows, regulation_threshold, summarize
+from mako_rs.evaluation import episode_rows, method_label, regulation_threshold, summarize
 
 
 def _json_default(o: Any) -> Any:
@@ -104,7 +104,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         "",
         "## Cumulative cost (mean ± std over episodes)",
         "",
-        "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+        "| setting | " + " | ".join(method_label(m) for m in methods) + " |",
         "|---|" + "---|" * len(methods),
     ]
     by = {(r["method"], r["setting"]): r for r in summary}
@@ -121,7 +121,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     thr = regulation_threshold(cfg["system"], cfg)
     lines += ["", "## Cumulative cost, median over episodes [collapsed episodes]", "",
-              "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+              "| setting | " + " | ".join(method_label(m) for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
     for si in range(len(ev["settings"])):
         cells = []
@@ -131,7 +131,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", ("## Tail stage cost (mean over the last 10 % of steps): median over episodes "
               + (f"(mean); regulated below {thr:g}" if thr is not None else "(mean)")), "",
-              "| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+              "| setting | " + " | ".join(method_label(m) for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
     for si in range(len(ev["settings"])):
         cells = [f"{by[(m, si)]['final_cost_median']:.3g} ({by[(m, si)]['final_cost']:.3g})"
@@ -145,7 +145,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
     for m in methods:
         rs = [r for r in summary if r["method"] == m]
         lines.append(
-            f"| {METHOD_LABELS[m]} | {np.mean([r['cost_mean'] for r in rs]):.4g} | "
+            f"| {method_label(m)} | {np.mean([r['cost_mean'] for r in rs]):.4g} | "
             f"{np.median([r['cost_median'] for r in rs]):.4g} | "
             f"{sum(r['regulated'] for r in rs)} / {len(rs)} | "
             f"{sum(r['collapsed'] for r in rs)} / {sum(r['episodes'] for r in rs)} | "

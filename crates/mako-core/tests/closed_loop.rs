@@ -1,15 +1,16 @@
-//! Boundary test for the closed loop: a controller built on an exact-width Koopman model
+//! Boundary tests for the closed loop: a controller built on an exact-width Koopman model
 //! (the cartpole linearized at rest, ψ = identity) keeps the pole up in all 9 evaluation
-//! settings, and parallel runs give the same numbers whatever the thread count.
+//! settings, parallel runs give the same numbers whatever the thread count, a failing step
+//! marks only its episode diverged, and a cancelled batch keeps its finished episodes.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use mako_core::closed_loop::{run_jobs, Job};
-use mako_core::control::{Adaptation, ControllerConfig};
+use mako_core::closed_loop::{run_batch, run_batch_local, run_shipped, Episode, EpisodeSeed, Job, Parts, Plant as LoopPlant, Policy};
+use mako_core::control::{Adaptation, ControllerConfig, StepReport};
 use mako_core::model::{EncoderLayer, KoopmanModel};
 use mako_core::rng::Rng;
-use mako_core::{Plant, PlantConfig, System};
+use mako_core::{Cancel, MakoError, Plant, PlantConfig, Result, System};
 
 fn linear_cartpole() -> KoopmanModel {
     let (n, m) = (4, 1);
@@ -69,9 +70,16 @@ fn jobs(steps: usize, episodes: usize) -> Vec<Job> {
             for e in 0..episodes {
                 System::Cartpole.sample_initial_state(&mut rng, &mut x0s[4 * e..4 * e + 4]);
             }
-            Job { params: p.clone(), x0s, steps, seed: i as u64, plant: PlantConfig { noise: true, ..Default::default() } }
+            Job { params: p.clone(), x0s: Some(x0s), episodes, steps, setting: i as u64 }
         })
         .collect()
+}
+
+fn run_jobs(model: &Arc<KoopmanModel>, system: System, cfg: &ControllerConfig, jobs: &[Job]) -> Result<Vec<Vec<Episode>>> {
+    let plant = PlantConfig { noise: true, ..Default::default() };
+    let out = run_shipped(model, system, cfg, &plant, jobs, 7, &Cancel::new())?;
+    assert!(!out.cancelled);
+    Ok(out.episodes)
 }
 
 #[test]
@@ -125,4 +133,104 @@ fn operators_carry_over_between_episodes_unless_configured() {
     // the first episode is the same, the second starts from different operators
     assert_eq!(carried[0][0].states, reset[0][0].states);
     assert_ne!(carried[0][1].states, reset[0][1].states);
+}
+
+/// x_{k+1} = x_k + u_k (one state, one input), stage cost x².
+struct Integrator;
+
+impl LoopPlant for Integrator {
+    fn n(&self) -> usize {
+        1
+    }
+    fn m(&self) -> usize {
+        1
+    }
+    fn initial_state(&mut self, _theta: &[f64], seed: &EpisodeSeed, out: &mut [f64]) -> Result<()> {
+        out[0] = 1.0 + seed.episode as f64;
+        Ok(())
+    }
+    fn begin_episode(&mut self, _seed: &EpisodeSeed) -> Result<()> {
+        Ok(())
+    }
+    fn step(&mut self, x: &[f64], u: &[f64], _theta: &[f64], out: &mut [f64]) -> Result<()> {
+        out[0] = x[0] + u[0];
+        Ok(())
+    }
+    fn terminated(&mut self, _x: &[f64]) -> Result<bool> {
+        Ok(false)
+    }
+    fn stage_cost(&mut self, x: &[f64], _u: &[f64], _terminating: bool) -> Result<f64> {
+        Ok(x[0] * x[0])
+    }
+}
+
+/// u = −x/2; fails at step `fail_at` of episode `fail_in`, or cancels `cancel` there.
+struct Halver {
+    episode: i64,
+    k: usize,
+    fail_in: i64,
+    fail_at: usize,
+    cancel: Option<Arc<Cancel>>,
+}
+
+impl Policy for Halver {
+    fn reset(&mut self) -> Result<()> {
+        self.episode += 1;
+        self.k = 0;
+        Ok(())
+    }
+    fn step(&mut self, x: &[f64], u: &mut [f64]) -> Result<Option<StepReport>> {
+        if self.episode == self.fail_in && self.k == self.fail_at {
+            match &self.cancel {
+                Some(c) => c.cancel(),
+                None => return Err(MakoError::Solver { reason: "no plan".into() }),
+            }
+        }
+        self.k += 1;
+        u[0] = -0.5 * x[0];
+        Ok(None)
+    }
+}
+
+fn integrator_jobs(settings: usize) -> Vec<Job> {
+    (0..settings).map(|s| Job { params: vec![s as f64], x0s: None, episodes: 3, steps: 10, setting: s as u64 }).collect()
+}
+
+#[test]
+fn a_failing_step_marks_its_episode_diverged_and_the_batch_goes_on() {
+    let make = |job: &Job| -> Result<Parts<'static>> {
+        let fail_in = if job.setting == 1 { 1 } else { -1 };
+        Ok((Box::new(Integrator), Box::new(Halver { episode: -1, k: 0, fail_in, fail_at: 4, cancel: None })))
+    };
+    let out = run_batch(&integrator_jobs(3), 0, &make, &Cancel::new()).unwrap();
+    assert!(!out.cancelled);
+    for (s, eps) in out.episodes.iter().enumerate() {
+        assert_eq!(eps.len(), 3, "setting {s}: every episode ran");
+        for (e, ep) in eps.iter().enumerate() {
+            let failed = s == 1 && e == 1;
+            assert_eq!(ep.diverged, failed, "setting {s} episode {e}");
+            assert_eq!(ep.steps(), if failed { 4 } else { 10 });
+            assert_eq!(ep.error.is_some(), failed);
+            assert_eq!(ep.states[0], 1.0 + e as f64, "initial state from the plant");
+            assert_eq!(ep.step_times.len(), ep.steps());
+        }
+    }
+    assert!(out.episodes[1][1].error.as_deref().unwrap().contains("no plan"));
+}
+
+#[test]
+fn a_cancelled_batch_keeps_the_episodes_that_finished() {
+    let cancel = Arc::new(Cancel::new());
+    let c = cancel.clone();
+    let make = move |job: &Job| -> Result<Parts<'static>> {
+        let fail_in = if job.setting == 1 { 2 } else { -1 };
+        Ok((Box::new(Integrator), Box::new(Halver { episode: -1, k: 0, fail_in, fail_at: 3, cancel: Some(c.clone()) })))
+    };
+    let out = run_batch_local(&integrator_jobs(3), 0, &make, &cancel).unwrap();
+    assert!(out.cancelled);
+    assert_eq!(out.episodes.len(), 3);
+    assert_eq!(out.episodes[0].len(), 3, "the first setting finished");
+    assert_eq!(out.episodes[1].len(), 2, "two episodes of the second setting finished");
+    assert!(out.episodes[2].is_empty(), "the third setting never started");
+    assert!(out.episodes.iter().flatten().all(|ep| ep.steps() == 10 && !ep.diverged));
 }

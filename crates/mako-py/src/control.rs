@@ -1,21 +1,17 @@
 //! Controller, its configuration, the pure kernels (adapt, solve_mpc) and parallel closed-loop jobs.
 
-use std::sync::Arc;
-
 use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::convert::{mat, out1, out2, vec1};
 use crate::errors::{PyMakoError, PyMakoResult};
-use crate::interrupt::{interruptible_with, PyCancelToken};
 use crate::model::PyKoopmanModel;
 use mako_core::adapt::NoiseSet;
 use mako_core::adapt::{adapt_step, AdaptConfig};
-use mako_core::closed_loop::{run_jobs_cancellable, Episode, Job};
 use mako_core::control::{Adaptation, Controller, ControllerConfig, StepReport};
 use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
-use mako_core::{MakoError, PlantConfig, System, SystemSpec};
+use mako_core::{MakoError, System, SystemSpec};
 
 /// The resolved spec (defaults filled in, validated) of a JSON text, as JSON.
 #[pyfunction]
@@ -187,7 +183,7 @@ fn mpc_info_dict<'py>(py: Python<'py>, r: &MpcInfo) -> PyResult<Bound<'py, PyDic
 
 #[pyclass(name = "Controller", module = "mako_rs._core")]
 pub struct PyController {
-    inner: Controller,
+    pub inner: Controller,
 }
 
 #[pymethods]
@@ -314,24 +310,17 @@ fn solve_mpc<'py>(
     Ok((out2(py, plan, horizon, m)?, mpc_info_dict(py, &info)?))
 }
 
-fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    let t = ep.steps();
-    d.set_item("states", out2(py, ep.states, ep.reports.len() + 1, n)?)?;
-    d.set_item("inputs", out2(py, ep.inputs, t, m)?)?;
-    d.set_item("costs", out1(py, ep.costs))?;
-    d.set_item("terminated", ep.terminated)?;
-    d.set_item("diverged", ep.diverged)?;
-    d.set_item("total_cost", ep.total_cost)?;
-    let problems: Vec<&str> = ep.reports.iter().map(|r| r.mpc.problem.as_str()).collect();
-    let statuses: Vec<&str> = ep.reports.iter().map(|r| r.mpc.status.as_str()).collect();
+/// The per-step report columns of an episode record, into `d` (one entry per step).
+pub fn report_dict_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, reports: &[StepReport]) -> PyResult<()> {
+    let problems: Vec<&str> = reports.iter().map(|r| r.mpc.problem.as_str()).collect();
+    let statuses: Vec<&str> = reports.iter().map(|r| r.mpc.status.as_str()).collect();
     d.set_item("problem", problems)?;
     d.set_item("status", statuses)?;
-    let col = |f: fn(&StepReport) -> f64| out1(py, ep.reports.iter().map(f).collect());
+    let col = |f: fn(&StepReport) -> f64| out1(py, reports.iter().map(f).collect());
     d.set_item("iterations", col(|r| r.mpc.iterations as f64))?;
     d.set_item("clarabel_fallbacks", col(|r| r.mpc.clarabel_fallbacks as f64))?;
     d.set_item("hard_certified", col(|r| r.mpc.hard_certified as u8 as f64))?;
-    let solvers: Vec<&str> = ep.reports.iter().map(|r| r.mpc.solver.as_str()).collect();
+    let solvers: Vec<&str> = reports.iter().map(|r| r.mpc.solver.as_str()).collect();
     d.set_item("solver", solvers)?;
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;
     d.set_item("g_err_norm", col(|r| r.adapt.g_err_norm))?;
@@ -341,53 +330,7 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     d.set_item("t_adapt", col(|r| r.t_adapt))?;
     d.set_item("t_build", col(|r| r.t_build))?;
     d.set_item("t_solve", col(|r| r.t_solve))?;
-    d.set_item("t_total", col(|r| r.t_total))?;
-    Ok(d)
-}
-
-/// Run closed-loop jobs in parallel with the GIL released. Each job: (params (2,), x0s (E, n),
-/// steps, seed). Returns, per job, a list of episode dicts.
-#[pyfunction]
-#[pyo3(signature = (model, config, jobs, noise=true, masscart=1.4, theta_threshold_deg=20.0, threads=None, cancel=None))]
-fn run_closed_loop<'py>(
-    py: Python<'py>,
-    model: &PyKoopmanModel,
-    config: &PyControllerConfig,
-    jobs: Vec<(PyReadonlyArray1<'py, f64>, PyReadonlyArray2<'py, f64>, usize, u64)>,
-    noise: bool,
-    masscart: f64,
-    theta_threshold_deg: f64,
-    threads: Option<usize>,
-    cancel: Option<&PyCancelToken>,
-) -> PyResult<Vec<Vec<Bound<'py, PyDict>>>> {
-    let sys = config.system.ok_or_else(|| {
-        PyMakoError::from(MakoError::InvalidConfig {
-            what: "run_closed_loop".into(),
-            reason: format!("{:?} is not a shipped plant: run a user's own plant from Python (mako_rs.run_episodes)", config.spec.name),
-        })
-    })?;
-    let (n, m) = (model.inner.n, model.inner.m);
-    let plant = PlantConfig { noise, seed: 0, masscart, theta_threshold_deg, ..PlantConfig::default() };
-    let mut parsed = Vec::with_capacity(jobs.len());
-    for (p, x0s, steps, seed) in &jobs {
-        let e = x0s.as_array().dim().0;
-        let x0s = mat(x0s, "x0s", e, n)?;
-        parsed.push(Job { params: vec1(p), x0s, steps: *steps, seed: *seed, plant: plant.clone() });
-    }
-    let jobs = parsed;
-    let mdl: Arc<_> = model.inner.clone();
-    let cfg = config.inner.clone();
-    let results = interruptible_with(py, cancel, |cancel| -> mako_core::Result<Vec<Vec<Episode>>> {
-        match threads {
-            Some(t) => rayon::ThreadPoolBuilder::new()
-                .num_threads(t.max(1))
-                .build()
-                .map_err(|e| MakoError::InvalidConfig { what: "threads".into(), reason: e.to_string() })?
-                .install(|| run_jobs_cancellable(&mdl, sys, &cfg, &jobs, cancel)),
-            None => run_jobs_cancellable(&mdl, sys, &cfg, &jobs, cancel),
-        }
-    })?;
-    results.into_iter().map(|eps| eps.into_iter().map(|ep| episode_dict(py, ep, n, m)).collect()).collect()
+    Ok(())
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -395,7 +338,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyController>()?;
     m.add_function(wrap_pyfunction!(adapt, m)?)?;
     m.add_function(wrap_pyfunction!(solve_mpc, m)?)?;
-    m.add_function(wrap_pyfunction!(run_closed_loop, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_system_spec, m)?)?;
     m.add_function(wrap_pyfunction!(system_spec, m)?)?;
     Ok(())

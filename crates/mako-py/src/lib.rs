@@ -10,6 +10,7 @@ mod interrupt;
 mod model;
 mod plant;
 mod replay;
+mod runner;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -19,6 +20,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     control::register(m)?;
     replay::register(m)?;
     interrupt::register(m)?;
+    runner::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     // One home per constant: Python reads these from the core instead of restating them.
     m.add("SYSTEMS", mako_core::System::ALL.iter().map(|s| s.name()).collect::<Vec<_>>())?;
