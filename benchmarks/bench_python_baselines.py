@@ -227,8 +227,9 @@ def main() -> None:
         info = mk.system_info(system)
         cfg = mk.controller_config(system, "robust")
         x0 = initial_states(system, 1, 0)
-        ep = _core.run_closed_loop(model._inner, cfg, [(info.nominal_params, x0, args.steps, 0)],
-                                   noise=True, threads=1)[0][0]
+        (eps,), _ = _core.run_batch(system, (model._inner, cfg), [(info.nominal_params, x0, 1, args.steps, 0)],
+                                    seed=0, noise=True, threads=1)
+        ep = eps[0]
         states = ep["states"][: args.steps]
         rust = mk.Controller(model, system, "robust")
         t_rust, _ = timed(rust.step, states)

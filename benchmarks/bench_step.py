@@ -29,6 +29,17 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def run_one(system: str, model: mk.KoopmanModel, cfg: object, params: np.ndarray, x0: np.ndarray,
+            steps: int) -> list[dict]:
+    """The episodes of one setting through the one runner (or, on an engine older than it,
+    through run_closed_loop, so this script times both sides of a change)."""
+    if hasattr(_core, "run_batch"):
+        (eps,), _ = _core.run_batch(system, (model._inner, cfg), [(params, x0, len(x0), steps, 0)], seed=0,
+                                    noise=True, threads=1)
+        return eps
+    return _core.run_closed_loop(model._inner, cfg, [(params, x0, steps, 0)], noise=True, threads=1)[0]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--systems", default=",".join(mk.SYSTEMS))
@@ -46,8 +57,7 @@ def main() -> None:
         cfg = mk.controller_config(system, args.adaptation, terminal=args.terminal)
         info = mk.system_info(system)
         x0 = initial_states(system, args.episodes, 0)
-        res = _core.run_closed_loop(model._inner, cfg, [(info.nominal_params, x0, info.episode_len, 0)],
-                                    noise=True, threads=1)[0]
+        res = run_one(system, model, cfg, info.nominal_params, x0, info.episode_len)
         cols = {k: np.concatenate([e[k] for e in res]) * 1e3
                 for k in ("t_encode", "t_adapt", "t_build", "t_solve", "t_total")}
         it = np.concatenate([e["iterations"] for e in res])

@@ -16,8 +16,9 @@ from scale_study import rescaled
 
 def _episode(model, system, adaptation="robust", **opts):
     cfg = mk.controller_config(system, adaptation, **opts)
-    job = (np.array([7.0, 3.0]), initial_states(system, 1, 2), 60, 3)
-    return _core.run_closed_loop(model._inner, cfg, [job], noise=False, threads=1)[0][0]
+    job = (np.array([7.0, 3.0]), initial_states(system, 1, 2), 1, 60, 0)
+    (eps,), _ = _core.run_batch(system, (model._inner, cfg), [job], seed=3, noise=False, threads=1)
+    return eps[0]
 
 
 def test_rescaled_lifting_equals_input_weight(tmp_path):

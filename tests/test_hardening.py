@@ -66,13 +66,17 @@ def test_noisy_episodes_identical_across_runs_and_thread_counts(system):
     model = mk.pretrained(system)
     cfg = mk.controller_config(system, "robust")
     info = mk.system_info(system)
-    jobs = [(np.asarray(p, float), initial_states(system, 2, 1), 60, 7 + i) for i, p in enumerate(info.eval_grid[:4])]
-    runs = [_core.run_closed_loop(model._inner, cfg, jobs, noise=True, threads=t) for t in (1, 2, 2)]
+    jobs = [(np.asarray(p, float), initial_states(system, 2, 1), 2, 60, i) for i, p in enumerate(info.eval_grid[:4])]
+
+    def run(jobs, threads, seed=7):
+        return _core.run_batch(system, (model._inner, cfg), jobs, seed=seed, noise=True, threads=threads)[0]
+
+    runs = [run(jobs, t) for t in (1, 2, 2)]
     for other in runs[1:]:
         for ja, jb in zip(runs[0], other):
             for a, b in zip(ja, jb):
                 np.testing.assert_array_equal(a["states"], b["states"])
                 np.testing.assert_array_equal(a["inputs"], b["inputs"])
     # and the noise is really on: two seeds differ
-    other_seed = _core.run_closed_loop(model._inner, cfg, [(jobs[0][0], jobs[0][1], 60, 99)], noise=True, threads=1)
+    other_seed = run(jobs[:1], 1, seed=99)
     assert not np.array_equal(other_seed[0][0]["states"], runs[0][0][0]["states"])

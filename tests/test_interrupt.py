@@ -18,7 +18,8 @@ LONG_LOOP = textwrap.dedent("""
     x0 = np.stack([_core.sample_initial_state("reactor_separator", i) for i in range(50)])
     print("start", flush=True)
     try:
-        _core.run_closed_loop(m._inner, cfg, [(np.array([300., 300.]), x0, 100000, 0)], threads=1)
+        _core.run_batch("reactor_separator", (m._inner, cfg), [(np.array([300., 300.]), x0, len(x0), 100000, 0)],
+                        threads=1)
     except KeyboardInterrupt:
         print("interrupted", flush=True)
 """)

@@ -216,8 +216,8 @@ def test_early_stop_drops_short_episodes(tt):
 
 
 @pytest.mark.parametrize("which, bad, error", [
-    ("reset", lambda rng, th: np.zeros(3), ShapeError),
-    ("reset", lambda rng, th: np.array([np.nan, 1.0]), NonFiniteError),
+    ("reset", lambda th, rng: np.zeros(3), ShapeError),
+    ("reset", lambda th, rng: np.array([np.nan, 1.0]), NonFiniteError),
     ("step", lambda x, u, th, rng: np.zeros((2, 2)), ShapeError),
     ("step", lambda x, u, th, rng: "level", ShapeError),
     ("step", lambda x, u, th, rng: np.array([1.0, np.inf]), NonFiniteError),
@@ -295,7 +295,7 @@ def logged_episodes(tt, count=12, length=40, seed=3):
     eps, tasks = [], []
     for e in range(count):
         t = e % 3
-        x = tt.reset(rng, tp[t])
+        x = tt.reset(tp[t], rng)
         X, U = [x], []
         for _ in range(length - 1):
             u = rng.uniform(0, 1, size=1)

@@ -37,7 +37,7 @@ def _step(x, u, theta, rng):
     return np.array([theta[0] * x[0] + theta[1] * np.clip(u[0], -1, 1) + 1e-4 * rng.standard_normal()])
 
 
-def _reset(rng, theta):
+def _reset(theta, rng):
     return rng.uniform(-0.2, 0.2, size=1)
 
 
@@ -141,7 +141,7 @@ def test_collapse_warning_fires_on_a_collapsed_run_and_not_on_a_healthy_one(tmp_
     def wrong_sign(x, u, theta, rng):  # the actuator is wired the wrong way round
         return p.step(x, -u)
 
-    def reset(rng, theta):
+    def reset(theta, rng):
         return np.array([0.0, 0.0, 0.05, 0.0])
 
     def done(x):
@@ -185,7 +185,7 @@ def test_tuner_prefers_the_small_step_where_large_steps_predict_better_but_contr
     def step(x, u, theta, rng):
         return np.array([0.9 * x[0] + 0.5 * np.clip(u[0], -1, 1) + 0.02 * rng.standard_normal(), theta[0] * x[1]])
 
-    def reset(rng, theta):
+    def reset(theta, rng):
         return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-2, 2)])
 
     settings = [[c] for c in cs]
@@ -213,7 +213,7 @@ def test_mako_tune_command_line(tmp_path, capsys):
         f"SPEC = mk.SystemSpec.from_json({SPEC.to_json()!r})\n"
         "def step(x, u, theta, rng):\n"
         "    return np.array([theta[0] * x[0] + theta[1] * np.clip(u[0], -1, 1)])\n"
-        "def reset(rng, theta):\n"
+        "def reset(theta, rng):\n"
         "    return rng.uniform(-0.2, 0.2, size=1)\n")
     before = tuning.tuning_record(model)
     args = ["tune", model.path, "--plant", str(plant), "--episodes", "1", "--steps", "40", "--no-progress"]

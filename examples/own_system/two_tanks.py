@@ -62,7 +62,7 @@ def step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generat
     return np.maximum(h, 0.0)
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Initial levels: uniform in [0.2, 2] m each."""
     return rng.uniform(0.2, 2.0, size=2)
 

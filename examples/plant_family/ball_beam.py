@@ -91,18 +91,18 @@ def steady_state(theta: np.ndarray) -> np.ndarray:
     return np.array([R_REF, 0.0, 0.0, 0.0])
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: the ball anywhere on the inner 90 % of the beam, slow; the beam nearly level."""
     return np.array([rng.uniform(-0.45, 0.45), 0.1 * rng.standard_normal(),
                      rng.uniform(-0.1, 0.1), 0.1 * rng.standard_normal()])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """At rest at the pivot (the equilibrium of τ = 0), 0.25 m from the set point."""
     return near(rng, np.zeros(4), [0.005, 0.0, 0.002, 0.0])
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point: ball ± 3 cm, beam ± 0.01 rad (std), at rest."""
     return near(rng, steady_state(theta), [0.03, 0.0, 0.01, 0.0])
 

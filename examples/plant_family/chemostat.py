@@ -75,17 +75,17 @@ def steady_state(theta: np.ndarray) -> np.ndarray:
     return np.array([X_REF, S_REF])
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: X uniform in [0.2, 5] g/L, S in [0.5, 10] g/L."""
     return np.array([rng.uniform(0.2, 5.0), rng.uniform(0.5, S_IN)])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Start-up: a freshly inoculated reactor (X ≈ 0.2 g/L in fresh medium), far below the set point."""
     return np.abs(near(rng, [0.2, S_IN], [0.02, 0.1]))
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point: ± 0.2 g/L (std) on X and on S."""
     return np.abs(near(rng, steady_state(theta), [0.2, 0.2]))
 

@@ -71,7 +71,7 @@ def load_plant(name: str) -> ModuleType:
     return importlib.import_module(name)
 
 
-def reset_for(plant: ModuleType, protocol: str) -> Callable[[np.random.Generator, np.ndarray], np.ndarray]:
+def reset_for(plant: ModuleType, protocol: str) -> Callable[[np.ndarray, np.random.Generator], np.ndarray]:
     """The plant's start protocol: ``reset_rest`` or ``reset_near``."""
     if protocol not in PROTOCOLS:
         raise SystemExit(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")

@@ -111,17 +111,17 @@ def step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generat
     return z
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: C_A uniform in [0, 1] mol/L, T in [300, 400] K."""
     return np.array([rng.uniform(0.0, CA_FEED), rng.uniform(300.0, 400.0)])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Cold start: the reactor full of feed (C_A = 1 mol/L) at 300 K (± 1 K)."""
     return np.array([CA_FEED, near(rng, [300.0], [1.0])[0]])
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point: C_A ± 0.02 mol/L, T ± 2 K (std)."""
     return np.maximum(near(rng, steady_state(theta), [0.02, 2.0]), 0.0)
 

@@ -66,17 +66,17 @@ def steady_state(theta: np.ndarray) -> np.ndarray:
     return np.array([PHI_REF, 0.0])
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: angle uniform in [−1, 3] rad, speed in [−3, 3] rad/s."""
     return np.array([rng.uniform(-1.0, 3.0), rng.uniform(-3.0, 3.0)])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """At rest at angle 0 (± 0.01 rad), 1 rad from the set point."""
     return near(rng, [0.0, 0.0], [0.01, 0.0])
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point: angle ± 0.1 rad, speed ± 0.2 rad/s (std)."""
     return near(rng, steady_state(theta), [0.1, 0.2])
 

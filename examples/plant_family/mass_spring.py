@@ -67,17 +67,17 @@ def steady_state(theta: np.ndarray) -> np.ndarray:
     return np.array([X_REF, 0.0, X_REF, 0.0])
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: positions uniform in [−0.5, 2.5] m, velocities in [−1, 1] m/s."""
     return np.array([rng.uniform(-0.5, 2.5), rng.uniform(-1, 1), rng.uniform(-0.5, 2.5), rng.uniform(-1, 1)])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """From rest at zero force (both masses at 0), 1 m from the set point."""
     return near(rng, np.zeros(4), [0.01, 0.0, 0.01, 0.0])
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point: positions ± 0.1 m, velocities ± 0.05 m/s (std)."""
     return near(rng, steady_state(theta), [0.1, 0.05, 0.1, 0.05])
 

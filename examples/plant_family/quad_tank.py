@@ -93,18 +93,18 @@ def step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generat
     return np.maximum(z, 0.0)
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: lower levels uniform in [0, 20] cm, upper in [0, 8] cm. Random
     voltages average 3 V, which holds the lower levels near (10, 16) cm: the set point's region."""
     return np.concatenate([rng.uniform(0.0, 20.0, 2), rng.uniform(0.0, 8.0, 2)])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Start-up: all four tanks (nearly) empty, both pumps saturate at first."""
     return np.abs(near(rng, np.zeros(4), [0.05, 0.05, 0.05, 0.05]))
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point: lower levels ± 0.5 cm, upper ± 0.2 cm (std)."""
     return np.abs(near(rng, steady_state(theta), [0.5, 0.5, 0.2, 0.2]))
 

@@ -70,17 +70,17 @@ def step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generat
     return advance(_rhs, x, u, theta, rng, dt=DT, substeps=SUBSTEPS, u_box=U_BOX, noise=NOISE)
 
 
-def reset(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Data collection: T1 uniform in [20, 50] °C, T2 in [20, 40] °C."""
     return np.array([rng.uniform(20.0, 50.0), rng.uniform(20.0, 40.0)])
 
 
-def reset_rest(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_rest(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Cold start: both zones at the ambient (the steady state of u = 0), 10 K below the set point."""
     return near(rng, [T_AMB, T_AMB], [0.1, 0.1])
 
 
-def reset_near(rng: np.random.Generator, theta: np.ndarray) -> np.ndarray:
+def reset_near(theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Around the set point's steady state at θ: ± 1 K (std) on both zones."""
     return near(rng, steady_state(theta), [1.0, 1.0])
 

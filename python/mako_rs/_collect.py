@@ -27,13 +27,14 @@ from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
 from mako_rs._dataset import _writable_npz, finish_dataset
 from mako_rs._system import SystemSpec
+from mako_rs._plant import reset_caller
 from mako_rs.evaluation import _progress
 from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
 
 WINDOW: int = _core.WINDOW
 
 StepFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.random.Generator], Any]
-ResetFn = Callable[[np.random.Generator, np.ndarray], Any]
+ResetFn = Callable[[np.ndarray, np.random.Generator], Any]
 
 
 def _check_spec(spec: Any) -> SystemSpec:
@@ -88,7 +89,8 @@ def collect_dataset(
 
     ``step(x, u, theta, rng) -> x_next`` advances one control step from state ``x`` under
     input ``u`` at parameters ``theta`` (its noise, if any, from ``rng``);
-    ``reset(rng, theta) -> x0`` draws an initial state. ``task_params`` (N, p): one row per
+    ``reset(theta, rng) -> x0`` draws an initial state (the older order ``reset(rng, theta)``
+    still works, with a DeprecationWarning). ``task_params`` (N, p): one row per
     task. Inputs are uniform draws from ``[spec.u_low, spec.u_high]``. Each task gives
     ``train_windows``/``val_windows``/``test_windows`` windows of 16 states. Seeded: the
     same arguments give the same file. Returns the arrays.
@@ -107,13 +109,14 @@ def collect_dataset(
     for name, fn in (("step", step), ("reset", reset), ("done", done)):
         if fn is not None and not callable(fn):
             raise ConfigError(f"{name} must be callable, got {fn!r}")
+    reset = reset_caller(reset)  # reset(theta, rng); the older reset(rng, theta) warns
     path = None if out is None else _writable_npz(out)
     n, m = spec.state_dim, spec.input_dim
     lo, hi = np.asarray(spec.u_low), np.asarray(spec.u_high)
     # One probe call of each callable before the long work: a wrong shape or a NaN is
     # reported now, not after minutes.
     probe = np.random.default_rng([seed, 2**32])
-    x = _state(reset(probe, tp[0].copy()), n, "reset(rng, theta)")
+    x = _state(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
     _state(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
 
     targets = (int(train_windows), int(val_windows), int(test_windows))
@@ -140,7 +143,7 @@ def collect_dataset(
                             f"task {task}: {attempts - 1} episodes and still short of windows; episodes keep "
                             f"ending (done) before {WINDOW} states")
                     who = f"task {task} episode {len(ep_task)}"
-                    x = _state(reset(plant_rng, theta.copy()), n, f"reset(rng, theta) ({who})")
+                    x = _state(reset(theta.copy(), plant_rng), n, f"reset(theta, rng) ({who})")
                     U = input_rng.uniform(lo, hi, size=(episode_len, m))
                     X = np.empty((episode_len + 1, n))
                     X[0] = x
@@ -293,7 +296,7 @@ def collect_from_env(
             raise ConfigError(f"env has no {name}() method: not a Gymnasium environment ({type(env).__name__})")
     ended = [False]
 
-    def reset(rng: np.random.Generator, theta: np.ndarray) -> Any:
+    def reset(theta: np.ndarray, rng: np.random.Generator) -> Any:
         if set_params is not None:
             set_params(env, theta)
         options = reset_options(theta) if reset_options is not None else None

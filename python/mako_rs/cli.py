@@ -270,7 +270,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def load_plant(text: str) -> dict[str, Any]:
     """A user's plant from ``path/to/plant.py`` or ``package.module``, optionally ``:object``
     (an object with the same attributes): ``SPEC`` (a SystemSpec), ``step(x, u, theta, rng)``,
-    ``RESETS`` (a list of ``reset(rng, theta)``, one per start protocol), else
+    ``RESETS`` (a list of ``reset(theta, rng)``, one per start protocol), else
     ``reset_rest``/``reset_near``, else ``reset``, and
     optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold)."""
     import importlib

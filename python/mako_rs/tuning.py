@@ -184,7 +184,7 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
 
     ``system``: a shipped plant's name (simulated by the Rust plants; ``step``/``reset`` not
     needed), or the :class:`SystemSpec` of a user's plant with its ``step(x, u, θ, rng)``
-    and ``reset(rng, θ)`` (a list of resets: several start protocols, every one scored);
+    and ``reset(θ, rng)`` (a list of resets: several start protocols, every one scored);
     None: the spec the model file carries, or its shipped plant. ``settings``: parameter
     settings (default: :func:`tuning_settings`). ``seed``: of the initial states and noise
     (default 1, so that an evaluation with its default seed 0 is held out). ``write``:
@@ -203,7 +203,7 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     spec = resolve_spec(model, system)
     shipped = step is None and spec.name in SYSTEMS
     if not shipped and (step is None or reset is None):
-        raise ConfigError(f"{spec.name!r} is not a shipped plant: pass its step(x, u, theta, rng) and reset(rng, theta)")
+        raise ConfigError(f"{spec.name!r} is not a shipped plant: pass its step(x, u, theta, rng) and reset(theta, rng)")
     th = [tuple(map(float, np.atleast_1d(s))) for s in (settings if settings is not None else tuning_settings(model))]
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
