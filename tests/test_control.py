@@ -93,7 +93,7 @@ def test_solve_mpc_respects_bounds_and_reports():
     A = 0.9 * np.eye(h) + 0.05 * rng.normal(size=(h, h))
     B, C = rng.normal(size=(h, m)), rng.normal(size=(n, h))
     U, info = mk.solve_mpc(A, B, C, rng.normal(size=h), 5 * np.ones(n), np.ones(n), 0.01 * np.ones(m),
-                           -0.3, 0.3, horizon=8)
+                           -0.3, 0.3, horizon=8, terminal="hard_then_soft")
     assert U.shape == (8, m)
     assert np.all(U <= 0.3 + 1e-7) and np.all(U >= -0.3 - 1e-7)
     assert info["problem"] == "soft" and info["hard_status"] is not None

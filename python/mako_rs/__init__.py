@@ -6,7 +6,8 @@ package is its Python face. See DESIGN.md for the API.
 
 from mako_rs import exceptions
 from mako_rs._collect import collect_dataset, collect_from_env, write_dataset
-from mako_rs._control import Controller, adapt, controller_config, solve_mpc
+from mako_rs._control import (Controller, adapt, controller_config, controller_option_defaults, controller_options,
+                              solve_mpc)
 from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
 from mako_rs._loop import quadratic_cost, run_episode, run_episodes
@@ -28,6 +29,8 @@ __all__ = [
     "collect_dataset",
     "collect_from_env",
     "controller_config",
+    "controller_option_defaults",
+    "controller_options",
     "exceptions",
     "generate_dataset",
     "load_dataset",

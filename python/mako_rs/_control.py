@@ -20,10 +20,9 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
                       **options: Any) -> Any:
     """The resolved configuration: the defaults of ``system`` (a shipped plant's name or a
     :class:`SystemSpec`), then, for the adaptive laws, the values a tuning recorded in
-    ``model`` (:mod:`mako_rs.tuning`), then ``options`` (alpha, noise_set, eps_w, eps_v, q, r, horizon, terminal, terminal_components,
-    end_weight, penalize_first_move, max_iter, carry_over, solver ("active_set" or
-    "clarabel"), as_max_iter, infeasibility_shortcut, input_weight, guard, guard_margin,
-    guard_window)."""
+    ``model`` (:mod:`mako_rs.tuning`), then ``options``: any of :func:`controller_options`
+    (the core's one table, crates/mako-core/src/options.rs, with its defaults in
+    :func:`controller_option_defaults`)."""
     valid = controller_options()
     if model is not None and adaptation != "none":
         from mako_rs.tuning import tuned_options
@@ -38,20 +37,26 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     if not isinstance(system, str) or not isinstance(adaptation, str):
         raise ConfigError(f"system must be a name (str) or a SystemSpec and adaptation a name, "
                           f"got {system!r}, {adaptation!r}")
-    try:
-        for key in ("q", "r"):
-            if key in options and options[key] is not None:
+    for key in ("q", "r"):
+        if key in options and options[key] is not None:
+            try:
                 options[key] = [float(v) for v in np.atleast_1d(options[key])]
-        return _core.ControllerConfig(system, adaptation, spec=spec, **options)
-    except (TypeError, ValueError) as e:  # a value of the wrong type
-        raise ConfigError(f"controller options: {e}") from None
+            except (TypeError, ValueError) as e:
+                raise ConfigError(f"controller option {key}: {e}") from None
+    return _core.ControllerConfig(system, adaptation, spec=spec, **options)
 
 
 @functools.cache
+def controller_option_defaults() -> dict[str, Any]:
+    """Every controller option with the core's one default (a user's plant; ``q`` and ``r``
+    are empty: a spec sets them). A shipped plant's spec overrides some
+    (:func:`mako_rs.system_spec`)."""
+    return dict(_core.controller_option_defaults())
+
+
 def controller_options() -> tuple[str, ...]:
-    """The option names the Rust ControllerConfig takes: those its `to_dict` reports (one
-    home for the list: crates/mako-py/src/control.rs)."""
-    return tuple(k for k in _core.ControllerConfig("cartpole").to_dict() if k not in ("system", "adaptation"))
+    """The controller option names, in the core's order (crates/mako-core/src/options.rs)."""
+    return tuple(controller_option_defaults())
 
 
 class Controller:
@@ -61,6 +66,8 @@ class Controller:
     the spec the model file carries, or the shipped plant the model was trained on. Input
     bounds and the set point come from the spec. ``adaptation``: "nominal", "robust"
     (default) or "none" (MAKO-frozen); ``options`` override the spec's controller defaults.
+    ``Controller(model, spec, **ctrl.config_dict())`` rebuilds ``ctrl``: the dict's
+    ``system`` is accepted when it names the spec's plant.
     """
 
     def __init__(self, model: KoopmanModel, spec: str | SystemSpec | None = None,
@@ -74,6 +81,9 @@ class Controller:
                 f"system {self.spec.name!r} has state_dim={self.spec.state_dim}, input_dim={self.spec.input_dim} "
                 f"but the model {model.path} has n={model.n}, m={model.m}")
         self.system = self.spec.name
+        named = options.pop("system", self.system)
+        if named != self.system:
+            raise ConfigError(f"the options name system {named!r} but the controller is for {self.system!r}")
         self.config = controller_config(self.spec, adaptation, model, **options)
         self._inner = _core.Controller(model._inner, self.config)
 
@@ -98,6 +108,8 @@ class Controller:
         return self._inner.plan()
 
     def config_dict(self) -> dict[str, Any]:
+        """``system``, ``adaptation`` and every option: ``Controller(model, spec,
+        **ctrl.config_dict())`` rebuilds this controller."""
         return self.config.to_dict()
 
 
@@ -141,12 +153,17 @@ def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next:
 
 
 def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: Any, u_high: Any,
-              horizon: int = 16, terminal: str = "hard_then_soft", end_weight: float = 1.0,
-              terminal_components: str = "all", u_prev: Any = None,
-              penalize_first_move: bool = False, max_iter: int = 200,
-              solver: str = "active_set") -> tuple[np.ndarray, dict[str, Any]]:
+              u_prev: Any = None, **options: Any) -> tuple[np.ndarray, dict[str, Any]]:
     """Solve the condensed MPC of SPEC §5 once. ``Q``, ``R``: diagonals (or diagonal
-    matrices). Returns the plan U (horizon, m) and the solver report."""
+    matrices). ``options``: the MPC's controller options (``horizon``, ``terminal``,
+    ``terminal_components``, ``end_weight``, ``penalize_first_move``, ``max_iter``,
+    ``solver``, ``as_max_iter``, ``infeasibility_shortcut``, ``tol_gap``, ``tol_feas``:
+    ``_core.mpc_option_names()``), keyword only; those not given take the core's one default
+    (:func:`controller_option_defaults`). Changed when the options got one home: the default
+    terminal is now ``"soft"`` (was ``"hard_then_soft"``) and ``penalize_first_move`` is on
+    (was off; with ``u_prev=None`` the first move is penalized against zeros), as for a
+    user's plant; pass ``terminal="hard_then_soft", penalize_first_move=False`` for the old
+    behaviour. Returns the plan U (horizon, m) and the solver report."""
 
     def diag(w: Any) -> list[float]:
         a = np.asarray(w, dtype=float)
@@ -161,6 +178,5 @@ def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: 
     up = None if u_prev is None else f64(np.atleast_1d(u_prev), "u_prev", 1)
     return _core.solve_mpc(
         f64(A, "A", 2), f64(B, "B", 2), f64(C, "C", 2), f64(g0, "g0", 1), f64(ref, "ref", 1),
-        diag(Q), diag(R), [float(v) for v in lo], [float(v) for v in hi], horizon, terminal,
-        float(end_weight), terminal_components, up, penalize_first_move, max_iter, solver,
+        diag(Q), diag(R), [float(v) for v in lo], [float(v) for v in hi], up, **options,
     )

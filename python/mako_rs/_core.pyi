@@ -26,9 +26,11 @@ __all__ = [
     "UnknownSystemError",
     "__version__",
     "adapt",
+    "controller_option_defaults",
     "derive_seed",
     "generate_dataset",
     "index_episodes",
+    "mpc_option_names",
     "replay_prediction_error",
     "resolve_system_spec",
     "run_closed_loop",
@@ -126,7 +128,8 @@ class ControllerConfig:
                  solver: str | None = None, as_max_iter: int | None = None,
                  infeasibility_shortcut: bool | None = None, input_weight: float | None = None,
                  guard: bool | None = None, guard_margin: float | None = None,
-                 guard_window: float | None = None) -> Self: ...
+                 guard_window: float | None = None, tol_gap: float | None = None,
+                 tol_feas: float | None = None) -> Self: ...
     def to_dict(self) -> dict[str, Any]: ...
 
 @final
@@ -141,11 +144,17 @@ class Controller:
 def adapt(a: _F64, b: _F64, c: _F64, g_prev: _F64, u_prev: _F64, g_next: _F64, x_next: _F64, alpha: float,
           law: str = "nominal", noise_set: str = "ball", eps_w: float = 0.0,
           eps_v: float = 0.0) -> tuple[_F64, _F64, _F64, dict[str, Any]]: ...
+# The keyword options of ControllerConfig and solve_mpc are the core's option table
+# (crates/mako-core/src/options.rs; tests/test_options_layers.py checks these lists against
+# it); None or absent takes the default.
 def solve_mpc(a: _F64, b: _F64, c: _F64, g0: _F64, r: _F64, q: list[float], rw: list[float],
-              u_low: list[float], u_high: list[float], horizon: int = 16, terminal: str = "hard_then_soft",
-              end_weight: float = 1.0, terminal_components: str = "all", u_prev: _F64 | None = None,
-              penalize_first_move: bool = False, max_iter: int = 200,
-              solver: str = "active_set") -> tuple[_F64, dict[str, Any]]: ...
+              u_low: list[float], u_high: list[float], u_prev: _F64 | None = None, *,
+              horizon: int | None = None, terminal: str | None = None,
+              terminal_components: str | None = None, end_weight: float | None = None,
+              penalize_first_move: bool | None = None, max_iter: int | None = None,
+              solver: str | None = None, as_max_iter: int | None = None,
+              infeasibility_shortcut: bool | None = None, tol_gap: float | None = None,
+              tol_feas: float | None = None) -> tuple[_F64, dict[str, Any]]: ...
 def run_closed_loop(model: KoopmanModel, config: ControllerConfig,
                     jobs: list[tuple[_F64, _F64, int, int]], noise: bool = True, masscart: float = 1.4,
                     theta_threshold_deg: float = 20.0,
@@ -157,3 +166,5 @@ def replay_prediction_error(model: KoopmanModel, episodes: list[tuple[_F64, _F64
                             max_steps: int | None = None) -> dict[str, Any]: ...
 def resolve_system_spec(text: str) -> str: ...
 def system_spec(name: str) -> str: ...
+def controller_option_defaults() -> dict[str, Any]: ...
+def mpc_option_names() -> list[str]: ...

@@ -22,10 +22,12 @@ _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "
 class SystemSpec:
     """What the controller needs of a plant. Vectors are physical units except ``q``, ``r``
     (diagonal weights on normalized coordinates, SPEC §5); a scalar is broadcast to the
-    dimension. Options left ``None`` take the core's defaults (α = 1.5, ε_w = 1e-6,
-    ε_v = 1e-4, H = 16, the soft terminal problem (docs/spec.md §5; the
-    shipped plants keep the paper's hard-then-soft) on all components, e_w = 1, first move
-    penalized against the last input); the resolved values are what the fields then hold.
+    dimension. ``q``, ``r`` and the fields after ``u_ref`` (but the three name lists) are the
+    controller options, one field per option of the core's table
+    (crates/mako-core/src/options.rs; tests/test_options_layers.py keeps the two equal).
+    Options left ``None`` take the core's defaults (``mk.controller_option_defaults()``:
+    e.g. the soft terminal problem, docs/spec.md §5, where the shipped plants keep the
+    paper's hard-then-soft); the resolved values are what the fields then hold.
 
     ``u_ref``: the input held before an episode's first step (the first move is penalized
     against it); ``None`` keeps the previous episode's last input.
@@ -52,6 +54,18 @@ class SystemSpec:
     state_names: Any = None
     input_names: Any = None
     param_names: Any = None
+    # The solver and guard options (after the names, so that positional calls keep working).
+    max_iter: int | None = None
+    carry_over: bool | None = None
+    solver: str | None = None
+    as_max_iter: int | None = None
+    infeasibility_shortcut: bool | None = None
+    input_weight: float | None = None
+    guard: bool | None = None
+    guard_margin: float | None = None
+    guard_window: float | None = None
+    tol_gap: float | None = None
+    tol_feas: float | None = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -72,7 +86,8 @@ class SystemSpec:
                 if isinstance(raw[key], str):
                     raise ConfigError(f"SystemSpec {key} must be a list of names, got a str")
                 raw[key] = [str(s) for s in raw[key]]
-        for key in ("alpha", "eps_w", "eps_v", "end_weight"):
+        for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
+                    "tol_gap", "tol_feas"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])

@@ -98,7 +98,7 @@ fn bench_qp(c: &mut Criterion) {
             let cm = randn(&mut rng, n * h, 1.0 / (h as f64).sqrt());
             let mut cfg = MpcConfig::new(vec![0., 0., 0., 1., 0., 0.], vec![0.01; m], vec![-1.0; m], vec![1.0; m]);
             cfg.horizon = hz;
-            cfg.mode = TerminalMode::SoftOnly;
+            cfg.terminal = TerminalMode::SoftOnly;
             cfg.penalize_first_move = true;
             cfg.solver = solver;
             let mut mpc = Mpc::new(n, m, h, cfg).unwrap();

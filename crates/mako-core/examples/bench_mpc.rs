@@ -60,7 +60,7 @@ fn main() {
             let mut ad = Adapter::new(h, m, n, &a, &b, &c, AdaptConfig::new(law, alpha).unwrap()).unwrap();
             // Normalized inputs of a uniform box have |ū| ≤ √3.
             let mut cfg = MpcConfig::new(q.clone(), vec![r; m], vec![-3f64.sqrt(); m], vec![3f64.sqrt(); m]);
-            cfg.mode = mode;
+            cfg.terminal = mode;
             cfg.end_weight = if name == "grn" { 10.0 } else { 1.0 };
             let mut mpc = Mpc::new(n, m, h, cfg).unwrap();
             let r_bar = randn(&mut rng, n, 0.5);

@@ -7,10 +7,13 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::adapt::{AdaptConfig, AdaptInfo, Adapter, Law, NoiseSet};
+use serde_json::{Map, Value};
+
+use crate::adapt::{AdaptInfo, Adapter, Law, NoiseSet};
 use crate::error::{check_vec, MakoError, Result};
 use crate::model::{EncoderScratch, KoopmanModel};
-use crate::mpc::{Mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
+use crate::mpc::{Mpc, MpcInfo};
+use crate::options::{unknown_option, ControllerOptions};
 use crate::plant::System;
 use crate::system::SystemSpec;
 
@@ -54,41 +57,13 @@ impl Adaptation {
     }
 }
 
-/// Full controller configuration. `for_system` gives SPEC's defaults (§4, §5, §9).
+/// Full controller configuration: the adaptation law and every option
+/// ([`ControllerOptions`], the one table of options and defaults). `for_system` gives
+/// SPEC's defaults (§4, §5, §9), `for_spec` those a spec carries.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ControllerConfig {
     pub adaptation: Adaptation,
-    pub alpha: f64,
-    pub noise_set: NoiseSet,
-    pub eps_w: f64,
-    pub eps_v: f64,
-    /// Physical-unit-free weights on normalized coordinates.
-    pub q: Vec<f64>,
-    pub r: Vec<f64>,
-    pub horizon: usize,
-    pub mode: TerminalMode,
-    pub terminal: TerminalComponents,
-    pub end_weight: f64,
-    pub penalize_first_move: bool,
-    pub max_iter: u32,
-    /// Keep the adapted operators across `reset` (default, as the published evaluation did).
-    pub carry_over: bool,
-    /// QP solver (active-set with Clarabel as fallback by default).
-    pub solver: QpSolver,
-    /// Iteration cap of the active-set solver before Clarabel takes over.
-    pub as_max_iter: u32,
-    /// Re-check the last infeasibility certificate before solving the hard problem.
-    pub infeasibility_shortcut: bool,
-    /// κ of the adaptation law (`AdaptConfig::input_weight`; 1 = the paper's law).
-    pub input_weight: f64,
-    /// The guard against harmful updates (see [`Guard`]): on by default for the adaptive laws.
-    pub guard: bool,
-    /// The guard falls back to the mean operators when the adapted model's averaged a priori
-    /// one-step error exceeds (1 + margin) × the frozen model's.
-    pub guard_margin: f64,
-    /// Time constant (steps) of the guard's exponential averages; it acts only after
-    /// `guard_window / 2` steps of evidence since the last fallback or episode start.
-    pub guard_window: f64,
+    pub options: ControllerOptions,
 }
 
 impl ControllerConfig {
@@ -97,55 +72,47 @@ impl ControllerConfig {
         Self::for_spec(&system.control_spec(), adaptation)
     }
 
-    /// The defaults a system's spec carries (weights, α, ε, H, terminal, e_w, first-move
-    /// penalty), plus the solver's.
+    /// The options a system's spec carries.
     pub fn for_spec(spec: &SystemSpec, adaptation: Adaptation) -> Self {
-        ControllerConfig {
-            adaptation,
-            alpha: spec.alpha,
-            noise_set: spec.noise_set,
-            eps_w: spec.eps_w,
-            eps_v: spec.eps_v,
-            q: spec.q.clone(),
-            r: spec.r.clone(),
-            horizon: spec.horizon,
-            mode: spec.mode,
-            terminal: spec.terminal,
-            end_weight: spec.end_weight,
-            penalize_first_move: spec.penalize_first_move,
-            max_iter: 200,
-            carry_over: true,
-            solver: QpSolver::ActiveSet,
-            as_max_iter: 50,
-            infeasibility_shortcut: true,
-            input_weight: 1.0,
-            guard: true,
-            guard_margin: DEFAULT_GUARD_MARGIN,
-            guard_window: DEFAULT_GUARD_WINDOW,
-        }
+        ControllerConfig { adaptation, options: spec.options.clone() }
     }
 
-    fn validate_guard(&self) -> Result<()> {
-        let bad = |name: &str, value: f64, reason: &str| MakoError::InvalidParameter { name: name.into(), value, reason: reason.into() };
-        if !(self.guard_margin.is_finite() && self.guard_margin >= 0.0) {
-            return Err(bad("guard_margin", self.guard_margin, "must be finite and >= 0"));
-        }
-        if !(self.guard_window.is_finite() && self.guard_window >= 1.0) {
-            return Err(bad("guard_window", self.guard_window, "must be finite and >= 1 (steps)"));
+    /// The configuration as JSON: `adaptation` and every option under its name.
+    pub fn to_json(&self) -> Map<String, Value> {
+        let mut out = self.options.to_json();
+        out.insert("adaptation".into(), Value::from(self.adaptation.as_str()));
+        out
+    }
+
+    /// Set `adaptation` and the options present (and not null) in `obj`; any other key is
+    /// refused with the list of valid ones.
+    pub fn apply_json(&mut self, obj: &Map<String, Value>) -> Result<()> {
+        for (k, v) in obj.iter().filter(|(_, v)| !v.is_null()) {
+            if k == "adaptation" {
+                let name = v
+                    .as_str()
+                    .ok_or_else(|| MakoError::InvalidConfig { what: "adaptation".into(), reason: format!("{v} is not a string") })?;
+                self.adaptation = Adaptation::from_name(name)?;
+            } else if !self.options.set(k, v)? {
+                let valid: Vec<&str> = std::iter::once("adaptation").chain(ControllerOptions::NAMES.iter().copied()).collect();
+                return Err(unknown_option(k, &valid));
+            }
         }
         Ok(())
     }
 
-    fn adapt_config(&self) -> Result<AdaptConfig> {
-        let mut c = AdaptConfig::new(self.adaptation.law(self.noise_set, self.eps_w, self.eps_v), self.alpha)?;
-        c.input_weight = self.input_weight;
-        c.validate()?;
-        Ok(c)
+    fn validate_guard(&self) -> Result<()> {
+        let o = &self.options;
+        let bad = |name: &str, value: f64, reason: &str| MakoError::InvalidParameter { name: name.into(), value, reason: reason.into() };
+        if !(o.guard_margin.is_finite() && o.guard_margin >= 0.0) {
+            return Err(bad("guard_margin", o.guard_margin, "must be finite and >= 0"));
+        }
+        if !(o.guard_window.is_finite() && o.guard_window >= 1.0) {
+            return Err(bad("guard_window", o.guard_window, "must be finite and >= 1 (steps)"));
+        }
+        Ok(())
     }
 }
-
-pub const DEFAULT_GUARD_MARGIN: f64 = 9.0;
-pub const DEFAULT_GUARD_WINDOW: f64 = 20.0;
 
 /// The guard against harmful updates. The adaptation law decreases the distance to *a*
 /// model consistent with each sample; nothing stops a sequence of samples (saturated inputs,
@@ -187,12 +154,13 @@ impl Guard {
                 }
             }
         }
-        let w = if cfg.q.iter().any(|&q| q > 0.0) { cfg.q.clone() } else { vec![1.0; n] };
+        let o = &cfg.options;
+        let w = if o.q.iter().any(|&q| q > 0.0) { o.q.clone() } else { vec![1.0; n] };
         Guard {
-            enabled: cfg.guard && cfg.adaptation != Adaptation::None,
-            margin: cfg.guard_margin,
-            beta: 1.0 - 1.0 / cfg.guard_window,
-            warmup: (cfg.guard_window / 2.0).ceil() as u32,
+            enabled: o.guard && cfg.adaptation != Adaptation::None,
+            margin: o.guard_margin,
+            beta: 1.0 - 1.0 / o.guard_window,
+            warmup: (o.guard_window / 2.0).ceil() as u32,
             floor: 1e-12 * w.iter().sum::<f64>(),
             w,
             ca0,
@@ -311,20 +279,10 @@ impl Controller {
         let u_lo = norm(&spec.u_low, &model.u_mean, &model.u_std);
         let u_hi = norm(&spec.u_high, &model.u_mean, &model.u_std);
         let (a0, b0, c0) = model.mean_operators();
-        let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.adapt_config()?)?;
+        let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.options.adapt_config(cfg.adaptation)?)?;
         cfg.validate_guard()?;
         let guard = Guard::new(&cfg, (h, m, n), &a0, &b0, &c0);
-        let mut mcfg = MpcConfig::new(cfg.q.clone(), cfg.r.clone(), u_lo.clone(), u_hi.clone());
-        mcfg.horizon = cfg.horizon;
-        mcfg.mode = cfg.mode;
-        mcfg.terminal = cfg.terminal;
-        mcfg.end_weight = cfg.end_weight;
-        mcfg.penalize_first_move = cfg.penalize_first_move;
-        mcfg.max_iter = cfg.max_iter;
-        mcfg.solver = cfg.solver;
-        mcfg.as_max_iter = cfg.as_max_iter;
-        mcfg.infeasibility_shortcut = cfg.infeasibility_shortcut;
-        let mut mpc = Mpc::new(n, m, h, mcfg)?;
+        let mut mpc = Mpc::new(n, m, h, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();
         Ok(Controller {
@@ -345,7 +303,7 @@ impl Controller {
             g: vec![0.0; h],
             ubar_prev: ubar_ref.clone().unwrap_or_else(|| vec![0.0; m]),
             ubar_ref,
-            plan: vec![0.0; m * cfg.horizon],
+            plan: vec![0.0; m * cfg.options.horizon],
             has_prev: false,
             model_dirty: false,
             last: None,
@@ -386,7 +344,7 @@ impl Controller {
         if let Some(u) = &self.ubar_ref {
             self.ubar_prev.copy_from_slice(u);
         }
-        if !self.cfg.carry_over || force_operators {
+        if !self.cfg.options.carry_over || force_operators {
             self.adapter.set_operators(&self.a0, &self.b0, &self.c0).expect("mean operators have the adapter's shapes");
             self.model_dirty = true;
         }
@@ -498,12 +456,13 @@ mod tests {
     fn controller(guard: bool) -> Controller {
         let spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![1.0, 0.0], vec![1.0, 0.0], vec![0.01]).unwrap();
         let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
-        cfg.alpha = 0.5; // a long step: the law follows every sample closely
-                         // The robust law's dead zone: residuals below ε no longer update, so what a fault
-                         // taught the operators is never unlearned on clean data.
-        (cfg.eps_w, cfg.eps_v) = (0.02, 0.02);
-        cfg.mode = TerminalMode::SoftOnly;
-        cfg.guard = guard;
+        let o = &mut cfg.options;
+        o.alpha = 0.5; // a long step: the law follows every sample closely
+                       // The robust law's dead zone: residuals below ε no longer update, so what a fault
+                       // taught the operators is never unlearned on clean data.
+        (o.eps_w, o.eps_v) = (0.02, 0.02);
+        o.terminal = crate::mpc::TerminalMode::SoftOnly;
+        o.guard = guard;
         Controller::new(exact_model(), spec, cfg).unwrap()
     }
 
@@ -549,7 +508,7 @@ mod tests {
         let spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![0.0; 2], vec![1.0; 2], vec![0.01]).unwrap();
         for (margin, window) in [(-1.0, 20.0), (f64::NAN, 20.0), (1.0, 0.5), (1.0, f64::INFINITY)] {
             let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
-            (cfg.guard_margin, cfg.guard_window) = (margin, window);
+            (cfg.options.guard_margin, cfg.options.guard_window) = (margin, window);
             assert!(Controller::new(exact_model(), spec.clone(), cfg).is_err(), "{margin} {window}");
         }
         let mut ctrl = Controller::new(exact_model(), spec.clone(), ControllerConfig::for_spec(&spec, Adaptation::None)).unwrap();

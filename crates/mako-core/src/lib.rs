@@ -15,6 +15,7 @@ pub mod error;
 pub mod linalg;
 pub mod model;
 pub mod mpc;
+pub mod options;
 pub mod plant;
 pub mod replay;
 pub mod rng;
@@ -22,5 +23,6 @@ pub mod system;
 
 pub use error::{Cancel, MakoError, Result};
 pub use model::KoopmanModel;
+pub use options::ControllerOptions;
 pub use plant::{Plant, PlantConfig, PlantInfo, System};
 pub use system::SystemSpec;

@@ -1,19 +1,21 @@
 //! What the controller needs to know of a plant, and nothing else (SPEC §4–5): the state
 //! and input dimensions, the input box ū_lo ≤ ū ≤ ū_hi in physical units, the set point
 //! x_ref (r̄ = (x_ref − x_mean)/x_std), the diagonal weights Q, R on normalized
-//! coordinates, and the defaults of the adaptation law (α, ε_w, ε_v) and of the MPC
-//! (H, terminal mode and components, e_w, first-move penalty) for this plant.
+//! coordinates, and this plant's defaults of every other controller option
+//! ([`ControllerOptions`]: the adaptation law's α, ε_w, ε_v, the MPC's H, terminal mode and
+//! components, e_w, first-move penalty, the solver and guard settings).
 //!
 //! The three shipped plants are instances ([`System::control_spec`]), so a user's own
 //! system and the benchmarks go through one code path: the controller depends on a spec and
 //! a model, never on a plant. A spec is data: it round-trips through JSON (the model file's
-//! optional `spec` metadata and the dataset's `spec` key, docs/model_format.md).
+//! optional `spec` metadata and the dataset's `spec` key, docs/model_format.md), the options
+//! flattened beside the plant's keys under their own names.
 
 use serde_json::{json, Map, Value};
 
-use crate::adapt::NoiseSet;
 use crate::error::{check_finite, check_len, MakoError, Result};
-use crate::mpc::{TerminalComponents, TerminalMode, MAX_HORIZON};
+use crate::mpc::{TerminalMode, MAX_HORIZON};
+use crate::options::{unknown_option, ControllerOptions};
 use crate::plant::System;
 
 /// A plant as the controller sees it. Build with [`SystemSpec::new`] (defaults for the
@@ -30,32 +32,21 @@ pub struct SystemSpec {
     pub u_high: Vec<f64>,
     /// The set point, physical units.
     pub x_ref: Vec<f64>,
-    /// diag Q (length n) and diag R (length m), on normalized coordinates, ≥ 0.
-    pub q: Vec<f64>,
-    pub r: Vec<f64>,
     /// The input held before an episode's first step (physical units): the first move is
     /// penalized against it. `None` keeps the last applied input of the previous episode
     /// (the training data's mean input before the first episode), as for the shipped plants.
     pub u_ref: Option<Vec<f64>>,
-    pub alpha: f64,
-    pub noise_set: NoiseSet,
-    pub eps_w: f64,
-    pub eps_v: f64,
-    pub horizon: usize,
-    pub mode: TerminalMode,
-    pub terminal: TerminalComponents,
-    pub end_weight: f64,
-    pub penalize_first_move: bool,
+    /// This plant's controller options, diag Q (length n) and diag R (length m) among them.
+    pub options: ControllerOptions,
     /// Labels for tables and plots (default x0…, u0…); `param_names` may be empty.
     pub state_names: Vec<String>,
     pub input_names: Vec<String>,
     pub param_names: Vec<String>,
 }
 
-/// Defaults of a user's own system (the shipped plants set theirs from SPEC §4–5).
-pub const DEFAULT_ALPHA: f64 = 1.5;
-pub const DEFAULT_EPS_W: f64 = 1e-6;
-pub const DEFAULT_EPS_V: f64 = 1e-4;
+/// The keys of a spec's JSON that are facts of the plant (the rest are option names).
+const PLANT_KEYS: [&str; 10] =
+    ["name", "state_dim", "input_dim", "u_low", "u_high", "x_ref", "u_ref", "state_names", "input_names", "param_names"];
 
 fn invalid(what: &str, reason: impl Into<String>) -> MakoError {
     MakoError::InvalidConfig { what: format!("system spec {what}"), reason: reason.into() }
@@ -73,7 +64,8 @@ impl SystemSpec {
         q: Vec<f64>,
         r: Vec<f64>,
     ) -> Result<Self> {
-        let s = SystemSpec { u_low, u_high, x_ref, q, r, ..SystemSpec::unchecked(name, n, m) };
+        let mut s = SystemSpec { u_low, u_high, x_ref, ..SystemSpec::unchecked(name, n, m) };
+        (s.options.q, s.options.r) = (q, r);
         s.validate()?;
         Ok(s)
     }
@@ -86,9 +78,9 @@ impl SystemSpec {
         if self.n == 0 || self.m == 0 {
             return Err(invalid("dimensions", format!("state_dim and input_dim must be >= 1, got {} and {}", self.n, self.m)));
         }
-        let (n, m) = (self.n, self.m);
+        let (n, m, o) = (self.n, self.m, &self.options);
         for (what, v, len) in
-            [("u_low", &self.u_low, m), ("u_high", &self.u_high, m), ("x_ref", &self.x_ref, n), ("q", &self.q, n), ("r", &self.r, m)]
+            [("u_low", &self.u_low, m), ("u_high", &self.u_high, m), ("x_ref", &self.x_ref, n), ("q", &o.q, n), ("r", &o.r, m)]
         {
             check_len(&format!("spec.{what}"), v, len)?;
             check_finite(&format!("spec.{what}"), v)?;
@@ -96,11 +88,11 @@ impl SystemSpec {
         if let Some(i) = (0..m).find(|&i| self.u_low[i] >= self.u_high[i]) {
             return Err(invalid("input box", format!("u_low[{i}] = {} must be < u_high[{i}] = {}", self.u_low[i], self.u_high[i])));
         }
-        if let Some(i) = self.q.iter().position(|&w| w < 0.0) {
-            return Err(invalid("q", format!("q[{i}] = {} is negative (weights are >= 0)", self.q[i])));
+        if let Some(i) = o.q.iter().position(|&w| w < 0.0) {
+            return Err(invalid("q", format!("q[{i}] = {} is negative (weights are >= 0)", o.q[i])));
         }
-        if let Some(i) = self.r.iter().position(|&w| w < 0.0) {
-            return Err(invalid("r", format!("r[{i}] = {} is negative (weights are >= 0)", self.r[i])));
+        if let Some(i) = o.r.iter().position(|&w| w < 0.0) {
+            return Err(invalid("r", format!("r[{i}] = {} is negative (weights are >= 0)", o.r[i])));
         }
         if let Some(u) = &self.u_ref {
             check_len("spec.u_ref", u, m)?;
@@ -109,19 +101,19 @@ impl SystemSpec {
                 return Err(invalid("u_ref", format!("u_ref[{i}] = {} lies outside [{}, {}]", u[i], self.u_low[i], self.u_high[i])));
             }
         }
-        if !(self.alpha > 0.0 && self.alpha < 2.0) {
-            return Err(invalid("alpha", format!("{} must lie in (0, 2) (SPEC §4)", self.alpha)));
+        if !(o.alpha > 0.0 && o.alpha < 2.0) {
+            return Err(invalid("alpha", format!("{} must lie in (0, 2) (SPEC §4)", o.alpha)));
         }
-        for (what, v) in [("eps_w", self.eps_w), ("eps_v", self.eps_v)] {
+        for (what, v) in [("eps_w", o.eps_w), ("eps_v", o.eps_v)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(invalid(what, format!("{v} must be finite and >= 0")));
             }
         }
-        if self.horizon == 0 || self.horizon > MAX_HORIZON {
-            return Err(invalid("horizon", format!("{} must lie in 1..={MAX_HORIZON}", self.horizon)));
+        if o.horizon == 0 || o.horizon > MAX_HORIZON {
+            return Err(invalid("horizon", format!("{} must lie in 1..={MAX_HORIZON}", o.horizon)));
         }
-        if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
-            return Err(invalid("end_weight", format!("{} must be finite and >= 0", self.end_weight)));
+        if !(o.end_weight.is_finite() && o.end_weight >= 0.0) {
+            return Err(invalid("end_weight", format!("{} must be finite and >= 0", o.end_weight)));
         }
         for (what, v, len) in [("state_names", &self.state_names, n), ("input_names", &self.input_names, m)] {
             if v.len() != len {
@@ -131,62 +123,39 @@ impl SystemSpec {
         Ok(())
     }
 
-    /// The spec as a JSON object (the keys of the Python `SystemSpec`).
+    /// The spec as a JSON object (the keys of the Python `SystemSpec`): the plant's keys and
+    /// every option under its name.
     pub fn to_json(&self) -> Value {
-        json!({
+        let mut obj = self.options.to_json();
+        let plant = json!({
             "name": self.name,
             "state_dim": self.n,
             "input_dim": self.m,
             "u_low": self.u_low,
             "u_high": self.u_high,
             "x_ref": self.x_ref,
-            "q": self.q,
-            "r": self.r,
             "u_ref": self.u_ref,
-            "alpha": self.alpha,
-            "noise_set": self.noise_set.as_str(),
-            "eps_w": self.eps_w,
-            "eps_v": self.eps_v,
-            "horizon": self.horizon,
-            "terminal": self.mode.as_str(),
-            "terminal_components": self.terminal.as_str(),
-            "end_weight": self.end_weight,
-            "penalize_first_move": self.penalize_first_move,
             "state_names": self.state_names,
             "input_names": self.input_names,
             "param_names": self.param_names,
-        })
+        });
+        obj.extend(plant.as_object().expect("a JSON object").clone());
+        Value::Object(obj)
     }
 
-    /// Inverse of [`Self::to_json`]. The first eight keys are required, the options take
-    /// their defaults when absent or null; unknown keys are an error (a typo is not ignored).
+    /// Every key of a spec's JSON: the plant's and the options'.
+    pub fn json_keys() -> Vec<&'static str> {
+        PLANT_KEYS.iter().chain(ControllerOptions::NAMES).copied().collect()
+    }
+
+    /// Inverse of [`Self::to_json`]. name, state_dim, input_dim, u_low, u_high, x_ref, q
+    /// and r are required; the other keys take their defaults when absent or null; unknown
+    /// keys are an error (a typo is not ignored).
     pub fn from_json(v: &Value) -> Result<Self> {
         let obj = v.as_object().ok_or_else(|| invalid("", "must be a JSON object"))?;
-        const KEYS: [&str; 21] = [
-            "name",
-            "state_dim",
-            "input_dim",
-            "u_low",
-            "u_high",
-            "x_ref",
-            "q",
-            "r",
-            "u_ref",
-            "alpha",
-            "noise_set",
-            "eps_w",
-            "eps_v",
-            "horizon",
-            "terminal",
-            "terminal_components",
-            "end_weight",
-            "penalize_first_move",
-            "state_names",
-            "input_names",
-            "param_names",
-        ];
-        if let Some(k) = obj.keys().find(|k| !KEYS.contains(&k.as_str())) {
-            return Err(invalid(k, format!("unknown key; valid keys: {}", KEYS.join(", "))));
+        let keys = Self::json_keys();
+        if let Some(k) = obj.keys().find(|k| !keys.contains(&k.as_str())) {
+            return Err(unknown_option(k, &keys));
         }
         let req = |k: &str| obj.get(k).filter(|v| !v.is_null()).ok_or_else(|| invalid(k, "is required"));
         let name = req("name")?.as_str().ok_or_else(|| invalid("name", "must be a string"))?;
@@ -200,8 +169,8 @@ impl SystemSpec {
         s.u_low = vec("u_low", req("u_low")?)?;
         s.u_high = vec("u_high", req("u_high")?)?;
         s.x_ref = vec("x_ref", req("x_ref")?)?;
-        s.q = vec("q", req("q")?)?;
-        s.r = vec("r", req("r")?)?;
+        req("q")?;
+        req("r")?;
         s.apply_options(obj)?;
         s.validate()?;
         Ok(s)
@@ -217,7 +186,8 @@ impl SystemSpec {
         self.to_json().to_string()
     }
 
-    /// Set the optional fields present (and not null) in `obj`; the rest keep their values.
+    /// Set the optional fields present (and not null) in `obj`, options included; the rest
+    /// keep their values. The plant's required keys are skipped (`from_json` reads them).
     pub fn apply_options(&mut self, obj: &Map<String, Value>) -> Result<()> {
         let get = |k: &str| obj.get(k).filter(|v| !v.is_null());
         let num = |k: &str, v: &Value| v.as_f64().ok_or_else(|| invalid(k, format!("{v} is not a number")));
@@ -225,37 +195,14 @@ impl SystemSpec {
             let arr = v.as_array().ok_or_else(|| invalid(k, "must be a list of strings"))?;
             arr.iter().map(|x| x.as_str().map(String::from).ok_or_else(|| invalid(k, format!("entry {x} is not a string")))).collect()
         };
+        for (k, v) in obj.iter().filter(|(_, v)| !v.is_null()) {
+            if !PLANT_KEYS.contains(&k.as_str()) && !self.options.set(k, v)? {
+                return Err(unknown_option(k, &Self::json_keys()));
+            }
+        }
         if let Some(v) = get("u_ref") {
             let arr = v.as_array().ok_or_else(|| invalid("u_ref", "must be a list of numbers or null"))?;
             self.u_ref = Some(arr.iter().map(|x| num("u_ref", x)).collect::<Result<_>>()?);
-        }
-        if let Some(v) = get("alpha") {
-            self.alpha = num("alpha", v)?;
-        }
-        if let Some(v) = get("eps_w") {
-            self.eps_w = num("eps_w", v)?;
-        }
-        if let Some(v) = get("eps_v") {
-            self.eps_v = num("eps_v", v)?;
-        }
-        if let Some(v) = get("end_weight") {
-            self.end_weight = num("end_weight", v)?;
-        }
-        if let Some(v) = get("horizon") {
-            self.horizon = v.as_u64().ok_or_else(|| invalid("horizon", format!("{v} is not a non-negative integer")))? as usize;
-        }
-        if let Some(v) = get("penalize_first_move") {
-            self.penalize_first_move = v.as_bool().ok_or_else(|| invalid("penalize_first_move", format!("{v} is not a boolean")))?;
-        }
-        let text = |k: &str, v: &Value| v.as_str().map(String::from).ok_or_else(|| invalid(k, format!("{v} is not a string")));
-        if let Some(v) = get("noise_set") {
-            self.noise_set = NoiseSet::from_name(&text("noise_set", v)?)?;
-        }
-        if let Some(v) = get("terminal") {
-            self.mode = TerminalMode::from_name(&text("terminal", v)?)?;
-        }
-        if let Some(v) = get("terminal_components") {
-            self.terminal = TerminalComponents::from_name(&text("terminal_components", v)?)?;
         }
         if let Some(v) = get("state_names") {
             self.state_names = names("state_names", v)?;
@@ -279,20 +226,11 @@ impl SystemSpec {
             u_low: vec![-1.0; m],
             u_high: vec![1.0; m],
             x_ref: vec![0.0; n],
-            q: vec![1.0; n],
-            r: vec![1.0; m],
             u_ref: None,
-            alpha: DEFAULT_ALPHA,
-            noise_set: NoiseSet::Ball,
-            eps_w: DEFAULT_EPS_W,
-            eps_v: DEFAULT_EPS_V,
-            horizon: 16,
-            // A user's plant: soft (docs/spec.md §5 — hard-then-soft is the paper's form and
-            // stays the shipped plants' default, set in `control_spec`).
-            mode: TerminalMode::SoftOnly,
-            terminal: TerminalComponents::All,
-            end_weight: 1.0,
-            penalize_first_move: true,
+            // A user's plant gets the one Default (soft terminal problem, docs/spec.md §5 —
+            // hard-then-soft is the paper's form and stays the shipped plants' default, set
+            // in `control_spec`).
+            options: ControllerOptions { q: vec![1.0; n], r: vec![1.0; m], ..ControllerOptions::default() },
             state_names: (0..n).map(|i| format!("x{i}")).collect(),
             input_names: (0..m).map(|i| format!("u{i}")).collect(),
             param_names: Vec::new(),
@@ -311,20 +249,24 @@ impl System {
             System::ReactorSeparator => (vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0], vec![1e-3; 3], 1.98, 1e-8, 1e-8, 1.0),
         };
         let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
+        let base = SystemSpec::unchecked(info.name, info.n, info.m);
         SystemSpec {
             u_low: info.u_low.clone(),
             u_high: info.u_high.clone(),
             x_ref: info.x_s.clone(),
-            q,
-            r,
-            alpha,
-            eps_w,
-            eps_v,
-            end_weight,
-            mode: TerminalMode::HardThenSoft,
+            options: ControllerOptions {
+                q,
+                r,
+                alpha,
+                eps_w,
+                eps_v,
+                end_weight,
+                terminal: TerminalMode::HardThenSoft,
+                ..base.options.clone()
+            },
             state_names: names(&info.state_names),
             param_names: names(&info.param_names),
-            ..SystemSpec::unchecked(info.name, info.n, info.m)
+            ..base
         }
     }
 }
@@ -346,9 +288,20 @@ mod tests {
     fn custom_spec_rules() {
         let ok = || SystemSpec::new("tank", 2, 1, vec![0.0], vec![1.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]);
         let s = ok().unwrap();
-        assert_eq!(s.alpha, DEFAULT_ALPHA);
-        assert_eq!(s.mode, TerminalMode::SoftOnly, "a user's plant defaults to the soft terminal problem");
-        assert!(System::ALL.iter().all(|sys| sys.control_spec().mode == TerminalMode::HardThenSoft));
+        assert_eq!(s.options, ControllerOptions { q: vec![1.0, 0.0], r: vec![0.1], ..Default::default() });
+        assert_eq!(s.options.terminal, TerminalMode::SoftOnly, "a user's plant defaults to the soft terminal problem");
+        assert!(System::ALL.iter().all(|sys| sys.control_spec().options.terminal == TerminalMode::HardThenSoft));
+        // Every option is a key of the spec's JSON, under its own name.
+        let j = s.to_json();
+        assert!(ControllerOptions::NAMES.iter().all(|k| j.get(*k) == s.options.to_json().get(*k)));
+        let mut j = s.to_json();
+        j["tol_gap"] = json!(1e-7);
+        j["terminal"] = json!("hard");
+        let s2 = SystemSpec::from_json(&j).unwrap();
+        assert_eq!((s2.options.tol_gap, s2.options.terminal), (1e-7, TerminalMode::HardOnly));
+        let mut j = s.to_json();
+        j.as_object_mut().unwrap().remove("q");
+        assert!(SystemSpec::from_json(&j).unwrap_err().to_string().contains("spec q: is required"));
         assert_eq!(SystemSpec::from_json(&s.to_json()).unwrap(), s);
         let bad_box = SystemSpec::new("tank", 2, 1, vec![1.0], vec![0.0], vec![0.5, 0.5], vec![1.0, 0.0], vec![0.1]);
         assert!(bad_box.unwrap_err().to_string().contains("u_low[0]"));

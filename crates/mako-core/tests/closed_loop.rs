@@ -120,7 +120,7 @@ fn operators_carry_over_between_episodes_unless_configured() {
     js.truncate(1);
     js[0].params = vec![0.2, 1.0];
     let carried = run_jobs(&model, System::Cartpole, &cfg, &js).unwrap();
-    cfg.carry_over = false;
+    cfg.options.carry_over = false;
     let reset = run_jobs(&model, System::Cartpole, &cfg, &js).unwrap();
     // the first episode is the same, the second starts from different operators
     assert_eq!(carried[0][0].states, reset[0][0].states);

@@ -253,7 +253,10 @@ fn problem(seed: u64, box_half: Option<(f64, f64)>, mode: TerminalMode) -> Probl
         Some((a, b)) => (0..m).map(|_| (-rng.uniform_range(a, b), rng.uniform_range(a, b))).unzip(),
     };
     let mut cfg = MpcConfig::new(q, r, lo, hi);
-    cfg.mode = mode;
+    cfg.terminal = mode;
+    // The problems these tests were calibrated on (MpcConfig::new's old default); the
+    // tests that need the penalty set it.
+    cfg.penalize_first_move = false;
     cfg.end_weight = rng.uniform_range(0.5, 10.0);
     let g0 = randn(&mut rng, h, 1.0);
     let rr = randn(&mut rng, n, 2.0);
@@ -295,7 +298,7 @@ fn hard_unconstrained_equals_kkt_solution() {
     for seed in 100..120u64 {
         for terminal in [TerminalComponents::All, TerminalComponents::Weighted] {
             let mut p = problem(seed, None, TerminalMode::HardThenSoft);
-            p.cfg.terminal = terminal;
+            p.cfg.terminal_components = terminal;
             if terminal == TerminalComponents::Weighted && p.md.n > 1 {
                 p.cfg.q[0] = 0.0; // one unweighted component: fewer terminal rows
             }
@@ -365,7 +368,7 @@ fn infeasible_terminal_falls_back_to_soft() {
         assert!(info.soft_status.unwrap().is_solved());
         assert_eq!(info.status, info.soft_status.unwrap());
         // Same plan as the soft problem alone.
-        p.cfg.mode = TerminalMode::SoftOnly;
+        p.cfg.terminal = TerminalMode::SoftOnly;
         let (u2, info2) = run(&p);
         assert_eq!(info2.problem, Problem::Soft);
         assert!(rel_err(&u, &u2) < 1e-9);
@@ -533,7 +536,7 @@ fn api_errors_and_edges() {
     // Weighted terminal with Q = 0 everywhere: no terminal rows; horizon 1 works.
     let mut cfg = p.cfg.clone();
     cfg.q.iter_mut().for_each(|v| *v = 0.0);
-    cfg.terminal = TerminalComponents::Weighted;
+    cfg.terminal_components = TerminalComponents::Weighted;
     cfg.horizon = 1;
     let mut mpc = Mpc::new(n, m, h, cfg.clone()).unwrap();
     assert_eq!(mpc.terminal_rows(), 0);
@@ -580,7 +583,7 @@ fn active_set_agrees_with_clarabel_on_hard_and_soft_problems() {
     for seed in 1000..1200u64 {
         for (mode, box_half) in [(TerminalMode::HardThenSoft, Some((0.3, 3.0))), (TerminalMode::SoftOnly, Some((0.05, 0.6)))] {
             let mut p = problem(seed, box_half, mode);
-            p.cfg.terminal = if seed % 2 == 0 { TerminalComponents::All } else { TerminalComponents::Weighted };
+            p.cfg.terminal_components = if seed % 2 == 0 { TerminalComponents::All } else { TerminalComponents::Weighted };
             p.cfg.penalize_first_move = seed % 3 == 0;
             p.cfg.solver = QpSolver::Clarabel;
             let (u_ref, info_ref) = run(&p);

@@ -6,7 +6,7 @@ use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::convert::{mat, out1, out2, vec1};
+use crate::convert::{json_object_to_py, kwargs_to_json, mat, out1, out2, vec1};
 use crate::errors::{PyMakoError, PyMakoResult};
 use crate::interrupt::{interruptible_with, PyCancelToken};
 use crate::model::PyKoopmanModel;
@@ -14,7 +14,8 @@ use mako_core::adapt::NoiseSet;
 use mako_core::adapt::{adapt_step, AdaptConfig};
 use mako_core::closed_loop::{run_jobs_cancellable, Episode, Job};
 use mako_core::control::{Adaptation, Controller, ControllerConfig, StepReport};
-use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcConfig, MpcInfo, QpSolver, TerminalComponents, TerminalMode};
+use mako_core::mpc::{solve_mpc as core_solve_mpc, MpcInfo};
+use mako_core::options::{unknown_option, ControllerOptions, MPC_OPTIONS};
 use mako_core::{MakoError, PlantConfig, System, SystemSpec};
 
 /// The resolved spec (defaults filled in, validated) of a JSON text, as JSON.
@@ -41,115 +42,56 @@ pub struct PyControllerConfig {
 
 #[pymethods]
 impl PyControllerConfig {
+    /// The defaults of `system` (a shipped plant, or the plant `spec`, a SystemSpec's JSON,
+    /// describes), then each option given as a keyword (the names of
+    /// `controller_option_defaults()`), checked by the core: an unknown name or a value of
+    /// the wrong type is a ConfigError naming it.
     #[new]
-    #[pyo3(signature = (system, adaptation="robust", *, spec=None, alpha=None, noise_set=None, eps_w=None, eps_v=None,
-                        q=None, r=None, horizon=None, terminal=None, terminal_components=None,
-                        end_weight=None, penalize_first_move=None, max_iter=None, carry_over=None,
-                        solver=None, as_max_iter=None, infeasibility_shortcut=None, input_weight=None,
-                        guard=None, guard_margin=None, guard_window=None))]
-    fn new(
-        system: &str,
-        adaptation: &str,
-        spec: Option<&str>,
-        alpha: Option<f64>,
-        noise_set: Option<&str>,
-        eps_w: Option<f64>,
-        eps_v: Option<f64>,
-        q: Option<Vec<f64>>,
-        r: Option<Vec<f64>>,
-        horizon: Option<usize>,
-        terminal: Option<&str>,
-        terminal_components: Option<&str>,
-        end_weight: Option<f64>,
-        penalize_first_move: Option<bool>,
-        max_iter: Option<u32>,
-        carry_over: Option<bool>,
-        solver: Option<&str>,
-        as_max_iter: Option<u32>,
-        infeasibility_shortcut: Option<bool>,
-        input_weight: Option<f64>,
-        guard: Option<bool>,
-        guard_margin: Option<f64>,
-        guard_window: Option<f64>,
-    ) -> PyMakoResult<Self> {
-        // `spec` (JSON of a SystemSpec) describes the plant; without it `system` names a
-        // shipped one.
+    #[pyo3(signature = (system, adaptation="robust", *, spec=None, **options))]
+    fn new(system: &str, adaptation: &str, spec: Option<&str>, options: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let (spec, sys) = match spec {
             Some(text) => {
-                let spec = SystemSpec::from_json_str(text)?;
+                let spec = SystemSpec::from_json_str(text).map_err(PyMakoError::from)?;
                 if spec.name != system {
-                    return Err(MakoError::InvalidConfig {
+                    return Err(PyMakoError::from(MakoError::InvalidConfig {
                         what: "controller config".into(),
                         reason: format!("system {system:?} but the spec is {:?}", spec.name),
-                    }
+                    })
                     .into());
                 }
                 let sys = System::from_name(&spec.name).ok().filter(|s| (s.info().n, s.info().m) == (spec.n, spec.m));
                 (spec, sys)
             }
             None => {
-                let sys = System::from_name(system)?;
+                let sys = System::from_name(system).map_err(PyMakoError::from)?;
                 (sys.control_spec(), Some(sys))
             }
         };
-        let mut c = ControllerConfig::for_spec(&spec, Adaptation::from_name(adaptation)?);
-        // Each option given overrides the spec's default.
-        macro_rules! set_given {
-            ($($field:ident = $value:expr),* $(,)?) => { $(if let Some(v) = $value { c.$field = v; })* };
-        }
-        set_given!(
-            alpha = alpha,
-            noise_set = noise_set.map(NoiseSet::from_name).transpose()?,
-            eps_w = eps_w,
-            eps_v = eps_v,
-            q = q,
-            r = r,
-            horizon = horizon,
-            mode = terminal.map(TerminalMode::from_name).transpose()?,
-            terminal = terminal_components.map(TerminalComponents::from_name).transpose()?,
-            end_weight = end_weight,
-            penalize_first_move = penalize_first_move,
-            max_iter = max_iter,
-            carry_over = carry_over,
-            solver = solver.map(QpSolver::from_name).transpose()?,
-            as_max_iter = as_max_iter,
-            infeasibility_shortcut = infeasibility_shortcut,
-            input_weight = input_weight,
-            guard = guard,
-            guard_margin = guard_margin,
-            guard_window = guard_window,
-        );
+        let mut c = ControllerConfig::for_spec(&spec, Adaptation::from_name(adaptation).map_err(PyMakoError::from)?);
+        c.options.apply_json(&kwargs_to_json(options)?).map_err(PyMakoError::from)?;
         Ok(PyControllerConfig { spec, system: sys, inner: c })
     }
 
-    /// The resolved configuration as a dict (what a run records next to its results).
+    /// The resolved configuration as a dict (what a run records next to its results):
+    /// `system`, `adaptation` and every option, in the core's order.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let c = &self.inner;
-        let d = PyDict::new(py);
-        d.set_item("system", self.spec.name.as_str())?;
-        d.set_item("adaptation", c.adaptation.as_str())?;
-        d.set_item("alpha", c.alpha)?;
-        d.set_item("noise_set", c.noise_set.as_str())?;
-        d.set_item("eps_w", c.eps_w)?;
-        d.set_item("eps_v", c.eps_v)?;
-        d.set_item("q", c.q.clone())?;
-        d.set_item("r", c.r.clone())?;
-        d.set_item("horizon", c.horizon)?;
-        d.set_item("terminal", c.mode.as_str())?;
-        d.set_item("terminal_components", c.terminal.as_str())?;
-        d.set_item("end_weight", c.end_weight)?;
-        d.set_item("penalize_first_move", c.penalize_first_move)?;
-        d.set_item("max_iter", c.max_iter)?;
-        d.set_item("carry_over", c.carry_over)?;
-        d.set_item("solver", c.solver.as_str())?;
-        d.set_item("as_max_iter", c.as_max_iter)?;
-        d.set_item("infeasibility_shortcut", c.infeasibility_shortcut)?;
-        d.set_item("input_weight", c.input_weight)?;
-        d.set_item("guard", c.guard)?;
-        d.set_item("guard_margin", c.guard_margin)?;
-        d.set_item("guard_window", c.guard_window)?;
-        Ok(d)
+        let mut j = self.inner.to_json();
+        j.insert("system".into(), self.spec.name.clone().into());
+        json_object_to_py(py, &j, ["system", "adaptation"].into_iter().chain(ControllerOptions::NAMES.iter().copied()))
     }
+}
+
+/// Every controller option with its default (`ControllerOptions::default()`; `q` and `r`
+/// are empty: a spec sets them), in the core's order.
+#[pyfunction]
+fn controller_option_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    json_object_to_py(py, &ControllerOptions::default().to_json(), ControllerOptions::NAMES.iter().copied())
+}
+
+/// The options `solve_mpc` takes as keywords (the MPC's, less q and r).
+#[pyfunction]
+fn mpc_option_names() -> Vec<&'static str> {
+    MPC_OPTIONS.iter().copied().filter(|k| !matches!(*k, "q" | "r")).collect()
 }
 
 pub fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, PyDict>> {
@@ -225,7 +167,7 @@ impl PyController {
     /// The last plan in physical units, (H, m).
     fn plan<'py>(&self, py: Python<'py>) -> PyMakoResult<Bound<'py, PyArray2<f64>>> {
         let m = self.inner.model().m;
-        let hz = self.inner.config().horizon;
+        let hz = self.inner.config().options.horizon;
         let mut out = vec![0.0; m * hz];
         self.inner.plan_physical(&mut out);
         out2(py, out, hz, m)
@@ -270,11 +212,10 @@ fn adapt<'py>(
     Ok((out2(py, av, ar, ac)?, out2(py, bv, br, bc)?, out2(py, cv, cr, cc)?, d))
 }
 
-/// One condensed-MPC solve on given matrices (normalized coordinates).
+/// One condensed-MPC solve on given matrices (normalized coordinates). The keyword options
+/// are those of `mpc_option_names()`; the rest take `ControllerOptions::default()`.
 #[pyfunction]
-#[pyo3(signature = (a, b, c, g0, r, q, rw, u_low, u_high, horizon=16, terminal="hard_then_soft",
-                    end_weight=1.0, terminal_components="all", u_prev=None, penalize_first_move=false, max_iter=200,
-                    solver="active_set"))]
+#[pyo3(signature = (a, b, c, g0, r, q, rw, u_low, u_high, u_prev=None, **options))]
 fn solve_mpc<'py>(
     py: Python<'py>,
     a: PyReadonlyArray2<'_, f64>,
@@ -286,24 +227,19 @@ fn solve_mpc<'py>(
     rw: Vec<f64>,
     u_low: Vec<f64>,
     u_high: Vec<f64>,
-    horizon: usize,
-    terminal: &str,
-    end_weight: f64,
-    terminal_components: &str,
     u_prev: Option<PyReadonlyArray1<'_, f64>>,
-    penalize_first_move: bool,
-    max_iter: u32,
-    solver: &str,
+    options: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
     let m = rw.len();
-    let mut cfg = MpcConfig::new(q, rw, u_low, u_high);
-    cfg.horizon = horizon;
-    cfg.mode = TerminalMode::from_name(terminal).map_err(PyMakoError::from)?;
-    cfg.terminal = TerminalComponents::from_name(terminal_components).map_err(PyMakoError::from)?;
-    cfg.end_weight = end_weight;
-    cfg.penalize_first_move = penalize_first_move;
-    cfg.max_iter = max_iter;
-    cfg.solver = QpSolver::from_name(solver).map_err(PyMakoError::from)?;
+    let given = kwargs_to_json(options)?;
+    let valid = mpc_option_names();
+    if let Some(k) = given.keys().find(|k| !valid.contains(&k.as_str())) {
+        return Err(PyMakoError::from(unknown_option(k, &valid)).into());
+    }
+    let mut opts = ControllerOptions { q, r: rw, ..ControllerOptions::default() };
+    opts.apply_json(&given).map_err(PyMakoError::from)?;
+    let cfg = opts.mpc_config(u_low, u_high);
+    let horizon = cfg.horizon;
     let (h, n) = (g0.len()?, r.len()?);
     let av = mat(&a, "A", h, h)?;
     let bv = mat(&b, "B", h, m)?;
@@ -398,5 +334,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_closed_loop, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_system_spec, m)?)?;
     m.add_function(wrap_pyfunction!(system_spec, m)?)?;
+    m.add_function(wrap_pyfunction!(controller_option_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(mpc_option_names, m)?)?;
     Ok(())
 }

@@ -1,11 +1,14 @@
 //! Array conversions shared by the binding modules. Inputs arrive as float64 numpy arrays
-//! (the Python layer converts); non-contiguous arrays are copied.
+//! (the Python layer converts); non-contiguous arrays are copied. Option values travel as
+//! JSON values (the core's option readers validate them).
 
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use serde_json::{Map, Value};
 
-use crate::errors::PyMakoResult;
+use crate::errors::{PyMakoError, PyMakoResult};
 use mako_core::MakoError;
 
 pub fn vec1(a: &PyReadonlyArray1<'_, f64>) -> Vec<f64> {
@@ -46,4 +49,85 @@ pub fn check_cols(what: &str, cols: usize, expected: usize, rows: usize) -> PyMa
         return Err(MakoError::Shape { what: what.into(), expected: format!("(T, {expected})"), got: format!("({rows}, {cols})") }.into());
     }
     Ok(())
+}
+
+/// A Python option value as JSON, for the core's validating option readers: None, bool,
+/// int, float, str, lists/tuples of them, numpy scalars and arrays (through `tolist`).
+/// Floats are carried exactly (no text round trip); a non-finite float is refused.
+pub fn py_to_json(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Value> {
+    if obj.is_none() {
+        return Ok(Value::Null);
+    }
+    if obj.is_instance_of::<PyBool>() {
+        return Ok(Value::Bool(obj.extract()?));
+    }
+    if obj.is_instance_of::<PyInt>() {
+        return Ok(match obj.extract::<i64>() {
+            Ok(i) => Value::from(i),
+            Err(_) => Value::from(obj.extract::<u64>()?),
+        });
+    }
+    if obj.is_instance_of::<PyFloat>() {
+        let x: f64 = obj.extract()?;
+        return serde_json::Number::from_f64(x)
+            .map(Value::Number)
+            .ok_or_else(|| PyMakoError::from(MakoError::NonFinite { what: format!("option {what}"), index: 0 }).into());
+    }
+    if let Ok(s) = obj.cast::<PyString>() {
+        return Ok(Value::String(s.to_str()?.to_string()));
+    }
+    if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
+        return obj.try_iter()?.map(|item| py_to_json(what, &item?)).collect::<PyResult<Vec<_>>>().map(Value::Array);
+    }
+    if obj.hasattr("tolist")? {
+        // numpy scalars and arrays
+        return py_to_json(what, &obj.call_method0("tolist")?);
+    }
+    Err(PyMakoError::from(MakoError::InvalidConfig {
+        what: format!("option {what}"),
+        reason: format!("a value of type {} cannot be an option value", obj.get_type().name()?),
+    })
+    .into())
+}
+
+/// Keyword arguments as a JSON object of option values.
+pub fn kwargs_to_json(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Map<String, Value>> {
+    let mut out = Map::new();
+    for (k, v) in kwargs.into_iter().flat_map(|d| d.iter()) {
+        let k: String = k.extract()?;
+        let v = py_to_json(&k, &v)?;
+        out.insert(k, v);
+    }
+    Ok(out)
+}
+
+/// A JSON value as the Python value it reads as (`json.loads` would give the same).
+pub fn json_to_py<'py>(py: Python<'py>, v: &Value) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match v {
+        Value::Null => py.None().into_bound(py),
+        Value::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
+        Value::Number(x) => match (x.as_u64(), x.as_i64()) {
+            (Some(u), _) => u.into_pyobject(py)?.into_any(),
+            (_, Some(i)) => i.into_pyobject(py)?.into_any(),
+            _ => x.as_f64().unwrap_or(f64::NAN).into_pyobject(py)?.into_any(),
+        },
+        Value::String(s) => PyString::new(py, s).into_any(),
+        Value::Array(a) => PyList::new(py, a.iter().map(|x| json_to_py(py, x)).collect::<PyResult<Vec<_>>>()?)?.into_any(),
+        Value::Object(o) => json_object_to_py(py, o, o.keys().map(String::as_str))?.into_any(),
+    })
+}
+
+/// The entries `keys` of a JSON object as a Python dict, in that order.
+pub fn json_object_to_py<'a, 'py>(
+    py: Python<'py>,
+    obj: &Map<String, Value>,
+    keys: impl IntoIterator<Item = &'a str>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for k in keys {
+        if let Some(v) = obj.get(k) {
+            d.set_item(k, json_to_py(py, v)?)?;
+        }
+    }
+    Ok(d)
 }

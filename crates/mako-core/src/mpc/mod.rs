@@ -1,4 +1,5 @@
-//! Condensed MPC of SPEC §5, solved with Clarabel.
+//! Condensed MPC of SPEC §5, solved by a dense active-set solver (`active_set`) with
+//! Clarabel as its fallback (or by Clarabel alone: `QpSolver`).
 //!
 //! Decision U = (ū_0 … ū_{H−1}) ∈ R^{m·H}; from ĝ_0 = ψ(x̄_k), ĝ_{t+1} = Â ĝ_t + B̂ ū_t:
 //!
@@ -15,6 +16,11 @@
 //! applied, clipped to the box, and reported as `Problem::Fallback`; a solver outcome is
 //! never an error.
 //!
+//! The active-set solver works on the dense problem (P, q, box, terminal rows) and is
+//! warm-started from the previous plan shifted by one stage; what it does not converge on
+//! within `as_max_iter` goes to Clarabel. The names and settings (`config`) and the solve
+//! reports (`status`) live in their own modules, re-exported here.
+//!
 //! Clarabel form: min ½UᵀPU + qᵀU s.t. A U + s = b. Hard: rows [S_H(terminal rows); I; −I]
 //! with cones [ZeroCone(n_eq), Nonneg(2mH)], b = [r̄ − f_H; ū_hi; −ū_lo]; soft: [I; −I] only.
 //! One persistent solver per problem; P, A are pushed (in CSC value order, the dense
@@ -26,338 +32,19 @@ mod active_set;
 mod certificate;
 mod clarabel_qp;
 #[doc(hidden)]
-pub mod condense; // public for the benchmarks only (benches/kernels.rs)
+pub mod condense;
+mod config;
+mod status; // public for the benchmarks only (benches/kernels.rs)
 
 use std::time::Instant;
-
-use clarabel::solver::SolverStatus;
 
 pub use active_set::{ActiveSet, AsStatus};
 use certificate::{Certificate, Terminal};
 use clarabel_qp::Qp;
+pub use config::{MpcConfig, QpSolver, TerminalComponents, TerminalMode, MAX_HORIZON};
+pub use status::{MpcInfo, Problem, QpStatus};
 
 use crate::error::{check_finite, check_len, MakoError, Result};
-
-/// Which problems a step tries.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TerminalMode {
-    /// Hard terminal equality first; the soft problem if that is not solved (SPEC default).
-    HardThenSoft,
-    /// The soft problem only (what the published evaluation effectively applied).
-    SoftOnly,
-    /// The hard problem only; a failure goes straight to the fallback plan.
-    HardOnly,
-}
-
-impl TerminalMode {
-    /// Parse a name: `hard_then_soft`, `soft` (or `soft_only`), `hard` (or `hard_only`).
-    pub fn from_name(s: &str) -> Result<Self> {
-        match s {
-            "hard_then_soft" => Ok(TerminalMode::HardThenSoft),
-            "soft" | "soft_only" => Ok(TerminalMode::SoftOnly),
-            "hard" | "hard_only" => Ok(TerminalMode::HardOnly),
-            _ => Err(crate::error::bad_name("terminal", s, "hard_then_soft, soft, hard")),
-        }
-    }
-
-    /// The canonical name (`from_name` reads it back).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            TerminalMode::HardThenSoft => "hard_then_soft",
-            TerminalMode::SoftOnly => "soft",
-            TerminalMode::HardOnly => "hard",
-        }
-    }
-}
-
-/// Which components of Ĉĝ_H = r̄ the hard problem imposes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TerminalComponents {
-    /// All n components (paper, default).
-    All,
-    /// Only the components with Q_i > 0.
-    Weighted,
-}
-
-impl TerminalComponents {
-    /// Parse a name: `all` or `weighted`.
-    pub fn from_name(s: &str) -> Result<Self> {
-        match s {
-            "all" => Ok(TerminalComponents::All),
-            "weighted" => Ok(TerminalComponents::Weighted),
-            _ => Err(crate::error::bad_name("terminal_components", s, "all, weighted")),
-        }
-    }
-
-    /// The canonical name (`from_name` reads it back).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            TerminalComponents::All => "all",
-            TerminalComponents::Weighted => "weighted",
-        }
-    }
-}
-
-/// Which QP solver a step uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum QpSolver {
-    /// The dense primal–dual active-set solver (`active_set.rs`), warm-started from the
-    /// previous plan; Clarabel solves any problem it does not converge on (default).
-    ActiveSet,
-    /// Clarabel's interior-point method on every problem (the reference).
-    Clarabel,
-}
-
-impl QpSolver {
-    pub const NAMES: &'static str = "active_set, clarabel";
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            QpSolver::ActiveSet => "active_set",
-            QpSolver::Clarabel => "clarabel",
-        }
-    }
-
-    pub fn from_name(s: &str) -> Result<Self> {
-        match s {
-            "active_set" => Ok(QpSolver::ActiveSet),
-            "clarabel" => Ok(QpSolver::Clarabel),
-            _ => Err(MakoError::InvalidConfig { what: "solver".into(), reason: format!("unknown value {s:?}; valid: {}", Self::NAMES) }),
-        }
-    }
-}
-
-/// Controller settings; everything in normalized coordinates.
-#[derive(Clone, Debug, PartialEq)]
-pub struct MpcConfig {
-    /// H (16 in SPEC).
-    pub horizon: usize,
-    /// diag Q, length n, ≥ 0.
-    pub q: Vec<f64>,
-    /// diag R, length m, ≥ 0.
-    pub r: Vec<f64>,
-    pub u_low: Vec<f64>,
-    pub u_high: Vec<f64>,
-    pub mode: TerminalMode,
-    pub terminal: TerminalComponents,
-    /// e_w of the soft problem's terminal cost (1 / 10 / 1).
-    pub end_weight: f64,
-    /// Also penalize ‖ū_0 − ū_prev‖²_R (off by default).
-    pub penalize_first_move: bool,
-    /// Clarabel iteration limit per solve.
-    pub max_iter: u32,
-    /// The QP solver (active-set by default, Clarabel as its fallback).
-    pub solver: QpSolver,
-    /// Iteration cap of the active-set solver (each iteration is one Cholesky); past it
-    /// the problem goes to Clarabel.
-    pub as_max_iter: u32,
-    /// Skip the hard problem when the infeasibility certificate of an earlier step still
-    /// proves, on the new data, that no input in the box meets the terminal equality
-    /// (exact: it never changes which problem is applied).
-    pub infeasibility_shortcut: bool,
-    /// Clarabel's duality-gap tolerance (absolute and relative). The QP objective omits
-    /// the constant Σ‖f_t − r̄‖²_Q, so a relative gap is relative to a number that can be
-    /// much larger than the cost itself; Clarabel's 1e-8 then leaves plans accurate to only
-    /// ~1e-4 on ill-conditioned problems. 1e-10 costs about one more iteration.
-    pub tol_gap: f64,
-    /// Clarabel's primal/dual feasibility tolerance.
-    pub tol_feas: f64,
-}
-
-impl MpcConfig {
-    /// SPEC defaults (H = 16, hard-then-soft on all components, e_w = 1) for the given
-    /// weights and box.
-    pub fn new(q: Vec<f64>, r: Vec<f64>, u_low: Vec<f64>, u_high: Vec<f64>) -> Self {
-        MpcConfig {
-            horizon: 16,
-            q,
-            r,
-            u_low,
-            u_high,
-            mode: TerminalMode::HardThenSoft,
-            terminal: TerminalComponents::All,
-            end_weight: 1.0,
-            penalize_first_move: false,
-            max_iter: 200,
-            solver: QpSolver::ActiveSet,
-            as_max_iter: 50,
-            infeasibility_shortcut: true,
-            tol_gap: 1e-10,
-            tol_feas: 1e-8,
-        }
-    }
-
-    pub fn validate(&self, n: usize, m: usize) -> Result<()> {
-        let bad = |what: &str, reason: &str| MakoError::InvalidConfig { what: what.into(), reason: reason.into() };
-        if self.horizon == 0 {
-            return Err(bad("horizon", "must be at least 1"));
-        }
-        if self.horizon > MAX_HORIZON {
-            return Err(bad(
-                "horizon",
-                &format!("{} exceeds the limit {MAX_HORIZON}: the condensed QP has m·H variables and dense m·H × m·H matrices, so cost and memory grow as H² to H³ (SPEC's H is 16)", self.horizon),
-            ));
-        }
-        if self.max_iter == 0 {
-            return Err(bad("max_iter", "must be at least 1"));
-        }
-        if self.as_max_iter == 0 {
-            return Err(bad("as_max_iter", "must be at least 1"));
-        }
-        check_len("Q", &self.q, n)?;
-        check_len("R", &self.r, m)?;
-        check_len("u_low", &self.u_low, m)?;
-        check_len("u_high", &self.u_high, m)?;
-        for (what, v) in [("Q", &self.q), ("R", &self.r), ("u_low", &self.u_low), ("u_high", &self.u_high)] {
-            check_finite(what, v)?;
-        }
-        if self.q.iter().chain(&self.r).any(|&w| w < 0.0) {
-            return Err(bad("Q/R", "weights must be >= 0"));
-        }
-        if self.u_low.iter().zip(&self.u_high).any(|(lo, hi)| lo > hi) {
-            return Err(bad("input box", "u_low must be <= u_high"));
-        }
-        for (name, v) in [("tol_gap", self.tol_gap), ("tol_feas", self.tol_feas)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(MakoError::InvalidParameter { name: name.into(), value: v, reason: "must be positive".into() });
-            }
-        }
-        if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
-            return Err(MakoError::InvalidParameter {
-                name: "end_weight".into(),
-                value: self.end_weight,
-                reason: "must be finite and >= 0".into(),
-            });
-        }
-        Ok(())
-    }
-}
-
-/// Largest horizon accepted. The controller keeps about ten dense (m·H)² matrices and the
-/// active-set solver factors (m·H)³/6 per iteration: at H = 256 and m = 3 that is ~45 MB and
-/// ~80 Mflop per iteration — already far from real time (SPEC's H is 16); beyond it a typo
-/// (H = 10000: 7 GB per matrix) would exhaust memory instead of failing.
-pub const MAX_HORIZON: usize = 256;
-
-/// Which problem produced the applied plan.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Problem {
-    Hard,
-    Soft,
-    Fallback,
-}
-
-impl Problem {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Problem::Hard => "hard",
-            Problem::Soft => "soft",
-            Problem::Fallback => "fallback",
-        }
-    }
-}
-
-/// Outcome of one QP attempt: Clarabel's statuses plus the ways an attempt can fail
-/// before or around the solver.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum QpStatus {
-    Solved,
-    AlmostSolved,
-    PrimalInfeasible,
-    DualInfeasible,
-    AlmostPrimalInfeasible,
-    AlmostDualInfeasible,
-    MaxIterations,
-    MaxTime,
-    NumericalError,
-    InsufficientProgress,
-    CallbackTerminated,
-    Unsolved,
-    /// P, q, A or b contained inf/NaN (e.g. an exploding model); the solver was not called.
-    NonFiniteData,
-    /// The solver reported success but returned a non-finite point.
-    NonFiniteSolution,
-    /// Clarabel refused the setup or the data update.
-    SetupFailed,
-    /// Clarabel panicked; the solver is rebuilt on its next use.
-    Panicked,
-}
-
-impl QpStatus {
-    /// Solved and AlmostSolved count as solved.
-    pub fn is_solved(self) -> bool {
-        matches!(self, QpStatus::Solved | QpStatus::AlmostSolved)
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            QpStatus::Solved => "Solved",
-            QpStatus::AlmostSolved => "AlmostSolved",
-            QpStatus::PrimalInfeasible => "PrimalInfeasible",
-            QpStatus::DualInfeasible => "DualInfeasible",
-            QpStatus::AlmostPrimalInfeasible => "AlmostPrimalInfeasible",
-            QpStatus::AlmostDualInfeasible => "AlmostDualInfeasible",
-            QpStatus::MaxIterations => "MaxIterations",
-            QpStatus::MaxTime => "MaxTime",
-            QpStatus::NumericalError => "NumericalError",
-            QpStatus::InsufficientProgress => "InsufficientProgress",
-            QpStatus::CallbackTerminated => "CallbackTerminated",
-            QpStatus::Unsolved => "Unsolved",
-            QpStatus::NonFiniteData => "NonFiniteData",
-            QpStatus::NonFiniteSolution => "NonFiniteSolution",
-            QpStatus::SetupFailed => "SetupFailed",
-            QpStatus::Panicked => "Panicked",
-        }
-    }
-
-    fn from_clarabel(s: SolverStatus) -> Self {
-        match s {
-            SolverStatus::Solved => QpStatus::Solved,
-            SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
-            SolverStatus::PrimalInfeasible => QpStatus::PrimalInfeasible,
-            SolverStatus::DualInfeasible => QpStatus::DualInfeasible,
-            SolverStatus::AlmostPrimalInfeasible => QpStatus::AlmostPrimalInfeasible,
-            SolverStatus::AlmostDualInfeasible => QpStatus::AlmostDualInfeasible,
-            SolverStatus::MaxIterations => QpStatus::MaxIterations,
-            SolverStatus::MaxTime => QpStatus::MaxTime,
-            SolverStatus::NumericalError => QpStatus::NumericalError,
-            SolverStatus::InsufficientProgress => QpStatus::InsufficientProgress,
-            SolverStatus::CallbackTerminated => QpStatus::CallbackTerminated,
-            SolverStatus::Unsolved => QpStatus::Unsolved,
-        }
-    }
-}
-
-impl std::fmt::Display for QpStatus {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// What one `solve` did. Times are seconds, measured here (Clarabel's own `solve_time`
-/// accumulates over an updated solver's lifetime).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MpcInfo {
-    pub problem: Problem,
-    /// Status of the problem whose plan was applied; for a fallback, of the last attempt.
-    pub status: QpStatus,
-    /// Per-problem statuses; `None` where that problem was not attempted.
-    pub hard_status: Option<QpStatus>,
-    pub soft_status: Option<QpStatus>,
-    /// Solver iterations (interior-point iterations, or active-set factorizations),
-    /// summed over the attempts.
-    pub iterations: u32,
-    /// The solver of the applied plan (for a fallback plan: the configured solver).
-    pub solver: QpSolver,
-    /// Attempts of this step that the active-set solver handed to Clarabel.
-    pub clarabel_fallbacks: u32,
-    /// The hard problem was skipped: an earlier certificate proved it infeasible again.
-    pub hard_certified: bool,
-    /// Forming q and b and pushing data into the solvers (and their first setup).
-    pub build_time: f64,
-    /// Time inside Clarabel's `solve`, summed over the attempts.
-    pub solve_time: f64,
-}
 
 /// A condensed MPC controller: dimensions and weights fixed at construction, the model
 /// replaced by `set_model` after every adaptation step, one `solve` per control step.
@@ -407,7 +94,7 @@ pub struct Mpc {
 
 impl Mpc {
     /// A controller for n states, m inputs and h observables. Validates the configuration;
-    /// the Clarabel solvers are set up on their first use.
+    /// the solvers are set up on their first use.
     pub fn new(n: usize, m: usize, h: usize, config: MpcConfig) -> Result<Self> {
         if n == 0 || m == 0 || h == 0 {
             return Err(MakoError::InvalidConfig {
@@ -418,7 +105,7 @@ impl Mpc {
         config.validate(n, m)?;
         let hz = config.horizon;
         let nu = m * hz;
-        let term_idx: Vec<usize> = match config.terminal {
+        let term_idx: Vec<usize> = match config.terminal_components {
             TerminalComponents::All => (0..n).collect(),
             TerminalComponents::Weighted => (0..n).filter(|&i| config.q[i] > 0.0).collect(),
         };
@@ -653,7 +340,7 @@ impl Mpc {
         }
         let mut build_time = t0.elapsed().as_secs_f64();
 
-        let (try_hard, try_soft) = match self.cfg.mode {
+        let (try_hard, try_soft) = match self.cfg.terminal {
             TerminalMode::HardThenSoft => (true, true),
             TerminalMode::SoftOnly => (false, true),
             TerminalMode::HardOnly => (true, false),

@@ -1,0 +1,191 @@
+//! The names and settings of the condensed MPC (SPEC §5): which problems a step tries
+//! ([`TerminalMode`]), which terminal components the hard problem imposes
+//! ([`TerminalComponents`]), which QP solver runs ([`QpSolver`]), and [`MpcConfig`], whose
+//! values come from the one table of controller options (`crate::options`).
+
+use crate::error::{check_finite, check_len, MakoError, Result};
+use crate::options::ControllerOptions;
+
+/// Which problems a step tries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TerminalMode {
+    /// Hard terminal equality first; the soft problem if that is not solved (SPEC §5, the
+    /// shipped plants' default).
+    HardThenSoft,
+    /// The soft problem only (what the published evaluation effectively applied; the default
+    /// of a user's plant).
+    SoftOnly,
+    /// The hard problem only; a failure goes straight to the fallback plan.
+    HardOnly,
+}
+
+impl TerminalMode {
+    /// Parse a name: `hard_then_soft`, `soft` (or `soft_only`), `hard` (or `hard_only`).
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "hard_then_soft" => Ok(TerminalMode::HardThenSoft),
+            "soft" | "soft_only" => Ok(TerminalMode::SoftOnly),
+            "hard" | "hard_only" => Ok(TerminalMode::HardOnly),
+            _ => Err(crate::error::bad_name("terminal", s, "hard_then_soft, soft, hard")),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerminalMode::HardThenSoft => "hard_then_soft",
+            TerminalMode::SoftOnly => "soft",
+            TerminalMode::HardOnly => "hard",
+        }
+    }
+}
+
+/// Which components of Ĉĝ_H = r̄ the hard problem imposes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TerminalComponents {
+    /// All n components (paper, default).
+    All,
+    /// Only the components with Q_i > 0.
+    Weighted,
+}
+
+impl TerminalComponents {
+    /// Parse a name: `all` or `weighted`.
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "all" => Ok(TerminalComponents::All),
+            "weighted" => Ok(TerminalComponents::Weighted),
+            _ => Err(crate::error::bad_name("terminal_components", s, "all, weighted")),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerminalComponents::All => "all",
+            TerminalComponents::Weighted => "weighted",
+        }
+    }
+}
+
+/// Which QP solver a step uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpSolver {
+    /// The dense primal–dual active-set solver (`active_set.rs`), warm-started from the
+    /// previous plan; Clarabel solves any problem it does not converge on (default).
+    ActiveSet,
+    /// Clarabel's interior-point method on every problem (the reference).
+    Clarabel,
+}
+
+impl QpSolver {
+    pub const NAMES: &'static str = "active_set, clarabel";
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            QpSolver::ActiveSet => "active_set",
+            QpSolver::Clarabel => "clarabel",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "active_set" => Ok(QpSolver::ActiveSet),
+            "clarabel" => Ok(QpSolver::Clarabel),
+            _ => Err(MakoError::InvalidConfig { what: "solver".into(), reason: format!("unknown value {s:?}; valid: {}", Self::NAMES) }),
+        }
+    }
+}
+
+/// The MPC's settings, everything in normalized coordinates. Build it from the controller
+/// options (`ControllerOptions::mpc_config`), which hold the one set of defaults; the
+/// fields mean what the options of the same name mean (`crate::options`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MpcConfig {
+    /// H (16 in SPEC).
+    pub horizon: usize,
+    /// diag Q, length n, ≥ 0.
+    pub q: Vec<f64>,
+    /// diag R, length m, ≥ 0.
+    pub r: Vec<f64>,
+    pub u_low: Vec<f64>,
+    pub u_high: Vec<f64>,
+    pub terminal: TerminalMode,
+    pub terminal_components: TerminalComponents,
+    /// e_w of the soft problem's terminal cost.
+    pub end_weight: f64,
+    /// Also penalize ‖ū_0 − ū_prev‖²_R.
+    pub penalize_first_move: bool,
+    /// Clarabel iteration limit per solve.
+    pub max_iter: u32,
+    pub solver: QpSolver,
+    /// Iteration cap of the active-set solver; past it the problem goes to Clarabel.
+    pub as_max_iter: u32,
+    /// Skip the hard problem while an earlier infeasibility certificate still proves it
+    /// infeasible (exact: it never changes which problem is applied).
+    pub infeasibility_shortcut: bool,
+    /// Clarabel's duality-gap and feasibility tolerances (see `ControllerOptions::tol_gap`).
+    pub tol_gap: f64,
+    pub tol_feas: f64,
+}
+
+impl MpcConfig {
+    /// The default options (`ControllerOptions::default()`: H = 16, the soft terminal
+    /// problem on all components, e_w = 1, the first move penalized, the active-set solver)
+    /// for the given weights and box. Before the options had one home, this constructor had
+    /// its own defaults: hard-then-soft and no first-move penalty.
+    pub fn new(q: Vec<f64>, r: Vec<f64>, u_low: Vec<f64>, u_high: Vec<f64>) -> Self {
+        ControllerOptions { q, r, ..ControllerOptions::default() }.mpc_config(u_low, u_high)
+    }
+
+    pub fn validate(&self, n: usize, m: usize) -> Result<()> {
+        let bad = |what: &str, reason: &str| MakoError::InvalidConfig { what: what.into(), reason: reason.into() };
+        if self.horizon == 0 {
+            return Err(bad("horizon", "must be at least 1"));
+        }
+        if self.horizon > MAX_HORIZON {
+            return Err(bad(
+                "horizon",
+                &format!("{} exceeds the limit {MAX_HORIZON}: the condensed QP has m·H variables and dense m·H × m·H matrices, so cost and memory grow as H² to H³ (SPEC's H is 16)", self.horizon),
+            ));
+        }
+        if self.max_iter == 0 {
+            return Err(bad("max_iter", "must be at least 1"));
+        }
+        if self.as_max_iter == 0 {
+            return Err(bad("as_max_iter", "must be at least 1"));
+        }
+        check_len("Q", &self.q, n)?;
+        check_len("R", &self.r, m)?;
+        check_len("u_low", &self.u_low, m)?;
+        check_len("u_high", &self.u_high, m)?;
+        for (what, v) in [("Q", &self.q), ("R", &self.r), ("u_low", &self.u_low), ("u_high", &self.u_high)] {
+            check_finite(what, v)?;
+        }
+        if self.q.iter().chain(&self.r).any(|&w| w < 0.0) {
+            return Err(bad("Q/R", "weights must be >= 0"));
+        }
+        if self.u_low.iter().zip(&self.u_high).any(|(lo, hi)| lo > hi) {
+            return Err(bad("input box", "u_low must be <= u_high"));
+        }
+        for (name, v) in [("tol_gap", self.tol_gap), ("tol_feas", self.tol_feas)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(MakoError::InvalidParameter { name: name.into(), value: v, reason: "must be positive".into() });
+            }
+        }
+        if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
+            return Err(MakoError::InvalidParameter {
+                name: "end_weight".into(),
+                value: self.end_weight,
+                reason: "must be finite and >= 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Largest horizon accepted. The controller keeps about ten dense (m·H)² matrices and the
+/// active-set solver factors (m·H)³/6 per iteration: at H = 256 and m = 3 that is ~45 MB and
+/// ~80 Mflop per iteration — already far from real time (SPEC's H is 16); beyond it a typo
+/// (H = 10000: 7 GB per matrix) would exhaust memory instead of failing.
+pub const MAX_HORIZON: usize = 256;

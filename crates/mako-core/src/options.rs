@@ -1,0 +1,292 @@
+//! The controller options in one place: the adaptation law's α, noise set and ε (SPEC §4),
+//! the MPC's Q, R, H, terminal mode and components, e_w and first-move penalty (§5), and
+//! the solver and guard settings. [`ControllerOptions`] has ONE `Default` (a user's own
+//! plant; the shipped plants override some values in `System::control_spec`), is embedded
+//! in [`SystemSpec`](crate::SystemSpec) and in
+//! [`ControllerConfig`](crate::control::ControllerConfig), and is the only source of
+//! [`MpcConfig`] and [`AdaptConfig`] values.
+//!
+//! The field names ARE the JSON keys (the spec JSON inside model files and datasets, the
+//! `controllers` of a recorded `config.json`, sweep TOML files, the Python keyword
+//! arguments): one `options!` table below generates the struct, its `Default`, the name
+//! list, the JSON writer and the validating JSON reader, so a new option cannot exist in one
+//! of them and not the others.
+
+use serde_json::{json, Map, Value};
+
+use crate::adapt::{AdaptConfig, NoiseSet};
+use crate::control::Adaptation;
+use crate::error::{MakoError, Result};
+use crate::mpc::{MpcConfig, QpSolver, TerminalComponents, TerminalMode};
+
+/// A value an option can hold: written to and read from JSON, the reader naming the option
+/// in its error.
+trait OptionValue: Sized {
+    fn to_json(&self) -> Value;
+    fn from_json(key: &str, v: &Value) -> Result<Self>;
+}
+
+fn bad_value(key: &str, v: &Value, expected: &str) -> MakoError {
+    MakoError::InvalidConfig { what: format!("option {key}"), reason: format!("{v} is not {expected}") }
+}
+
+impl OptionValue for f64 {
+    fn to_json(&self) -> Value {
+        json!(self)
+    }
+    fn from_json(key: &str, v: &Value) -> Result<Self> {
+        v.as_f64().ok_or_else(|| bad_value(key, v, "a number"))
+    }
+}
+
+impl OptionValue for bool {
+    fn to_json(&self) -> Value {
+        json!(self)
+    }
+    fn from_json(key: &str, v: &Value) -> Result<Self> {
+        v.as_bool().ok_or_else(|| bad_value(key, v, "a boolean"))
+    }
+}
+
+impl OptionValue for u32 {
+    fn to_json(&self) -> Value {
+        json!(self)
+    }
+    fn from_json(key: &str, v: &Value) -> Result<Self> {
+        v.as_u64().and_then(|x| u32::try_from(x).ok()).ok_or_else(|| bad_value(key, v, "a non-negative integer (32 bit)"))
+    }
+}
+
+impl OptionValue for usize {
+    fn to_json(&self) -> Value {
+        json!(self)
+    }
+    fn from_json(key: &str, v: &Value) -> Result<Self> {
+        v.as_u64().and_then(|x| usize::try_from(x).ok()).ok_or_else(|| bad_value(key, v, "a non-negative integer"))
+    }
+}
+
+impl OptionValue for Vec<f64> {
+    fn to_json(&self) -> Value {
+        json!(self)
+    }
+    fn from_json(key: &str, v: &Value) -> Result<Self> {
+        let arr = v.as_array().ok_or_else(|| bad_value(key, v, "a list of numbers"))?;
+        arr.iter().map(|x| x.as_f64().ok_or_else(|| bad_value(key, x, "a number"))).collect()
+    }
+}
+
+/// The named choices: written as their canonical name, read with their `from_name`.
+macro_rules! named_option {
+    ($($ty:ty),*) => {$(
+        impl OptionValue for $ty {
+            fn to_json(&self) -> Value {
+                json!(self.as_str())
+            }
+            fn from_json(key: &str, v: &Value) -> Result<Self> {
+                <$ty>::from_name(v.as_str().ok_or_else(|| bad_value(key, v, "a string"))?)
+            }
+        }
+    )*};
+}
+named_option!(NoiseSet, TerminalMode, TerminalComponents, QpSolver);
+
+/// The one table of options: `name: type = default`, with the doc comment of each.
+macro_rules! options {
+    ($($(#[doc = $doc:literal])* $name:ident : $ty:ty = $default:expr,)*) => {
+        /// Every controller option (module docs). Build with `Default` or from a spec
+        /// (`SystemSpec::options`); JSON keys are the field names.
+        #[derive(Clone, Debug, PartialEq)]
+        pub struct ControllerOptions {
+            $($(#[doc = $doc])* pub $name: $ty,)*
+        }
+
+        impl Default for ControllerOptions {
+            fn default() -> Self {
+                ControllerOptions { $($name: $default,)* }
+            }
+        }
+
+        impl ControllerOptions {
+            /// The option names, in the table's order (the JSON keys).
+            pub const NAMES: &'static [&'static str] = &[$(stringify!($name)),*];
+
+            /// Every option as a JSON object (keys: [`Self::NAMES`]).
+            pub fn to_json(&self) -> Map<String, Value> {
+                let mut out = Map::new();
+                $(out.insert(stringify!($name).to_string(), OptionValue::to_json(&self.$name));)*
+                out
+            }
+
+            /// Set option `key` from a JSON value (checked for its type); `Ok(false)` when
+            /// `key` is not an option.
+            pub fn set(&mut self, key: &str, v: &Value) -> Result<bool> {
+                match key {
+                    $(stringify!($name) => self.$name = OptionValue::from_json(key, v)?,)*
+                    _ => return Ok(false),
+                }
+                Ok(true)
+            }
+        }
+    };
+}
+
+options! {
+    /// 0 < α < 2, the adaptation step (SPEC §4: 1.995 / 1.1 / 1.98 for the shipped plants).
+    alpha: f64 = 1.5,
+    /// W and V of the robust law: `ball` (paper) or `box`.
+    noise_set: NoiseSet = NoiseSet::Ball,
+    /// ε_w, ε_v of the robust law, ≥ 0.
+    eps_w: f64 = 1e-6,
+    eps_v: f64 = 1e-4,
+    /// diag Q (length n) and diag R (length m) on normalized coordinates, ≥ 0. No default:
+    /// a spec sets them (empty here).
+    q: Vec<f64> = Vec::new(),
+    r: Vec<f64> = Vec::new(),
+    /// H, the MPC horizon (16 in SPEC).
+    horizon: usize = 16,
+    /// Which problems a step tries. A user's plant: soft (docs/spec.md §5); the shipped
+    /// plants keep the paper's hard-then-soft (`System::control_spec`).
+    terminal: TerminalMode = TerminalMode::SoftOnly,
+    /// Which components of Ĉĝ_H = r̄ the hard problem imposes: `all` (paper) or `weighted`.
+    terminal_components: TerminalComponents = TerminalComponents::All,
+    /// e_w of the soft problem's terminal cost (SPEC: 1 / 10 / 1).
+    end_weight: f64 = 1.0,
+    /// Also penalize ‖ū_0 − ū_prev‖²_R (on: SPEC §5's deviation from the paper).
+    penalize_first_move: bool = true,
+    /// Clarabel iteration limit per solve.
+    max_iter: u32 = 200,
+    /// Keep the adapted operators across `reset` (as the published evaluation did).
+    carry_over: bool = true,
+    /// The QP solver: `active_set` (Clarabel as its fallback) or `clarabel`.
+    solver: QpSolver = QpSolver::ActiveSet,
+    /// Iteration cap of the active-set solver (each iteration is one Cholesky); past it
+    /// the problem goes to Clarabel.
+    as_max_iter: u32 = 50,
+    /// Skip the hard problem when the infeasibility certificate of an earlier step still
+    /// proves it infeasible on the new data (exact: it never changes which problem is used).
+    infeasibility_shortcut: bool = true,
+    /// κ of the adaptation law (`AdaptConfig::input_weight`; 1 = the paper's law).
+    input_weight: f64 = 1.0,
+    /// The guard against harmful updates (`control::Guard`); acts only for adaptive laws.
+    guard: bool = true,
+    /// The guard falls back to the mean operators when the adapted model's averaged a
+    /// priori one-step error exceeds (1 + margin) × the frozen model's.
+    guard_margin: f64 = 9.0,
+    /// Time constant (steps) of the guard's exponential averages; it acts only after
+    /// `guard_window / 2` steps of evidence since the last fallback or episode start.
+    guard_window: f64 = 20.0,
+    /// Clarabel's duality-gap tolerance (absolute and relative). The QP objective omits the
+    /// constant Σ‖f_t − r̄‖²_Q, so a relative gap is relative to a number that can be much
+    /// larger than the cost itself; Clarabel's 1e-8 then leaves plans accurate to only ~1e-4
+    /// on ill-conditioned problems. 1e-10 costs about one more iteration.
+    tol_gap: f64 = 1e-10,
+    /// Clarabel's primal/dual feasibility tolerance.
+    tol_feas: f64 = 1e-8,
+}
+
+/// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
+pub const MPC_OPTIONS: &[&str] = &[
+    "q",
+    "r",
+    "horizon",
+    "terminal",
+    "terminal_components",
+    "end_weight",
+    "penalize_first_move",
+    "max_iter",
+    "solver",
+    "as_max_iter",
+    "infeasibility_shortcut",
+    "tol_gap",
+    "tol_feas",
+];
+
+impl ControllerOptions {
+    /// Set the options present (and not null) in `obj`, checked for type; a key that is not
+    /// an option is refused with the list of valid ones.
+    pub fn apply_json(&mut self, obj: &Map<String, Value>) -> Result<()> {
+        for (k, v) in obj.iter().filter(|(_, v)| !v.is_null()) {
+            if !self.set(k, v)? {
+                return Err(unknown_option(k, Self::NAMES));
+            }
+        }
+        Ok(())
+    }
+
+    /// The MPC's configuration for the normalized input box `[u_low, u_high]`.
+    pub fn mpc_config(&self, u_low: Vec<f64>, u_high: Vec<f64>) -> MpcConfig {
+        MpcConfig {
+            horizon: self.horizon,
+            q: self.q.clone(),
+            r: self.r.clone(),
+            u_low,
+            u_high,
+            terminal: self.terminal,
+            terminal_components: self.terminal_components,
+            end_weight: self.end_weight,
+            penalize_first_move: self.penalize_first_move,
+            max_iter: self.max_iter,
+            solver: self.solver,
+            as_max_iter: self.as_max_iter,
+            infeasibility_shortcut: self.infeasibility_shortcut,
+            tol_gap: self.tol_gap,
+            tol_feas: self.tol_feas,
+        }
+    }
+
+    /// The adaptation law's configuration (validated) for `adaptation`.
+    pub fn adapt_config(&self, adaptation: Adaptation) -> Result<AdaptConfig> {
+        let mut c = AdaptConfig::new(adaptation.law(self.noise_set, self.eps_w, self.eps_v), self.alpha)?;
+        c.input_weight = self.input_weight;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// The error for a key that is not in `valid`.
+pub fn unknown_option(key: &str, valid: &[&str]) -> MakoError {
+    MakoError::InvalidConfig { what: format!("option {key:?}"), reason: format!("unknown key; valid keys: {}", valid.join(", ")) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_round_trip_and_names() {
+        let d = ControllerOptions::default();
+        let j = d.to_json();
+        assert_eq!(j.keys().count(), ControllerOptions::NAMES.len());
+        assert!(ControllerOptions::NAMES.iter().all(|k| j.contains_key(*k)));
+        let mut o = ControllerOptions::default();
+        let mut changed = j.clone();
+        changed.insert("terminal".into(), json!("hard_then_soft"));
+        changed.insert("tol_gap".into(), json!(1e-9));
+        changed.insert("q".into(), json!([1.0, 0.5]));
+        o.apply_json(&changed).unwrap();
+        assert_eq!((o.terminal, o.tol_gap, o.q.clone()), (TerminalMode::HardThenSoft, 1e-9, vec![1.0, 0.5]));
+        assert_eq!(o.to_json(), changed);
+        assert!(MPC_OPTIONS.iter().all(|k| ControllerOptions::NAMES.contains(k)));
+    }
+
+    #[test]
+    fn bad_keys_and_values_are_refused() {
+        let mut o = ControllerOptions::default();
+        let err = o.apply_json(json!({"alpah": 1.0}).as_object().unwrap()).unwrap_err().to_string();
+        assert!(err.contains("alpah") && err.contains("guard_window"), "{err}");
+        for (k, v) in [("alpha", json!("x")), ("horizon", json!(1.5)), ("guard", json!(1)), ("terminal", json!("firm"))] {
+            let err = o.apply_json(json!({ k: v }).as_object().unwrap()).unwrap_err().to_string();
+            assert!(err.contains(k), "{k}: {err}");
+        }
+        // null keeps the value
+        o.apply_json(json!({"alpha": null}).as_object().unwrap()).unwrap();
+        assert_eq!(o, ControllerOptions::default());
+    }
+
+    #[test]
+    fn mpc_config_new_is_the_one_default() {
+        let d = ControllerOptions { q: vec![1.0], r: vec![0.1], ..Default::default() };
+        assert_eq!(MpcConfig::new(vec![1.0], vec![0.1], vec![-1.0], vec![1.0]), d.mpc_config(vec![-1.0], vec![1.0]));
+    }
+}
