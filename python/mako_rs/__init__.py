@@ -6,8 +6,14 @@ package is its Python face. See DESIGN.md for the API.
 
 from mako_rs import exceptions
 from mako_rs._collect import collect_dataset, collect_from_env, write_dataset
-from mako_rs._control import (Controller, adapt, controller_config, controller_option_defaults, controller_options,
-                              solve_mpc)
+from mako_rs._control import (
+    Controller,
+    adapt,
+    controller_config,
+    controller_option_defaults,
+    controller_options,
+    solve_mpc,
+)
 from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
 from mako_rs._loop import quadratic_cost, run_episode, run_episodes

@@ -40,6 +40,7 @@ __all__ = [
     "system_spec",
 ]
 
+@final
 class CancelToken:
     def __init__(self) -> None: ...
     def cancel(self) -> None: ...
