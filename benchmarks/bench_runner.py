@@ -16,7 +16,7 @@ import time
 import mako_rs as mk
 import numpy as np
 from mako_rs import _core
-from mako_rs.evaluation import _PlantCallbacks
+from mako_rs.evaluation import PlantCallbacks
 
 
 class Zero:
@@ -57,7 +57,7 @@ def main() -> None:
     x0 = np.array([grn.spec.x_ref])  # at the set point (a long episode stays finite)
     model = mk.pretrained("grn")
     cfg = mk.controller_config("grn", "robust")
-    py_plant = _PlantCallbacks(python_grn_plant(), lambda x, u: float((x[3] - 6.0) ** 2))
+    py_plant = PlantCallbacks(python_grn_plant(), lambda x, u: float((x[3] - 6.0) ** 2))
     rows = [
         ("Python policy (u = 0) on the Rust GRN plant", rate("grn", lambda th: Zero(3), theta, x0, args.steps,
                                                                args.repeats)),

@@ -178,9 +178,9 @@ def test_cancel_token_stops_a_python_batch_and_keeps_finished_episodes(tmp_path)
             return np.array([0.0])
 
     jobs = [(np.array([0.9, 0.4]), None, 3, 10, 0), (np.array([0.8, 0.4]), None, 3, 10, 1)]
-    from mako_rs.evaluation import _PlantCallbacks
+    from mako_rs.evaluation import PlantCallbacks
 
-    (first, second), cancelled = _core.run_batch(_PlantCallbacks(TOY, lambda x, u: float(x[0] ** 2)),
+    (first, second), cancelled = _core.run_batch(PlantCallbacks(TOY, lambda x, u: float(x[0] ** 2)),
                                                  lambda th: Canceller(), jobs, seed=0, cancel=token)
     assert cancelled and len(first) == 2 and second == []
 

@@ -14,7 +14,6 @@ from ball_beam import (  # noqa: F401  (the module shape of the family)
     NOMINAL,
     REGULATED,
     SETTINGS,
-    SPEC as _SPEC,
     STEPS,
     TRAIN_RANGE,
     cost,
@@ -27,5 +26,6 @@ from ball_beam import (  # noqa: F401  (the module shape of the family)
     task_params,
     u_steady,
 )
+from ball_beam import SPEC as _SPEC
 
 SPEC = dataclasses.replace(_SPEC, name="ball_beam_pos", q=[1.0, 0.0, 0.0, 0.0])

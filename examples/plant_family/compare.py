@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PLANTS  # noqa: E402
-from table import load  # noqa: E402
+from common import PLANTS
+from table import load
 
 
 def summary(res: dict) -> tuple[float, float, int, int]:

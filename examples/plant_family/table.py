@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PLANTS, PROTOCOLS  # noqa: E402
+from common import PLANTS, PROTOCOLS
 
 
 def load(out: Path, label: str, plants: list[str]) -> list[dict]:

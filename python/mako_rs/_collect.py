@@ -25,10 +25,10 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
-from mako_rs._dataset import _writable_npz, finish_dataset
-from mako_rs._system import SystemSpec
+from mako_rs._dataset import finish_dataset, writable_npz
 from mako_rs._plant import reset_caller
-from mako_rs.evaluation import _progress
+from mako_rs._progress import progress_bar
+from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
 
 WINDOW: int = _core.WINDOW
@@ -54,7 +54,7 @@ def _task_params(task_params: Any) -> np.ndarray:
     return tp
 
 
-def _state(value: Any, n: int, who: str) -> np.ndarray:
+def state_vector(value: Any, n: int, who: str) -> np.ndarray:
     """A state returned by a user's callable: shape (n,), finite; else a clear error."""
     try:
         x = np.asarray(value, dtype=np.float64)
@@ -110,14 +110,14 @@ def collect_dataset(
         if fn is not None and not callable(fn):
             raise ConfigError(f"{name} must be callable, got {fn!r}")
     reset = reset_caller(reset)  # reset(theta, rng); the older reset(rng, theta) warns
-    path = None if out is None else _writable_npz(out)
+    path = None if out is None else writable_npz(out)
     n, m = spec.state_dim, spec.input_dim
     lo, hi = np.asarray(spec.u_low), np.asarray(spec.u_high)
     # One probe call of each callable before the long work: a wrong shape or a NaN is
     # reported now, not after minutes.
     probe = np.random.default_rng([seed, 2**32])
-    x = _state(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
-    _state(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
+    x = state_vector(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
+    state_vector(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
 
     targets = (int(train_windows), int(val_windows), int(test_windows))
     limit = max_attempts or 1000 + 10 * sum(targets)
@@ -126,7 +126,7 @@ def collect_dataset(
     ep_task: list[int] = []
     ep_split: list[int] = []
     ep_take: list[int] = []
-    bar = _progress(sum(targets) * len(tp), f"{spec.name} dataset", progress, unit="window")
+    bar = progress_bar(sum(targets) * len(tp), f"{spec.name} dataset", progress, unit="window")
     t0 = time.perf_counter()
     steps = 0
     try:
@@ -143,13 +143,13 @@ def collect_dataset(
                             f"task {task}: {attempts - 1} episodes and still short of windows; episodes keep "
                             f"ending (done) before {WINDOW} states")
                     who = f"task {task} episode {len(ep_task)}"
-                    x = _state(reset(theta.copy(), plant_rng), n, f"reset(theta, rng) ({who})")
+                    x = state_vector(reset(theta.copy(), plant_rng), n, f"reset(theta, rng) ({who})")
                     U = input_rng.uniform(lo, hi, size=(episode_len, m))
                     X = np.empty((episode_len + 1, n))
                     X[0] = x
                     length = 1
                     for k in range(episode_len):
-                        x = _state(step(x, U[k].copy(), theta.copy(), plant_rng), n,
+                        x = state_vector(step(x, U[k].copy(), theta.copy(), plant_rng), n,
                                    f"step(x, u, theta, rng) ({who}, step {k})")
                         X[length] = x
                         length += 1
@@ -257,7 +257,7 @@ def write_dataset(
     config = {"source": "write_dataset", "system": spec.name, "num_tasks": len(tp), "episodes": len(xs),
               "val_fraction": float(val_fraction), "test_fraction": float(test_fraction),
               "explicit_splits": episode_split is not None, "seed": seed, "n": n, "m": m}
-    return finish_dataset(d, spec, config, None if out is None else _writable_npz(out))
+    return finish_dataset(d, spec, config, None if out is None else writable_npz(out))
 
 
 def _split_episodes(tasks: list[int], num_tasks: int, val: float, test: float, seed: int) -> list[int]:

@@ -46,7 +46,7 @@ def generate_dataset(
     info = system_info(system)
     tp = None if task_params is None else f64(task_params, "task_params", 2)
     if path is not None:
-        path = _writable_npz(path)
+        path = writable_npz(path)
     t0 = time.perf_counter()
     d = _core.generate_dataset(
         system, num_tasks, train_windows, val_windows, test_windows, seed_arg(seed), noise, tp,
@@ -74,7 +74,7 @@ def generate_dataset(
 def finish_dataset(d: dict[str, Any], spec: SystemSpec, config: dict[str, Any],
                    path: Path | None) -> dict[str, Any]:
     """Add the format keys, the spec and the config to the arrays; write them to ``path``
-    (checked by :func:`_writable_npz` before the work) when given."""
+    (checked by :func:`writable_npz` before the work) when given."""
     d.update(
         format=np.array(FORMAT),
         format_version=np.array(FORMAT_VERSION, dtype=np.int64),
@@ -95,7 +95,7 @@ def finish_dataset(d: dict[str, Any], spec: SystemSpec, config: dict[str, Any],
     return d
 
 
-def _writable_npz(path: str | os.PathLike[str]) -> Path:
+def writable_npz(path: str | os.PathLike[str]) -> Path:
     """Checked before any work: the path ends in .npz (numpy would append it silently) and
     its folder can be created and written."""
     p = Path(path)

@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
-from mako_rs._collect import _state
+from mako_rs._collect import state_vector
 from mako_rs._control import Controller
 from mako_rs._model import KoopmanModel
 from mako_rs._plant import System, resolve_system
 from mako_rs._system import SystemSpec
-from mako_rs.evaluation import EvalConfig, _PlantCallbacks, evaluate_many, quadratic_cost
+from mako_rs.evaluation import EvalConfig, PlantCallbacks, evaluate_many, quadratic_cost
 from mako_rs.exceptions import ConfigError
 
 __all__ = ["quadratic_cost", "run_episode", "run_episodes"]
@@ -38,12 +38,12 @@ def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps
     if not isinstance(controller, Controller):
         raise ConfigError(f"run_episode needs a mako_rs.Controller, got {type(controller).__name__}")
     spec = controller.spec
-    x = _state(x0, spec.state_dim, "x0")
+    x = state_vector(x0, spec.state_dim, "x0")
     gen = rng if rng is not None else np.random.default_rng(0)
     system = System(spec, lambda x_, u_, th_, _rng: step(x_, u_, th_, gen), done=done,
                     cost=cost or quadratic_cost(spec, controller.model))
     th = np.asarray([] if theta is None else theta, dtype=float).ravel()
-    plant = _PlantCallbacks(system, system.cost)
+    plant = PlantCallbacks(system, system.cost)
     (eps,), cancelled = _core.run_batch(plant, controller._inner, [(th, x[None, :], 1, int(steps), 0)])
     if cancelled:
         raise KeyboardInterrupt
@@ -113,6 +113,6 @@ def run_episodes(system: Any, models: Any = None, step: Callable[..., Any] | Non
 
 
 def _settings_rows(settings: Any) -> tuple[tuple[float, ...], ...]:
-    from mako_rs._plant import _settings
+    from mako_rs._plant import settings_array
 
-    return tuple(tuple(float(v) for v in row) for row in _settings(settings, "settings"))
+    return tuple(tuple(float(v) for v in row) for row in settings_array(settings, "settings"))

@@ -181,7 +181,7 @@ class System:
         self.reset = None if reset is None else reset_caller(reset)
         self.done = done
         self.cost = cost
-        self.settings = None if settings is None else _settings(settings, "settings")
+        self.settings = None if settings is None else settings_array(settings, "settings")
         self.regulation_threshold = None if regulation_threshold is None else float(regulation_threshold)
         self.train_low = None if train_low is None else f64(np.atleast_1d(train_low), "train_low", 1)
         self.train_high = None if train_high is None else f64(np.atleast_1d(train_high), "train_high", 1)
@@ -207,7 +207,7 @@ class System:
         return f"System({self.name!r}{', shipped' if self.shipped else ''})"
 
 
-def _settings(value: Any, what: str) -> np.ndarray:
+def settings_array(value: Any, what: str) -> np.ndarray:
     try:
         th = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as e:

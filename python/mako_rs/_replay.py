@@ -126,9 +126,9 @@ def replay_table(model: Any, dataset: str | os.PathLike[str] | dict[str, Any],
     rows_in = [_candidate(c, defaults) for c in candidates]
     episodes, tasks = split_episodes(data, split, mdl.n, mdl.m, max_steps_per_task)
 
-    from mako_rs.evaluation import _progress
+    from mako_rs._progress import progress_bar
 
-    bar = _progress(len(rows_in), f"{mdl.system} replay", progress, unit="candidate")
+    bar = progress_bar(len(rows_in), f"{mdl.system} replay", progress, unit="candidate")
     rows = []
     try:
         for c in rows_in:

@@ -20,6 +20,7 @@ from mako_rs._control import controller_config
 from mako_rs._diagnose import COLLAPSE_FACTOR, warn_collapses
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs._plant import System, resolve_system
+from mako_rs._progress import progress_bar
 from mako_rs.exceptions import ConfigError, ShapeError, UnknownMethodError
 
 # method name -> (model kind, adaptation law)
@@ -207,7 +208,7 @@ def quadratic_cost(spec: Any, model: KoopmanModel) -> Any:
     return lambda x, u: float(np.sum(q * ((x - ref) / std) ** 2))
 
 
-class _PlantCallbacks:
+class PlantCallbacks:
     """A user's System as the core's Python plant: n, m, step, reset, done, cost."""
 
     def __init__(self, system: System, cost: Any) -> None:
@@ -279,7 +280,7 @@ class _Plan:
         cost = sys_.cost
         if cost is None:  # the MPC's quadratic cost in the model's normalized coordinates
             cost = quadratic_cost(sys_.spec, model if model is not None else next(iter(self.models.values()))[0])
-        return _PlantCallbacks(sys_, cost)
+        return PlantCallbacks(sys_, cost)
 
     def run(self, task: tuple[str, int, int], cancel: Any = None) -> list[dict[str, Any]]:
         method, mi, si = task
@@ -385,7 +386,7 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
     tasks.sort(key=lambda pt: -plans[pt[0]].weight())
     label = "+".join(p.system.name for p in plans)
-    bar = _progress(len(tasks), f"{label} eval", progress)
+    bar = progress_bar(len(tasks), f"{label} eval", progress)
     t0 = time.perf_counter()
     token = cancel if cancel is not None else _core.CancelToken()
     pool = ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
@@ -508,22 +509,6 @@ def episode_rows(ev: dict[str, Any]) -> list[dict[str, Any]]:
                     "t_p99_ms": float(np.percentile(ep["t_total"], 99) * 1e3) if len(probs) else float("nan"),
                 })
     return rows
-
-
-class _NullBar:
-    def update(self, k: int) -> None: ...
-    def close(self) -> None: ...
-
-
-def _progress(total: int, desc: str, enabled: bool, unit: str = "run") -> Any:
-    if not enabled:
-        return _NullBar()
-    try:
-        from tqdm import tqdm
-
-        return tqdm(total=total, desc=desc, unit=unit)
-    except ImportError:
-        return _NullBar()
 
 
 # Keys a recorded run's config.json adds to the EvalConfig fields (derived, not options).

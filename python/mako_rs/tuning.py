@@ -153,9 +153,10 @@ def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., A
                     settings: list[tuple[float, ...]], opts: list[dict[str, Any]], law: str, episodes: int, steps: int,
                     cost: Any, done: Any, seed: int, threshold: float | None, progress: bool) -> list[tuple[list[float], int]]:
     from mako_rs._loop import run_episodes
-    from mako_rs.evaluation import _progress, collapsed
+    from mako_rs._progress import progress_bar
+    from mako_rs.evaluation import collapsed
 
-    bar = _progress(len(opts), f"{spec.name} tuning", progress, unit="candidate")
+    bar = progress_bar(len(opts), f"{spec.name} tuning", progress, unit="candidate")
     out = []
     try:
         for o in opts:
