@@ -57,3 +57,10 @@ def test_io_problems_and_existing_results(tmp_path):
     r = run([*quick, "--out", str(out)])
     assert r.returncode == 2 and "--force" in r.stderr
     assert run([*quick, "--out", str(out), "--force"]).returncode == 0
+
+
+def test_a_missing_model_file_is_an_io_error_exit_1(tmp_path):
+    r = run(["eval", "cartpole", "--mako-model", "/nonexistent.safetensors", "--out", str(tmp_path / "o")])
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr and "/nonexistent.safetensors" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr

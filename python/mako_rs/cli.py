@@ -412,13 +412,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate,
                 "sweep": cmd_sweep, "tune": cmd_tune}[args.cmd](args)
-    except MakoError as e:  # bad input: one line, exit 2
-        print(f"mako: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # I/O: the path and the reason, exit 1
+    except OSError as e:  # I/O (MakoIOError included, before MakoError): the path and the reason, exit 1
         where = f"{e.filename}: " if e.filename else ""
         print(f"mako: error: {where}{e.strerror or e}", file=sys.stderr)
         return 1
+    except MakoError as e:  # bad input: one line, exit 2
+        print(f"mako: error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("mako: interrupted", file=sys.stderr)
         return 130

@@ -24,6 +24,19 @@ pub fn matvec(a: &[f64], rows: usize, cols: usize, vin: &[f64], out: &mut [f64])
     }
 }
 
+/// Which matvec kernel this process uses: "avx2_fma" or "portable" (the CPU lacks AVX2/FMA,
+/// `MAKO_NO_SIMD` is set, or not x86-64). The two sum in different orders, so results that
+/// must match bit for bit (cached sweep cells) record it.
+pub fn kernel_path() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if simd::available() {
+            return "avx2_fma";
+        }
+    }
+    "portable"
+}
+
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod simd {
@@ -44,7 +57,7 @@ mod simd {
     }
 
     #[inline]
-    fn available() -> bool {
+    pub(super) fn available() -> bool {
         match STATE.load(Ordering::Relaxed) {
             1 => true,
             2 => false,
@@ -186,6 +199,15 @@ pub(crate) mod tests {
     #[test]
     fn matvec_matches_naive() {
         check_against_naive(&[(1, 1), (3, 7), (4, 4), (9, 13), (17, 8), (128, 6), (37, 128), (64, 130)], matvec);
+    }
+
+    #[test]
+    fn kernel_path_names_the_kernel_in_use() {
+        #[cfg(target_arch = "x86_64")]
+        let simd = std::env::var_os("MAKO_NO_SIMD").is_none() && is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+        #[cfg(not(target_arch = "x86_64"))]
+        let simd = false;
+        assert_eq!(kernel_path(), if simd { "avx2_fma" } else { "portable" });
     }
 
     #[test]

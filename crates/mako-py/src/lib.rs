@@ -11,6 +11,13 @@ mod model;
 mod plant;
 mod replay;
 
+/// The matvec kernel this process uses ("avx2_fma" | "portable"); part of a sweep cell's
+/// engine fingerprint, since the two paths round differently.
+#[pyfunction]
+fn kernel_path() -> &'static str {
+    mako_core::linalg::kernel_path()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
@@ -24,5 +31,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SYSTEMS", mako_core::System::ALL.iter().map(|s| s.name()).collect::<Vec<_>>())?;
     m.add("WINDOW", mako_core::dataset::WINDOW)?;
     m.add("MAX_HORIZON", mako_core::mpc::MAX_HORIZON)?;
+    m.add_function(wrap_pyfunction!(kernel_path, m)?)?;
     Ok(())
 }
