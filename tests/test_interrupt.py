@@ -1,10 +1,14 @@
-"""Ctrl-C stops long Rust calls promptly (KeyboardInterrupt), and a dataset that cannot fit
-in memory is refused before anything is allocated."""
+"""Ctrl-C stops long Rust calls promptly (KeyboardInterrupt); `mako eval all` and `mako
+sweep` exit 130 within 2 s of SIGINT with their finished work on disk; a dataset that cannot
+fit in memory is refused before anything is allocated."""
 
+import json
+import re
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import mako_rs as mk
@@ -44,16 +48,111 @@ def test_ctrl_c_interrupts_long_calls(script):
     assert "interrupted" in out
 
 
-def test_mako_eval_ctrl_c_keeps_finished_runs(tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "mako_rs", "eval", "reactor_separator", "--episodes", "10",
-                          "--threads", "1", "--no-plots", "--no-progress", "--out", str(tmp_path / "r")],
-                         stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 130, err
-    assert "Traceback" not in err and str(tmp_path / "r") in err
-    assert (tmp_path / "r" / "config.json").exists()
+# The command-line jobs below stop within this bound of SIGINT (measured well under 1 s;
+# the bound leaves room for a loaded machine): the in-flight runs stop at their next
+# control step, the finished ones are written, nothing waits for a run to end on its own.
+EXIT_BOUND_S = 2.0
+
+
+class Watched:
+    """A `mako` subprocess whose stderr is read as it comes (tqdm writes '\\r', not lines),
+    so a test can wait for a marker instead of sleeping a fixed time."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.p = subprocess.Popen([sys.executable, "-m", "mako_rs", *args], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        self.err = ""
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while chunk := self.p.stderr.read(1):
+            with self._lock:
+                self.err += chunk
+
+    def wait_for(self, ready, timeout: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            assert self.p.poll() is None, f"exited before the marker: {self.err}"
+            assert time.monotonic() < deadline, f"no marker in {timeout} s: {self.err}"
+            time.sleep(0.02)
+
+    def interrupt(self) -> float:
+        """SIGINT; the seconds until the process exited."""
+        t0 = time.monotonic()
+        self.p.send_signal(signal.SIGINT)
+        self.p.wait(timeout=60)
+        took = time.monotonic() - t0
+        self._reader.join(timeout=10)
+        self.out = self.p.stdout.read()
+        print(f"SIGINT to exit: {took:.3f} s")  # shown with pytest -s (the figures in the report)
+        return took
+
+
+def _runs_done(text: str) -> int:
+    """Runs finished according to the last progress-bar update in ``text``."""
+    found = re.findall(r"(\d+)/(\d+) \[", text)
+    return int(found[-1][0]) if found else 0
+
+
+def test_mako_eval_all_ctrl_c_exits_130_at_once_and_keeps_finished_runs(tmp_path):
+    out = tmp_path / "r"
+    job = Watched(["eval", "all", "--episodes", "4", "--threads", "2", "--no-plots", "--out", str(out)])
+    job.wait_for(lambda: _runs_done(job.err) >= 1)
+    took = job.interrupt()
+    assert job.p.returncode == 130, job.err
+    assert took < EXIT_BOUND_S, f"{took:.2f} s from SIGINT to exit"
+    assert "Traceback" not in job.err and "interrupted" in job.err and str(out) in job.err
+    episodes = 0
+    for system in mk.SYSTEMS:
+        assert (out / system / "config.json").exists() and (out / system / "report.md").exists()
+        episodes += len(json.loads((out / system / "episodes.json").read_text()))
+    done = _runs_done(job.err)
+    assert episodes >= 4 * done >= 4  # every finished run's episodes are in the report
+
+
+SWEEP = textwrap.dedent("""
+    # smoke.toml, longer: 8 cells of a few seconds each on one core
+    name = "interrupt"
+    [eval]
+    methods = ["mako_robust"]
+    episodes = 2
+    steps = 300
+    [grid]
+    system = ["grn", "reactor_separator"]
+    alpha = [1.1, 1.5, 1.7, 1.9]
+""")
+
+
+def test_mako_sweep_ctrl_c_exits_130_at_once_keeps_finished_cells_and_a_rerun_finishes(tmp_path):
+    from mako_rs.sweep import load_cell
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SWEEP)
+    out = tmp_path / "s"
+    args = ["sweep", str(spec), "--out", str(out), "--workers", "2", "--no-progress", "--no-plots"]
+
+    def finished() -> list:
+        return [c for c in (out / "cells").glob("*") if not c.name.startswith(".")]
+
+    job = Watched(args)
+    job.wait_for(lambda: len(finished()) >= 1)
+    took = job.interrupt()
+    assert job.p.returncode == 130, job.err
+    assert took < EXIT_BOUND_S, f"{took:.2f} s from SIGINT to exit"
+    assert "Traceback" not in job.err and "run the same command again" in job.err
+    kept = finished()
+    assert 1 <= len(kept) < 8
+    for c in kept:
+        load_cell(c)  # every kept cell is whole
+    assert not list((out / "cells").glob(".tmp-*"))  # nothing partial
+    assert "not run (interrupted)" in (out / "failed.json").read_text()
+    assert (out / "report.md").exists()
+    p = subprocess.run([sys.executable, "-m", "mako_rs", *args], check=False, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert f"({8 - len(kept)} run now, {len(kept)} already finished)" in p.stdout
+    assert not (out / "failed.json").exists()
 
 
 def test_dataset_too_large_for_memory_is_refused_up_front():

@@ -1,18 +1,17 @@
 """`mako sweep` on the local backend: the specification is checked before any work, cells
-are written atomically and once, a rerun does only what is missing (after Ctrl-C, a failed
-cell, a damaged cell folder), results do not depend on the number of workers, and training
-seeds are scheduled before the cells that use them."""
+are written atomically and once, a rerun does only what is missing (a failed cell, a damaged
+cell folder, an engine change), results do not depend on the number of workers, and
+training seeds are scheduled before the cells that use them. Ctrl-C: tests/test_interrupt.py."""
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
-import signal
 import subprocess
 import sys
 import textwrap
-import time
 import warnings
 from pathlib import Path
 
@@ -162,10 +161,10 @@ def test_a_failing_cell_is_listed_and_retried_by_a_rerun(tmp_path, monkeypatch):
     d = small(grid={"system": ["grn"], "alpha": [1.1, 1.5, 1.9]}, points=[])
     real = backends.run_cell
 
-    def flaky(config, loaded, threads=1):
+    def flaky(config, loaded, threads=1, cancel=None):
         if config["controller"]["alpha"] == 1.5:
             raise mk.exceptions.SolverError("injected failure")
-        return real(config, loaded, threads)
+        return real(config, loaded, threads, cancel)
 
     monkeypatch.setattr(backends, "run_cell", flaky)
     out = tmp_path / "s"
@@ -180,38 +179,50 @@ def test_a_failing_cell_is_listed_and_retried_by_a_rerun(tmp_path, monkeypatch):
     assert len(episodes_of(out)) == 3
 
 
-def test_ctrl_c_keeps_finished_cells_and_a_rerun_finishes(tmp_path):
-    spec = tmp_path / "spec.toml"
-    spec.write_text(textwrap.dedent("""
-        name = "long"
-        [eval]
-        system = "reactor_separator"
-        methods = ["mako_robust"]
-        episodes = 2
-        steps = 200
-        [grid]
-        alpha = [1.1, 1.3, 1.5, 1.7, 1.9, 1.95]
-    """))
+def test_an_engine_change_is_a_new_cell_and_runs_again(tmp_path, monkeypatch):
+    import hashlib
+
+    from mako_rs import _core
+    from mako_rs.sweep import identity
+
+    real = identity.engine_fingerprint()
+    assert real == {"version": _core.__version__, "kernel": _core.kernel_path(),
+                    "build": hashlib.sha256(Path(_core.__file__).read_bytes()).hexdigest()}
+    d = small(grid={"system": ["grn"], "alpha": [1.1]}, points=[])
     out = tmp_path / "s"
-    cmd = [sys.executable, "-m", "mako_rs", "sweep", str(spec), "--out", str(out), "--workers", "1",
-           "--no-progress", "--no-plots"]
-    p = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and len([c for c in (out / "cells").glob("*") if not c.name.startswith(".")]) < 1:
-        time.sleep(0.05)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 130, err
-    assert "Traceback" not in err and "run the same command again" in err
-    kept = [c for c in (out / "cells").iterdir() if not c.name.startswith(".")]
-    assert 1 <= len(kept) < 6
-    for c in kept:
-        load_cell(c)  # every kept cell is whole
-    assert "not run (interrupted)" in (out / "failed.json").read_text()
-    p = subprocess.run(cmd, check=False, capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
-    assert f"({6 - len(kept)} run now, {len(kept)} already finished)" in p.stdout
-    assert not (out / "failed.json").exists()
+    assert run_sweep(d, out, progress=False, plots=False)["ran"] == 1
+    [cell] = plan(d)[1]
+    assert load_cell(out / "cells" / cell.name)[0]["engine"] == real
+    other_kernel = "portable" if real["kernel"] == "avx2_fma" else "avx2_fma"
+    for change in ({"version": real["version"] + ".post1"}, {"build": "0" * 64}, {"kernel": other_kernel}):
+        monkeypatch.setattr(identity, "engine_fingerprint", lambda change=change: {**real, **change})
+        [new] = plan(d)[1]
+        assert new.id != cell.id and new.engine != real, change
+    # the stale cell is not served: the cell runs again under its new id, beside the old one
+    res = run_sweep(d, out, progress=False, plots=False)
+    assert res["ran"] == 1 and res["skipped"] == 0
+    assert len([c for c in (out / "cells").iterdir() if not c.name.startswith(".")]) == 2
+    monkeypatch.undo()
+    assert run_sweep(d, out, progress=False, plots=False)["ran"] == 0
+
+
+def test_the_kernel_path_in_the_fingerprint_is_the_one_the_core_uses():
+    code = "from mako_rs.sweep import engine_fingerprint; print(engine_fingerprint()['kernel'])"
+    env = {**os.environ, "MAKO_NO_SIMD": "1"}
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert p.stdout.strip() == "portable"
+
+
+def test_io_problems_are_mako_io_errors_naming_the_path(tmp_path):
+    with pytest.raises(mk.exceptions.MakoIOError, match="nosuch.toml"):
+        run_sweep(tmp_path / "nosuch.toml", tmp_path / "o", progress=False)
+    (tmp_path / "ro").mkdir()
+    (tmp_path / "ro").chmod(0o500)
+    if not os.access(tmp_path / "ro", os.W_OK):  # root can write anywhere
+        with pytest.raises(mk.exceptions.MakoIOError, match="ro") as e:
+            run_sweep(small(grid={"system": ["grn"], "alpha": [1.1]}, points=[]), tmp_path / "ro" / "s",
+                      progress=False, plots=False)
+        assert isinstance(e.value, OSError) and isinstance(e.value, MakoError)
 
 
 STUB_TRAIN = textwrap.dedent("""

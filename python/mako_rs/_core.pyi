@@ -7,10 +7,10 @@ from numpy.typing import NDArray
 from typing_extensions import Self
 
 __all__ = [
-    "CancelToken",
     "MAX_HORIZON",
     "SYSTEMS",
     "WINDOW",
+    "CancelToken",
     "ConfigError",
     "Controller",
     "ControllerConfig",

@@ -20,22 +20,26 @@ from typing import Any
 
 from mako_rs.exceptions import MakoError
 from mako_rs.sweep.backends import BACKENDS, Outcome, Progress, SweepInterrupted, run_local, run_ray
-from mako_rs.sweep.cells import (
-    Cell,
-    CellStore,
-    SweepFileError,
-    check,
-    load_cell,
-    make_cell,
-    resolve,
-    sha256_file,
-    weight,
-)
+from mako_rs.sweep.identity import Cell, check, engine_fingerprint, make_cell, resolve, sha256_file
+from mako_rs.sweep.run import weight
 from mako_rs.sweep.spec import SweepSpec, SweepSpecError, expand, load, parse
+from mako_rs.sweep.store import CellStore, SweepFileError, io_error, load_cell
 from mako_rs.sweep.train import TrainingError, TrainJob, job_for
 
-__all__ = ["Cell", "SweepFileError", "SweepInterrupted", "SweepSpec", "SweepSpecError", "TrainingError",
-           "load", "load_cell", "parse", "plan", "sweep"]
+__all__ = [
+    "Cell",
+    "SweepFileError",
+    "SweepInterrupted",
+    "SweepSpec",
+    "SweepSpecError",
+    "TrainingError",
+    "engine_fingerprint",
+    "load",
+    "load_cell",
+    "parse",
+    "plan",
+    "sweep",
+]
 
 
 def _spec(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str]) -> SweepSpec:
@@ -100,8 +104,17 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
           retries: int | None = None, progress: bool = True, plots: bool = True) -> dict[str, Any]:
     """Run (or finish) a sweep into ``out``; returns {out, report, cells, ran, skipped,
     failed (id -> error), lost, wall_seconds}. ``workers``: local threads or the CPUs of a
-    local Ray (default: all cores). Ctrl-C raises SweepInterrupted after writing the
-    report of what finished."""
+    local Ray (default: all cores). Ctrl-C stops the in-flight cells within a control step
+    and raises SweepInterrupted after writing the report of what finished (every finished
+    cell is kept). An I/O problem is a MakoIOError naming the path."""
+    try:
+        return _sweep(spec, Path(out), backend, address, workers, retries, progress, plots)
+    except OSError as e:
+        raise io_error(out, "I/O error in the sweep", e) from None
+
+
+def _sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: Path, backend: str, address: str | None,
+           workers: int | None, retries: int | None, progress: bool, plots: bool) -> dict[str, Any]:
     from mako_rs._arrays import ensure_writable_dir
     from mako_rs.sweep import train
 
@@ -114,7 +127,6 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
 
         import_ray()  # fail now, not after training
     spec, cells, jobs = plan(spec)
-    out = Path(out)
     if out.exists() and not out.is_dir():
         raise MakoError(f"{out}: exists and is not a directory")
     ensure_writable_dir(out)
@@ -165,7 +177,8 @@ def _model_cache() -> Any:
 def _write_spec(out: Path, spec: SweepSpec, cells: list[Cell]) -> None:
     from mako_rs import __version__
 
-    data = {"format": "mako-sweep", "version": 1, "mako_rs": __version__, "spec": spec.to_dict(),
+    data = {"format": "mako-sweep", "version": 1, "mako_rs": __version__, "engine": engine_fingerprint(),
+            "spec": spec.to_dict(),
             "cells": [{"id": c.id, "name": c.name, "values": c.values, "config": c.config,
                        "model_sha": c.model_sha} for c in cells]}
     tmp = out / "sweep_spec.json.tmp"

@@ -4,6 +4,10 @@ model files sent once through the object store as bytes, so a worker needs no pa
 machine. The driver (this process) writes every finished cell as it arrives; a lost worker's
 cell is submitted again, at most `retries` times, and a cell that still fails is listed.
 
+Ctrl-C (KeyboardInterrupt on the main thread): no new cell starts; the in-flight cells stop
+within one control step (local: a CancelToken shared by them; Ray: ray.cancel); a cell that
+had finished is still written, a stopped one is not (nothing partial is kept).
+
 Ray is imported only when chosen (the `ray` extra: pip install 'mako-rs[ray]')."""
 
 from __future__ import annotations
@@ -17,7 +21,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mako_rs.exceptions import MakoError
-from mako_rs.sweep.cells import Cell, CellStore, loaded_models, run_cell
+from mako_rs.sweep.identity import Cell, engine_fingerprint
+from mako_rs.sweep.run import loaded_models, run_cell
+from mako_rs.sweep.store import CellStore
 
 BACKENDS = ("local", "ray")
 
@@ -62,31 +68,46 @@ class _Driver:
 def run_local(cells: list[Cell], store: CellStore, model: Callable[[str], Any], bar: Any,
               workers: int | None = None) -> Outcome:
     """Cells on this machine: `workers` at a time (default: all cores), one thread each."""
+    from mako_rs import _core
+
     drv = _Driver(store, bar, "local")
     workers = max(1, min(workers or os.cpu_count() or 1, len(cells) or 1))
     pool = ThreadPoolExecutor(max_workers=workers)
+    token = _core.CancelToken()  # shared by every in-flight cell: Ctrl-C stops them all
     todo = list(cells)
     running: dict[Any, Cell] = {}
+
+    def collect(fut: Any, cell: Cell) -> None:
+        try:
+            ev = fut.result()
+        except KeyboardInterrupt:  # stopped by the token (EvaluationInterrupted): not finished
+            return
+        except MakoError as e:
+            drv.fail(cell, f"{type(e).__name__}: {e}")
+            return
+        except Exception:  # noqa: BLE001 - a cell's own bug is listed, the sweep goes on
+            drv.fail(cell, traceback.format_exc(limit=3))
+            return
+        drv.finish(cell, ev, "local")
+
     try:
         while todo or running:
             while todo and len(running) < workers:
                 cell = todo.pop(0)
                 drv.start(cell)
-                running[pool.submit(run_cell, cell.config, loaded_models(cell.config, model))] = cell
+                running[pool.submit(run_cell, cell.config, loaded_models(cell.config, model), 1, token)] = cell
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for fut in done:
-                cell = running.pop(fut)
-                try:
-                    ev = fut.result()
-                except MakoError as e:
-                    drv.fail(cell, f"{type(e).__name__}: {e}")
-                    continue
-                except Exception:  # noqa: BLE001 - a cell's own bug is listed, the sweep goes on
-                    drv.fail(cell, traceback.format_exc(limit=3))
-                    continue
-                drv.finish(cell, ev, "local")
+                collect(fut, running[fut])
+                del running[fut]  # only once written: a Ctrl-C meanwhile still keeps the cell
     except KeyboardInterrupt:
-        pool.shutdown(wait=False, cancel_futures=True)  # running cells are dropped, never half-written
+        # Submit nothing more, stop the in-flight cells at their next control step, wait for
+        # them (well under a second), then keep those that had finished before the signal.
+        token.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+        for fut, cell in running.items():
+            if not fut.cancelled():
+                collect(fut, cell)
         raise SweepInterrupted(drv.outcome) from None
     pool.shutdown()
     return drv.outcome
@@ -97,9 +118,11 @@ def run_local(cells: list[Cell], store: CellStore, model: Callable[[str], Any], 
 _WORKER_MODELS: dict[str, Any] = {}  # per worker process: SHA-256 -> KoopmanModel
 
 
-def _ray_cell(config: dict[str, Any], paths: list[str], shas: list[str], *blobs: bytes) -> tuple[dict[str, Any], str]:
+def _ray_cell(config: dict[str, Any], paths: list[str], shas: list[str],
+              *blobs: bytes) -> tuple[dict[str, Any], str, dict[str, str]]:
     """The Ray task: models from the bytes Ray hands over (one object per file, fetched to
-    this node once), cached per worker by content."""
+    this node once), cached per worker by content. Returns the evaluation, where it ran and
+    the worker's engine fingerprint (a worker with another build must not fill the cell)."""
     import socket
 
     from mako_rs._model import KoopmanModel
@@ -109,7 +132,8 @@ def _ray_cell(config: dict[str, Any], paths: list[str], shas: list[str], *blobs:
         if sha not in _WORKER_MODELS:
             _WORKER_MODELS[sha] = KoopmanModel.from_bytes(bytes(blob), path)
         by_path[path] = _WORKER_MODELS[sha]
-    return run_cell(config, loaded_models(config, by_path.__getitem__)), f"{socket.gethostname()}:{os.getpid()}"
+    ev = run_cell(config, loaded_models(config, by_path.__getitem__))
+    return ev, f"{socket.gethostname()}:{os.getpid()}", engine_fingerprint()
 
 
 def import_ray() -> Any:
@@ -164,26 +188,39 @@ def run_ray(cells: list[Cell], store: CellStore, bar: Any, address: str | None =
             ref = task.remote(cell.config, paths, [cell.model_sha[p] for p in paths], *[refs[p] for p in paths])
             running[ref] = cell
 
+        def collect(ref: Any, retry: bool = True) -> None:
+            cell = running.pop(ref)
+            try:
+                ev, where, engine = ray.get(ref)
+            except RayTaskError as e:  # the cell's own error: deterministic, not retried
+                drv.fail(cell, str(e.cause if getattr(e, "cause", None) else e).strip().splitlines()[-1])
+                return
+            except (ray.exceptions.RayError, TaskCancelledError) as e:  # a lost worker or node
+                drv.outcome.lost += 1
+                drv.fail(cell, f"{type(e).__name__}: {str(e).strip().splitlines()[0]}")
+                if retry and drv.outcome.attempts[cell.id] <= retries:
+                    todo.insert(0, cell)
+                return
+            if engine != cell.engine:
+                drv.fail(cell, f"ran on {where} with engine {engine}, not this driver's {cell.engine}: "
+                               "install the same mako-rs build on every node")
+                return
+            drv.finish(cell, ev, where)
+
         try:
             while todo or running:
                 while todo and len(running) < limit:
                     submit(todo.pop(0))
                 ready, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
                 for ref in ready:
-                    cell = running.pop(ref)
-                    try:
-                        ev, where = ray.get(ref)
-                    except RayTaskError as e:  # the cell's own error: deterministic, not retried
-                        drv.fail(cell, str(e.cause if getattr(e, "cause", None) else e).strip().splitlines()[-1])
-                        continue
-                    except (ray.exceptions.RayError, TaskCancelledError) as e:  # a lost worker or node
-                        drv.outcome.lost += 1
-                        drv.fail(cell, f"{type(e).__name__}: {str(e).strip().splitlines()[0]}")
-                        if drv.outcome.attempts[cell.id] <= retries:
-                            todo.insert(0, cell)
-                        continue
-                    drv.finish(cell, ev, where)
+                    collect(ref)
         except KeyboardInterrupt:
+            # Keep what had finished, stop the rest at once (force: the worker process is
+            # ended, the cell is not written).
+            if running:
+                ready, _ = ray.wait(list(running), num_returns=len(running), timeout=0)
+                for ref in ready:
+                    collect(ref, retry=False)
             for ref in running:
                 ray.cancel(ref, force=True)
             raise SweepInterrupted(drv.outcome) from None

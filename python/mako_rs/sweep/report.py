@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 
 from mako_rs.report import write_csv
-from mako_rs.sweep.cells import Cell, load_cell
-from mako_rs.sweep.spec import SPECIAL_KEYS, _fmt
+from mako_rs.sweep.identity import Cell
+from mako_rs.sweep.spec import SPECIAL_KEYS, fmt_value
+from mako_rs.sweep.store import load_cell
 
 TIMING_COLUMNS = ("t_median_ms", "t_p99_ms")
 
@@ -34,7 +35,7 @@ def table(cells: list[Cell], root: Path) -> list[dict[str, Any]]:
         _rec, eps = load_cell(d, c.id)
         for e in eps:
             rows.append({"cell": c.name, "system": c.config["system"],
-                         **{k: _fmt(c.values[k]) if isinstance(c.values.get(k), list) else c.values.get(k, "")
+                         **{k: fmt_value(c.values[k]) if isinstance(c.values.get(k), list) else c.values.get(k, "")
                             for k in dims if k not in ("system", "method")},
                          **e})
     return rows
@@ -145,7 +146,7 @@ def markdown(name: str, rows: list[dict[str, Any]], cells: list[Cell], options: 
                   "| system | method | " + opt + " | median | IQR | collapsed |", "|---|---|---|---|---|---|"]
         for (system, method), pts in sorted(marginals(rows, opt).items()):
             for v, s in pts:
-                lines.append(f"| {system} | {method} | {_fmt(v)} | {s['median']:.4g} | "
+                lines.append(f"| {system} | {method} | {fmt_value(v)} | {s['median']:.4g} | "
                              f"{s['q25']:.3g}–{s['q75']:.3g} | {s['collapsed']} / {s['episodes']} |")
         lines.append("")
     if figures:

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mako_rs.exceptions import ConfigError
+from mako_rs.exceptions import ConfigError, MakoIOError
 
 # Dimensions that are not EvalConfig or controller fields.
 SPECIAL_KEYS = ("system", "method", "train_seed", "setting")
@@ -80,7 +80,7 @@ def _eval_fields() -> dict[str, dataclasses.Field]:
     return {f.name: f for f in dataclasses.fields(EvalConfig)}
 
 
-def _controller_keys() -> tuple[str, ...]:
+def controller_keys() -> tuple[str, ...]:
     from mako_rs._control import controller_options
 
     return controller_options()
@@ -93,11 +93,11 @@ def canonical_key(key: str) -> str:
 
 def check_key(key: str, where: str) -> str:
     k = canonical_key(key)
-    if k in SPECIAL_KEYS or k in _controller_keys() or k.startswith("models."):
+    if k in SPECIAL_KEYS or k in controller_keys() or k.startswith("models."):
         return k
     if k in _eval_fields() and k not in ("system", "models", "controller", "threads", "method_options"):
         return k
-    valid = sorted({*SPECIAL_KEYS, *_controller_keys(), "models.KIND",
+    valid = sorted({*SPECIAL_KEYS, *controller_keys(), "models.KIND",
                     *(f for f in _eval_fields() if f not in ("system", "models", "controller", "threads",
                                                              "method_options"))})
     raise SweepSpecError(f"{where}: unknown key {key!r}; valid keys are {', '.join(valid)}")
@@ -185,7 +185,7 @@ def load(path: str | os.PathLike[str]) -> SweepSpec:
     try:
         text = p.read_text()
     except OSError as e:
-        raise OSError(e.errno, f"cannot read the sweep specification: {e.strerror}", str(p)) from None
+        raise MakoIOError(f"{p}: cannot read the sweep specification ({e.strerror or e})") from None
     from mako_rs.evaluation import parse_config_text
 
     try:
@@ -195,11 +195,11 @@ def load(path: str | os.PathLike[str]) -> SweepSpec:
     return parse(d, base_dir=".")
 
 
-def _fmt(v: Any) -> str:
+def fmt_value(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:g}"
     if isinstance(v, list):
-        return "[" + ",".join(_fmt(x) for x in v) + "]"
+        return "[" + ",".join(fmt_value(x) for x in v) + "]"
     return str(v)
 
 
@@ -256,4 +256,4 @@ def expand(spec: SweepSpec) -> list[dict[str, Any]]:
 
 
 def cell_label(values: dict[str, Any]) -> str:
-    return ",".join(f"{k}={_fmt(v)}" for k, v in values.items())
+    return ",".join(f"{k}={fmt_value(v)}" for k, v in values.items())

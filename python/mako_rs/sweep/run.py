@@ -1,0 +1,41 @@
+"""Running one sweep cell: its models, its relative cost (to start the longest first) and
+the evaluation itself, stoppable through a shared cancel token. What a local worker thread
+and a Ray task both call."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+from mako_rs.sweep.identity import Cell
+
+
+def weight(cell: Cell, model: Any) -> float:
+    """Relative cost of a cell (to start the longest first): steps × episodes × settings ×
+    methods × models × h²."""
+    from mako_rs._plant import system_info
+
+    cfg = cell.config
+    info = system_info(cfg["system"])
+    settings = len(cfg["settings"]) if cfg.get("settings") is not None else len(info.eval_grid) + 1
+    h = max(model(p).h for p in cell.model_paths())
+    return float((cfg.get("steps") or info.episode_len) * cfg.get("episodes", 10) * settings
+                 * len(cfg["methods"]) * len(cell.model_paths()) * h * h)
+
+
+def run_cell(config: dict[str, Any], loaded: dict[str, list[Any]], threads: int = 1,
+             cancel: Any = None) -> dict[str, Any]:
+    """One cell: the evaluation of ``config`` with its models already loaded (kind -> one
+    KoopmanModel per path). ``cancel``: a ``_core.CancelToken`` shared by the sweep's
+    in-flight cells; cancelling it stops this cell within one control step
+    (``EvaluationInterrupted``: the cell is then not finished and nothing of it is kept)."""
+    from mako_rs.evaluation import config_from_dict, evaluate_many
+
+    cfg = config_from_dict(config)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # out-of-range settings were reported up front
+        return evaluate_many([cfg], progress=False, threads=threads, models=[loaded], cancel=cancel)[0]
+
+
+def loaded_models(config: dict[str, Any], get: Any) -> dict[str, list[Any]]:
+    return {kind: [get(p) for p in ([g] if isinstance(g, str) else g)] for kind, g in config["models"].items()}
