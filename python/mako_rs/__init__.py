@@ -1,7 +1,10 @@
 """mako: meta-adaptive Koopman operators for learning-based adaptive MPC.
 
 The engine (plants, model, adaptation, MPC, closed loop) is Rust (``mako_rs._core``); this
-package is its Python face. See DESIGN.md for the API.
+package is its Python face. The README has the API in brief; docs/spec.md what the engine
+computes ("SPEC §n" in docstrings), docs/glossary.md the names (r vs R, out vs path, run,
+cell, the error classes), docs/sweeps.md, docs/model_format.md and docs/dataset_format.md
+the sweep and file formats.
 """
 
 from mako_rs import exceptions
