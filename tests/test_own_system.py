@@ -13,7 +13,14 @@ import gymnasium as gym
 import mako_rs as mk
 import numpy as np
 import pytest
-from mako_rs.exceptions import ConfigError, DatasetError, MakoError, NonFiniteError, ShapeError
+from mako_rs.exceptions import (
+    ConfigError,
+    DatasetError,
+    InvalidParameterError,
+    MakoError,
+    NonFiniteError,
+    ShapeError,
+)
 from model_factory import write_model
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "own_system"
@@ -109,9 +116,9 @@ def test_u_ref_is_the_input_before_each_episode():
     ({"u_low": 1.0, "u_high": 0.0}, ConfigError, "u_low[0]"),
     ({"u_low": [0.0, 0.0]}, ShapeError, "u_low"),
     ({"q": [1.0]}, ShapeError, "q"),
-    ({"r": -1.0}, ConfigError, "r[0]"),
+    ({"r": -1.0}, InvalidParameterError, "r[0]"),
     ({"x_ref": [0.0, float("nan")]}, NonFiniteError, "x_ref[1]"),
-    ({"alpha": 2.5}, ConfigError, "alpha"),
+    ({"alpha": 2.5}, InvalidParameterError, "alpha"),
     ({"state_dim": 0}, ConfigError, "state_dim"),
     ({"name": "my tank"}, ConfigError, "name"),
     ({"u_ref": 2.0}, ConfigError, "u_ref"),

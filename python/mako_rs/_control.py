@@ -43,7 +43,7 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
             if key in options and options[key] is not None:
                 options[key] = [float(v) for v in np.atleast_1d(options[key])]
         return _core.ControllerConfig(system, adaptation, spec=spec, **options)
-    except (TypeError, ValueError) as e:  # a value of the wrong type
+    except (TypeError, ValueError, OverflowError) as e:  # a value of the wrong type (or a negative count)
         raise ConfigError(f"controller options: {e}") from None
 
 

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
-from mako_rs.exceptions import ConfigError, NonFiniteError, ShapeError
+from mako_rs.exceptions import ConfigError, InvalidParameterError, NonFiniteError, ShapeError
 
 _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
             "r": "input_dim", "u_ref": "input_dim"}
@@ -79,7 +79,8 @@ class SystemSpec:
                 except (TypeError, ValueError):
                     raise ConfigError(f"SystemSpec {key} must be a number, got {raw[key]!r}") from None
                 if not math.isfinite(raw[key]):
-                    raise NonFiniteError(f"SystemSpec {key} = {raw[key]} is not finite")
+                    # out of range, as for mk.adapt and mk.Controller (one class per kind)
+                    raise InvalidParameterError(f"SystemSpec {key} = {raw[key]} is not finite")
         resolved = json.loads(_core.resolve_system_spec(json.dumps(raw)))
         for key, value in resolved.items():
             object.__setattr__(self, key, tuple(value) if isinstance(value, list) else value)

@@ -1,5 +1,18 @@
 """Exceptions raised by mako. Every error is a :class:`MakoError`; the subclasses say what
-kind of input was wrong. The classes are defined by the Rust extension and re-exported here."""
+kind of input was wrong, the same class whichever entry point meets it (``mk.adapt``,
+``mk.solve_mpc``, ``mk.Controller``, ``mk.controller_config``, ``mk.SystemSpec``; the table
+in tests/test_error_kinds.py):
+
+- :class:`InvalidParameterError`: a number outside its range (α, ε_w, ε_v, weights, e_w, θ,
+  seeds; NaN included);
+- :class:`ConfigError`: a bad name, choice, size, count or type (an unknown option or
+  terminal mode, a horizon of 0);
+- :class:`ShapeError`: an array of the wrong length; :class:`NonFiniteError`: NaN or inf in
+  an array; :class:`UnknownSystemError`: no such system;
+- :class:`MakoIOError`: a file that cannot be read or written; also an ``OSError`` (one
+  class, raised by Rust and Python alike).
+
+The classes are defined by the Rust extension and re-exported here."""
 
 from mako_rs._core import (
     ConfigError,

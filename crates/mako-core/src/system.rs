@@ -96,11 +96,13 @@ impl SystemSpec {
         if let Some(i) = (0..m).find(|&i| self.u_low[i] >= self.u_high[i]) {
             return Err(invalid("input box", format!("u_low[{i}] = {} must be < u_high[{i}] = {}", self.u_low[i], self.u_high[i])));
         }
-        if let Some(i) = self.q.iter().position(|&w| w < 0.0) {
-            return Err(invalid("q", format!("q[{i}] = {} is negative (weights are >= 0)", self.q[i])));
-        }
-        if let Some(i) = self.r.iter().position(|&w| w < 0.0) {
-            return Err(invalid("r", format!("r[{i}] = {} is negative (weights are >= 0)", self.r[i])));
+        // A number out of its range is InvalidParameter, as from the adaptation law and the
+        // MPC (mk.adapt, mk.solve_mpc, mk.Controller): one exception class per kind.
+        let out_of_range = |name: String, value: f64, reason: &str| MakoError::InvalidParameter { name, value, reason: reason.into() };
+        for (what, w) in [("q", &self.q), ("r", &self.r)] {
+            if let Some(i) = w.iter().position(|&v| v < 0.0) {
+                return Err(out_of_range(format!("system spec {what}[{i}]"), w[i], "is negative (weights are >= 0)"));
+            }
         }
         if let Some(u) = &self.u_ref {
             check_len("spec.u_ref", u, m)?;
@@ -110,18 +112,18 @@ impl SystemSpec {
             }
         }
         if !(self.alpha > 0.0 && self.alpha < 2.0) {
-            return Err(invalid("alpha", format!("{} must lie in (0, 2) (SPEC §4)", self.alpha)));
+            return Err(out_of_range("system spec alpha".into(), self.alpha, "must lie in (0, 2) (SPEC §4)"));
         }
         for (what, v) in [("eps_w", self.eps_w), ("eps_v", self.eps_v)] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(what, format!("{v} must be finite and >= 0")));
+                return Err(out_of_range(format!("system spec {what}"), v, "must be finite and >= 0"));
             }
         }
         if self.horizon == 0 || self.horizon > MAX_HORIZON {
             return Err(invalid("horizon", format!("{} must lie in 1..={MAX_HORIZON}", self.horizon)));
         }
         if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
-            return Err(invalid("end_weight", format!("{} must be finite and >= 0", self.end_weight)));
+            return Err(out_of_range("system spec end_weight".into(), self.end_weight, "must be finite and >= 0"));
         }
         for (what, v, len) in [("state_names", &self.state_names, n), ("input_names", &self.input_names, m)] {
             if v.len() != len {

@@ -12,7 +12,7 @@ use crate::errors::PyMakoError;
 /// during a run given this token cancels it too. A run on a worker thread cannot see
 /// Ctrl-C (Python delivers signals to the main thread only): the main thread cancels the
 /// token instead.
-#[pyclass(name = "CancelToken", module = "mako_rs._core", frozen)]
+#[pyclass(name = "CancelToken", module = "mako_rs._core", frozen, skip_from_py_object)]
 #[derive(Clone, Default)]
 pub struct PyCancelToken {
     pub inner: Arc<mako_core::Cancel>,

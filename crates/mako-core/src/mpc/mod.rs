@@ -211,8 +211,14 @@ impl MpcConfig {
         for (what, v) in [("Q", &self.q), ("R", &self.r), ("u_low", &self.u_low), ("u_high", &self.u_high)] {
             check_finite(what, v)?;
         }
-        if self.q.iter().chain(&self.r).any(|&w| w < 0.0) {
-            return Err(bad("Q/R", "weights must be >= 0"));
+        for (what, w) in [("Q", &self.q), ("R", &self.r)] {
+            if let Some(i) = w.iter().position(|&v| v < 0.0) {
+                return Err(MakoError::InvalidParameter {
+                    name: format!("{what}[{i}]"),
+                    value: w[i],
+                    reason: "weights must be >= 0".into(),
+                });
+            }
         }
         if self.u_low.iter().zip(&self.u_high).any(|(lo, hi)| lo > hi) {
             return Err(bad("input box", "u_low must be <= u_high"));
