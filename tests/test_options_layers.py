@@ -97,7 +97,7 @@ def test_bad_options_are_refused_by_name():
         _core.ControllerConfig("grn", "robust", alpah=1.0)
     with pytest.raises(ConfigError, match="system 'cartpole'"):
         mk.Controller(mk.pretrained("grn"), "grn", system="cartpole")
-    with pytest.raises(mk.exceptions.NonFiniteError, match="alpha"):
+    with pytest.raises(mk.exceptions.InvalidParameterError, match="alpha"):
         mk.controller_config("grn", "robust", alpha=float("nan"))
     with pytest.raises(ConfigError, match="tol_gapp"):
         mk.SystemSpec.from_dict({**mk.system_spec("grn").to_dict(), "tol_gapp": 1.0})

@@ -43,7 +43,10 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
                 options[key] = [float(v) for v in np.atleast_1d(options[key])]
             except (TypeError, ValueError) as e:
                 raise ConfigError(f"controller option {key}: {e}") from None
-    return _core.ControllerConfig(system, adaptation, spec=spec, **options)
+    try:
+        return _core.ControllerConfig(system, adaptation, spec=spec, **options)
+    except (TypeError, ValueError, OverflowError) as e:  # a value of the wrong type (or a negative count)
+        raise ConfigError(f"controller options: {e}") from None
 
 
 @functools.cache

@@ -53,7 +53,8 @@ pub fn check_cols(what: &str, cols: usize, expected: usize, rows: usize) -> PyMa
 
 /// A Python option value as JSON, for the core's validating option readers: None, bool,
 /// int, float, str, lists/tuples of them, numpy scalars and arrays (through `tolist`).
-/// Floats are carried exactly (no text round trip); a non-finite float is refused.
+/// Floats are carried exactly (no text round trip); a non-finite float is refused
+/// (InvalidParameter).
 pub fn py_to_json(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Value> {
     if obj.is_none() {
         return Ok(Value::Null);
@@ -71,7 +72,11 @@ pub fn py_to_json(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Value> {
         let x: f64 = obj.extract()?;
         return serde_json::Number::from_f64(x)
             .map(Value::Number)
-            .ok_or_else(|| PyMakoError::from(MakoError::NonFinite { what: format!("option {what}"), index: 0 }).into());
+            // Out of range, as a negative weight or an α outside (0, 2): one class per kind.
+            .ok_or_else(|| {
+                PyMakoError::from(MakoError::InvalidParameter { name: format!("option {what}"), value: x, reason: "must be finite".into() })
+                    .into()
+            });
     }
     if let Ok(s) = obj.cast::<PyString>() {
         return Ok(Value::String(s.to_str()?.to_string()));
