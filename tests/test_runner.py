@@ -242,3 +242,43 @@ def test_mako_eval_plant_writes_the_files_of_a_shipped_system(tmp_path):
     a = [line.split(",")[6] for line in (out / "episodes.csv").read_text().splitlines()]
     b = [line.split(",")[6] for line in (again / "episodes.csv").read_text().splitlines()]
     assert a == b
+
+
+def _files(root: Path) -> list[str]:
+    """A sweep folder's file layout: names, with each cell folder's name reduced to its form."""
+    out = []
+    for p in sorted(root.rglob("*")):
+        parts = p.relative_to(root).parts
+        if parts and parts[0] == "cells" and len(parts) > 1:
+            parts = ("cells", "<cell>", *parts[2:])
+        out.append("/".join(parts))
+    return sorted(set(out))
+
+
+def test_a_user_plant_runs_through_a_sweep_with_the_files_of_a_shipped_one(tmp_path):
+    from mako_rs.sweep import sweep as run_sweep
+
+    model = toy_model(tmp_path)
+    plant = tmp_path / "toy_plant.py"
+    plant.write_text(textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_runner import TOY
+    """))
+    user = {"name": "user", "eval": {"system": f"{plant}:TOY", "methods": ["mako_robust"], "episodes": 1,
+                                     "steps": 30, "models": {"mako": str(model)}},
+            "grid": {"setting": [[0.9, 0.4], [0.75, 0.8]], "alpha": [1.5, 1.9]}}
+    res = run_sweep(user, tmp_path / "u", workers=1, progress=False, plots=False)
+    assert res["cells"] == 4 and res["ran"] == 4 and not res["unfinished"]
+    rows = list(__import__("csv").DictReader((tmp_path / "u" / "sweep.csv").open()))
+    assert len(rows) == 4 and {r["alpha"] for r in rows} == {"1.5", "1.9"}
+    lin = linear_cartpole_model(tmp_path / "c.safetensors")
+    shipped = {"name": "shipped", "eval": {"system": "cartpole", "methods": ["mako_robust"], "episodes": 1,
+                                           "steps": 10, "models": {"mako": str(lin)}},
+               "grid": {"setting": [[0.1, 0.5], [0.15, 0.5]], "alpha": [1.5, 1.9]}}
+    run_sweep(shipped, tmp_path / "s", workers=1, progress=False, plots=False)
+    assert _files(tmp_path / "u") == _files(tmp_path / "s")
+    again = run_sweep(user, tmp_path / "u", workers=1, progress=False, plots=False)
+    assert again["ran"] == 0 and again["skipped"] == 4
+    plant.write_text(plant.read_text() + "\n# changed\n")  # a changed plant: its cells run again
+    assert run_sweep(user, tmp_path / "u", workers=1, progress=False, plots=False)["ran"] == 4

@@ -21,6 +21,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+from mako_rs._plant import resolve_system
 from mako_rs.exceptions import MakoError, MakoIOError
 from mako_rs.sweep.spec import (
     DEFAULT_MODELS,
@@ -73,6 +74,19 @@ def engine_fingerprint() -> dict[str, str]:
     return {"version": _core.__version__, "build": sha256_file(_core.__file__), "kernel": _core.kernel_path()}
 
 
+def plant_fingerprint(ref: str) -> str:
+    """The SHA-256 of the source file a plant reference ("module:object", "file.py:object")
+    loads, so that a changed plant does not serve stale cells."""
+    import importlib.util
+
+    where = ref.rpartition(":")[0] if ":" in ref else ref
+    if where.endswith(".py"):
+        return sha256_file(where)
+    spec = importlib.util.find_spec(where)
+    origin = spec.origin if spec is not None else None
+    return sha256_file(origin) if origin and origin.endswith(".py") else where
+
+
 def _model_path(spec: SweepSpec, kind: str, system: str, values: dict[str, Any]) -> str | list[str]:
     from mako_rs._model import pretrained_path
 
@@ -81,9 +95,10 @@ def _model_path(spec: SweepSpec, kind: str, system: str, values: dict[str, Any])
     if kind in spec.eval.get("models", {}):
         return spec.eval["models"][kind]
     seed = values.get("train_seed", 0)
-    if kind not in spec.models and (seed == 0 or "train_seed" not in values):
+    sys_ = resolve_system(system)
+    if kind not in spec.models and (seed == 0 or "train_seed" not in values) and sys_.shipped:
         return str(pretrained_path(system, kind))  # seed 0 is the shipped model
-    return spec.models.get(kind, DEFAULT_MODELS).format(system=system, kind=kind, train_seed=seed)
+    return spec.models.get(kind, DEFAULT_MODELS).format(system=sys_.name, kind=kind, train_seed=seed)
 
 
 def resolve(spec: SweepSpec, values: dict[str, Any]) -> dict[str, Any]:
@@ -128,8 +143,11 @@ def make_cell(spec: SweepSpec, values: dict[str, Any], sha_of: Any) -> Cell:
     engine = dict(engine_fingerprint())
     ident = {**cfg, "models": {k: [model_sha[p] for p in ([g] if isinstance(g, str) else g)]
                                for k, g in cfg["models"].items()}, "engine": engine}
+    system = resolve_system(cfg["system"])
+    if not system.shipped:  # a user's plant: its code is part of what computes the cell
+        ident["plant"] = plant_fingerprint(cfg["system"])
     cid = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
-    name = f"{cfg['system']}-{'+'.join(cfg['methods'])}-{cid[:12]}"
+    name = f"{system.name}-{'+'.join(cfg['methods'])}-{cid[:12]}"
     return Cell(id=cid, name=name, values=dict(values), config=cfg, model_sha=model_sha, engine=engine)
 
 
@@ -161,10 +179,11 @@ def check(cells: list[Cell], models: Any) -> None:
                 if key not in tried:
                     tried.add(key)
                     model = models(path)
-                    if model.system != cfg.system or model.kind != kind:
+                    system = cfg.resolved_system()
+                    if model.system != system.name or model.kind != kind:
                         raise SweepSpecError(f"{path} is a {model.system} {model.kind} model, "
-                                             f"given as {cfg.system} {kind}")
-                    Controller(model, cfg.system, law, **opts)
+                                             f"given as {system.name} {kind}")
+                    Controller(model, system.shipped or system.spec, law, **opts)
         except SweepSpecError as e:
             raise SweepSpecError(f"cell {c.label or c.name}: {e}") from None
         except MakoIOError:

@@ -13,13 +13,15 @@ from mako_rs.sweep.identity import Cell
 def weight(cell: Cell, model: Any) -> float:
     """Relative cost of a cell (to start the longest first): steps × episodes × settings ×
     methods × models × h²."""
-    from mako_rs._plant import system_info
+    from mako_rs._plant import resolve_system, system_info
 
     cfg = cell.config
-    info = system_info(cfg["system"])
-    settings = len(cfg["settings"]) if cfg.get("settings") is not None else len(info.eval_grid) + 1
+    system = resolve_system(cfg["system"])
+    default_settings = len(system.settings) if system.settings is not None else 1
+    settings = len(cfg["settings"]) if cfg.get("settings") is not None else default_settings
     h = max(model(p).h for p in cell.model_paths())
-    return float((cfg.get("steps") or info.episode_len) * cfg.get("episodes", 10) * settings
+    steps = cfg.get("steps") or (system_info(system.shipped).episode_len if system.shipped else 200)
+    return float(steps * cfg.get("episodes", 10) * settings
                  * len(cfg["methods"]) * len(cell.model_paths()) * h * h)
 
 

@@ -211,7 +211,8 @@ def _number_ok(k: str, v: Any) -> None:
 def expand(spec: SweepSpec) -> list[dict[str, Any]]:
     """The swept values of every cell: the grid's product (per-system lists where given),
     then each point over the grid dimensions it does not fix; duplicates dropped."""
-    from mako_rs._plant import SYSTEMS
+    from mako_rs._plant import SYSTEMS, resolve_system
+    from mako_rs.exceptions import MakoError
 
     dims = list(spec.grid)
     for p in spec.points:
@@ -234,7 +235,10 @@ def expand(spec: SweepSpec) -> list[dict[str, Any]]:
             if system is None:
                 raise SweepSpecError("no system: give [eval] system = \"...\" or sweep `system` in [grid]")
             if system not in SYSTEMS:
-                raise SweepSpecError(f"unknown system {system!r}; valid systems are {', '.join(SYSTEMS)}")
+                try:  # a user's plant: "module:object" or "file.py:object" (a mako_rs.System)
+                    resolve_system(system)
+                except MakoError as e:
+                    raise SweepSpecError(f"system {system!r}: {e}") from None
             lists = [spec.system_grid.get(system, {}).get(k, spec.grid[k]) if k != "system" else [system]
                      for k in free]
             for combo in itertools.product(*lists):
