@@ -64,7 +64,7 @@ TABLE = [
         lambda: controller(alpah=1.0), lambda: mk.controller_config("cartpole", alpah=1.0),
         lambda: mk.SystemSpec.from_dict({**mk.system_spec("grn").to_dict(), "alpah": 1.0})]),
     ("option of the wrong type", ex.ConfigError, [
-        lambda: controller(alpha="big"), lambda: mk.controller_config("cartpole", alpha="big"),
+        lambda: adapt(alpha="big"), lambda: controller(alpha="big"), lambda: mk.controller_config("cartpole", alpha="big"),
         lambda: spec(alpha="big")]),
     ("array of the wrong length", ex.ShapeError, [
         lambda: adapt(g_prev=G[:-1]), lambda: solve(g0=G[:-1]), lambda: controller(q=[1.0, 1.0]),

@@ -147,10 +147,14 @@ def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next:
     else:
         kind, ew, ev = noise
         law = "robust"
+    try:  # a value of the wrong type is a ConfigError, as from a Controller or a spec
+        alpha, ew, ev = float(alpha), float(ew), float(ev)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"adapt: alpha, eps_w and eps_v must be numbers ({e})") from None
     A2, B2, C2, info = _core.adapt(
         f64(A, "A", 2), f64(B, "B", 2), f64(C, "C", 2), f64(g_prev, "g_prev", 1),
         f64(np.atleast_1d(u_prev), "u_prev", 1), f64(g_next, "g_next", 1), f64(x_next, "x_next", 1),
-        float(alpha), law, kind, float(ew), float(ev),
+        alpha, law, kind, ew, ev,
     )
     return (A2, B2, C2, info) if return_info else (A2, B2, C2)
 
