@@ -69,7 +69,7 @@ class Constant:
 
 RECORD_KEYS = {"states", "inputs", "costs", "terminated", "diverged", "error", "total_cost", "problem", "status",
                "solver", "iterations", "clarabel_fallbacks", "hard_certified", "x_err_norm", "g_err_norm", "lambda",
-               "guard_reset", "t_encode", "t_adapt", "t_build", "t_solve", "t_total", "model"}
+               "guard_reset", "t_encode", "t_adapt", "t_build", "t_solve", "t_total", "model", "params"}
 
 
 def test_a_python_policy_and_the_mako_methods_share_records_on_a_python_plant(tmp_path):

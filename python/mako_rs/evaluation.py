@@ -110,6 +110,9 @@ class EvalConfig:
     policies: dict[str, str] = field(default_factory=dict)
     # None: the system's (shipped: REGULATION_THRESHOLD)
     regulation_threshold: float | None = None
+    # what changes while the episodes run (docs/spec.md §7.2): a table {"name": ..., ...}
+    # or a list of them; None: nothing (the plain loop)
+    scenario: Any = None
 
     def resolved_system(self) -> System:
         return resolve_system(self.system)
@@ -247,11 +250,13 @@ class _Plan:
         else:
             self.x0 = None  # drawn per setting by the System's reset (recorded from the runs)
         kinds = sorted({METHODS[m][0] for m in cfg.methods if m in METHODS})
-        if not kinds and sys_.cost is None and not sys_.shipped:
-            kinds_for_cost = ["mako"] if cfg.models.get("mako") else []
-            if not kinds_for_cost:
-                raise ConfigError(f"{sys_.name}: the System has no cost(x, u) and no model gives the default one")
-            kinds = kinds_for_cost
+        needs_cost = sys_.cost is None and not sys_.shipped
+        needs_scale = "measurement_noise" in json.dumps(cfg.scenario)  # σ is relative to x_std
+        if not kinds and (needs_cost or needs_scale):
+            if not cfg.models.get("mako"):
+                why = "no cost(x, u)" if needs_cost else "measurement noise relative to the states' scales"
+                raise ConfigError(f"{sys_.name}: {why} needs a MAKO model (models={{'mako': path}})")
+            kinds = ["mako"]
         self.models = {kind: _models_for(cfg, sys_, kind, (loaded or {}).get(kind)) for kind in kinds}
         # One configuration per method and model: a model file's tuned law is its default.
         target: Any = sys_.shipped or sys_.spec
@@ -292,9 +297,14 @@ class _Plan:
         else:
             model, controller = None, self.policies[method]
         job = (np.asarray(self.settings[si], dtype=float), self.x0, cfg.episodes, self.steps, si)
+        scenario, scale = None, None
+        if cfg.scenario:
+            scenario = json.dumps(cfg.scenario)
+            scaled = model if model is not None else next(iter(self.models.get("mako", [])), None)
+            scale = None if scaled is None else [float(v) for v in scaled.x_std]
         (eps,), cancelled = _core.run_batch(self._plant(model), controller, [job], seed=cfg.seed, noise=cfg.noise,
                                             masscart=cfg.masscart, theta_threshold_deg=cfg.theta_threshold_deg,
-                                            threads=1, cancel=cancel)
+                                            threads=1, cancel=cancel, scenario=scenario, scale=scale)
         if cancelled:
             raise KeyboardInterrupt
         for e in eps:
@@ -425,6 +435,7 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
     hard problems and per-step time (median, p99)."""
     system = ev["config"]["system"]
     thr = regulation_threshold(system, ev["config"])
+    step_at = param_step_at(ev["config"])
     rows = []
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
@@ -457,8 +468,38 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "fallbacks": int(np.sum(probs == "fallback")),
                 "t_median_ms": float(np.median(t) * 1e3),
                 "t_p99_ms": float(np.percentile(t, 99) * 1e3),
+                "reregulate_steps": _median_or_none([reregulation_steps(e, step_at, thr) for e in eps])
+                if step_at is not None and thr is not None else None,
             })
     return rows
+
+
+def param_step_at(config: dict[str, Any]) -> float | None:
+    """The fraction of the episode at which a ``param_step`` scenario changes Θ (None: none)."""
+    scen = config.get("scenario")
+    tables = scen if isinstance(scen, list) else [scen] if isinstance(scen, dict) else []
+    return next((float(t["at"]) for t in tables if isinstance(t, dict) and t.get("name") == "param_step"), None)
+
+
+def reregulation_steps(ep: dict[str, Any], at: float, threshold: float) -> float:
+    """Steps after a parameter step (at step ⌊at·T⌋ of the T planned) until the stage cost
+    is back below ``threshold`` for the rest of the episode; NaN if it never is (or the
+    episode ended early)."""
+    c = np.asarray(ep["costs"])
+    k0 = int(np.floor(at * len(c)))
+    if ep["terminated"] or ep["diverged"] or c.size == 0 or k0 >= c.size:
+        return float("nan")
+    above = np.flatnonzero(c[k0:] >= threshold)
+    if above.size == 0:
+        return 0.0
+    last = int(above[-1])
+    return float(last + 1) if k0 + last + 1 < c.size else float("nan")
+
+
+def _median_or_none(v: list[float]) -> float | None:
+    a = np.asarray(v, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(np.median(a)) if a.size else None
 
 
 def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:

@@ -24,6 +24,7 @@ use crate::error::{check_vec, Cancel, MakoError, Result};
 use crate::model::KoopmanModel;
 use crate::plant::{self, PlantConfig, System};
 use crate::rng::Rng;
+use crate::scenario::Scenarios;
 
 /// The seed streams of an evaluation: episode e's initial state (index e, shared by every
 /// method and setting) and the plant noise of setting s (index s; episode e of the setting
@@ -32,6 +33,8 @@ use crate::rng::Rng;
 pub enum SeedStream {
     InitialState = 1,
     PlantNoise = 2,
+    /// The measurement noise of a scenario (setting s, episode e: index s·2³² + e).
+    Measurement = 3,
 }
 
 /// A seed of `stream` for `index`, from the evaluation seed (independent streams).
@@ -59,6 +62,11 @@ impl EpisodeSeed {
     pub fn initial_state(&self) -> u64 {
         derive_seed(self.eval_seed, SeedStream::InitialState, self.episode)
     }
+
+    /// The seed of a scenario's measurement noise (the same for every method).
+    pub fn measurement(&self) -> u64 {
+        derive_seed(self.eval_seed, SeedStream::Measurement, (self.setting << 32).wrapping_add(self.episode))
+    }
 }
 
 /// A plant the closed loop drives, one control step per call.
@@ -81,6 +89,11 @@ pub trait Plant {
 pub trait Policy {
     /// Start an episode (the MAKO controller keeps its operators unless configured not to).
     fn reset(&mut self) -> Result<()>;
+    /// Start an episode from scratch (the `cold_start` scenario: the MAKO controller's
+    /// operators back to the means). Default: `reset`.
+    fn reset_cold(&mut self) -> Result<()> {
+        self.reset()
+    }
     /// The input for the measured state `x`, into `u`; the step's report if the policy
     /// makes one (MPC problem used, solver, adaptation, timings).
     fn step(&mut self, x: &[f64], u: &mut [f64]) -> Result<Option<StepReport>>;
@@ -89,6 +102,11 @@ pub trait Policy {
 impl Policy for Controller {
     fn reset(&mut self) -> Result<()> {
         Controller::reset(self, false);
+        Ok(())
+    }
+
+    fn reset_cold(&mut self) -> Result<()> {
+        Controller::reset(self, true);
         Ok(())
     }
 
@@ -152,6 +170,8 @@ pub struct Episode {
     pub reports: Vec<StepReport>,
     /// (T,) wall time of each policy step, s (measured by the loop for every policy).
     pub step_times: Vec<f64>,
+    /// (T, p) the parameters the plant saw at each step (the setting's, or a scenario's).
+    pub params: Vec<f64>,
     pub terminated: bool,
     /// The plant state became non-finite, or a step failed (`error` says why); the episode
     /// stops there.
@@ -184,7 +204,24 @@ pub fn run_episode(
     steps: usize,
     cancel: &Cancel,
 ) -> Result<Episode> {
-    let (n, m) = (plant.n(), plant.m());
+    run_episode_in(plant, policy, theta, x0, steps, &Scenarios::default(), 0, cancel)
+}
+
+/// [`run_episode`] under `scenario` (parameter schedules, input offsets, measurement noise
+/// drawn from `measurement_seed`); without scenarios the arithmetic is exactly that of the
+/// plain loop.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode_in(
+    plant: &mut dyn Plant,
+    policy: &mut dyn Policy,
+    theta: &[f64],
+    x0: &[f64],
+    steps: usize,
+    scenario: &Scenarios,
+    measurement_seed: u64,
+    cancel: &Cancel,
+) -> Result<Episode> {
+    let (n, m, p) = (plant.n(), plant.m(), theta.len());
     check_vec("x0", x0, n)?;
     let mut ep = Episode {
         states: Vec::with_capacity((steps + 1) * n),
@@ -192,25 +229,42 @@ pub fn run_episode(
         costs: Vec::with_capacity(steps),
         reports: Vec::with_capacity(steps),
         step_times: Vec::with_capacity(steps),
+        params: Vec::with_capacity(steps * p),
         ..Default::default()
     };
     ep.states.extend_from_slice(x0);
     let mut x = x0.to_vec();
     let mut xn = vec![0.0; n];
     let mut u = vec![0.0; m];
-    for _ in 0..steps {
+    let plain = scenario.is_empty();
+    let (mut th, mut ua, mut xm) = (theta.to_vec(), vec![0.0; m], vec![0.0; n]);
+    let mut rng = Rng::new(measurement_seed);
+    for k in 0..steps {
         cancel.check()?;
+        if !plain {
+            scenario.theta(k, steps, theta, &mut th);
+        }
         // `None`: the plant state became non-finite.
         let step = (|| -> Result<Option<(Option<StepReport>, f64, bool, f64)>> {
             let t0 = Instant::now();
-            let rep = policy.step(&x, &mut u)?;
+            let rep = if plain || !scenario.has_noise() {
+                policy.step(&x, &mut u)?
+            } else {
+                scenario.measure(&x, &mut rng, &mut xm);
+                policy.step(&xm, &mut u)?
+            };
             let dt = rep.map(|r| r.t_total).unwrap_or_else(|| t0.elapsed().as_secs_f64());
-            plant.step(&x, &u, theta, &mut xn)?;
+            if plain {
+                plant.step(&x, &u, &th, &mut xn)?;
+            } else {
+                scenario.input(k, steps, &u, &mut ua);
+                plant.step(&x, &ua, &th, &mut xn)?;
+            }
             if xn.iter().any(|v| !v.is_finite()) {
                 return Ok(None);
             }
             let term = plant.terminated(&xn)?;
-            let c = plant.stage_cost(&xn, &u, term)?;
+            let c = plant.stage_cost(&xn, if plain { &u } else { &ua }, term)?;
             Ok(Some((rep, dt, term, c)))
         })();
         let (rep, dt, term, c) = match step {
@@ -226,8 +280,9 @@ pub fn run_episode(
                 break;
             }
         };
-        ep.inputs.extend_from_slice(&u);
+        ep.inputs.extend_from_slice(if plain { &u } else { &ua });
         ep.states.extend_from_slice(&xn);
+        ep.params.extend_from_slice(&th);
         ep.costs.push(c);
         if let Some(r) = rep {
             ep.reports.push(r);
@@ -254,6 +309,8 @@ pub struct Job {
     pub steps: usize,
     /// The setting's index in the evaluation (its seed streams, [`EpisodeSeed`]).
     pub setting: u64,
+    /// What changes while its episodes run (none: the plain loop).
+    pub scenario: Scenarios,
 }
 
 /// What a batch returns: per job, the episodes that finished (all of them unless the
@@ -270,6 +327,7 @@ pub type Parts<'a> = (Box<dyn Plant + 'a>, Box<dyn Policy + 'a>);
 fn run_job<'a>(job: &Job, eval_seed: u64, make: &dyn Fn(&Job) -> Result<Parts<'a>>, cancel: &Cancel) -> Result<(Vec<Episode>, bool)> {
     let (mut plant, mut policy) = make(job)?;
     let n = plant.n();
+    job.scenario.check(job.params.len(), n, plant.m())?;
     if let Some(x0s) = &job.x0s {
         if x0s.len() != job.episodes * n {
             return Err(MakoError::Shape {
@@ -289,8 +347,12 @@ fn run_job<'a>(job: &Job, eval_seed: u64, make: &dyn Fn(&Job) -> Result<Parts<'a
                 None => plant.initial_state(&job.params, &seed, &mut x0)?,
             }
             plant.begin_episode(&seed)?;
-            policy.reset()?;
-            run_episode(&mut *plant, &mut *policy, &job.params, &x0, job.steps, cancel)
+            if job.scenario.cold_start() {
+                policy.reset_cold()?;
+            } else {
+                policy.reset()?;
+            }
+            run_episode_in(&mut *plant, &mut *policy, &job.params, &x0, job.steps, &job.scenario, seed.measurement(), cancel)
         })();
         match run {
             Ok(ep) => out.push(ep),

@@ -19,6 +19,7 @@ pub mod options;
 pub mod plant;
 pub mod replay;
 pub mod rng;
+pub mod scenario;
 pub mod system;
 
 pub use error::{Cancel, MakoError, Result};

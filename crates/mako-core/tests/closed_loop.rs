@@ -70,7 +70,7 @@ fn jobs(steps: usize, episodes: usize) -> Vec<Job> {
             for e in 0..episodes {
                 System::Cartpole.sample_initial_state(&mut rng, &mut x0s[4 * e..4 * e + 4]);
             }
-            Job { params: p.clone(), x0s: Some(x0s), episodes, steps, setting: i as u64 }
+            Job { params: p.clone(), x0s: Some(x0s), episodes, steps, setting: i as u64, scenario: Default::default() }
         })
         .collect()
 }
@@ -193,7 +193,9 @@ impl Policy for Halver {
 }
 
 fn integrator_jobs(settings: usize) -> Vec<Job> {
-    (0..settings).map(|s| Job { params: vec![s as f64], x0s: None, episodes: 3, steps: 10, setting: s as u64 }).collect()
+    (0..settings)
+        .map(|s| Job { params: vec![s as f64], x0s: None, episodes: 3, steps: 10, setting: s as u64, scenario: Default::default() })
+        .collect()
 }
 
 #[test]

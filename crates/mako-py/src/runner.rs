@@ -21,6 +21,7 @@ use crate::interrupt::{interruptible_with, PyCancelToken};
 use crate::model::PyKoopmanModel;
 use mako_core::closed_loop::{run_batch, run_batch_local, BatchOutcome, Episode, EpisodeSeed, Job, Parts, Plant, Policy, ShippedPlant};
 use mako_core::control::{Controller, StepReport};
+use mako_core::scenario::Scenarios;
 use mako_core::{Cancel, MakoError, PlantConfig, System};
 
 /// The first Python error of a batch: the adapters stash it and end the batch.
@@ -193,6 +194,10 @@ impl Policy for InstancePolicy<'_> {
         self.0.inner.reset(false);
         Ok(())
     }
+    fn reset_cold(&mut self) -> mako_core::Result<()> {
+        self.0.inner.reset(true);
+        Ok(())
+    }
     fn step(&mut self, x: &[f64], u: &mut [f64]) -> mako_core::Result<Option<StepReport>> {
         self.0.inner.step(x, u).map(Some)
     }
@@ -208,6 +213,8 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     d.set_item("diverged", ep.diverged)?;
     d.set_item("error", ep.error)?;
     d.set_item("total_cost", ep.total_cost)?;
+    let p = if t > 0 { ep.params.len() / t } else { 0 };
+    d.set_item("params", out2(py, ep.params, t, p)?)?;
     if ep.reports.len() == t {
         report_dict_into(py, &d, &ep.reports)?;
     } else {
@@ -234,9 +241,12 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
 /// Python plant object (see `PyPlant`). `controller`: `(KoopmanModel, ControllerConfig)` or a
 /// Python `factory(theta)` of policies. `jobs`: (params (p,), x0s (E, n) or None, episodes,
 /// steps, setting index). `seed`: the evaluation seed (every stream is derived from it, the
-/// setting index and the episode index).
+/// setting index and the episode index). `scenario`: JSON of a scenario table or a list of
+/// them (mako_core::scenario); `scale`: the states' normalization scale it needs for
+/// measurement noise.
 #[pyfunction(name = "run_batch")]
-#[pyo3(signature = (plant, controller, jobs, seed=0, noise=true, masscart=1.4, theta_threshold_deg=20.0, threads=None, cancel=None))]
+#[pyo3(signature = (plant, controller, jobs, seed=0, noise=true, masscart=1.4, theta_threshold_deg=20.0, threads=None, cancel=None,
+                    scenario=None, scale=None))]
 fn run_batch_py<'py>(
     py: Python<'py>,
     plant: Bound<'py, PyAny>,
@@ -248,6 +258,8 @@ fn run_batch_py<'py>(
     theta_threshold_deg: f64,
     threads: Option<usize>,
     cancel: Option<&PyCancelToken>,
+    scenario: Option<&str>,
+    scale: Option<Vec<f64>>,
 ) -> PyResult<(Vec<Vec<Bound<'py, PyDict>>>, bool)> {
     let shipped: Option<System> = match plant.extract::<String>() {
         Ok(name) => Some(System::from_name(&name).map_err(PyMakoError::from)?),
@@ -284,10 +296,19 @@ fn run_batch_py<'py>(
             .into());
         }
     }
+    let mut scenarios = match scenario {
+        Some(text) => {
+            let v: serde_json::Value = serde_json::from_str(text)
+                .map_err(|e| PyMakoError::from(MakoError::InvalidConfig { what: "scenario".into(), reason: e.to_string() }))?;
+            Scenarios::from_json(&v).map_err(PyMakoError::from)?
+        }
+        None => Scenarios::default(),
+    };
+    scenarios.scale = scale.unwrap_or_default();
     let mut parsed = Vec::with_capacity(jobs.len());
     for (p, x0s, episodes, steps, setting) in &jobs {
         let x0s = x0s.as_ref().map(|a| mat(a, "x0s", *episodes, n)).transpose()?;
-        parsed.push(Job { params: vec1(p), x0s, episodes: *episodes, steps: *steps, setting: *setting });
+        parsed.push(Job { params: vec1(p), x0s, episodes: *episodes, steps: *steps, setting: *setting, scenario: scenarios.clone() });
     }
     let plant_cfg = PlantConfig { noise, seed: 0, masscart, theta_threshold_deg, ..PlantConfig::default() };
     let outcome: BatchOutcome = match (shipped, &ctrl) {
