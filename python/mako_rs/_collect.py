@@ -94,6 +94,26 @@ def collect_dataset(
     task. Inputs are uniform draws from ``[spec.u_low, spec.u_high]``. Each task gives
     ``train_windows``/``val_windows``/``test_windows`` windows of 16 states. Seeded: the
     same arguments give the same file. Returns the arrays.
+
+    Example:
+        ```python
+        import numpy as np
+        import mako_rs as mk
+
+        spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0,
+                             x_ref=0.5, q=1.0, r=0.01, param_names=["a"])
+
+        def step(x, u, theta, rng):
+            return x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0)))
+
+        def reset(theta, rng):
+            return rng.uniform(0.2, 0.8, size=1)
+
+        data = mk.collect_dataset(spec, step, reset, [[0.4], [0.6]], "data/tank.npz",
+                                  train_windows=200, val_windows=20, test_windows=20,
+                                  progress=False)
+        print(data["task_params"].shape)  # (2, 1)
+        ```
     """
     spec = _check_spec(spec)
     tp = _task_params(task_params)
@@ -206,6 +226,31 @@ def write_dataset(
     ``val_fraction`` of its episodes (rounded, keeping at least one for training) into the
     test and validation splits, or ``episode_split`` (0 train, 1 val, 2 test) gives them.
     Every window of every episode is used. Normalization as for the shipped data.
+
+    Example:
+        ```python
+        import numpy as np
+        import mako_rs as mk
+
+        spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0,
+                             x_ref=0.5, q=1.0, r=0.01, param_names=["a"])
+
+        def step(x, u, theta, rng):
+            return x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0)))
+
+        rng = np.random.default_rng(0)
+        episodes, episode_task = [], []
+        for task, a in enumerate([0.4, 0.6]):
+            for _ in range(5):                           # five logged episodes per task
+                U = rng.uniform(0.0, 1.0, size=(40, 1))
+                X = [np.array([0.5])]
+                for u in U:
+                    X.append(step(X[-1], u, [a], rng))
+                episodes.append((np.array(X), U))
+                episode_task.append(task)
+        data = mk.write_dataset(spec, episodes, episode_task, [[0.4], [0.6]], "data/logs.npz",
+                                val_fraction=0.2, test_fraction=0.2)
+        ```
     """
     spec = _check_spec(spec)
     tp = _task_params(task_params)
@@ -288,7 +333,20 @@ def collect_from_env(
     ``reset_options(theta)`` giving the ``options`` of ``env.reset`` (mako's own envs:
     ``lambda th: {"params": th}``). The observation is the state; an episode ends at
     ``terminated``/``truncated`` or ``episode_len`` steps. The environment holds its own
-    state: ``step`` ignores the ``x`` it is given and steps the env."""
+    state: ``step`` ignores the ``x`` it is given and steps the env.
+
+    Example:
+        ```python
+        import gymnasium as gym
+        import mako_rs as mk
+
+        env = gym.make("mako/GRN-v0")
+        data = mk.collect_from_env(mk.system_spec("grn"), env, [[4.0, 4.0], [6.0, 6.0]],
+                                   reset_options=lambda theta: {"params": theta},
+                                   episode_len=50, train_windows=100, val_windows=10,
+                                   test_windows=10, progress=False)
+        ```
+    """
     if (set_params is None) == (reset_options is None):
         raise ConfigError("collect_from_env needs exactly one of set_params(env, theta) and reset_options(theta)")
     for name in ("reset", "step"):

@@ -22,7 +22,16 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     :class:`SystemSpec`), then, for the adaptive laws, the values a tuning recorded in
     ``model`` (:mod:`mako_rs.tuning`), then ``options``: any of :func:`controller_options`
     (the core's one table, crates/mako-core/src/options.rs, with its defaults in
-    :func:`controller_option_defaults`)."""
+    :func:`controller_option_defaults`).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        cfg = mk.controller_config("grn", "robust", alpha=1.5, horizon=20)
+        print(cfg.to_dict()["alpha"], cfg.to_dict()["horizon"])  # 1.5 20
+        ```
+    """
     valid = controller_options()
     if model is not None and adaptation != "none":
         from mako_rs.tuning import tuned_options
@@ -53,12 +62,28 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
 def controller_option_defaults() -> dict[str, Any]:
     """Every controller option with the core's one default (a user's plant; ``q`` and ``r``
     are empty: a spec sets them). A shipped plant's spec overrides some
-    (:func:`mako_rs.system_spec`)."""
+    (:func:`mako_rs.system_spec`).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        print(mk.controller_option_defaults()["terminal"])  # 'soft'
+        ```
+    """
     return dict(_core.controller_option_defaults())
 
 
 def controller_options() -> tuple[str, ...]:
-    """The controller option names, in the core's order (crates/mako-core/src/options.rs)."""
+    """The controller option names, in the core's order (crates/mako-core/src/options.rs).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        assert "alpha" in mk.controller_options()
+        ```
+    """
     return tuple(controller_option_defaults())
 
 
@@ -71,6 +96,19 @@ class Controller:
     (default) or "none" (MAKO-frozen); ``options`` override the spec's controller defaults.
     ``Controller(model, spec, **ctrl.config_dict())`` rebuilds ``ctrl``: the dict's
     ``system`` is accepted when it names the spec's plant.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        model = mk.pretrained("cartpole")
+        ctrl = mk.Controller(model, "cartpole", adaptation="robust", horizon=20)
+        plant = mk.Plant("cartpole", params=[0.15, 0.75])
+        x = plant.sample_initial_state(0)
+        for _ in range(20):
+            x = plant.step(x, ctrl.step(x))
+        print(ctrl.last_step["status"], ctrl.plan().shape)  # solver status, plan (H, m)
+        ```
     """
 
     def __init__(self, model: KoopmanModel, spec: str | SystemSpec | None = None,
@@ -96,6 +134,7 @@ class Controller:
         self._inner.reset(reset_operators)
 
     def step(self, x: Any) -> np.ndarray:
+        """One control step at the measured state ``x`` (n,): the input u (m,) to apply."""
         return self._inner.step(f64(x, "x", 1))
 
     @property
@@ -104,6 +143,7 @@ class Controller:
         return self._inner.last_step
 
     def operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The current (adapted) operators (A, B, C) in normalized coordinates."""
         return self._inner.operators()
 
     def plan(self) -> np.ndarray:
@@ -141,6 +181,20 @@ def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next:
 
     ``noise=None`` is the nominal law; ``("ball" | "box", eps_w, eps_v)`` the robust law.
     Returns new (A, B, C) (and the step info with ``return_info=True``).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        model = mk.pretrained("cartpole")
+        plant = mk.Plant("cartpole")
+        x0 = plant.sample_initial_state(0)
+        u = [0.5]
+        x1 = plant.step(x0, u)
+        A, B, C = model.mean_operators()
+        A, B, C = mk.adapt(A, B, C, model.encode(x0), model.normalize_u(u), model.encode(x1),
+                           model.normalize_x(x1), alpha=1.5, noise=("ball", 1e-6, 1e-4))
+        ```
     """
     if noise is None:
         law, kind, ew, ev = "nominal", "ball", 0.0, 0.0
@@ -166,7 +220,21 @@ def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: 
     terminal is now ``"soft"`` (was ``"hard_then_soft"``) and ``penalize_first_move`` is on
     (was off; with ``u_prev=None`` the first move is penalized against zeros), as for a
     user's plant; pass ``terminal="hard_then_soft", penalize_first_move=False`` for the old
-    behaviour. Returns the plan U (horizon, m) and the solver report."""
+    behaviour. Returns the plan U (horizon, m) and the solver report.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        model, spec = mk.pretrained("cartpole"), mk.system_spec("cartpole")
+        A, B, C = model.mean_operators()
+        g0 = model.encode([0.0, 0.0, 0.05, 0.0])
+        U, report = mk.solve_mpc(A, B, C, g0, model.normalize_x(spec.x_ref), spec.q, spec.r,
+                                 model.normalize_u(spec.u_low), model.normalize_u(spec.u_high),
+                                 horizon=20)
+        print(U.shape, report["status"])
+        ```
+    """
 
     def diag(w: Any) -> list[float]:
         a = np.asarray(w, dtype=float)

@@ -49,21 +49,47 @@ class CancelToken:
     def cancelled(self) -> bool: ...
 
 __version__: str
+"""The version of the package and its engine.
+
+Example:
+    ```python
+    import mako_rs as mk
+
+    print(mk.__version__)
+    ```
+"""
 SYSTEMS: list[str]
 WINDOW: int
 MAX_HORIZON: int
 
 def kernel_path() -> str: ...
 
-class MakoError(Exception): ...
-class UnknownSystemError(MakoError): ...
-class ShapeError(MakoError): ...
-class NonFiniteError(MakoError): ...
-class InvalidParameterError(MakoError): ...
-class ConfigError(MakoError): ...
-class ModelFormatError(MakoError): ...
-class SolverError(MakoError): ...
-class MakoIOError(MakoError, OSError): ...
+class MakoError(Exception):
+    """The base class of every error mako raises."""
+
+class UnknownSystemError(MakoError):
+    """No such system (not a shipped plant's name)."""
+
+class ShapeError(MakoError):
+    """An array of the wrong shape or length."""
+
+class NonFiniteError(MakoError):
+    """NaN or inf in an array."""
+
+class InvalidParameterError(MakoError):
+    """A number outside its range (α, ε_w, ε_v, weights, e_w, θ, seeds; NaN included)."""
+
+class ConfigError(MakoError):
+    """A bad name, choice, size, count or type (an unknown option or terminal mode, a horizon of 0)."""
+
+class ModelFormatError(MakoError):
+    """A model file that cannot be used (docs/model_format.md: shapes, dtypes, metadata, version)."""
+
+class SolverError(MakoError):
+    """A solver could not be set up."""
+
+class MakoIOError(MakoError, OSError):
+    """A file that cannot be read or written; also an ``OSError``."""
 
 _F64: TypeAlias = NDArray[np.float64]
 

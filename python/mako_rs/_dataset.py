@@ -42,6 +42,16 @@ def generate_dataset(
 
     ``task_params`` (N, 2) fixes the tasks (e.g. the nominal setting only, for the DeSKO
     baseline); otherwise N tasks are drawn from the training ranges.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        data = mk.generate_dataset("grn", "data/grn_small.npz", num_tasks=3,
+                                   train_windows=500, val_windows=50, test_windows=50,
+                                   progress=False)
+        print(data["task_params"].shape)  # (3, 2)
+        ```
     """
     info = system_info(system)
     tp = None if task_params is None else f64(task_params, "task_params", 2)
@@ -112,7 +122,18 @@ def writable_npz(path: str | os.PathLike[str]) -> Path:
 
 def load_dataset(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a dataset .npz back into a dict of arrays (strings as Python str). A missing,
-    foreign or damaged file is a DatasetError naming the path."""
+    foreign or damaged file is a DatasetError naming the path.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        mk.generate_dataset("grn", "data/grn_small.npz", num_tasks=2, train_windows=100,
+                            val_windows=10, test_windows=10, progress=False)
+        data = mk.load_dataset("data/grn_small.npz")
+        print(data["system"], data["format_version"])
+        ```
+    """
     p = Path(path)
     if not p.is_file():
         raise DatasetError(f"{p}: no such dataset file")

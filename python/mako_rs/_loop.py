@@ -34,7 +34,22 @@ def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps
     """One episode from ``x0``: ``u = controller.step(x)``, ``x = step(x, u, theta, rng)``,
     stage cost ``cost(x_next, u)`` (default :func:`quadratic_cost`), until ``steps`` steps,
     ``done(x_next)`` (``terminated``) or a non-finite state (``diverged``). The controller
-    starts an episode (``reset()``: operators carry over unless configured otherwise)."""
+    starts an episode (``reset()``: operators carry over unless configured otherwise).
+
+    Returns the episode record: ``states``, ``inputs``, ``costs``, ``total_cost``,
+    ``terminated``, ``diverged`` and the per-step solver and timing entries.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        ctrl = mk.Controller(mk.pretrained("cartpole"), "cartpole")
+        plant = mk.Plant("cartpole", params=[0.15, 0.75])
+        ep = mk.run_episode(ctrl, lambda x, u, theta, rng: plant.step(x, u),
+                            plant.sample_initial_state(0), steps=50)
+        print(ep["total_cost"], ep["terminated"])
+        ```
+    """
     if not isinstance(controller, Controller):
         raise ConfigError(f"run_episode needs a mako_rs.Controller, got {type(controller).__name__}")
     spec = controller.spec
@@ -74,6 +89,18 @@ def run_episodes(system: Any, models: Any = None, step: Callable[..., Any] | Non
     Initial states: ``x0s`` (E, n) for every setting, or the system's ``reset(theta, rng)``
     with the same seeded rng per episode for every method. ``controller``: options for every
     controller. ``steps``: default the shipped system's episode length, else 200.
+
+    Example:
+        ```python
+        import mako_rs as mk
+        from mako_rs.evaluation import summarize
+
+        ev = mk.run_episodes("cartpole", settings=[[0.15, 0.75]],
+                             methods=("mako_robust", "mako_frozen"), episodes=2, steps=50,
+                             progress=False)
+        for row in summarize(ev):
+            print(row)
+        ```
     """
     if isinstance(system, (KoopmanModel, dict)):  # the older form: (models, spec, step, settings)
         old_models, spec = system, models

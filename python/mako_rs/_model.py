@@ -22,7 +22,20 @@ _JSON_METADATA = ("config", "metrics", "history", "task_params", "encoder_widths
 
 
 class KoopmanModel:
-    """A MAKO (or DeSKO-style) model: encoder ψ, per-task operators, normalization."""
+    """A MAKO (or DeSKO-style) model: encoder ψ, per-task operators, normalization.
+
+    Read from a file with :meth:`load` (docs/model_format.md) or :func:`pretrained`.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        model = mk.pretrained("cartpole")
+        print(model)                                   # system, kind, n, m, h, num_tasks
+        g = model.encode([0.0, 0.0, 0.05, 0.0])        # ψ: (n,) -> (h,)
+        A, B, C = model.mean_operators()               # (h, h), (h, m), (n, h)
+        ```
+    """
 
     def __init__(self, inner: Any) -> None:
         self._inner = inner
@@ -34,6 +47,7 @@ class KoopmanModel:
 
     @classmethod
     def from_bytes(cls, data: bytes, label: str = "<bytes>") -> KoopmanModel:
+        """:meth:`load` from the bytes of a file; ``label`` names it in errors."""
         return cls(_core.KoopmanModel.from_bytes(data, label))
 
     n = property(lambda self: self._inner.n)
@@ -75,6 +89,7 @@ class KoopmanModel:
         return out[0] if arr.ndim == 1 else out
 
     def encode_normalized(self, xbar: Any) -> np.ndarray:
+        """ψ of normalized states x̄ (see :meth:`normalize_x`): (n,) -> (h,), (k, n) -> (k, h)."""
         arr = f64(xbar, "xbar", (1, 2))
         out = self._inner.encode_normalized_rows(np.atleast_2d(arr))
         return out[0] if arr.ndim == 1 else out
@@ -88,9 +103,11 @@ class KoopmanModel:
         return self._inner.task_operators()
 
     def normalize_x(self, x: Any) -> np.ndarray:
+        """x̄ = (x − x_mean) / x_std, the model's normalized state."""
         return (np.asarray(x, dtype=float) - self.x_mean) / self.x_std
 
     def normalize_u(self, u: Any) -> np.ndarray:
+        """ū = (u − u_mean) / u_std, the model's normalized input."""
         return (np.asarray(u, dtype=float) - self.u_mean) / self.u_std
 
     def predict(self, task: int, xbar0: Any, ubar: Any) -> np.ndarray:
@@ -107,6 +124,15 @@ class KoopmanModel:
 
 
 def pretrained_path(system: str, kind: str = "mako") -> Path:
+    """The file of a model shipped inside the package (``kind``: "mako" or "desko").
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        print(mk.pretrained_path("grn", "desko").name)  # grn_desko.safetensors
+        ```
+    """
     from mako_rs._plant import SYSTEMS
 
     if system not in SYSTEMS:
@@ -120,5 +146,14 @@ def pretrained_path(system: str, kind: str = "mako") -> Path:
 
 
 def pretrained(system: str, kind: str = "mako") -> KoopmanModel:
-    """A model shipped inside the package (``python/mako_rs/models``)."""
+    """A model shipped inside the package (``python/mako_rs/models``).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        mako = mk.pretrained("reactor_separator")
+        desko = mk.pretrained("reactor_separator", kind="desko")   # the baseline
+        ```
+    """
     return KoopmanModel.load(pretrained_path(system, kind))

@@ -18,11 +18,30 @@ from mako_rs._arrays import f64, seed_arg
 from mako_rs.exceptions import ConfigError, ShapeError, UnknownSystemError
 
 SYSTEMS: tuple[str, ...] = tuple(_core.SYSTEMS)  # from the core (one home per constant)
+"""The names of the shipped plants of SPEC §1, in the core's order.
+
+Example:
+    ```python
+    import mako_rs as mk
+
+    print(mk.SYSTEMS)  # ('cartpole', 'grn', 'reactor_separator')
+    ```
+"""
 
 
 @dataclass(frozen=True)
 class SystemInfo:
-    """Static facts of a system: dimensions, input box, parameter ranges, set point."""
+    """Static facts of a system: dimensions, input box, parameter ranges, set point.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        info = mk.system_info("grn")
+        print(info.n, info.m, info.param_names)
+        print(info.in_training_range(info.nominal_params))  # True
+        ```
+    """
 
     name: str
     n: int
@@ -40,11 +59,22 @@ class SystemInfo:
     num_tasks: int
 
     def in_training_range(self, params: Any) -> bool:
+        """Whether ``params`` lies inside ``[train_low, train_high]``."""
         p = np.asarray(params, dtype=float)
         return bool(np.all(p >= self.train_low) and np.all(p <= self.train_high))
 
 
 def system_info(system: str) -> SystemInfo:
+    """The :class:`SystemInfo` of a shipped plant (a name of :data:`SYSTEMS`).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        info = mk.system_info("cartpole")
+        print(info.u_low, info.u_high, info.episode_len)
+        ```
+    """
     d = _core.system_info(system)
     d["state_names"] = tuple(d["state_names"])
     d["param_names"] = tuple(d["param_names"])
@@ -56,6 +86,16 @@ class Plant:
 
     ``step(x, u)`` advances one control step from a given state (inputs are clipped to the
     box); noise, when on, comes from the plant's own RNG seeded by ``seed``.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        plant = mk.Plant("cartpole", params=[0.15, 0.75], noise=True, seed=0)
+        x = plant.sample_initial_state(0)
+        x = plant.step(x, [1.0])            # one control step, the input clipped to the box
+        print(plant.stage_cost(x), plant.terminated(x))
+        ```
     """
 
     def __init__(
@@ -84,27 +124,34 @@ class Plant:
     x_s = property(lambda self: self.info.x_s.copy())
 
     def set_params(self, params: Any) -> None:
+        """Move the plant to another parameter setting."""
         self._inner.set_params(f64(params, "params", 1))
 
     def reseed(self, seed: int) -> None:
+        """Restart the plant's noise RNG from ``seed``."""
         self._inner.reseed(seed_arg(seed))
 
     def step(self, x: Any, u: Any) -> np.ndarray:
+        """The state one control step after ``x`` (n,) under ``u`` (m,), clipped to the box."""
         return self._inner.step(f64(x, "x", 1), f64(np.atleast_1d(u), "u", 1))
 
     def simulate(self, x0: Any, U: Any) -> np.ndarray:
+        """States (T+1, n) from ``x0`` under the inputs ``U`` (T, m)."""
         U = f64(U, "U", (1, 2))
         if U.ndim == 1:
             U = U.reshape(-1, self.m)
         return self._inner.simulate(f64(x0, "x0", 1), U)
 
     def stage_cost(self, x: Any, terminating: bool = False) -> float:
+        """The plant's stage cost at ``x`` (SPEC §7)."""
         return self._inner.stage_cost(f64(x, "x", 1), terminating)
 
     def terminated(self, x: Any) -> bool:
+        """Whether an episode ends at ``x`` (the cart-pole's angle limit; never for the others)."""
         return self._inner.terminated(f64(x, "x", 1))
 
     def sample_initial_state(self, seed: int) -> np.ndarray:
+        """A seeded initial state of SPEC §7."""
         return _core.sample_initial_state(self.system, seed_arg(seed))
 
     def __repr__(self) -> str:
@@ -114,7 +161,19 @@ class Plant:
 def simulate(
     system: str, params: Any, x0: Any, U: Any, noise: bool = False, seed: int = 0, **options: Any
 ) -> np.ndarray:
-    """States (T+1, n) from ``x0`` under the inputs ``U`` of shape (T, m)."""
+    """States (T+1, n) from ``x0`` under the inputs ``U`` of shape (T, m).
+
+    ``options``: the :class:`Plant`'s keyword options (``masscart``, ``theta_threshold_deg``).
+
+    Example:
+        ```python
+        import numpy as np
+        import mako_rs as mk
+
+        X = mk.simulate("grn", [5.0, 5.0], np.full(6, 1.0), np.full((50, 3), 0.5))
+        print(X.shape)  # (51, 6)
+        ```
+    """
     return Plant(system, params, noise=noise, seed=seed, **options).simulate(x0, U)
 
 
@@ -161,6 +220,24 @@ class System:
       known (settings outside it are warned about).
 
     :func:`system` gives a shipped plant in the same form (simulated by the Rust plants).
+
+    Example:
+        ```python
+        import numpy as np
+        import mako_rs as mk
+
+        spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0,
+                             x_ref=0.5, q=1.0, r=0.01, param_names=["a"])
+
+        def step(x, u, theta, rng):          # one control step (any Python)
+            return x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0)))
+
+        def reset(theta, rng):               # an initial state
+            return rng.uniform(0.2, 0.8, size=1)
+
+        tank = mk.System(spec, step, reset, settings=[[0.4], [0.6]])
+        print(tank.name, tank.n, tank.m)
+        ```
     """
 
     def __init__(self, spec: Any, step: Callable[..., Any], reset: Callable[..., Any] | None = None,
@@ -197,7 +274,7 @@ class System:
         return tuple(self.spec.param_names)
 
     def in_training_range(self, params: Any) -> bool | None:
-        """None when the training range is not known."""
+        """Whether ``params`` lies inside the training range; None when it is not known."""
         if self.train_low is None or self.train_high is None:
             return None
         p = np.asarray(params, dtype=float)
@@ -223,7 +300,16 @@ def settings_array(value: Any, what: str) -> np.ndarray:
 def system(name: str) -> System:
     """A shipped plant as a :class:`System`: its spec, its Rust plant (``step``, ``reset``,
     ``done``, ``cost`` call it, noise off), the evaluation grid plus the nominal setting,
-    its regulation threshold and training range."""
+    its regulation threshold and training range.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        grn = mk.system("grn")
+        print(grn.settings.shape, grn.regulation_threshold)
+        ```
+    """
     from mako_rs._system import system_spec
 
     if name not in SYSTEMS:

@@ -31,6 +31,17 @@ class SystemSpec:
 
     ``u_ref``: the input held before an episode's first step (the first move is penalized
     against it); ``None`` keeps the previous episode's last input.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        spec = mk.SystemSpec("two_tanks", state_dim=2, input_dim=1, u_low=0.0, u_high=1.0,
+                             x_ref=[1.0, 1.0], q=[0.0, 1.0], r=0.01,  # Q, R: normalized
+                             param_names=["a1", "a2"], alpha=1.5)      # + controller options
+        print(spec.horizon, spec.terminal)         # the core's defaults, resolved
+        same = mk.SystemSpec.from_json(spec.to_json())
+        ```
     """
 
     name: str
@@ -114,10 +125,12 @@ class SystemSpec:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
 
     def to_json(self) -> str:
+        """:meth:`to_dict` as JSON (what a model file's ``spec`` metadata holds)."""
         return json.dumps(self.to_dict())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SystemSpec:
+        """The spec of a :meth:`to_dict` dict; unknown keys are a ConfigError."""
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
@@ -126,6 +139,7 @@ class SystemSpec:
 
     @classmethod
     def from_json(cls, text: str) -> SystemSpec:
+        """The spec of a :meth:`to_json` text."""
         try:
             d = json.loads(text)
         except json.JSONDecodeError as e:
@@ -153,7 +167,16 @@ def _vector(value: Any, what: str, dim: int) -> list[float]:
 
 
 def system_spec(system: str) -> SystemSpec:
-    """The spec of a shipped plant (``"cartpole"``, ``"grn"``, ``"reactor_separator"``)."""
+    """The spec of a shipped plant (``"cartpole"``, ``"grn"``, ``"reactor_separator"``).
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        spec = mk.system_spec("cartpole")
+        print(spec.x_ref, spec.q, spec.horizon)
+        ```
+    """
     if not isinstance(system, str):
         raise ConfigError(f"system must be a name (str), got {system!r}")
     return SystemSpec.from_json(_core.system_spec(system))

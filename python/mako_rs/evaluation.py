@@ -201,7 +201,16 @@ def _models_for(cfg: EvalConfig, system: System, kind: str,
 
 
 def quadratic_cost(spec: Any, model: KoopmanModel) -> Any:
-    """The MPC's own stage cost on a reached state: Σ_i q_i ((x_i − x_ref,i)/x_std,i)²."""
+    """The MPC's own stage cost on a reached state: Σ_i q_i ((x_i − x_ref,i)/x_std,i)².
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        cost = mk.quadratic_cost(mk.system_spec("cartpole"), mk.pretrained("cartpole"))
+        print(cost([0.0, 0.0, 0.05, 0.0], [0.0]))   # cost(x, u) -> float
+        ```
+    """
     q = np.asarray(spec.q)
     ref = np.asarray(spec.x_ref)
     std = np.asarray(model.x_std)

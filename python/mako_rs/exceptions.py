@@ -12,7 +12,23 @@ in tests/test_error_kinds.py):
 - :class:`MakoIOError`: a file that cannot be read or written; also an ``OSError`` (one
   class, raised by Rust and Python alike).
 
-The classes are defined by the Rust extension and re-exported here."""
+The classes are defined by the Rust extension and re-exported here.
+
+Example:
+    ```python
+    import mako_rs as mk
+    from mako_rs.exceptions import MakoError, UnknownSystemError
+
+    try:
+        mk.system_spec("no_such_plant")
+    except UnknownSystemError as e:      # also a MakoError
+        print(e)
+    try:
+        mk.Controller(mk.pretrained("grn"), alpha=3.0)   # 0 < alpha < 2
+    except MakoError as e:
+        print(type(e).__name__, e)       # InvalidParameterError ...
+    ```
+"""
 
 from mako_rs._core import (
     ConfigError,

@@ -193,6 +193,17 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
 
     Returns the record: ``chosen`` options, ``eligible`` (False when adaptation was worse
     than frozen somewhere for every candidate), the rule and the score table.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        model = mk.pretrained("cartpole")
+        record = mk.tune_adaptation(model, candidates=[{"alpha": 1.5}, {"alpha": 1.9}],
+                                    settings=[[0.15, 0.75]], episodes=1, steps=50,
+                                    write=False, progress=False)
+        print(record["chosen"], record["eligible"])
+        ```
     """
     if not isinstance(model, KoopmanModel):
         raise ConfigError(f"tune_adaptation needs a KoopmanModel, got {model!r}")
@@ -250,7 +261,24 @@ def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict
     """Tune α and κ from logged data only: the law replayed along held-out episodes from the
     mean operators, scored by the ratio of adapted to frozen 15-step prediction error per
     task, with the same rule as :func:`tune_adaptation` (no task worse than frozen). Weaker
-    than closed loop: a law that predicts better can still control worse."""
+    than closed loop: a law that predicts better can still control worse.
+
+    ``dataset``: a dataset file (docs/dataset_format.md) or the dict
+    :func:`mako_rs.load_dataset` returns.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        model = mk.pretrained("grn")
+        data = mk.generate_dataset("grn", num_tasks=2, train_windows=100, val_windows=50,
+                                   test_windows=200, progress=False)
+        record = mk.tune_from_replay(model, data, write=False, progress=False,
+                                     candidates=[{"alpha": 1.5, "input_weight": 0.0},
+                                                 {"alpha": 1.9, "input_weight": 0.0}])
+        print(record["chosen"])
+        ```
+    """
     from mako_rs._control import resolve_spec
     from mako_rs._replay import replay_table
 

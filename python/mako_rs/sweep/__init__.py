@@ -106,7 +106,22 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
     failed (id -> error), lost, wall_seconds}. ``workers``: local threads or the CPUs of a
     local Ray (default: all cores). Ctrl-C stops the in-flight cells within a control step
     and raises SweepInterrupted after writing the report of what finished (every finished
-    cell is kept). An I/O problem is a MakoIOError naming the path."""
+    cell is kept). An I/O problem is a MakoIOError naming the path.
+
+    ``spec``: a SPEC.toml file (docs/sweeps.md), its dict, or a parsed ``SweepSpec``.
+
+    Example:
+        ```python
+        import mako_rs as mk
+
+        spec = {"name": "alpha", "eval": {"methods": ["mako_robust"], "episodes": 1,
+                                          "steps": 30, "settings": [[0.15, 0.75]]},
+                "grid": {"system": ["cartpole"], "alpha": [1.5, 1.9]}}
+        res = mk.sweep(spec, out="results/sweep_alpha", progress=False, plots=False)
+        print(res["cells"], res["ran"], res["report"])
+        # a rerun finds every cell done: res["skipped"] == 2
+        ```
+    """
     try:
         return _sweep(spec, Path(out), backend, address, workers, retries, progress, plots)
     except OSError as e:
