@@ -95,7 +95,7 @@ def collect_dataset(
     ``train_windows``/``val_windows``/``test_windows`` windows of 16 states. Seeded: the
     same arguments give the same file. Returns the arrays.
 
-    Example:
+    Examples:
         ```python
         import numpy as np
         import mako_rs as mk
@@ -227,7 +227,7 @@ def write_dataset(
     test and validation splits, or ``episode_split`` (0 train, 1 val, 2 test) gives them.
     Every window of every episode is used. Normalization as for the shipped data.
 
-    Example:
+    Examples:
         ```python
         import numpy as np
         import mako_rs as mk
@@ -335,7 +335,7 @@ def collect_from_env(
     ``terminated``/``truncated`` or ``episode_len`` steps. The environment holds its own
     state: ``step`` ignores the ``x`` it is given and steps the env.
 
-    Example:
+    Examples:
         ```python
         import gymnasium as gym
         import mako_rs as mk

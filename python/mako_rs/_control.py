@@ -24,7 +24,7 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     (the core's one table, crates/mako-core/src/options.rs, with its defaults in
     :func:`controller_option_defaults`).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -64,7 +64,7 @@ def controller_option_defaults() -> dict[str, Any]:
     are empty: a spec sets them). A shipped plant's spec overrides some
     (:func:`mako_rs.system_spec`).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -77,7 +77,7 @@ def controller_option_defaults() -> dict[str, Any]:
 def controller_options() -> tuple[str, ...]:
     """The controller option names, in the core's order (crates/mako-core/src/options.rs).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -97,7 +97,7 @@ class Controller:
     ``Controller(model, spec, **ctrl.config_dict())`` rebuilds ``ctrl``: the dict's
     ``system`` is accepted when it names the spec's plant.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -182,7 +182,7 @@ def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next:
     ``noise=None`` is the nominal law; ``("ball" | "box", eps_w, eps_v)`` the robust law.
     Returns new (A, B, C) (and the step info with ``return_info=True``).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -222,7 +222,7 @@ def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: 
     user's plant; pass ``terminal="hard_then_soft", penalize_first_move=False`` for the old
     behaviour. Returns the plan U (horizon, m) and the solver report.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 

@@ -51,7 +51,7 @@ class CancelToken:
 __version__: str
 """The version of the package and its engine.
 
-Example:
+Examples:
     ```python
     import mako_rs as mk
 

@@ -43,7 +43,7 @@ def generate_dataset(
     ``task_params`` (N, 2) fixes the tasks (e.g. the nominal setting only, for the DeSKO
     baseline); otherwise N tasks are drawn from the training ranges.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -124,7 +124,7 @@ def load_dataset(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a dataset .npz back into a dict of arrays (strings as Python str). A missing,
     foreign or damaged file is a DatasetError naming the path.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 

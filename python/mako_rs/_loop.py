@@ -39,7 +39,7 @@ def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps
     Returns the episode record: ``states``, ``inputs``, ``costs``, ``total_cost``,
     ``terminated``, ``diverged`` and the per-step solver and timing entries.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -90,7 +90,7 @@ def run_episodes(system: Any, models: Any = None, step: Callable[..., Any] | Non
     with the same seeded rng per episode for every method. ``controller``: options for every
     controller. ``steps``: default the shipped system's episode length, else 200.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
         from mako_rs.evaluation import summarize

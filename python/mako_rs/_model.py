@@ -26,7 +26,7 @@ class KoopmanModel:
 
     Read from a file with :meth:`load` (docs/model_format.md) or :func:`pretrained`.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -126,7 +126,7 @@ class KoopmanModel:
 def pretrained_path(system: str, kind: str = "mako") -> Path:
     """The file of a model shipped inside the package (``kind``: "mako" or "desko").
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -148,7 +148,7 @@ def pretrained_path(system: str, kind: str = "mako") -> Path:
 def pretrained(system: str, kind: str = "mako") -> KoopmanModel:
     """A model shipped inside the package (``python/mako_rs/models``).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 

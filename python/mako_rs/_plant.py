@@ -20,7 +20,7 @@ from mako_rs.exceptions import ConfigError, ShapeError, UnknownSystemError
 SYSTEMS: tuple[str, ...] = tuple(_core.SYSTEMS)  # from the core (one home per constant)
 """The names of the shipped plants of SPEC §1, in the core's order.
 
-Example:
+Examples:
     ```python
     import mako_rs as mk
 
@@ -33,7 +33,7 @@ Example:
 class SystemInfo:
     """Static facts of a system: dimensions, input box, parameter ranges, set point.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -67,7 +67,7 @@ class SystemInfo:
 def system_info(system: str) -> SystemInfo:
     """The :class:`SystemInfo` of a shipped plant (a name of :data:`SYSTEMS`).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -87,7 +87,7 @@ class Plant:
     ``step(x, u)`` advances one control step from a given state (inputs are clipped to the
     box); noise, when on, comes from the plant's own RNG seeded by ``seed``.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -165,7 +165,7 @@ def simulate(
 
     ``options``: the :class:`Plant`'s keyword options (``masscart``, ``theta_threshold_deg``).
 
-    Example:
+    Examples:
         ```python
         import numpy as np
         import mako_rs as mk
@@ -221,7 +221,7 @@ class System:
 
     :func:`system` gives a shipped plant in the same form (simulated by the Rust plants).
 
-    Example:
+    Examples:
         ```python
         import numpy as np
         import mako_rs as mk
@@ -302,7 +302,7 @@ def system(name: str) -> System:
     ``done``, ``cost`` call it, noise off), the evaluation grid plus the nominal setting,
     its regulation threshold and training range.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 

@@ -32,7 +32,7 @@ class SystemSpec:
     ``u_ref``: the input held before an episode's first step (the first move is penalized
     against it); ``None`` keeps the previous episode's last input.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -169,7 +169,7 @@ def _vector(value: Any, what: str, dim: int) -> list[float]:
 def system_spec(system: str) -> SystemSpec:
     """The spec of a shipped plant (``"cartpole"``, ``"grn"``, ``"reactor_separator"``).
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 

@@ -203,7 +203,7 @@ def _models_for(cfg: EvalConfig, system: System, kind: str,
 def quadratic_cost(spec: Any, model: KoopmanModel) -> Any:
     """The MPC's own stage cost on a reached state: Σ_i q_i ((x_i − x_ref,i)/x_std,i)².
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 

@@ -14,7 +14,7 @@ in tests/test_error_kinds.py):
 
 The classes are defined by the Rust extension and re-exported here.
 
-Example:
+Examples:
     ```python
     import mako_rs as mk
     from mako_rs.exceptions import MakoError, UnknownSystemError

@@ -194,7 +194,7 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     Returns the record: ``chosen`` options, ``eligible`` (False when adaptation was worse
     than frozen somewhere for every candidate), the rule and the score table.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -266,7 +266,7 @@ def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict
     ``dataset``: a dataset file (docs/dataset_format.md) or the dict
     :func:`mako_rs.load_dataset` returns.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
@@ -274,8 +274,8 @@ def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict
         data = mk.generate_dataset("grn", num_tasks=2, train_windows=100, val_windows=50,
                                    test_windows=200, progress=False)
         record = mk.tune_from_replay(model, data, write=False, progress=False,
-                                     candidates=[{"alpha": 1.5, "input_weight": 0.0},
-                                                 {"alpha": 1.9, "input_weight": 0.0}])
+                                     candidates=[{"alpha": 1.1, "input_weight": 1.0},
+                                                 {"alpha": 1.9, "input_weight": 1.0}])
         print(record["chosen"])
         ```
     """

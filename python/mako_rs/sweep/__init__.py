@@ -110,7 +110,7 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
 
     ``spec``: a SPEC.toml file (docs/sweeps.md), its dict, or a parsed ``SweepSpec``.
 
-    Example:
+    Examples:
         ```python
         import mako_rs as mk
 
