@@ -5,8 +5,9 @@ PIP := $(PY) -m pip
 SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 RUNTIME_STAMP := $(VENV)/.runtime-stamp
+DOCS_STAMP := $(VENV)/.docs-stamp
 
-.PHONY: own-system setup build demo test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
+.PHONY: own-system setup build demo docs test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
 
 # The engine's runtime only (what `make demo` needs): maturin to build it, its dependencies
 # and the plot extra. No torch.
@@ -16,8 +17,13 @@ $(RUNTIME_STAMP): pyproject.toml
 	$(PIP) install -q "maturin>=1.9.4,<2" "numpy>=1.24" "gymnasium>=1.0" "matplotlib>=3.7" "tqdm>=4.66"
 	touch $(RUNTIME_STAMP)
 
-# Everything for the tests: dev tools and the training package (with its pinned torch).
-$(STAMP): $(RUNTIME_STAMP) pyproject.toml training/pyproject.toml requirements-dev.txt
+# The documentation tools (requirements-docs.txt, pinned); the tests read docstrings with them.
+$(DOCS_STAMP): $(RUNTIME_STAMP) requirements-docs.txt
+	$(PIP) install -q -r requirements-docs.txt
+	touch $(DOCS_STAMP)
+
+# Everything for the tests: dev tools, doc tools and the training package (with its pinned torch).
+$(STAMP): $(RUNTIME_STAMP) $(DOCS_STAMP) pyproject.toml training/pyproject.toml requirements-dev.txt
 	$(PIP) install -q -r requirements-dev.txt
 	$(PIP) install -q -e ./training
 	touch $(STAMP)
@@ -39,6 +45,12 @@ demo: build-runtime
 own-system: build
 	$(PY) examples/own_system/run.py --out runs/own_system
 
+# The guides and the API reference into site/ (mkdocs.yml). --strict: a broken reference, a
+# docstring griffe cannot parse or a dead link between the guides fails. The reference is read
+# from the source statically: no build of the extension needed.
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 test-rust:
 	cargo test -p mako-core --quiet
 
@@ -55,9 +67,9 @@ lint-rust:
 	cargo fmt --all --check
 	cargo clippy -p mako-core -p mako-py --all-targets --quiet -- -D warnings
 
-# The whole suite: Rust format/lints, unit/integration/property tests, then pytest on the
-# installed package.
-test: lint-rust test-rust test-python test-wheel
+# The whole suite: Rust format/lints, the docs (strict), unit/integration/property tests, then
+# pytest on the installed package.
+test: lint-rust docs test-rust test-python test-wheel
 
 bench: build
 	cargo run -p mako-core --release --example bench_mpc
@@ -69,7 +81,7 @@ lint:
 	$(VENV)/bin/ruff check python training tests benchmarks
 
 clean:
-	rm -rf $(VENV) target
+	rm -rf $(VENV) target site
 
 # Rebuild the shipped models (python/mako_rs/models) from scratch: datasets (SPEC §2,
 # seed 0; DeSKO: nominal parameters only, as many windows as MAKO gets in total, seed 1),
