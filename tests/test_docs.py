@@ -15,9 +15,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 import mako_rs as mk
+import pytest
 
 try:  # the doc tools are part of the test tools (make setup installs requirements-docs.txt)
     import griffe
@@ -27,7 +26,7 @@ except ImportError as e:  # pragma: no cover - a failure, not a skip: the refere
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "python"
 REFERENCE = ROOT / "docs" / "reference"
-FENCE = re.compile(r"^```(?:python|py)?[ \t]*\n(.*?)^```[ \t]*$", re.S | re.M)
+FENCE = re.compile(r"^```(?:python|py)?[ \t]*\n(.*?)^```[ \t]*$", re.DOTALL | re.MULTILINE)
 
 
 def load_package(name: str, search_path: Path) -> Any:
@@ -104,12 +103,12 @@ def test_example_runs(package: Any, name: str, tmp_path: Path, monkeypatch: pyte
     for i, block in enumerate(examples_of(griffe_object(package, name))):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # an example may warn (e.g. a short episode)
-            exec(compile(block, f"<example {i} of mako_rs.{name}>", "exec"), {"__name__": "__example__"})
+            exec(compile(block, f"<example {i} of mako_rs.{name}>", "exec"), {"__name__": "__example__"})  # noqa: S102 - the docs run as written
 
 
 def test_every_public_name_is_on_a_reference_page(package: Any) -> None:
     text = "\n".join(p.read_text() for p in REFERENCE.glob("*.md"))
-    rendered = set(re.findall(r"^::: ([\w.]+)", text, re.M))
+    rendered = set(re.findall(r"^::: ([\w.]+)", text, re.MULTILINE))
     missing = [n for n in PUBLIC if f"mako_rs.{n}" not in rendered and griffe_object(package, n).path not in rendered]
     assert not missing, f"public names on no page of docs/reference: {missing}"
     for ident in rendered:  # and every page renders something that exists
