@@ -79,3 +79,4 @@ nav:
       - Tuning: reference/tuning.md
       - Sweeps: reference/sweeps.md
       - Exceptions: reference/exceptions.md
+      - More modules: reference/modules.md

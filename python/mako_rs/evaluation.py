@@ -366,7 +366,7 @@ def _jsonable(v: Any) -> Any:
 
 def evaluate(cfg: EvalConfig, progress: bool = True, policies: dict[str, Any] | None = None,
              x0s: Any = None) -> dict[str, Any]:
-    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}.
+    """Run the evaluation; returns ``{config, settings, x0, models, results[method][setting]}``.
     ``policies``: extra controllers, method name -> ``factory(theta)`` (name them in
     ``cfg.methods``). ``x0s`` (E, n): the initial states of every setting (default: the
     system's reset, seeded)."""
