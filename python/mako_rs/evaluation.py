@@ -204,7 +204,16 @@ def _models_for(cfg: EvalConfig, system: System, kind: str,
 
 
 def quadratic_cost(spec: Any, model: KoopmanModel) -> Any:
-    """The MPC's own stage cost on a reached state: Σ_i q_i ((x_i − x_ref,i)/x_std,i)²."""
+    """The MPC's own stage cost on a reached state: Σ_i q_i ((x_i − x_ref,i)/x_std,i)².
+
+    Examples:
+        ```python
+        import mako_rs as mk
+
+        cost = mk.quadratic_cost(mk.system_spec("cartpole"), mk.pretrained("cartpole"))
+        print(cost([0.0, 0.0, 0.05, 0.0], [0.0]))   # cost(x, u) -> float
+        ```
+    """
     q = np.asarray(spec.q)
     ref = np.asarray(spec.x_ref)
     std = np.asarray(model.x_std)
@@ -367,7 +376,7 @@ def _jsonable(v: Any) -> Any:
 
 def evaluate(cfg: EvalConfig, progress: bool = True, policies: dict[str, Any] | None = None,
              x0s: Any = None) -> dict[str, Any]:
-    """Run the evaluation; returns {config, settings, x0, models, results[method][setting]}.
+    """Run the evaluation; returns ``{config, settings, x0, models, results[method][setting]}``.
     ``policies``: extra controllers, method name -> ``factory(theta)`` (name them in
     ``cfg.methods``). ``x0s`` (E, n): the initial states of every setting (default: the
     system's reset, seeded)."""
