@@ -62,7 +62,8 @@ def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
     arrays: dict[str, np.ndarray] = {}
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
-            for key in ("costs", "inputs", "t_total"):
+            # under a scenario also what the plant saw and did (Θ(t), the states)
+            for key in ("costs", "inputs", "t_total") + (("params", "states") if ev["config"].get("scenario") else ()):
                 arrays[f"{method}/{si}/{key}"] = _stack([np.asarray(e[key]) for e in eps])
     np.savez_compressed(out / "trajectories.npz", **arrays)
     figures: list[tuple[str, str]] = []
