@@ -34,6 +34,11 @@ METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "M
                  "desko": "DeSKO-style"}
 
 
+# Built-in baselines: method name -> "module:function"; function(system, cfg) gives the
+# factory(theta) of the method's policies (python/mako_rs/baselines, the `nmpc` extra).
+BASELINES: dict[str, str] = {}
+
+
 def method_label(method: str) -> str:
     """A method's label in tables and figures (a policy's: its name)."""
     return METHOD_LABELS.get(method, method)
@@ -147,9 +152,14 @@ def _policy_factory(ref: Any, method: str) -> Any:
     return obj
 
 
+def _baseline(method: str, system: System, cfg: EvalConfig) -> Any:
+    """The policy factory of a built-in baseline (BASELINES) for this system and evaluation."""
+    return _policy_factory(BASELINES[method], method)(system, cfg)
+
+
 def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
     system = cfg.resolved_system()
-    names = [*METHODS, *cfg.policies, *(p for p in (policies or {}) if p not in cfg.policies)]
+    names = [*METHODS, *BASELINES, *cfg.policies, *(p for p in (policies or {}) if p not in cfg.policies)]
     clash = sorted((set(cfg.policies) | set(policies or {})) & set(METHODS))
     if clash:
         raise ConfigError(f"policy name(s) {clash} are method names; pick others")
@@ -247,7 +257,8 @@ class _Plan:
         if self.steps is None:
             raise ConfigError(f"{sys_.name}: give the episode length (steps)")
         self.settings = cfg.resolved_settings(sys_)
-        self.policies = {m: _policy_factory({**cfg.policies, **(policies or {})}[m], m)
+        given = {**cfg.policies, **(policies or {})}
+        self.policies = {m: _policy_factory(given[m], m) if m in given else _baseline(m, sys_, cfg)
                          for m in cfg.methods if m not in METHODS}
         if x0s is not None:
             X0 = np.asarray(x0s, dtype=float)
