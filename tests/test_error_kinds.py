@@ -62,7 +62,9 @@ TABLE = [
         lambda: mk.controller_config("cartpole", terminal="maybe")]),
     ("unknown controller option", ex.ConfigError, [
         lambda: controller(alpah=1.0), lambda: mk.controller_config("cartpole", alpah=1.0),
-        lambda: mk.SystemSpec.from_dict({**mk.system_spec("grn").to_dict(), "alpah": 1.0})]),
+        lambda: mk.SystemSpec.from_dict({**mk.system_spec("grn").to_dict(), "alpah": 1.0}),
+        lambda: mk.SystemSpec(**SPEC, alpah=1.0),
+        lambda: mk.solve_mpc(A, B, C, G, np.zeros(N), np.ones(N), np.ones(M), -1.0, 1.0, horizn=3)]),
     ("option of the wrong type", ex.ConfigError, [
         lambda: adapt(alpha="big"), lambda: controller(alpha="big"), lambda: mk.controller_config("cartpole", alpha="big"),
         lambda: spec(alpha="big")]),

@@ -4,6 +4,7 @@ shipped plants are instances (:func:`system_spec`); a user's own plant is one mo
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, fields
@@ -147,6 +148,26 @@ class SystemSpec:
         if not isinstance(d, dict):
             raise ConfigError("SystemSpec JSON must be an object")
         return cls.from_dict(d)
+
+
+def _checked_init(init: Any) -> Any:
+    """The dataclass's __init__, with an unknown keyword a ConfigError naming the valid
+    ones (as from SystemSpec.from_dict, a Controller or controller_config)."""
+    names = None
+
+    @functools.wraps(init)
+    def wrapped(self: Any, *args: Any, **kwargs: Any) -> None:
+        nonlocal names
+        names = names or [f.name for f in fields(SystemSpec)]
+        unknown = sorted(set(kwargs) - set(names))
+        if unknown:
+            raise ConfigError(f"unknown SystemSpec key(s) {unknown}; valid: {', '.join(names)}")
+        init(self, *args, **kwargs)
+
+    return wrapped
+
+
+SystemSpec.__init__ = _checked_init(SystemSpec.__init__)  # type: ignore[method-assign]
 
 
 def _vector(value: Any, what: str, dim: int) -> list[float]:
