@@ -42,7 +42,8 @@ def spec(**changes):
 # kind, expected class, the entry points that meet it
 TABLE = [
     ("alpha out of (0, 2)", ex.InvalidParameterError, [
-        lambda: adapt(alpha=3.0), lambda: controller(alpha=3.0), lambda: spec(alpha=3.0)]),
+        lambda: adapt(alpha=3.0), lambda: controller(alpha=3.0), lambda: spec(alpha=3.0),
+        lambda: mk.controller_config("cartpole", alpha=3.0), lambda: mk.controller_config("grn", guard_margin=-1.0)]),
     ("alpha NaN", ex.InvalidParameterError, [
         lambda: adapt(alpha=float("nan")), lambda: controller(alpha=float("nan")), lambda: spec(alpha=float("nan"))]),
     ("eps_w negative", ex.InvalidParameterError, [

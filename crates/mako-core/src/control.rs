@@ -101,6 +101,16 @@ impl ControllerConfig {
         Ok(())
     }
 
+    /// Every option's range, as [`Controller::new`] checks it, without a model: the spec's
+    /// rules on the options, the adaptation law's, the guard's and the MPC's (the input box
+    /// in physical units: its order is what the MPC checks).
+    pub fn validate(&self, spec: &SystemSpec) -> Result<()> {
+        SystemSpec { options: self.options.clone(), ..spec.clone() }.validate()?;
+        self.options.adapt_config(self.adaptation)?;
+        self.validate_guard()?;
+        self.options.mpc_config(spec.u_low.clone(), spec.u_high.clone()).validate(spec.n, spec.m)
+    }
+
     fn validate_guard(&self) -> Result<()> {
         let o = &self.options;
         let bad = |name: &str, value: f64, reason: &str| MakoError::InvalidParameter { name: name.into(), value, reason: reason.into() };

@@ -65,6 +65,7 @@ impl PyControllerConfig {
         };
         let mut c = ControllerConfig::for_spec(&spec, Adaptation::from_name(adaptation).map_err(PyMakoError::from)?);
         c.options.apply_json(&kwargs_to_json(options)?).map_err(PyMakoError::from)?;
+        c.validate(&spec).map_err(PyMakoError::from)?; // a bad value fails here, not at the first Controller
         Ok(PyControllerConfig { spec, system: sys, inner: c })
     }
 

@@ -180,7 +180,7 @@ impl Policy for PyPolicy<'_, '_> {
 /// Which controller a batch runs.
 enum Ctrl<'py> {
     /// A fresh MAKO controller per job.
-    Mako(std::sync::Arc<mako_core::KoopmanModel>, PyControllerConfig),
+    Mako(std::sync::Arc<mako_core::KoopmanModel>, Box<PyControllerConfig>),
     /// An existing `_core.Controller` (its state carries on from call to call).
     Instance(Bound<'py, PyController>),
     Python(Bound<'py, PyAny>),
@@ -266,7 +266,7 @@ fn run_batch_py<'py>(
         Err(_) => None,
     };
     let ctrl = match controller.extract::<(PyRef<'py, PyKoopmanModel>, PyRef<'py, PyControllerConfig>)>() {
-        Ok((model, cfg)) => Ctrl::Mako(model.inner.clone(), (*cfg).clone()),
+        Ok((model, cfg)) => Ctrl::Mako(model.inner.clone(), Box::new((*cfg).clone())),
         Err(_) if controller.is_instance_of::<PyController>() => Ctrl::Instance(controller.cast::<PyController>()?.clone()),
         Err(_) if controller.is_callable() => Ctrl::Python(controller.clone()),
         Err(_) => {
