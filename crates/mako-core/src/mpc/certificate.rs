@@ -4,8 +4,11 @@
 
 use super::active_set;
 
-/// Margin of the re-check, relative to 1 + ‖d‖∞: the smallest terminal residual that
-/// counts as proof (Clarabel's feasibility tolerance is 1e-8).
+/// Margin of the re-check, relative to the size of the terms it compares: the lower bound
+/// of yᵀ(EU − d) over the box must exceed CERT_MARGIN · (Σ_i |w_i|·max(|lo_i|, |hi_i|) +
+/// |yᵀd|), w = Eᵀy. Scale-free (E, d, the box and y may each be scaled by anything), and
+/// far above the rounding of the sums (~nu·1e-16 of the same size) and above Clarabel's
+/// feasibility tolerance (1e-8), so a near-feasible problem is never proven infeasible.
 const CERT_MARGIN: f64 = 1e-6;
 /// Iteration cap of one stage of the dual Newton search.
 const DUAL_MAX_ITER: u32 = 30;
@@ -72,17 +75,17 @@ impl Certificate {
     }
 
     /// Does the stored y prove the problem infeasible on the current data? Every U in the
-    /// box has yᵀ(EU − d) ≥ Σ_i min(w_i·lo_i, w_i·hi_i) − yᵀd, w = Eᵀy; if that lower bound
-    /// (or the same for −y) exceeds δ‖y‖, no U in the box gets the terminal residual below
-    /// δ. δ is far above Clarabel's feasibility tolerance, so a problem skipped here is one
-    /// Clarabel would also have reported infeasible.
+    /// box has yᵀ(EU − d) ≥ Σ_i min(w_i·lo_i, w_i·hi_i) − yᵀd, w = Eᵀy; the problem is
+    /// proven infeasible if that lower bound (or the same for −y) exceeds the margin
+    /// δ = CERT_MARGIN · (Σ_i |w_i|·max(|lo_i|, |hi_i|) + |yᵀd|): relative to the terms
+    /// compared, so neither the data's scale nor rounding in the sums decides, and a problem
+    /// that is infeasible by less than that (relatively) is left to the solvers.
     pub(crate) fn proves_infeasible(&mut self, t: &Terminal<'_>) -> bool {
         if !self.has {
             return false;
         }
         let (nu, ne) = (self.nu, self.ne);
-        let ynorm = self.y.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !(ynorm > 0.0 && ynorm.is_finite()) {
+        if !self.y.iter().any(|&v| v != 0.0) {
             return false;
         }
         self.w.iter_mut().for_each(|w| *w = 0.0);
@@ -93,15 +96,16 @@ impl Certificate {
             }
         }
         let yd: f64 = (0..ne).map(|e| self.y[e] * t.d[e]).sum();
-        let (mut lo_sum, mut hi_sum) = (0.0, 0.0);
+        let (mut lo_sum, mut hi_sum, mut size) = (0.0, 0.0, yd.abs());
         for i in 0..nu {
             let (a, b) = (self.w[i] * t.lo[i], self.w[i] * t.hi[i]);
             lo_sum += a.min(b);
             hi_sum += a.max(b);
+            size += a.abs().max(b.abs());
         }
-        let delta = CERT_MARGIN * (1.0 + t.d_inf()) * ynorm;
+        let delta = CERT_MARGIN * size;
         let (min_r, max_r) = (lo_sum - yd, hi_sum - yd);
-        (min_r > delta || max_r < -delta) && min_r.is_finite() && max_r.is_finite()
+        (min_r > delta || max_r < -delta) && delta.is_finite() && min_r.is_finite() && max_r.is_finite()
     }
 
     /// A certificate of our own. The terminal residual y = S_H U − d of
@@ -220,5 +224,132 @@ impl Certificate {
             self.f[r] = su - t.d[r] - self.y[r];
         }
         theta
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A random terminal map: E (ne×nu) with entries of size `se`, the box [−sb, sb]
+    /// (shifted per variable by up to half its width) and d = 0 (set by the caller).
+    fn terminal(rng: &mut Rng, ne: usize, nu: usize, se: f64, sb: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let e = (0..ne * nu).map(|_| se * rng.normal()).collect();
+        let shift: Vec<f64> = (0..nu).map(|_| rng.uniform_range(-0.5, 0.5) * sb).collect();
+        let lo = shift.iter().map(|s| s - sb).collect();
+        let hi = shift.iter().map(|s| s + sb).collect();
+        (e, lo, hi)
+    }
+
+    fn matvec(e: &[f64], u: &[f64], ne: usize) -> Vec<f64> {
+        let nu = u.len();
+        (0..ne).map(|r| (0..nu).map(|j| e[r * nu + j] * u[j]).sum()).collect()
+    }
+
+    /// The vertex of the box that maximizes y0ᵀEU, and the size Σ|w_i|·max(|lo_i|, |hi_i|).
+    fn extreme_vertex(e: &[f64], lo: &[f64], hi: &[f64], y0: &[f64]) -> (Vec<f64>, f64) {
+        let nu = lo.len();
+        let w: Vec<f64> = (0..nu).map(|i| (0..y0.len()).map(|r| y0[r] * e[r * nu + i]).sum()).collect();
+        let u = (0..nu).map(|i| if w[i] >= 0.0 { hi[i] } else { lo[i] }).collect();
+        let size = (0..nu).map(|i| w[i].abs() * lo[i].abs().max(hi[i].abs())).sum();
+        (u, size)
+    }
+
+    const SCALES: [f64; 5] = [1e-6, 1e-3, 1.0, 1e3, 1e6];
+
+    #[test]
+    fn clearly_infeasible_is_proven_at_every_scale() {
+        // d beyond the reachable set by 10 % of the terms' size along y0, for E and the box
+        // each scaled by 1e-6 … 1e6: the stored y0 proves it, and so does the search.
+        let (ne, nu) = (2, 8);
+        for (k, &se) in SCALES.iter().enumerate() {
+            for (l, &sb) in SCALES.iter().enumerate() {
+                let mut rng = Rng::new(10 * k as u64 + l as u64);
+                let (e, lo, hi) = terminal(&mut rng, ne, nu, se, sb);
+                let y0: Vec<f64> = (0..ne).map(|_| rng.normal()).collect();
+                let (u, size) = extreme_vertex(&e, &lo, &hi, &y0);
+                let y2: f64 = y0.iter().map(|v| v * v).sum();
+                let d: Vec<f64> = matvec(&e, &u, ne).iter().zip(&y0).map(|(v, y)| v + 0.1 * size * y / y2).collect();
+                let t = Terminal { e: &e, d: &d, lo: &lo, hi: &hi };
+                let mut c = Certificate::new(nu, ne);
+                c.store(&y0);
+                assert!(c.proves_infeasible(&t), "se {se:e} sb {sb:e}: the stored direction");
+                // y0 scaled by anything proves it too (the margin is relative to y as well).
+                c.store(&y0.iter().map(|v| v * 1e-9).collect::<Vec<_>>());
+                assert!(c.proves_infeasible(&t), "se {se:e} sb {sb:e}: y scaled by 1e-9");
+                let mut c = Certificate::new(nu, ne);
+                let (proved, _) = c.search(&t, |_| 0.0);
+                assert!(proved, "se {se:e} sb {sb:e}: the search");
+            }
+        }
+    }
+
+    #[test]
+    fn near_feasible_is_not_proven() {
+        // By hand: E = [1e3, 1e3], U in [−1e3, 0]²: E U reaches [−2e6, 0]; d = 1e-4 misses it
+        // by 5e-11 of the terms' size, within what rounding of sums of that size and
+        // Clarabel's tolerances leave undecided. A margin relative to 1 + |d| (1e-6) took
+        // y = −1 as proof.
+        let (e, lo, hi, d) = ([1e3, 1e3], [-1e3, -1e3], [0.0, 0.0], [1e-4]);
+        let t = Terminal { e: &e, d: &d, lo: &lo, hi: &hi };
+        let mut c = Certificate::new(2, 1);
+        c.store(&[-1.0]);
+        assert!(!c.proves_infeasible(&t));
+        // The same with d = 1e3 (5e-4 of the size): proven.
+        let d = [1e3];
+        assert!(c.proves_infeasible(&Terminal { e: &e, d: &d, lo: &lo, hi: &hi }));
+
+        // Random: d beyond the reachable set by 1e-9 of the terms' size, at every scale;
+        // neither the exact separating direction nor the search proves it.
+        let (ne, nu) = (2, 8);
+        for (k, &se) in SCALES.iter().enumerate() {
+            for (l, &sb) in SCALES.iter().enumerate() {
+                let mut rng = Rng::new(100 + 10 * k as u64 + l as u64);
+                let (e, lo, hi) = terminal(&mut rng, ne, nu, se, sb);
+                let y0: Vec<f64> = (0..ne).map(|_| rng.normal()).collect();
+                let (u, size) = extreme_vertex(&e, &lo, &hi, &y0);
+                let y2: f64 = y0.iter().map(|v| v * v).sum();
+                let d: Vec<f64> = matvec(&e, &u, ne).iter().zip(&y0).map(|(v, y)| v + 1e-9 * size * y / y2).collect();
+                let t = Terminal { e: &e, d: &d, lo: &lo, hi: &hi };
+                let mut c = Certificate::new(nu, ne);
+                c.store(&y0);
+                assert!(!c.proves_infeasible(&t), "se {se:e} sb {sb:e}: stored direction");
+                let mut c = Certificate::new(nu, ne);
+                assert!(!c.search(&t, |i| if i % 2 == 0 { lo[i] } else { hi[i] }).0, "se {se:e} sb {sb:e}: search");
+            }
+        }
+    }
+
+    #[test]
+    fn feasible_problems_are_never_proven() {
+        // d = E U* for U* in the box (interior, or a vertex: the feasible set may be a single
+        // corner), random directions y and searches from random starts, at every scale.
+        let mut tried = 0;
+        for seed in 0..300u64 {
+            let mut rng = Rng::new(1000 + seed);
+            let (ne, nu) = (1 + rng.below(4), 4 + rng.below(12));
+            let (se, sb) = (SCALES[rng.below(5)], SCALES[rng.below(5)]);
+            let (e, lo, hi) = terminal(&mut rng, ne, nu, se, sb);
+            let u: Vec<f64> = if seed % 2 == 0 {
+                (0..nu).map(|i| rng.uniform_range(lo[i], hi[i])).collect()
+            } else {
+                let y0: Vec<f64> = (0..ne).map(|_| rng.normal()).collect();
+                extreme_vertex(&e, &lo, &hi, &y0).0
+            };
+            let d = matvec(&e, &u, ne);
+            let t = Terminal { e: &e, d: &d, lo: &lo, hi: &hi };
+            let mut c = Certificate::new(nu, ne);
+            for _ in 0..20 {
+                let y: Vec<f64> = (0..ne).map(|_| rng.normal() * 10f64.powi(rng.below(13) as i32 - 6)).collect();
+                c.store(&y);
+                assert!(!c.proves_infeasible(&t), "seed {seed}: y = {y:?}");
+                tried += 1;
+            }
+            let start: Vec<f64> = (0..nu).map(|i| rng.uniform_range(lo[i], hi[i])).collect();
+            let mut c = Certificate::new(nu, ne);
+            assert!(!c.search(&t, |i| start[i]).0, "seed {seed}: search");
+        }
+        assert_eq!(tried, 6000);
     }
 }
