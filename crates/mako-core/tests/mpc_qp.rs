@@ -5,6 +5,7 @@
 
 use mako_core::mpc::{solve_mpc, Mpc, MpcConfig, Problem, QpStatus, TerminalComponents, TerminalMode};
 use mako_core::rng::Rng;
+use mako_core::MakoError;
 
 mod common;
 use common::{allocs, orthogonal, randn};
@@ -532,6 +533,18 @@ fn api_errors_and_edges() {
     let mut cfg = p.cfg.clone();
     cfg.horizon = 0;
     assert!(Mpc::new(n, m, h, cfg).is_err());
+    // R must be > 0 (R = 0 leaves the Hessian singular); Q may be 0 per component.
+    for bad in [0.0, -1e-3] {
+        let mut cfg = p.cfg.clone();
+        cfg.r[m - 1] = bad;
+        let want = format!("R[{}]", m - 1);
+        assert!(matches!(Mpc::new(n, m, h, cfg.clone()), Err(MakoError::InvalidParameter { ref name, .. }) if *name == want));
+        let one_shot = solve_mpc(&p.md.a, &p.md.b, &p.md.c, &p.g0, &p.r, None, &cfg);
+        assert!(matches!(one_shot, Err(MakoError::InvalidParameter { ref name, .. }) if *name == want), "{:?}", one_shot.err());
+    }
+    let mut cfg = p.cfg.clone();
+    cfg.q[0] = 0.0;
+    assert!(Mpc::new(n, m, h, cfg).is_ok());
     assert!(Mpc::new(n + 1, m, h, p.cfg.clone()).is_err());
     // Weighted terminal with Q = 0 everywhere: no terminal rows; horizon 1 works.
     let mut cfg = p.cfg.clone();
@@ -611,4 +624,84 @@ fn active_set_agrees_with_clarabel_on_hard_and_soft_problems() {
     }
     eprintln!("{compared} problems compared, {hard_solved} hard, {active} with active bounds; worst plan difference {worst:e}");
     assert!(compared > 300 && hard_solved > 20 && active > 100, "{compared} {hard_solved} {active}");
+}
+
+// ---------------------------------------------------------------------------------------
+// property: across conditioning, the active-set plan is never worse than a tight Clarabel
+
+#[test]
+fn active_set_never_worse_than_tight_clarabel_across_conditioning() {
+    use mako_core::mpc::QpSolver;
+    let (mut compared, mut by_active_set, mut rejected, mut hard, mut no_reference) = (0, 0, 0, 0, 0);
+    let (mut worst_as, mut worst_cl) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    for seed in 2000..2200u64 {
+        let mode = if seed % 2 == 0 { TerminalMode::HardThenSoft } else { TerminalMode::SoftOnly };
+        let mut p = problem(seed, Some((0.05, 2.0)), mode);
+        // Conditioning: R from 1e-6 to 10 against Q ~ 1, B̂ scaled by 1e-2 … 1e2, some Q
+        // components 0, with and without the first-move penalty.
+        let r_scale = 10f64.powi((seed % 8) as i32 - 6);
+        p.cfg.r.iter_mut().for_each(|v| *v *= r_scale);
+        let b_scale = 10f64.powi(((seed / 8) % 5) as i32 - 2);
+        p.md.b.iter_mut().for_each(|v| *v *= b_scale);
+        if seed % 5 == 0 && p.md.n > 1 {
+            p.cfg.q[0] = 0.0;
+        }
+        p.cfg.penalize_first_move = seed % 3 != 0;
+        p.cfg.terminal_components = if seed % 4 < 2 { TerminalComponents::All } else { TerminalComponents::Weighted };
+        let mut tight = p.cfg.clone();
+        (tight.solver, tight.tol_gap, tight.tol_feas, tight.max_iter) = (QpSolver::Clarabel, 1e-12, 1e-10, 500);
+        let run_with = |cfg: &MpcConfig| {
+            run(&Problem1 {
+                cfg: cfg.clone(),
+                md: Model { a: p.md.a.clone(), b: p.md.b.clone(), c: p.md.c.clone(), ..p.md },
+                g0: p.g0.clone(),
+                r: p.r.clone(),
+                u_prev: p.u_prev.clone(),
+            })
+        };
+        let (u_ref, info_ref) = run_with(&tight);
+        let mut clarabel = p.cfg.clone();
+        clarabel.solver = QpSolver::Clarabel;
+        let (u_cl, info_cl) = run_with(&clarabel);
+        p.cfg.solver = QpSolver::ActiveSet;
+        let (u_as, info_as) = run_with(&p.cfg);
+        if info_ref.problem == Problem::Fallback {
+            // The tight reference did not converge (InsufficientProgress at these
+            // tolerances on the worst-conditioned problems): nothing to compare against.
+            no_reference += 1;
+            continue;
+        }
+        // The same problem is used by all three.
+        assert_eq!(info_as.problem, info_ref.problem, "seed {seed}: {info_as:?} vs {info_ref:?}");
+        assert_eq!(info_cl.problem, info_ref.problem, "seed {seed}: {info_cl:?} vs {info_ref:?}");
+        let soft = info_ref.problem == Problem::Soft;
+        let j = |u: &[f64]| cost(&p.md, &p.cfg, &p.g0, &p.r, &p.u_prev, u, soft);
+        let (j_ref, j_as, j_cl) = (j(&u_ref), j(&u_as), j(&u_cl));
+        let scale = j_ref.abs().max(1e-12);
+        assert!(j_as <= j_ref + 1e-8 * scale, "seed {seed}: active-set cost {j_as:e} > tight Clarabel's {j_ref:e} ({info_as:?})");
+        assert!(j_as <= j_cl + 1e-8 * scale, "seed {seed}: active-set cost {j_as:e} > Clarabel's {j_cl:e} ({info_as:?})");
+        // Clarabel at its default tolerances stops at a duality gap relative to the QP's
+        // objective, which omits the cost's constant: on problems whose cost is tiny it
+        // can be ~1 % above the optimum, so only a loose bound here.
+        assert!(j_cl <= j_ref + 2e-2 * scale + 1e-7, "seed {seed}: Clarabel cost {j_cl:e} > tight Clarabel's {j_ref:e}");
+        worst_as = worst_as.max((j_as - j_ref) / scale);
+        worst_cl = worst_cl.max((j_cl - j_ref) / scale);
+        if !soft {
+            // A lower cost must not come from missing the terminal equality.
+            let hz = p.cfg.horizon;
+            let (y_as, y_ref) = (&rollout(&p.md, &p.g0, &u_as, hz)[hz - 1], &rollout(&p.md, &p.g0, &u_ref, hz)[hz - 1]);
+            for i in 0..p.md.n {
+                if p.cfg.terminal_components == TerminalComponents::All || p.cfg.q[i] > 0.0 {
+                    let tol = 1e-7 * (1.0 + p.r[i].abs() + y_ref[i].abs());
+                    assert!((y_as[i] - p.r[i]).abs() <= tol, "seed {seed}: terminal row {i}: {} vs {}", y_as[i], p.r[i]);
+                }
+            }
+            hard += 1;
+        }
+        compared += 1;
+        by_active_set += (info_as.solver == QpSolver::ActiveSet) as usize;
+        rejected += info_as.kkt_rejections as usize;
+    }
+    eprintln!("{compared} compared ({hard} hard), {no_reference} without a tight reference, {by_active_set} by the active-set solver, {rejected} KKT rejections; worst relative cost excess over the tight reference: active set {worst_as:e}, Clarabel {worst_cl:e}");
+    assert!(no_reference < 20 && compared > 150 && hard > 10 && by_active_set > compared / 2, "{compared} {hard} {by_active_set}");
 }

@@ -117,6 +117,7 @@ fn mpc_info_dict<'py>(py: Python<'py>, r: &MpcInfo) -> PyResult<Bound<'py, PyDic
     d.set_item("iterations", r.iterations)?;
     d.set_item("solver", r.solver.as_str())?;
     d.set_item("clarabel_fallbacks", r.clarabel_fallbacks)?;
+    d.set_item("kkt_rejections", r.kkt_rejections)?;
     d.set_item("hard_certified", r.hard_certified)?;
     d.set_item("build_time", r.build_time)?;
     d.set_item("solve_time", r.solve_time)?;

@@ -106,7 +106,7 @@ pub struct MpcConfig {
     pub horizon: usize,
     /// diag Q, length n, ≥ 0.
     pub q: Vec<f64>,
-    /// diag R, length m, ≥ 0.
+    /// diag R, length m, > 0 (`validate` rejects R_i ≤ 0).
     pub r: Vec<f64>,
     pub u_low: Vec<f64>,
     pub u_high: Vec<f64>,
@@ -162,14 +162,20 @@ impl MpcConfig {
         for (what, v) in [("Q", &self.q), ("R", &self.r), ("u_low", &self.u_low), ("u_high", &self.u_high)] {
             check_finite(what, v)?;
         }
-        for (what, w) in [("Q", &self.q), ("R", &self.r)] {
-            if let Some(i) = w.iter().position(|&v| v < 0.0) {
-                return Err(MakoError::InvalidParameter {
-                    name: format!("{what}[{i}]"),
-                    value: w[i],
-                    reason: "weights must be >= 0".into(),
-                });
-            }
+        if let Some(i) = self.q.iter().position(|&v| v < 0.0) {
+            return Err(MakoError::InvalidParameter { name: format!("Q[{i}]"), value: self.q[i], reason: "weights must be >= 0".into() });
+        }
+        // R > 0: with it every diagonal entry of the condensed Hessian P is positive (for
+        // H ≥ 2 or the first move penalized) and, with the first-move penalty, the Δu term
+        // alone is definite. At R_i = 0, P can be singular (an input Q does not see, such
+        // as the hard problem's last one, has a zero row and column), and the active-set
+        // solver divides by P's diagonal and factors P_FF. Q may be 0 per component.
+        if let Some(i) = self.r.iter().position(|&v| v <= 0.0) {
+            return Err(MakoError::InvalidParameter {
+                name: format!("R[{i}]"),
+                value: self.r[i],
+                reason: "input weights must be > 0 (the Δu penalty keeps the QP's Hessian definite)".into(),
+            });
         }
         if self.u_low.iter().zip(&self.u_high).any(|(lo, hi)| lo > hi) {
             return Err(bad("input box", "u_low must be <= u_high"));

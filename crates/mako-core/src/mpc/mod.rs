@@ -18,7 +18,8 @@
 //!
 //! The active-set solver works on the dense problem (P, q, box, terminal rows) and is
 //! warm-started from the previous plan shifted by one stage; what it does not converge on
-//! within `as_max_iter` goes to Clarabel. The names and settings (`config`) and the solve
+//! within `as_max_iter`, or a point whose relative KKT residual exceeds its tolerance
+//! (`MpcInfo::kkt_rejections`), goes to Clarabel. The names and settings (`config`) and the solve
 //! reports (`status`) live in their own modules, re-exported here.
 //!
 //! Clarabel form: min ½UᵀPU + qᵀU s.t. A U + s = b. Hard: rows [S_H(terminal rows); I; −I]
@@ -265,6 +266,8 @@ impl Mpc {
             if st == AsStatus::Solved && solver.x().iter().all(|v| v.is_finite()) {
                 return (QpStatus::Solved, QpSolver::ActiveSet);
             }
+            // A repeated active set whose point failed the KKT check: not used (counted).
+            info.kkt_rejections += (st == AsStatus::Inaccurate) as u32;
             if which == Problem::Hard && self.cfg.infeasibility_shortcut {
                 let t = Instant::now();
                 // Start the search from the previous plan shifted by one stage.
@@ -353,6 +356,7 @@ impl Mpc {
             iterations: 0,
             solver: self.cfg.solver,
             clarabel_fallbacks: 0,
+            kkt_rejections: 0,
             hard_certified: false,
             build_time: 0.0,
             solve_time: 0.0,

@@ -118,6 +118,10 @@ pub struct MpcInfo {
     pub solver: QpSolver,
     /// Attempts of this step that the active-set solver handed to Clarabel.
     pub clarabel_fallbacks: u32,
+    /// Attempts of this step whose active set repeated but whose point failed the KKT
+    /// check (`AsStatus::Inaccurate`): the point was not used; Clarabel (for the hard
+    /// problem, the infeasibility-certificate search first) decided instead.
+    pub kkt_rejections: u32,
     /// The hard problem was skipped: an earlier certificate proved it infeasible again.
     pub hard_certified: bool,
     /// Forming q and b and pushing data into the solvers (and their first setup).
