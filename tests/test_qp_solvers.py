@@ -90,3 +90,19 @@ def test_wrong_g0_length_is_blamed_on_g0():
     A, B, C = mk.pretrained("grn").mean_operators()
     with pytest.raises(mk.exceptions.ShapeError, match="g0"):
         mk.solve_mpc(A, B, C, np.ones(5), np.zeros(6), np.ones(6), np.full(3, 0.01), -1.0, 1.0)
+
+
+def test_solve_mpc_rejects_nonpositive_input_weight():
+    """R must be > 0 (R = 0 can leave the condensed Hessian singular); Q may be 0 per
+    component. The same rule holds for a Controller's r."""
+    A, B, C = mk.pretrained("grn").mean_operators()
+    h, n = A.shape[0], C.shape[0]
+    args = (A, B, C, np.ones(h), np.zeros(n), np.eye(n)[3])
+    for R in ([0.01, 0.0, 0.01], [0.01, 0.01, -1e-3], np.zeros(3), np.diag([0.0, 0.01, 0.01])):
+        with pytest.raises(mk.exceptions.InvalidParameterError, match=r"R\[[0-2]\]"):
+            mk.solve_mpc(*args, R, -1.0, 1.0)
+    U, info = mk.solve_mpc(*args, [0.01] * 3, -1.0, 1.0)
+    assert U.shape == (16, 3) and info["problem"] == "soft"
+    assert info["kkt_rejections"] == 0 and info["clarabel_fallbacks"] == 0
+    with pytest.raises(mk.exceptions.InvalidParameterError, match=r"R\[1\]"):
+        mk.Controller(mk.pretrained("grn"), "grn", r=[0.01, 0.0, 0.01])

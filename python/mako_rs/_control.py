@@ -158,15 +158,17 @@ def adapt(A: Any, B: Any, C: Any, g_prev: Any, u_prev: Any, g_next: Any, x_next:
 def solve_mpc(A: Any, B: Any, C: Any, g0: Any, ref: Any, Q: Any, R: Any, u_low: Any, u_high: Any,
               u_prev: Any = None, **options: Any) -> tuple[np.ndarray, dict[str, Any]]:
     """Solve the condensed MPC of SPEC §5 once. ``Q``, ``R``: diagonals (or diagonal
-    matrices). ``options``: the MPC's controller options (``horizon``, ``terminal``,
-    ``terminal_components``, ``end_weight``, ``penalize_first_move``, ``max_iter``,
+    matrices); ``Q`` ≥ 0 per component, ``R`` > 0 (``InvalidParameterError`` naming ``R[i]``
+    otherwise: R = 0 can leave the QP's Hessian singular). ``options``: the MPC's controller
+    options (``horizon``, ``terminal``, ``terminal_components``, ``end_weight``, ``penalize_first_move``, ``max_iter``,
     ``solver``, ``as_max_iter``, ``infeasibility_shortcut``, ``tol_gap``, ``tol_feas``:
     ``_core.mpc_option_names()``), keyword only; those not given take the core's one default
     (:func:`controller_option_defaults`). Changed when the options got one home: the default
     terminal is now ``"soft"`` (was ``"hard_then_soft"``) and ``penalize_first_move`` is on
     (was off; with ``u_prev=None`` the first move is penalized against zeros), as for a
     user's plant; pass ``terminal="hard_then_soft", penalize_first_move=False`` for the old
-    behaviour. Returns the plan U (horizon, m) and the solver report."""
+    behaviour. Returns the plan U (horizon, m) and the solver report (``kkt_rejections``:
+    active-set points refused by the KKT check, solved by Clarabel instead)."""
 
     def diag(w: Any) -> list[float]:
         a = np.asarray(w, dtype=float)

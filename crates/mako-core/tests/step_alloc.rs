@@ -1,7 +1,8 @@
 //! The no-allocation promise of the whole control step (encode, adapt, condense, QP with
 //! the active-set solver and the infeasibility re-check), on the shipped models of all
 //! three systems in closed loop with noise on. Steps where the active-set solver handed a
-//! problem to Clarabel are reported and excluded (Clarabel's solve is not ours).
+//! problem to Clarabel are reported and excluded (Clarabel's solve is not ours); so are the
+//! active-set points the KKT check refused (reported, not asserted).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -27,11 +28,12 @@ fn control_step_allocates_nothing() {
         let mut x = vec![0.0; n];
         system.sample_initial_state(&mut Rng::new(3), &mut x);
         let (mut u, mut xn) = (vec![0.0; m], vec![0.0; n]);
-        let (mut checked, mut skipped) = (0, 0);
+        let (mut checked, mut skipped, mut rejected) = (0, 0, 0);
         for k in 0..150 {
             let before = allocs();
             let rep = ctrl.step(&x, &mut u).unwrap();
             let made = allocs() - before;
+            rejected += rep.mpc.kkt_rejections;
             if k >= 2 {
                 if rep.mpc.clarabel_fallbacks == 0 {
                     assert_eq!(made, 0, "{name}: step {k} allocated {made} times ({rep:?})");
@@ -43,7 +45,7 @@ fn control_step_allocates_nothing() {
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        eprintln!("{name}: {checked} steps without allocation, {skipped} with a Clarabel fallback skipped");
+        eprintln!("{name}: {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check");
         assert!(checked > 100, "{name}: only {checked} steps checked");
     }
 }
