@@ -188,7 +188,8 @@ def solve_mpc(a: _F64, b: _F64, c: _F64, g0: _F64, r: _F64, q: list[float], rw: 
 def run_batch(plant: Any, controller: Any, jobs: list[tuple[_F64, _F64 | None, int, int, int]], seed: int = 0,
               noise: bool = True, masscart: float = 1.4, theta_threshold_deg: float = 20.0,
               threads: int | None = None,
-              cancel: CancelToken | None = None) -> tuple[list[list[dict[str, Any]]], bool]: ...
+              cancel: CancelToken | None = None, scenario: str | None = None,
+              scale: list[float] | None = None) -> tuple[list[list[dict[str, Any]]], bool]: ...
 def replay_prediction_error(model: KoopmanModel, episodes: list[tuple[_F64, _F64]], tasks: list[int],
                             law: str, alpha: float, input_weight: float, noise_set: str, eps_w: float,
                             eps_v: float, horizon: int = ..., stride: int = 1, carry_over: bool = True,
