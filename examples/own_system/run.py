@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from mako_rs.report import write_results
 
-    report = write_results(ev, args.out / "evaluation")
+    report = write_results(ev, args.out / "evaluation", force=True)  # this script reruns into its own folder
     figure(ev, args.out / "two_tanks.png")
     print(f"\nreport: {report}\nfigure: {args.out / 'two_tanks.png'}\n"
           f"total {time.perf_counter() - t_start:.0f} s")

@@ -164,7 +164,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     for ev in evs:
         system = ev["config"]["system"]
         out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
-        report = write_results(ev, out, plots=plots and interrupted is None)
+        report = write_results(ev, out, plots=plots and interrupted is None, force=args.force)
         print(f"{system}: report written to {report}")
         _print_summary(ev)
     if interrupted is not None:

@@ -158,16 +158,18 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
     if cfg.episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {cfg.episodes}")
     p = len(system.param_names) or (len(system.train_low) if system.train_low is not None else None)
+    names_ = list(system.param_names) or [f"theta{i}" for i in range(p or 0)]
     for s in cfg.resolved_settings(system):
         if p is not None and len(s) != p:
-            raise ConfigError(f"a {system.name} setting needs {p} parameter(s) {list(system.param_names)}, got {list(s)}")
+            known = f" ({', '.join(names_)})" if system.param_names else " (the length of its training range)"
+            raise ConfigError(f"a {system.name} setting needs {p} parameter(s){known}, got {len(s)}: "
+                              f"[{', '.join(f'{v:g}' for v in s)}]")
         if system.in_training_range(s) is False:
-            names_ = list(system.param_names) or [f"theta{i}" for i in range(len(s))]
-            warnings.warn(
-                f"{system.name} setting {dict(zip(names_, s))} lies outside the training "
-                f"range {dict(zip(names_, zip(system.train_low.tolist(), system.train_high.tolist())))}",  # type: ignore[union-attr]
-                OutOfTrainingRangeWarning, stacklevel=2,
-            )
+            assert system.train_low is not None and system.train_high is not None
+            at = ", ".join(f"{n}={v:g}" for n, v in zip(names_, s))
+            box = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in zip(names_, system.train_low, system.train_high))
+            warnings.warn(f"{system.name} setting {at} lies outside the training range {box}",
+                          OutOfTrainingRangeWarning, stacklevel=2)
 
 
 def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ def _plt() -> Any:
     return plt
 
 
-def _save(plt: Any, fig: Any, path: Path) -> None:
+def _save(plt: Any, fig: Any, path: str | os.PathLike[str]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -46,7 +47,7 @@ def _padded(seqs: list[np.ndarray]) -> np.ndarray:
     return a
 
 
-def stage_costs(ev: dict[str, Any], path: Path) -> None:
+def stage_costs(ev: dict[str, Any], path: str | os.PathLike[str]) -> None:
     """One panel per setting: mean stage cost per step of every method (band: 10–90 %)."""
     plt = _plt()
     k = len(ev["settings"])
@@ -75,7 +76,7 @@ def stage_costs(ev: dict[str, Any], path: Path) -> None:
     _save(plt, fig, path)
 
 
-def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Path) -> None:
+def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: str | os.PathLike[str]) -> None:
     plt = _plt()
     methods = list(ev["results"])
     k = len(ev["settings"])
@@ -96,7 +97,7 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: Pa
     _save(plt, fig, path)
 
 
-def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
+def inputs(ev: dict[str, Any], path: str | os.PathLike[str], setting: int | None = None) -> None:
     """Input trajectories of episode 0 at one setting (default: the last, nominal) against the box."""
     plt = _plt()
     spec = ev["config"].get("spec")  # a user's own system records its spec
@@ -121,7 +122,7 @@ def inputs(ev: dict[str, Any], path: Path, setting: int | None = None) -> None:
     _save(plt, fig, path)
 
 
-def prediction_error(ev: dict[str, Any], path: Path) -> bool:
+def prediction_error(ev: dict[str, Any], path: str | os.PathLike[str]) -> bool:
     """Validation/test prediction error per epoch of the models (paper Fig. 2)."""
     curves = {k: m["metadata"].get("history") for k, m in ev["models"].items()}
     curves = {k: v for k, v in curves.items() if isinstance(v, dict) and v.get("val_pred")}
@@ -144,7 +145,10 @@ def prediction_error(ev: dict[str, Any], path: Path) -> bool:
     return True
 
 
-def all_figures(ev: dict[str, Any], summary: list[dict[str, Any]], out: Path) -> list[tuple[str, str]]:
+def all_figures(ev: dict[str, Any], summary: list[dict[str, Any]], out: str | os.PathLike[str]) -> list[tuple[str, str]]:
+    """Every figure of an evaluation written into the folder ``out`` (a str or path); returns
+    (title, file name) pairs."""
+    out = Path(out)
     figs = []
     stage_costs(ev, out / "stage_costs.png")
     figs.append(("Stage cost per step, every setting and method", "stage_costs.png"))

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mako_rs.evaluation import episode_rows, method_label, regulation_threshold, summarize
+from mako_rs.exceptions import ConfigError
 
 
 def _json_default(o: Any) -> Any:
@@ -23,11 +25,12 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_csv(path: str | os.PathLike[str], rows: list[dict[str, Any]]) -> None:
     """Rows as CSV, the columns in order of first appearance (a row may lack some); written
     next to the target and renamed, so a file is whole or absent. No rows: no file."""
     if not rows:
         return
+    path = Path(path)
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -43,8 +46,16 @@ def _setting_label(ev: dict[str, Any], si: int) -> str:
     return ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], ev["settings"][si]))
 
 
-def write_results(ev: dict[str, Any], out: Path, plots: bool = True) -> Path:
-    """Write everything into ``out``; returns the report path."""
+def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool = True, force: bool = False) -> Path:
+    """Write everything into ``out`` (a str or path); returns the report path. A folder that
+    already holds results (a ``report.md``) is refused unless ``force=True``, as the CLI
+    refuses it without ``--force``."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: exists and is not a directory")
+    if (out / "report.md").exists() and not force:
+        raise ConfigError(f"{out}: already holds results (report.md); pass force=True to overwrite or choose "
+                          "another folder")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(
         {"config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2, default=_json_default))
