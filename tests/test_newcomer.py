@@ -87,3 +87,29 @@ def test_the_cli_prints_a_warning_as_one_plain_line(tmp_path):
     want = "mako: warning: grn setting K=10, b1=0.01 lies outside the training range K in [2, 8], b1 in [3, 7]"
     assert lines == [want], r.stderr
     assert "np.float64" not in r.stderr and "validate(" not in r.stderr
+
+
+# ------------------------------------------------------------------ 3. the command line
+
+
+@pytest.mark.parametrize("args", [["eval", "grn", "--episode", "1"], ["tune", "m.safetensors", "--epis", "1"],
+                                  ["sweep", "s.toml", "--work", "2"], ["dataset", "grn", "--out", "x.npz", "--ou", "y"]])
+def test_abbreviated_options_are_refused(args, tmp_path):
+    """Each would otherwise be taken as --episodes, --episodes, --workers, --out."""
+    for f in ("m.safetensors", "s.toml"):
+        (tmp_path / f).write_text("")
+    r = cli(args, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert f"mako {args[0]}: error: unrecognized arguments: {' '.join(args[-2:])}" in r.stderr, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors", "s.toml"]  # nothing ran
+
+
+@pytest.mark.parametrize("args", [["eval", "grn", "--settings", "abc"], ["eval", "grn", "--episodes", "0"],
+                                  ["nosuch"], [], ["simulate", "grn", "--steps", "x"]])
+def test_a_usage_error_is_one_line_and_a_pointer_to_help(args, tmp_path):
+    r = cli(args, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 2 and ": error: " in lines[0] and "usage:" not in r.stderr, r.stderr
+    prog = "mako" if len(args) < 2 else f"mako {args[0]}"
+    assert lines[1] == f"(see '{prog} --help')"

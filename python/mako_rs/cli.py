@@ -333,6 +333,28 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """No abbreviated options (``--episode`` is not ``--episodes``), and a usage error as one
+    line plus a pointer to ``--help`` (not the whole usage block); exit 2. The subcommands'
+    parsers are of this class too (argparse builds them with the parent's class)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+        self.subcommands: dict[str, argparse.ArgumentParser] = {}
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """An unknown option is reported by the subcommand that was given it."""
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:
+            self.subcommands.get(getattr(ns, "cmd", None) or "", self).error(
+                f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message}\n(see '{self.prog} --help')\n")
+
+
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
     p.add_argument("--settings", type=_settings,
@@ -357,8 +379,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mako", description="meta-adaptive Koopman MPC")
+    ap = _Parser(prog="mako", description="meta-adaptive Koopman MPC")
     sub = ap.add_subparsers(dest="cmd", required=True)
+    ap.subcommands = sub.choices
     pe = sub.add_parser("eval", help="closed-loop evaluation against baselines (SPEC §7)")
     pe.add_argument("system", nargs="?", help=f"{', '.join(SYSTEMS)} or all (or --plant)")
     pe.add_argument("--plant", metavar="REF",

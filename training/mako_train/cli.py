@@ -19,9 +19,18 @@ from pathlib import Path
 from .config import KINDS, PRESETS, SYSTEMS, override, preset, to_dict
 
 
+class _Parser(argparse.ArgumentParser):
+    """As the mako command's: no abbreviated options, a usage error on one line and a
+    pointer to --help (exit 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n(see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mako-train",
+        allow_abbrev=False,
         description="Train a MAKO (or DeSKO-style) Koopman model on a mako dataset and "
         "export it (docs/model_format.md).",
         epilog=__doc__,

@@ -181,3 +181,12 @@ def test_cli_system_mismatch_exits_2(
     np.savez(bad, **dict(_arrays(toy_npz), spec=np.array("nope")))
     assert cli_main(["--data", str(bad), "--out", str(out)]) == 1
     assert "spec is not JSON" in capsys.readouterr().err
+
+
+def test_cli_refuses_abbreviated_options_on_one_line(capsys):
+    """--dat is not --data (issue 20): one line and a pointer to --help, exit 2."""
+    with pytest.raises(SystemExit) as e:
+        cli_main(["--print-config", "--dat"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.splitlines() == ["mako-train: error: unrecognized arguments: --dat",
+                                                    "(see 'mako-train --help')"]
