@@ -4,6 +4,7 @@ the file alone (CLI without SYSTEM), and its model file carries the system's spe
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import mako_train as mt
@@ -190,3 +191,23 @@ def test_cli_refuses_abbreviated_options_on_one_line(capsys):
     assert e.value.code == 2
     assert capsys.readouterr().err.splitlines() == ["mako-train: error: unrecognized arguments: --dat",
                                                     "(see 'mako-train --help')"]
+
+
+def test_the_readme_says_how_many_steps_an_epoch_of_the_quick_preset_has():
+    """README: "12 epochs of up to 400 steps ... ⌈W/b⌉ steps capped at 400, b = ⌈128/N⌉"
+    (issue 20: a smaller dataset gets fewer steps per epoch)."""
+    import re
+
+    from mako_train.config import preset
+    from mako_train.data import TaskBatchSampler, per_task_batch
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    cap = int(re.search(r"quick preset \(12 epochs of up to (\d+) steps", readme).group(1))
+    optim = preset("cartpole", "quick").optim
+    assert cap == optim.max_steps_per_epoch and f"⌈{optim.batch_size}/N⌉" in readme
+    rng = np.random.default_rng(0)
+    b = per_task_batch(optim.batch_size, 10)
+    for w, steps in ((50_000, cap), (2_000, math.ceil(2_000 / b))):
+        windows = [np.arange(w), np.arange(w // 2)]  # the largest task counts
+        assert TaskBatchSampler(windows, b, rng, optim.max_steps_per_epoch).steps_per_epoch == steps
+    assert math.ceil(2_000 / b) < cap
