@@ -4,6 +4,7 @@ that explain themselves, and command-line usage errors on one line."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import warnings
@@ -113,3 +114,103 @@ def test_a_usage_error_is_one_line_and_a_pointer_to_help(args, tmp_path):
     assert len(lines) == 2 and ": error: " in lines[0] and "usage:" not in r.stderr, r.stderr
     prog = "mako" if len(args) < 2 else f"mako {args[0]}"
     assert lines[1] == f"(see '{prog} --help')"
+
+
+# ------------------------------------------------------------------ 2. reports that explain themselves
+
+SPEC = mk.SystemSpec("tank", 1, 1, [-1.0], [1.0], [0.0], [1.0], [0.1], state_names=["h"], input_names=["V"],
+                     param_names=["a"])
+
+
+def fragile_step(x, u, theta, rng):
+    """Blows up from a state above 5 (the second episode's start) or at a > 1."""
+    return np.array([np.inf]) if x[0] > 5.0 or theta[0] > 1.0 else np.array([0.9 * x[0] + 0.1 * u[0]])
+
+
+def every_second_reset():
+    calls = []
+
+    def reset(theta, rng):
+        calls.append(1)
+        return np.array([10.0]) if len(calls) % 3 == 2 else np.array([0.5])
+
+    return reset
+
+
+class Proportional:
+    def step(self, x):
+        return np.clip(-x, -1.0, 1.0)
+
+
+def tank_ev():
+    tank = mk.System(SPEC, fragile_step, every_second_reset(), cost=lambda x, u: float(x[0] ** 2),
+                     regulation_threshold=0.01)
+    return mk.run_episodes(tank, settings=[(0.5,), (2.0,)], methods=(), policies={"p": lambda th: Proportional()},
+                           episodes=3, steps=20, progress=False)
+
+
+def test_means_are_over_finite_episodes_and_no_numpy_warning_reaches_the_terminal(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    from mako_rs.cli import _print_summary
+    from mako_rs.evaluation import method_summary, summarize
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        ev = tank_ev()
+        ev["results"]["p"][0][2]["total_cost"] = float("inf")  # a cost that overflowed, states finite
+        rows = summarize(ev)
+        report = write_results(ev, tmp_path / "r").read_text()
+        _print_summary(ev)
+    ok, bad = rows
+    finite = ev["results"]["p"][0][0]["total_cost"]
+    assert ok["diverged"] == 2 and ok["cost_mean"] == finite and ok["cost_std"] == 0.0
+    assert bad["diverged"] == 3 and np.isnan(bad["cost_mean"])
+    assert method_summary(ev, "p")["mean_cost"] == finite and method_summary(ev, "p")["diverged"] == 5
+    out = capsys.readouterr().out
+    assert not re.search(r"\b(inf|nan)\b", out) and "(diverged 5)" in out
+    assert not re.search(r"\b(inf|nan)\b", report)
+    assert "(diverged 2)" in report and "(diverged 3)" in report
+    assert "on 1 thread." in report
+
+
+def test_input_and_state_names_of_the_spec_in_report_and_figure(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    from mako_rs import plotting
+
+    ev = tank_ev()
+    report = write_results(ev, tmp_path / "r", plots=False).read_text()
+    assert "States: `h`; inputs: `V`; parameters: `a`." in report
+    figs = []
+    monkeypatch.setattr(plotting, "_save", lambda plt, fig, path: figs.append(fig))
+    plotting.inputs(ev, tmp_path / "inputs.png", setting=0)
+    assert [ax.get_ylabel() for ax in figs[0].axes] == ["V"]
+    # a shipped system: its spec's names
+    figs.clear()
+    plotting.inputs(shipped_default_ev(), tmp_path / "inputs2.png")
+    assert [ax.get_ylabel() for ax in figs[0].axes] == list(mk.system_spec("grn").input_names)
+
+
+_SHIPPED: dict = {}
+
+
+def shipped_default_ev():
+    if not _SHIPPED:
+        _SHIPPED["ev"] = mk.run_episodes("grn", methods=("mako_frozen",), episodes=1, steps=5, progress=False)
+    return _SHIPPED["ev"]
+
+
+def test_the_nominal_row_is_labelled_and_a_legend_defines_every_column(tmp_path):
+    ev = shipped_default_ev()
+    text = write_results(ev, tmp_path / "r", plots=False).read_text()
+    nominal = ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], mk.system_info("grn").nominal_params))
+    rows = [ln for ln in text.splitlines() if ln.startswith("| K=")]
+    assert len(rows) == 3 * len(ev["settings"])  # three tables, one row per setting
+    assert [r for r in rows if "(nominal)" in r] == [r for r in rows if r.startswith(f"| {nominal} (nominal) |")]
+    assert len([r for r in rows if "(nominal)" in r]) == 3
+    legend = text[text.index("### Columns"):text.index("## Models")]
+    for term in ("setting", "(nominal)", "cumulative cost", "diverged", "term.", "tail stage cost", "regulated",
+                 "collapsed", "hard / soft / fallback steps", "Clarabel fallbacks", "guard fallbacks", "step time"):
+        assert f"**{term}**" in legend, term
+    # a user's settings are not labelled nominal
+    text2 = write_results(tank_ev(), tmp_path / "u", plots=False).read_text()
+    assert "(nominal)" not in text2

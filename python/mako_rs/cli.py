@@ -175,16 +175,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _print_summary(ev: dict[str, Any]) -> None:
-    from mako_rs.evaluation import method_label, summarize
+    """Per method: cumulative cost over the episodes that ended finite (and how many did
+    not), settings regulated, collapsed episodes, step time."""
+    from mako_rs.evaluation import finite_stat, method_label, method_summary, summarize
 
     rows = summarize(ev)
     for m in ev["results"]:
         rs = [r for r in rows if r["method"] == m]
-        costs = [e["total_cost"] for per in ev["results"][m] for e in per]
-        print(f"  {method_label(m):<12} cumulative cost median {np.median(costs):9.4g} mean {np.mean(costs):9.4g}"
-              f"   settings regulated {sum(r['regulated'] for r in rs):2d}/{len(rs)}"
-              f"   collapsed {sum(r['collapsed'] for r in rs)}/{len(costs)}"
-              f"   step time median {np.median([r['t_median_ms'] for r in rs]):.3f} ms")
+        ms = method_summary(ev, m)
+        judged = [r["regulated"] for r in rs if r["regulated"] is not None]
+        regulated = f"{sum(judged):2d}/{len(rs)}" if judged else " —"
+        print(f"  {method_label(m):<12} cumulative cost median {ms['median_cost']:9.4g} mean {ms['mean_cost']:9.4g}"
+              + (f" (diverged {ms['diverged']})" if ms["diverged"] else "")
+              + f"   settings regulated {regulated}"
+              f"   collapsed {ms['collapsed']}/{ms['episodes']}"
+              f"   step time median {finite_stat(np.median, [r['t_median_ms'] for r in rs]):.3f} ms")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mako_rs._plant import system_info
-from mako_rs.evaluation import method_label
+from mako_rs.evaluation import method_label, setting_label
 
 COLORS = {"mako": "tab:blue", "mako_robust": "tab:green", "mako_frozen": "tab:gray", "desko": "tab:red"}
 _OTHER = ("tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
@@ -35,12 +36,8 @@ def _save(plt: Any, fig: Any, path: str | os.PathLike[str]) -> None:
     plt.close(fig)
 
 
-def _label(ev: dict[str, Any], si: int) -> str:
-    return ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], ev["settings"][si]))
-
-
 def _padded(seqs: list[np.ndarray]) -> np.ndarray:
-    T = max(len(s) for s in seqs)
+    T = max((len(s) for s in seqs), default=0)
     a = np.full((len(seqs), T), np.nan)
     for i, s in enumerate(seqs):
         a[i, : len(s)] = s
@@ -59,13 +56,16 @@ def stage_costs(ev: dict[str, Any], path: str | os.PathLike[str]) -> None:
         for method, per_setting in ev["results"].items():
             c = _padded([np.asarray(e["costs"]) for e in per_setting[si]])
             t = np.arange(1, c.shape[1] + 1)
-            with np.errstate(all="ignore"):
+            if c.shape[1] == 0:  # every episode diverged at its first step
+                continue
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # steps that no episode reached
                 mean = np.nanmean(c, 0)
                 lo, hi = np.nanpercentile(c, 10, 0), np.nanpercentile(c, 90, 0)
             ax.plot(t, mean, color=color(method), lw=1.2, label=method_label(method))
             ax.fill_between(t, lo, hi, color=color(method), alpha=0.15, lw=0)
         ax.set_yscale("log")
-        ax.set_title(_label(ev, si), fontsize=8)
+        ax.set_title(setting_label(ev, si), fontsize=8)
         ax.tick_params(labelsize=7)
     for j in range(k, rows * cols):
         axes[j // cols][j % cols].axis("off")
@@ -89,7 +89,7 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: st
         std = [by[(m, si)]["cost_std"] for si in range(k)]
         ax.bar(x, mean, w, yerr=std, color=color(m), label=method_label(m), capsize=2)
     ax.set_xticks(np.arange(k))
-    ax.set_xticklabels([_label(ev, si).replace(", ", "\n") for si in range(k)], fontsize=7)
+    ax.set_xticklabels([setting_label(ev, si).replace(", ", "\n") for si in range(k)], fontsize=7)
     ax.set_yscale("log")
     ax.set_ylabel("cumulative cost")
     ax.legend(fontsize=7)
@@ -100,25 +100,28 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: st
 def inputs(ev: dict[str, Any], path: str | os.PathLike[str], setting: int | None = None) -> None:
     """Input trajectories of episode 0 at one setting (default: the last, nominal) against the box."""
     plt = _plt()
+    from mako_rs.report import spec_names
+
     spec = ev["config"].get("spec")  # a user's own system records its spec
     if spec is None:
         info = system_info(ev["config"]["system"])
         m, u_low, u_high = info.m, info.u_low, info.u_high
     else:
         m, u_low, u_high = spec["input_dim"], spec["u_low"], spec["u_high"]
+    names = spec_names(ev)[1]
     si = len(ev["settings"]) - 1 if setting is None else setting
     fig, axes = plt.subplots(m, 1, figsize=(7, 1.9 * m + 0.6), squeeze=False, sharex=True)
     for i in range(m):
         ax = axes[i][0]
         for method, per_setting in ev["results"].items():
-            u = np.asarray(per_setting[si][0]["inputs"])
+            u = np.asarray(per_setting[si][0]["inputs"], dtype=float).reshape(-1, m)
             ax.plot(np.arange(len(u)), u[:, i], color=color(method), lw=1, label=method_label(method))
         for b in (u_low[i], u_high[i]):
             ax.axhline(b, color="k", ls="--", lw=0.8)
-        ax.set_ylabel(f"u{i + 1}", fontsize=8)
+        ax.set_ylabel(names[i], fontsize=8)
     axes[0][0].legend(fontsize=7, ncol=4)
     axes[-1][0].set_xlabel("control step")
-    fig.suptitle(f"{ev['config']['system']}: inputs, episode 0 at {_label(ev, si)} (dashed: bounds)", fontsize=10)
+    fig.suptitle(f"{ev['config']['system']}: inputs, episode 0 at {setting_label(ev, si)} (dashed: bounds)", fontsize=10)
     _save(plt, fig, path)
 
 

@@ -11,7 +11,16 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs.evaluation import episode_rows, method_label, regulation_threshold, summarize
+from mako_rs.evaluation import (
+    COLLAPSE_FACTOR,
+    ended_finite,
+    episode_rows,
+    finite_stat,
+    method_label,
+    regulation_threshold,
+    setting_label,
+    summarize,
+)
 from mako_rs.exceptions import ConfigError
 
 
@@ -40,10 +49,6 @@ def write_csv(path: str | os.PathLike[str], rows: list[dict[str, Any]]) -> None:
         w.writeheader()
         w.writerows(rows)
     tmp.replace(path)
-
-
-def _setting_label(ev: dict[str, Any], si: int) -> str:
-    return ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], ev["settings"][si]))
 
 
 def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool = True, force: bool = False) -> Path:
@@ -96,6 +101,69 @@ def _stack(seqs: list[np.ndarray]) -> np.ndarray:
     return a
 
 
+def _g(v: float, fmt: str) -> str:
+    """A number in the tables; a dash where no episode gave one (NaN)."""
+    return "—" if v is None or not np.isfinite(v) else format(v, fmt)
+
+
+def _threads(k: int) -> str:
+    return f"{k} thread" if k == 1 else f"{k} threads"
+
+
+def _regulated_count(rs: list[dict[str, Any]]) -> str:
+    """Settings regulated out of those judged ("—" for a system without a threshold)."""
+    judged = [r["regulated"] for r in rs if r["regulated"] is not None]
+    return f"{sum(judged)} / {len(rs)}" if judged else "—"
+
+
+def spec_names(ev: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """The state and input names of the evaluated system: a user's from the spec the
+    evaluation recorded, a shipped system's from its spec."""
+    spec = ev["config"].get("spec")
+    if spec is None:
+        from mako_rs._system import system_spec
+
+        s = system_spec(ev["config"]["system"])
+        return list(s.state_names), list(s.input_names)
+    n, m = spec["state_dim"], spec["input_dim"]
+    return (list(spec.get("state_names") or [f"x{i}" for i in range(n)]),
+            list(spec.get("input_names") or [f"u{i}" for i in range(m)]))
+
+
+def _names_line(ev: dict[str, Any]) -> str:
+    states, inputs = spec_names(ev)
+    return (f"States: {', '.join(f'`{s}`' for s in states)}; inputs: {', '.join(f'`{u}`' for u in inputs)}; "
+            f"parameters: {', '.join(f'`{p}`' for p in ev['param_names'])}.")
+
+
+def _legend(cfg: dict[str, Any], thr: float | None) -> list[str]:
+    """What every column of the tables above means (evaluation.py, docs/glossary.md)."""
+    judged = (f"below the regulation threshold {thr:g}" if thr is not None
+              else "below the regulation threshold (none given for this system: not judged)")
+    nominal = (" **(nominal)** marks the nominal parameters, evaluated after the 9-point grid (they may repeat a "
+               "grid point).") if cfg.get("default_settings") else ""
+    return [
+        "### Columns",
+        "",
+        f"- **setting**: the plant's parameter values.{nominal}",
+        ("- **cumulative cost**: the sum of the stage costs over an episode; mean, std and median over the "
+        "episodes that ended finite. **diverged**: episodes whose state or cumulative cost became non-finite "
+        "(left out of the means). **term.**: episodes that ended early (the plant's done condition)."),
+        (f"- **tail stage cost**: the mean stage cost over the last 10 % of an episode's steps (100 for an episode "
+        f"that terminated or diverged); median over episodes, the mean in parentheses. **regulated**: an episode "
+        f"whose tail cost is {judged}; a setting is regulated when its median episode is (✗: not regulated)."),
+        (f"- **collapsed**: an episode that terminated early, diverged, or whose tail cost exceeds "
+        f"{COLLAPSE_FACTOR:g} × the threshold: the controller lost the plant, not merely regulated it poorly."),
+        ("- **hard / soft / fallback steps**: the share of control steps solved as the hard problem (terminal "
+        "equality), as the soft problem (terminal cost instead), and the number of fallback steps (no problem "
+        "gave a plan: the rest of the previous plan, or the last input, was applied)."),
+        ("- **Clarabel fallbacks**: QPs the active-set solver handed to Clarabel. **guard fallbacks**: steps at "
+        "which the guard dropped the adapted operators for the model's mean operators."),
+        ("- **step time**: the controller's time per control step (adaptation and MPC), median and 99th "
+        "percentile."),
+    ]
+
+
 def _noise(cfg: dict[str, Any]) -> str:
     """The shipped plants' noise switch; a user's plant (run from Python) has its own."""
     noise = cfg.get("noise")
@@ -111,9 +179,11 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         (f"{len(ev['settings'])} parameter settings × {cfg['episodes']} episodes × {len(methods)} methods, "
         f"{cfg['steps']} steps per episode, process noise {_noise(cfg)}, seed {cfg['seed']}. "
         f"Same initial states for every method (see `config.json`). Wall time {cfg['wall_seconds']:.1f} s "
-        f"on {cfg.get('threads', 1)} threads."),
+        f"on {_threads(cfg.get('threads', 1))}."),
         "",
-        "## Cumulative cost (mean ± std over episodes)",
+        _names_line(ev),
+        "",
+        "## Cumulative cost (mean ± std over the episodes that ended finite)",
         "",
         "| setting | " + " | ".join(method_label(m) for m in methods) + " |",
         "|---|" + "---|" * len(methods),
@@ -123,49 +193,52 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
         cells = []
         for m in methods:
             r = by[(m, si)]
-            cell = f"{r['cost_mean']:.4g} ± {r['cost_std']:.2g}"
+            cell = f"{_g(r['cost_mean'], '.4g')} ± {_g(r['cost_std'], '.2g')}"
             if r["termination_rate"] > 0:
                 cell += f" (term. {100 * r['termination_rate']:.0f} %)"
             if r["diverged"]:
                 cell += f" (diverged {r['diverged']})"
             cells.append(cell)
-        lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {setting_label(ev, si)} | " + " | ".join(cells) + " |")
     thr = regulation_threshold(cfg["system"], cfg)
-    lines += ["", "## Cumulative cost, median over episodes [collapsed episodes]", "",
+    lines += ["", "## Cumulative cost, median over the episodes that ended finite [collapsed episodes]", "",
               "| setting | " + " | ".join(method_label(m) for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
     for si in range(len(ev["settings"])):
         cells = []
         for m in methods:
             r = by[(m, si)]
-            cells.append(f"{r['cost_median']:.4g}" + (f" [{r['collapsed']}]" if r["collapsed"] else ""))
-        lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
+            cells.append(_g(r["cost_median"], ".4g") + (f" [{r['collapsed']}]" if r["collapsed"] else ""))
+        lines.append(f"| {setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", ("## Tail stage cost (mean over the last 10 % of steps): median over episodes "
               + (f"(mean); regulated below {thr:g}" if thr is not None else "(mean)")), "",
               "| setting | " + " | ".join(method_label(m) for m in methods) + " |",
               "|---|" + "---|" * len(methods)]
     for si in range(len(ev["settings"])):
-        cells = [f"{by[(m, si)]['final_cost_median']:.3g} ({by[(m, si)]['final_cost']:.3g})"
+        cells = [f"{_g(by[(m, si)]['final_cost_median'], '.3g')} ({_g(by[(m, si)]['final_cost'], '.3g')})"
                  + (" ✗" if by[(m, si)]["regulated"] is False else "") for m in methods]
-        lines.append(f"| {_setting_label(ev, si)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {setting_label(ev, si)} | " + " | ".join(cells) + " |")
     lines += ["", "## Per method, over all settings", "",
               ("| method | mean cost | median of setting medians | settings regulated | collapsed episodes | "
-               "early-termination rate | hard / soft / fallback steps | Clarabel fallbacks | guard fallbacks | "
-               "step time median / p99 (ms) |"),
-              "|---|---|---|---|---|---|---|---|---|---|"]
+               "diverged episodes | early-termination rate | hard / soft / fallback steps | Clarabel fallbacks | "
+               "guard fallbacks | step time median / p99 (ms) |"),
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in methods:
         rs = [r for r in summary if r["method"] == m]
+        finite = [e["total_cost"] for per in ev["results"][m] for e in per if ended_finite(e)]
         lines.append(
-            f"| {method_label(m)} | {np.mean([r['cost_mean'] for r in rs]):.4g} | "
-            f"{np.median([r['cost_median'] for r in rs]):.4g} | "
-            f"{sum(r['regulated'] for r in rs)} / {len(rs)} | "
+            f"| {method_label(m)} | {_g(finite_stat(np.mean, finite), '.4g')} | "
+            f"{_g(finite_stat(np.median, [r['cost_median'] for r in rs]), '.4g')} | "
+            f"{_regulated_count(rs)} | "
             f"{sum(r['collapsed'] for r in rs)} / {sum(r['episodes'] for r in rs)} | "
+            f"{sum(r['diverged'] for r in rs)} | "
             f"{100 * np.mean([r['termination_rate'] for r in rs]):.0f} % | "
             f"{100 * np.mean([r['hard_frac'] for r in rs]):.1f} % / {100 * np.mean([r['soft_frac'] for r in rs]):.1f} % / "
             f"{sum(r['fallbacks'] for r in rs)} | {sum(r['clarabel_fallbacks'] for r in rs)} | "
             f"{sum(r.get('guard_resets', 0) for r in rs)} | "
-            f"{np.median([r['t_median_ms'] for r in rs]):.3f} / {np.max([r['t_p99_ms'] for r in rs]):.3f} |")
-    lines += ["", "## Models", ""]
+            f"{_g(finite_stat(np.median, [r['t_median_ms'] for r in rs]), '.3f')} / "
+            f"{_g(finite_stat(np.max, [r['t_p99_ms'] for r in rs]), '.3f')} |")
+    lines += ["", *_legend(cfg, thr), "", "## Models", ""]
     for kind, info in ev["models"].items():
         for mi in info.get("all", [info]):
             met = mi["metadata"].get("metrics", {})
