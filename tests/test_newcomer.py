@@ -214,3 +214,12 @@ def test_the_nominal_row_is_labelled_and_a_legend_defines_every_column(tmp_path)
     # a user's settings are not labelled nominal
     text2 = write_results(tank_ev(), tmp_path / "u", plots=False).read_text()
     assert "(nominal)" not in text2
+
+
+def test_the_tuning_warning_names_the_kept_options_plainly():
+    from mako_rs import tuning
+
+    record = {"eligible": False, "ratio_max": 1.5, "chosen": {"alpha": 0.3, "input_weight": 1.0, "terminal": "soft"}}
+    with pytest.warns(tuning.TuningWarning) as w:
+        tuning._conclude(type("M", (), {"path": "m.safetensors"})(), record, write=False)
+    assert "kept the least harmful alpha=0.3, input_weight=1, terminal=soft --" in str(w[0].message)

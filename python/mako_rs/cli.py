@@ -312,7 +312,7 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from mako_rs._model import KoopmanModel
-    from mako_rs.tuning import format_table, tune_adaptation, tune_from_replay
+    from mako_rs.tuning import format_table, plain_options, tune_adaptation, tune_from_replay
 
     model = KoopmanModel.load(args.model)
     settings = None if args.settings is None else [[float(v) for v in s.split(",")] for s in args.settings.split(";")]
@@ -329,7 +329,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
                               steps=args.steps, seed=args.seed, write=not args.no_write, progress=not args.no_progress)
     table = format_table(rec)
     print(table)
-    print(f"\nchosen {rec['chosen']} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
+    print(f"\nchosen {plain_options(rec['chosen'])} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
           f"geometric-mean ratio to MAKO-frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
           + ("" if rec["eligible"] else " -- NO candidate was as good as frozen everywhere")
           + ("" if args.no_write else f"; recorded in {args.model}"))

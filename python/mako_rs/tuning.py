@@ -276,10 +276,15 @@ def _conclude(model: KoopmanModel, record: dict[str, Any], write: bool) -> None:
     if not record["eligible"]:
         warnings.warn(
             f"{model.path}: no candidate was as good as MAKO-frozen at every setting (best worst-setting ratio "
-            f"{record['ratio_max']:.2f}); kept the least harmful {record['chosen']} -- consider adaptation='none' "
+            f"{record['ratio_max']:.2f}); kept the least harmful {plain_options(record['chosen'])} -- consider adaptation='none' "
             "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=3)
     if write:
         write_tuning(model.path, record)
+
+
+def plain_options(options: dict[str, Any]) -> str:
+    """``alpha=0.3, input_weight=1, terminal=soft``: options as a message shows them."""
+    return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in options.items())
 
 
 def format_table(record: dict[str, Any]) -> str:
