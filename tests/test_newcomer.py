@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
@@ -223,3 +224,33 @@ def test_the_tuning_warning_names_the_kept_options_plainly():
     with pytest.warns(tuning.TuningWarning) as w:
         tuning._conclude(type("M", (), {"path": "m.safetensors"})(), record, write=False)
     assert "kept the least harmful alpha=0.3, input_weight=1, terminal=soft --" in str(w[0].message)
+
+
+ONE = mk.SystemSpec("one_param", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[1.0], q=[1.0], r=0.01,
+                    terminal="soft", param_names=["a"])
+
+
+def test_the_cli_takes_settings_of_a_one_parameter_plant_and_names_a_wrong_count(tmp_path):
+    import json
+
+    from model_factory import write_model
+
+    meta = {"task_params": json.dumps([[0.9]]), "spec": ONE.to_json(), "system": ONE.name}
+    model = write_model(tmp_path / "one.safetensors", ONE.name, [(np.eye(1), np.zeros(1))], np.array([[[0.9]]]),
+                        np.array([[[0.4]]]), np.ones((1, 1, 1)), np.zeros(1), np.ones(1), np.zeros(1), np.ones(1),
+                        metadata=meta)
+    (tmp_path / "one_plant.py").write_text(
+        "import mako_rs as mk\nimport numpy as np\n"
+        "from test_newcomer import ONE as SPEC\n"
+        "PLANT = mk.System(SPEC, lambda x, u, th, rng: th[0] * x + 0.4 * np.clip(u, -1, 1), "
+        "lambda th, rng: np.zeros(1), settings=[(0.9,)])\n")
+    base = ["eval", "--plant", f"{tmp_path / 'one_plant.py'}:PLANT", "--mako-model", str(model), "--methods",
+            "mako_frozen", "--episodes", "1", "--steps", "5", "--no-plots", "--no-progress"]
+    env_cwd = str(Path(__file__).parent)
+    r = cli([*base, "--settings", "0.9;0.8", "--out", str(tmp_path / "a")], cwd=env_cwd)
+    assert r.returncode == 0, r.stderr
+    r = cli([*base, "--settings", "0.9,0.4", "--out", str(tmp_path / "b")], cwd=env_cwd)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("mako: error: --settings: a one_param setting needs 1 parameter(s) (a), got 2: "
+                                "[0.9, 0.4]")
+    assert not (tmp_path / "b").exists()

@@ -19,9 +19,10 @@ from mako_rs.exceptions import MakoError
 DEMO_SYSTEM = "cartpole"
 
 
-def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
+def _settings(text: str | None) -> tuple[tuple[float, ...], ...] | None:
     """"0.1,0.5;0.15,0.75" -> ((0.1, 0.5), (0.15, 0.75)); an argparse type (bad text is a
-    usage error, exit 2, one line)."""
+    usage error, exit 2, one line). The count per setting is the system's (checked by
+    :func:`_check_settings` once the system is known)."""
     if not text:
         return None
     out = []
@@ -30,11 +31,26 @@ def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
             vals = [float(v) for v in part.replace(" ", "").split(",") if v]
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"bad setting {part!r}: expected two numbers 'p0,p1', settings separated by ';'") from None
-        if len(vals) != 2 or not all(np.isfinite(vals)):
-            raise argparse.ArgumentTypeError(f"bad setting {part!r}: expected two finite numbers 'p0,p1'")
+                f"bad setting {part!r}: expected numbers 'p0,p1,...', settings separated by ';'") from None
+        if not vals or not all(np.isfinite(vals)):
+            raise argparse.ArgumentTypeError(f"bad setting {part!r}: expected finite numbers 'p0,p1,...'")
         out.append(tuple(vals))
-    return tuple(out)  # type: ignore[return-value]
+    if len({len(s) for s in out}) > 1:
+        raise argparse.ArgumentTypeError(f"settings of different lengths {[len(s) for s in out]}: every setting "
+                                         "gives every parameter")
+    return tuple(out)
+
+
+def _check_settings(system: Any, settings: Any) -> None:
+    """--settings against the system's parameter count, before any work."""
+    from mako_rs._plant import resolve_system
+    from mako_rs.evaluation import check_settings
+
+    if settings:
+        try:
+            check_settings(resolve_system(system), settings)
+        except MakoError as e:
+            raise MakoError(f"--settings: {e}") from None
 
 
 def _int_at_least(lo: int):
@@ -152,6 +168,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             raise MakoError(f"unknown system {s!r}; valid systems are {', '.join(SYSTEMS)} or all")
     out_root = Path(args.out)
     cfgs = [_eval_config(system, args) for system in systems]
+    for c in cfgs:
+        _check_settings(c.system, args.settings)
     _prepare_out(out_root, args.force)
     plots = _plots_available(not args.no_plots)
     interrupted = None
@@ -315,7 +333,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from mako_rs.tuning import format_table, plain_options, tune_adaptation, tune_from_replay
 
     model = KoopmanModel.load(args.model)
-    settings = None if args.settings is None else [[float(v) for v in s.split(",")] for s in args.settings.split(";")]
+    settings = None if args.settings is None else [list(s) for s in args.settings]
     if args.replay:
         rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
     elif args.plant:
@@ -363,7 +381,7 @@ class _Parser(argparse.ArgumentParser):
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
     p.add_argument("--settings", type=_settings,
-                   help='parameter settings "p0,p1;p0,p1;..." (default: 9-point grid + nominal)')
+                   help='parameter settings "p0,p1;p0,p1;...", one value per parameter (default: 9-point grid + nominal)')
     p.add_argument("--episodes", type=_POSITIVE, help="episodes per setting (default 10)")
     p.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: the system's episode length)")
     p.add_argument("--seed", type=_NONNEG)
@@ -425,7 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "RESETS or reset (and optionally cost, done, REGULATED)")
     pt.add_argument("--replay", type=_existing_file, help="no simulator: score by the replayed prediction error on "
                     "this dataset's test episodes (weaker than closed loop)")
-    pt.add_argument("--settings", help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
+    pt.add_argument("--settings", type=_settings,
+                    help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
     pt.add_argument("--episodes", type=_POSITIVE, default=2, help="episodes per setting and start protocol")
     pt.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: shipped episode length; 200)")
     pt.add_argument("--law", choices=("robust", "nominal"), default="robust")

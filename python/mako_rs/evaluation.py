@@ -168,6 +168,18 @@ def _policy_factory(ref: Any, method: str) -> Any:
     return obj
 
 
+def check_settings(system: System, settings: Any) -> None:
+    """Every setting has the system's number of parameters (its ``param_names``, else the
+    length of its training range; not checked when neither is known): a ConfigError
+    naming the count otherwise."""
+    p = len(system.param_names) or (len(system.train_low) if system.train_low is not None else None)
+    for s in settings:
+        if p is not None and len(s) != p:
+            known = f" ({', '.join(system.param_names)})" if system.param_names else " (the length of its training range)"
+            raise ConfigError(f"a {system.name} setting needs {p} parameter(s){known}, got {len(s)}: "
+                              f"[{', '.join(f'{v:g}' for v in s)}]")
+
+
 def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
     system = cfg.resolved_system()
     names = [*METHODS, *cfg.policies, *(p for p in (policies or {}) if p not in cfg.policies)]
@@ -181,13 +193,10 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
         raise ConfigError("no method selected")
     if cfg.episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {cfg.episodes}")
-    p = len(system.param_names) or (len(system.train_low) if system.train_low is not None else None)
-    names_ = list(system.param_names) or [f"theta{i}" for i in range(p or 0)]
-    for s in cfg.resolved_settings(system):
-        if p is not None and len(s) != p:
-            known = f" ({', '.join(names_)})" if system.param_names else " (the length of its training range)"
-            raise ConfigError(f"a {system.name} setting needs {p} parameter(s){known}, got {len(s)}: "
-                              f"[{', '.join(f'{v:g}' for v in s)}]")
+    settings = cfg.resolved_settings(system)
+    check_settings(system, settings)
+    names_ = list(system.param_names) or [f"theta{i}" for i in range(len(settings[0]) if settings else 0)]
+    for s in settings:
         if system.in_training_range(s) is False:
             assert system.train_low is not None and system.train_high is not None
             at = ", ".join(f"{n}={v:g}" for n, v in zip(names_, s))
