@@ -254,3 +254,13 @@ def test_the_cli_takes_settings_of_a_one_parameter_plant_and_names_a_wrong_count
     assert r.stderr.strip() == ("mako: error: --settings: a one_param setting needs 1 parameter(s) (a), got 2: "
                                 "[0.9, 0.4]")
     assert not (tmp_path / "b").exists()
+
+
+def test_a_user_policy_that_loses_control_gets_no_advice_meant_for_mako():
+    from mako_rs._diagnose import CollapseWarning
+
+    with pytest.warns(CollapseWarning) as w:
+        tank_ev()
+    msgs = [str(x.message) for x in w if issubclass(x.category, CollapseWarning)]
+    assert msgs == ["tank: p lost control in 1 of 3 episodes at setting 0 (a=0.5), e.g. diverged",
+                    "tank: p lost control in 3 of 3 episodes at setting 1 (a=2), e.g. diverged"]

@@ -80,8 +80,11 @@ def warn_collapses(ev: dict[str, Any], u_low: Any, u_high: Any, threshold: float
                 continue
             setting = ", ".join(f"{n}={v:g}" for n, v in zip(names, ev["settings"][si])) or str(ev["settings"][si])
             common = max(set(reasons), key=reasons.count)
-            advice = _ADVICE_FIXED if method in ("mako_frozen", "desko") else _ADVICE_ADAPTIVE
+            # advice for the MAKO methods; a user's policy is the user's to fix
+            advice = {"mako_frozen": _ADVICE_FIXED, "desko": _ADVICE_FIXED, "mako": _ADVICE_ADAPTIVE,
+                      "mako_robust": _ADVICE_ADAPTIVE}.get(method)
             warnings.warn(f"{ev['config']['system']}: {method} lost control in {len(reasons)} of {len(eps)} episodes at "
-                          f"setting {si} ({setting}), e.g. {common}; {advice}", CollapseWarning, stacklevel=3)
+                          f"setting {si} ({setting}), e.g. {common}" + (f"; {advice}" if advice else ""),
+                          CollapseWarning, stacklevel=3)
             issued += 1
     return issued
