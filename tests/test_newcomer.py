@@ -264,3 +264,19 @@ def test_a_user_policy_that_loses_control_gets_no_advice_meant_for_mako():
     msgs = [str(x.message) for x in w if issubclass(x.category, CollapseWarning)]
     assert msgs == ["tank: p lost control in 1 of 3 episodes at setting 0 (a=0.5), e.g. diverged",
                     "tank: p lost control in 3 of 3 episodes at setting 1 (a=2), e.g. diverged"]
+
+
+def test_sweep_tables_are_over_the_episodes_that_ended_finite():
+    from mako_rs.sweep.report import cell_rows, marginals
+
+    def row(cost, diverged=False):
+        return {"cell": "c", "system": "grn", "method": "mako", "alpha": 0.1, "total_cost": cost, "final_cost": 1.0,
+                "diverged": diverged, "collapsed": diverged, "regulated": not diverged}
+
+    rows = [row(1.0), row(3.0), row(float("inf")), row(0.5, diverged=True)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        (c,) = cell_rows(rows)
+        ((_, m),) = marginals(rows, "alpha")[("grn", "mako")]
+    assert (c["median_cost"], c["mean_cost"], c["diverged"], c["episodes"]) == (2.0, 2.0, 2, 4)
+    assert m["median"] == 2.0 and m["episodes"] == 4

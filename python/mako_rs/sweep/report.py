@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs.evaluation import finite_stat
 from mako_rs.report import write_csv
 from mako_rs.sweep.identity import Cell
 from mako_rs.sweep.spec import SPECIAL_KEYS, fmt_value
@@ -42,20 +43,26 @@ def table(cells: list[Cell], root: Path) -> list[dict[str, Any]]:
 
 
 def cell_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per cell and method: median/mean cumulative cost, collapsed and regulated
-    episodes."""
+    """One row per cell and method: median/mean cumulative cost over the episodes that
+    ended finite (``diverged``: how many did not), collapsed and regulated episodes."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["cell"], r["method"]), []).append(r)
     out = []
     for rs in groups.values():
-        costs = np.array([r["total_cost"] for r in rs], dtype=float)
+        costs = _finite_costs(rs)
         head = {k: v for k, v in rs[0].items() if k in ("cell", "system", "method") or k not in _EPISODE_KEYS}
-        out.append({**head, "episodes": len(rs), "median_cost": float(np.median(costs)),
-                    "mean_cost": float(costs.mean()), "median_final_cost": float(np.median([r["final_cost"] for r in rs])),
+        out.append({**head, "episodes": len(rs), "median_cost": finite_stat(np.median, costs),
+                    "mean_cost": finite_stat(np.mean, costs), "diverged": len(rs) - len(costs),
+                    "median_final_cost": float(np.median([r["final_cost"] for r in rs])),
                     "collapsed": int(sum(bool(r["collapsed"]) for r in rs)),
                     "regulated": int(sum(bool(r["regulated"]) for r in rs))})
     return out
+
+
+def _finite_costs(rs: list[dict[str, Any]]) -> list[float]:
+    """The cumulative costs of the episodes that ended finite."""
+    return [float(r["total_cost"]) for r in rs if not r["diverged"] and np.isfinite(float(r["total_cost"]))]
 
 
 _EPISODE_KEYS = {"setting", "model", "episode", "total_cost", "final_cost", "steps", "terminated", "diverged",
@@ -79,7 +86,8 @@ def _key(v: Any) -> Any:
 
 def marginals(rows: list[dict[str, Any]], option: str) -> dict[tuple[str, str], list[tuple[Any, dict[str, float]]]]:
     """(system, method) -> [(value, {median, q25, q75, collapsed, episodes})] over the
-    episodes of every cell with that value of ``option``, the other options pooled."""
+    episodes of every cell with that value of ``option``, the other options pooled (the
+    cost quantiles over the episodes that ended finite)."""
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     vals: dict[str, Any] = {}
     for r in rows:
@@ -90,9 +98,10 @@ def marginals(rows: list[dict[str, Any]], option: str) -> dict[tuple[str, str], 
         groups.setdefault((r["system"], r["method"], k), []).append(r)
     out: dict[tuple[str, str], list[tuple[Any, dict[str, float]]]] = {}
     for (system, method, k), rs in groups.items():
-        c = np.array([r["total_cost"] for r in rs], dtype=float)
+        c = _finite_costs(rs)
         out.setdefault((system, method), []).append((vals[k], {
-            "median": float(np.median(c)), "q25": float(np.percentile(c, 25)), "q75": float(np.percentile(c, 75)),
+            "median": finite_stat(np.median, c), "q25": finite_stat(lambda a: np.percentile(a, 25), c),
+            "q75": finite_stat(lambda a: np.percentile(a, 75), c),
             "collapsed": int(sum(bool(r["collapsed"]) for r in rs)), "episodes": len(rs)}))
     for v in out.values():
         v.sort(key=lambda t: _key(t[0]))
@@ -142,7 +151,7 @@ def markdown(name: str, rows: list[dict[str, Any]], cells: list[Cell], options: 
               f"{stats.get('wall_seconds', 0.0):.1f} s, {stats.get('skipped', 0)} already finished. "
               "Resolved specification: `sweep_spec.json`."), ""]
     for opt in options:
-        lines += [f"## {opt}", "", "Median cumulative cost [IQR] (collapsed / episodes), other swept options pooled.", "",
+        lines += [f"## {opt}", "", "Median cumulative cost [IQR] over the episodes that ended finite (collapsed / episodes), other swept options pooled.", "",
                   "| system | method | " + opt + " | median | IQR | collapsed |", "|---|---|---|---|---|---|"]
         for (system, method), pts in sorted(marginals(rows, opt).items()):
             for v, s in pts:
