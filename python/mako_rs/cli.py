@@ -364,7 +364,7 @@ class _Parser(argparse.ArgumentParser):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs["allow_abbrev"] = False
         super().__init__(*args, **kwargs)
-        self.subcommands: dict[str, argparse.ArgumentParser] = {}
+        self.subcommands: dict[str, Any] = {}  # name -> its parser (build_parser)
 
     def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
         """An unknown option is reported by the subcommand that was given it."""
