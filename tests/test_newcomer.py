@@ -280,3 +280,21 @@ def test_sweep_tables_are_over_the_episodes_that_ended_finite():
         ((_, m),) = marginals(rows, "alpha")[("grn", "mako")]
     assert (c["median_cost"], c["mean_cost"], c["diverged"], c["episodes"]) == (2.0, 2.0, 2, 4)
     assert m["median"] == 2.0 and m["episodes"] == 4
+
+
+def test_warnings_point_at_the_callers_line_not_the_packages():
+    from mako_rs import tuning
+    from mako_rs._diagnose import CollapseWarning
+
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        mk.run_episodes("grn", settings=[(10.0, 0.01)], methods=("mako_frozen",), episodes=1, steps=5,
+                        progress=False)
+        tank_ev()
+        tuning._conclude(type("M", (), {"path": "m"})(), {"eligible": False, "ratio_max": 2.0, "chosen": {}},
+                         write=False)
+    kinds = {OutOfTrainingRangeWarning, CollapseWarning, tuning.TuningWarning}
+    assert kinds <= {x.category for x in w}
+    for x in w:
+        if x.category in kinds:
+            assert x.filename == __file__, (x.category.__name__, x.filename, x.lineno)

@@ -9,6 +9,8 @@ of the episode, i.e. the loop did not converge)."""
 
 from __future__ import annotations
 
+import os
+import sys
 import warnings
 from typing import Any
 
@@ -21,6 +23,19 @@ _ADVICE_ADAPTIVE = ("try `mako tune MODEL` / mk.tune_adaptation (chooses alpha, 
                     "compare with mako_frozen (README: When adaptation hurts)")
 _ADVICE_FIXED = ("the model itself does not control this setting: terminal='soft', more training tasks or data near "
                  "the set point, or a setting inside the training range")
+
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def user_stacklevel() -> int:
+    """The ``stacklevel`` for a ``warnings.warn`` in the function that calls this one that
+    names the first caller outside mako_rs: a warning points at the user's line, not at the
+    package's own (``validate(cfg)``)."""
+    level, frame = 2, sys._getframe(2)
+    while frame.f_back is not None and os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE):
+        level, frame = level + 1, frame.f_back
+    return level
 
 
 class CollapseWarning(UserWarning):
@@ -85,6 +100,6 @@ def warn_collapses(ev: dict[str, Any], u_low: Any, u_high: Any, threshold: float
                       "mako_robust": _ADVICE_ADAPTIVE}.get(method)
             warnings.warn(f"{ev['config']['system']}: {method} lost control in {len(reasons)} of {len(eps)} episodes at "
                           f"setting {si} ({setting}), e.g. {common}" + (f"; {advice}" if advice else ""),
-                          CollapseWarning, stacklevel=3)
+                          CollapseWarning, stacklevel=user_stacklevel())
             issued += 1
     return issued

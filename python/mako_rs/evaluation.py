@@ -17,7 +17,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._control import controller_config
-from mako_rs._diagnose import COLLAPSE_FACTOR, warn_collapses
+from mako_rs._diagnose import COLLAPSE_FACTOR, user_stacklevel, warn_collapses
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs._plant import System, resolve_system
 from mako_rs._progress import progress_bar
@@ -202,7 +202,7 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
             at = ", ".join(f"{n}={v:g}" for n, v in zip(names_, s))
             box = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in zip(names_, system.train_low, system.train_high))
             warnings.warn(f"{system.name} setting {at} lies outside the training range {box}",
-                          OutOfTrainingRangeWarning, stacklevel=2)
+                          OutOfTrainingRangeWarning, stacklevel=user_stacklevel())
 
 
 def initial_states(system: str, episodes: int, seed: int) -> np.ndarray:

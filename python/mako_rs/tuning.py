@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._diagnose import user_stacklevel
 from mako_rs._model import KoopmanModel
 from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, MakoIOError
@@ -277,7 +278,7 @@ def _conclude(model: KoopmanModel, record: dict[str, Any], write: bool) -> None:
         warnings.warn(
             f"{model.path}: no candidate was as good as MAKO-frozen at every setting (best worst-setting ratio "
             f"{record['ratio_max']:.2f}); kept the least harmful {plain_options(record['chosen'])} -- consider adaptation='none' "
-            "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=3)
+            "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=user_stacklevel())
     if write:
         write_tuning(model.path, record)
 
