@@ -19,9 +19,10 @@ from mako_rs.exceptions import MakoError
 DEMO_SYSTEM = "cartpole"
 
 
-def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
+def _settings(text: str | None) -> tuple[tuple[float, ...], ...] | None:
     """"0.1,0.5;0.15,0.75" -> ((0.1, 0.5), (0.15, 0.75)); an argparse type (bad text is a
-    usage error, exit 2, one line)."""
+    usage error, exit 2, one line). The count per setting is the system's (checked by
+    :func:`_check_settings` once the system is known)."""
     if not text:
         return None
     out = []
@@ -30,11 +31,26 @@ def _settings(text: str | None) -> tuple[tuple[float, float], ...] | None:
             vals = [float(v) for v in part.replace(" ", "").split(",") if v]
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"bad setting {part!r}: expected two numbers 'p0,p1', settings separated by ';'") from None
-        if len(vals) != 2 or not all(np.isfinite(vals)):
-            raise argparse.ArgumentTypeError(f"bad setting {part!r}: expected two finite numbers 'p0,p1'")
+                f"bad setting {part!r}: expected numbers 'p0,p1,...', settings separated by ';'") from None
+        if not vals or not all(np.isfinite(vals)):
+            raise argparse.ArgumentTypeError(f"bad setting {part!r}: expected finite numbers 'p0,p1,...'")
         out.append(tuple(vals))
-    return tuple(out)  # type: ignore[return-value]
+    if len({len(s) for s in out}) > 1:
+        raise argparse.ArgumentTypeError(f"settings of different lengths {[len(s) for s in out]}: every setting "
+                                         "gives every parameter")
+    return tuple(out)
+
+
+def _check_settings(system: Any, settings: Any) -> None:
+    """--settings against the system's parameter count, before any work."""
+    from mako_rs._plant import resolve_system
+    from mako_rs.evaluation import check_settings
+
+    if settings:
+        try:
+            check_settings(resolve_system(system), settings)
+        except MakoError as e:
+            raise MakoError(f"--settings: {e}") from None
 
 
 def _int_at_least(lo: int):
@@ -152,6 +168,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             raise MakoError(f"unknown system {s!r}; valid systems are {', '.join(SYSTEMS)} or all")
     out_root = Path(args.out)
     cfgs = [_eval_config(system, args) for system in systems]
+    for c in cfgs:
+        _check_settings(c.system, args.settings)
     _prepare_out(out_root, args.force)
     plots = _plots_available(not args.no_plots)
     interrupted = None
@@ -164,7 +182,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     for ev in evs:
         system = ev["config"]["system"]
         out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
-        report = write_results(ev, out, plots=plots and interrupted is None)
+        report = write_results(ev, out, plots=plots and interrupted is None, force=args.force)
         print(f"{system}: report written to {report}")
         _print_summary(ev)
     if interrupted is not None:
@@ -175,16 +193,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _print_summary(ev: dict[str, Any]) -> None:
-    from mako_rs.evaluation import method_label, summarize
+    """Per method: cumulative cost over the episodes that ended finite (and how many did
+    not), settings regulated, collapsed episodes, step time."""
+    from mako_rs.evaluation import finite_stat, method_label, method_summary, summarize
 
     rows = summarize(ev)
     for m in ev["results"]:
         rs = [r for r in rows if r["method"] == m]
-        costs = [e["total_cost"] for per in ev["results"][m] for e in per]
-        print(f"  {method_label(m):<12} cumulative cost median {np.median(costs):9.4g} mean {np.mean(costs):9.4g}"
-              f"   settings regulated {sum(r['regulated'] for r in rs):2d}/{len(rs)}"
-              f"   collapsed {sum(r['collapsed'] for r in rs)}/{len(costs)}"
-              f"   step time median {np.median([r['t_median_ms'] for r in rs]):.3f} ms")
+        ms = method_summary(ev, m)
+        judged = [r["regulated"] for r in rs if r["regulated"] is not None]
+        regulated = f"{sum(judged):2d}/{len(rs)}" if judged else " —"
+        print(f"  {method_label(m):<12} cumulative cost median {ms['median_cost']:9.4g} mean {ms['mean_cost']:9.4g}"
+              + (f" (diverged {ms['diverged']})" if ms["diverged"] else "")
+              + f"   settings regulated {regulated}"
+              f"   collapsed {ms['collapsed']}/{ms['episodes']}"
+              f"   step time median {finite_stat(np.median, [r['t_median_ms'] for r in rs]):.3f} ms")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -307,10 +330,10 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from mako_rs._model import KoopmanModel
-    from mako_rs.tuning import format_table, tune_adaptation, tune_from_replay
+    from mako_rs.tuning import format_table, plain_options, tune_adaptation, tune_from_replay
 
     model = KoopmanModel.load(args.model)
-    settings = None if args.settings is None else [[float(v) for v in s.split(",")] for s in args.settings.split(";")]
+    settings = None if args.settings is None else [list(s) for s in args.settings]
     if args.replay:
         rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
     elif args.plant:
@@ -324,7 +347,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
                               steps=args.steps, seed=args.seed, write=not args.no_write, progress=not args.no_progress)
     table = format_table(rec)
     print(table)
-    print(f"\nchosen {rec['chosen']} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
+    print(f"\nchosen {plain_options(rec['chosen'])} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
           f"geometric-mean ratio to MAKO-frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
           + ("" if rec["eligible"] else " -- NO candidate was as good as frozen everywhere")
           + ("" if args.no_write else f"; recorded in {args.model}"))
@@ -333,10 +356,32 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """No abbreviated options (``--episode`` is not ``--episodes``), and a usage error as one
+    line plus a pointer to ``--help`` (not the whole usage block); exit 2. The subcommands'
+    parsers are of this class too (argparse builds them with the parent's class)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+        self.subcommands: dict[str, Any] = {}  # name -> its parser (build_parser)
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """An unknown option is reported by the subcommand that was given it."""
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:
+            self.subcommands.get(getattr(ns, "cmd", None) or "", self).error(
+                f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message}\n(see '{self.prog} --help')\n")
+
+
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
     p.add_argument("--settings", type=_settings,
-                   help='parameter settings "p0,p1;p0,p1;..." (default: 9-point grid + nominal)')
+                   help='parameter settings "p0,p1;p0,p1;...", one value per parameter (default: 9-point grid + nominal)')
     p.add_argument("--episodes", type=_POSITIVE, help="episodes per setting (default 10)")
     p.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: the system's episode length)")
     p.add_argument("--seed", type=_NONNEG)
@@ -357,8 +402,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mako", description="meta-adaptive Koopman MPC")
+    ap = _Parser(prog="mako", description="meta-adaptive Koopman MPC")
     sub = ap.add_subparsers(dest="cmd", required=True)
+    ap.subcommands = sub.choices
     pe = sub.add_parser("eval", help="closed-loop evaluation against baselines (SPEC §7)")
     pe.add_argument("system", nargs="?", help=f"{', '.join(SYSTEMS)} or all (or --plant)")
     pe.add_argument("--plant", metavar="REF",
@@ -397,7 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "RESETS or reset (and optionally cost, done, REGULATED)")
     pt.add_argument("--replay", type=_existing_file, help="no simulator: score by the replayed prediction error on "
                     "this dataset's test episodes (weaker than closed loop)")
-    pt.add_argument("--settings", help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
+    pt.add_argument("--settings", type=_settings,
+                    help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
     pt.add_argument("--episodes", type=_POSITIVE, default=2, help="episodes per setting and start protocol")
     pt.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: shipped episode length; 200)")
     pt.add_argument("--law", choices=("robust", "nominal"), default="robust")

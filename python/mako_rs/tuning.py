@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._diagnose import user_stacklevel
 from mako_rs._model import KoopmanModel
 from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, MakoIOError
@@ -304,10 +305,15 @@ def _conclude(model: KoopmanModel, record: dict[str, Any], write: bool) -> None:
     if not record["eligible"]:
         warnings.warn(
             f"{model.path}: no candidate was as good as MAKO-frozen at every setting (best worst-setting ratio "
-            f"{record['ratio_max']:.2f}); kept the least harmful {record['chosen']} -- consider adaptation='none' "
-            "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=3)
+            f"{record['ratio_max']:.2f}); kept the least harmful {plain_options(record['chosen'])} -- consider adaptation='none' "
+            "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=user_stacklevel())
     if write:
         write_tuning(model.path, record)
+
+
+def plain_options(options: dict[str, Any]) -> str:
+    """``alpha=0.3, input_weight=1, terminal=soft``: options as a message shows them."""
+    return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in options.items())
 
 
 def format_table(record: dict[str, Any]) -> str:
