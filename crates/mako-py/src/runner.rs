@@ -213,7 +213,7 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
     d.set_item("diverged", ep.diverged)?;
     d.set_item("error", ep.error)?;
     d.set_item("total_cost", ep.total_cost)?;
-    let p = if t > 0 { ep.params.len() / t } else { 0 };
+    let p = ep.params.len().checked_div(t).unwrap_or(0);
     d.set_item("params", out2(py, ep.params, t, p)?)?;
     if ep.reports.len() == t {
         report_dict_into(py, &d, &ep.reports)?;
