@@ -298,3 +298,30 @@ def test_warnings_point_at_the_callers_line_not_the_packages():
     for x in w:
         if x.category in kinds:
             assert x.filename == __file__, (x.category.__name__, x.filename, x.lineno)
+
+
+def test_the_controller_warns_when_the_spec_leaves_the_models_data(tmp_path):
+    """The model file records its data's range (mako-train writes `data_range`); a spec
+    whose set point or input box leaves it is warned about, in one line; inside, nothing."""
+    import json as _json
+    import warnings as _warnings
+
+    from mako_rs._diagnose import OutOfDataRangeWarning
+    from model_factory import write_model
+
+    spec = mk.SystemSpec("ranged", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[0.5], q=[1.0], r=0.1)
+    rng = {"x_min": [-1.0], "x_max": [1.0], "u_min": [-1.0], "u_max": [1.0]}
+    path = write_model(tmp_path / "r.safetensors", "ranged", [(np.eye(1), np.zeros(1))], np.ones((1, 1, 1)) * 0.9,
+                       np.ones((1, 1, 1)) * 0.1, np.ones((1, 1, 1)), np.zeros(1), np.ones(1), np.zeros(1),
+                       np.ones(1), metadata={"spec": spec.to_json(), "data_range": _json.dumps(rng)})
+    model = mk.KoopmanModel.load(path)
+    assert model.metadata["data_range"] == rng
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("error")
+        mk.Controller(model, spec)  # inside: quiet
+    far = mk.SystemSpec(**{**spec.to_dict(), "x_ref": [3.0], "u_high": 2.0})
+    with pytest.warns(OutOfDataRangeWarning) as w:
+        mk.Controller(model, far)
+    msg = str(w[0].message)
+    assert "set point x0 = 3 lies outside the data's range [-1, 1]" in msg and "input box u0 in [-1, 2]" in msg
+    assert "\n" not in msg

@@ -9,6 +9,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import f64
+from mako_rs._diagnose import warn_outside_data
 from mako_rs._model import KoopmanModel
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.exceptions import ConfigError, ShapeError
@@ -126,6 +127,7 @@ class Controller:
         if named != self.system:
             raise ConfigError(f"the options name system {named!r} but the controller is for {self.system!r}")
         self.config = controller_config(self.spec, adaptation, model, **options)
+        warn_outside_data(model, self.spec)
         self._inner = _core.Controller(model._inner, self.config)
 
     def reset(self, reset_operators: bool = False) -> None:

@@ -103,3 +103,38 @@ def warn_collapses(ev: dict[str, Any], u_low: Any, u_high: Any, threshold: float
                           CollapseWarning, stacklevel=user_stacklevel())
             issued += 1
     return issued
+
+
+class OutOfDataRangeWarning(UserWarning):
+    """A spec's set point or input box outside the range of the model's training data."""
+
+
+def data_range_problems(model: Any, spec: Any) -> list[str]:
+    """Where ``spec``'s set point or input box leaves the per-dimension range of the data
+    ``model`` was trained on (its ``data_range`` metadata; none: nothing to say). A margin
+    of 1 % of the data's span on each side is allowed."""
+    rng = (getattr(model, "metadata", None) or {}).get("data_range")
+    if not isinstance(rng, dict):
+        return []
+    out = []
+    names_x = list(spec.state_names or [f"x{i}" for i in range(spec.state_dim)])
+    names_u = list(spec.input_names or [f"u{i}" for i in range(spec.input_dim)])
+    x_lo, x_hi = np.asarray(rng["x_min"], dtype=float), np.asarray(rng["x_max"], dtype=float)
+    u_lo, u_hi = np.asarray(rng["u_min"], dtype=float), np.asarray(rng["u_max"], dtype=float)
+    for i, r in enumerate(np.asarray(spec.x_ref, dtype=float)):
+        tol = 0.01 * (x_hi[i] - x_lo[i])
+        if r < x_lo[i] - tol or r > x_hi[i] + tol:
+            out.append(f"set point {names_x[i]} = {r:g} lies outside the data's range [{x_lo[i]:g}, {x_hi[i]:g}]")
+    for i, (lo, hi) in enumerate(zip(np.asarray(spec.u_low, dtype=float), np.asarray(spec.u_high, dtype=float))):
+        tol = 0.01 * (u_hi[i] - u_lo[i])
+        if lo < u_lo[i] - tol or hi > u_hi[i] + tol:
+            out.append(f"input box {names_u[i]} in [{lo:g}, {hi:g}] leaves the data's range [{u_lo[i]:g}, {u_hi[i]:g}]")
+    return out
+
+
+def warn_outside_data(model: Any, spec: Any, stacklevel: int = 3) -> None:
+    """One plain-line OutOfDataRangeWarning when the spec leaves the model's data."""
+    problems = data_range_problems(model, spec)
+    if problems:
+        warnings.warn(f"{spec.name}: the model {model.path} was trained on other data: {'; '.join(problems)} "
+                      "(the lifted model extrapolates there)", OutOfDataRangeWarning, stacklevel=stacklevel)

@@ -18,7 +18,7 @@ from mako_rs.exceptions import ConfigError, UnknownSystemError
 KINDS = ("mako", "desko")
 # Metadata entries whose values are JSON (docs/model_format.md).
 _JSON_METADATA = ("config", "metrics", "history", "task_params", "encoder_widths", "spec", "param_names",
-                  "adaptation_tuning")
+                  "adaptation_tuning", "data_range")
 
 
 class KoopmanModel:

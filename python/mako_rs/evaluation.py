@@ -17,7 +17,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._control import controller_config
-from mako_rs._diagnose import COLLAPSE_FACTOR, user_stacklevel, warn_collapses
+from mako_rs._diagnose import COLLAPSE_FACTOR, user_stacklevel, warn_collapses, warn_outside_data
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs._plant import System, resolve_system
 from mako_rs._progress import progress_bar
@@ -313,6 +313,9 @@ class _Plan:
                 raise ConfigError(f"{sys_.name}: {why} needs a MAKO model (models={{'mako': path}})")
             kinds = ["mako"]
         self.models = {kind: _models_for(cfg, sys_, kind, (loaded or {}).get(kind)) for kind in kinds}
+        for ms in self.models.values():
+            for mdl in ms:
+                warn_outside_data(mdl, sys_.spec, stacklevel=4)
         # One configuration per method and model: a model file's tuned law is its default.
         target: Any = sys_.shipped or sys_.spec
         self.ctrl_cfgs = {}

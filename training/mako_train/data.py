@@ -231,6 +231,12 @@ class MakoDataset:
             "generation_config": self.config,
         }
 
+    def data_range(self) -> dict[str, list[float]]:
+        """Per-dimension min/max of the states and inputs the model is trained on: the
+        controller warns when a spec's set point or input box leaves them."""
+        return {"x_min": self.x.min(axis=0).tolist(), "x_max": self.x.max(axis=0).tolist(),
+                "u_min": self.u.min(axis=0).tolist(), "u_max": self.u.max(axis=0).tolist()}
+
     # ------------------------------------------------------------ checks
     def _validate(self) -> None:
         p, H = self.path, self.window

@@ -101,6 +101,8 @@ def model_metadata(result: TrainResult) -> dict[str, str]:
         meta["spec"] = result.spec_json
     if result.param_names:
         meta["param_names"] = json.dumps(result.param_names)
+    if result.data_range is not None:
+        meta["data_range"] = _dumps(result.data_range)
     return meta
 
 

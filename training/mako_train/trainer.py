@@ -52,6 +52,7 @@ class TrainResult:
     final_state: dict[str, torch.Tensor] = field(repr=False, default_factory=dict)
     spec_json: str | None = None  # the dataset's system description, verbatim (version 2)
     param_names: list[str] | None = None  # names of the task parameters, from that spec
+    data_range: dict[str, list[float]] | None = None  # per-dimension min/max of x and u in the data
 
 
 @torch.no_grad()
@@ -272,4 +273,5 @@ def train(
         final_state=final_state,
         spec_json=dataset.spec_json,
         param_names=dataset.param_names,
+        data_range=dataset.data_range(),
     )

@@ -153,6 +153,10 @@ def test_cli_trains_a_custom_system_from_its_dataset_alone(
     assert meta["h"] == str(want.mako.h) == "16"
     assert json.loads(meta["encoder_widths"]) == [N, *want.mako.hidden, want.mako.h]
     assert np.asarray(json.loads(meta["task_params"])).shape == (3, P)
+    rng_ = json.loads(meta["data_range"])  # the data's per-dimension range
+    x, u = _arrays(toy_npz)["x"], _arrays(toy_npz)["u"]
+    assert rng_ == {"x_min": x.min(0).tolist(), "x_max": x.max(0).tolist(), "u_min": u.min(0).tolist(),
+                    "u_max": u.max(0).tolist()}
     cfg = json.loads(meta["config"])
     assert cfg["system"] == "toy_tank" and cfg["mako"]["l2"] == 1e-3
     assert shapes["operators.A"] == (3, 16, 16) and shapes["operators.C"] == (3, N, 16)
