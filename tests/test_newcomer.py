@@ -325,3 +325,14 @@ def test_the_controller_warns_when_the_spec_leaves_the_models_data(tmp_path):
     msg = str(w[0].message)
     assert "set point x0 = 3 lies outside the data's range [-1, 1]" in msg and "input box u0 in [-1, 2]" in msg
     assert "\n" not in msg
+
+
+def test_a_sweep_reports_a_setting_outside_the_training_range_once(tmp_path):
+    from mako_rs.sweep import plan
+
+    spec = {"name": "oor", "eval": {"system": "grn", "methods": ["mako_robust"], "episodes": 1, "steps": 5},
+            "grid": {"setting": [[9.0, 5.0], [5.0, 5.0]], "alpha": [1.1, 1.9]}}
+    with pytest.warns(OutOfTrainingRangeWarning) as w:
+        plan(spec)  # checks every cell before any work
+    msgs = [str(x.message) for x in w if issubclass(x.category, OutOfTrainingRangeWarning)]
+    assert len(msgs) == 1 and "K=9" in msgs[0], msgs

@@ -155,15 +155,20 @@ def check(cells: list[Cell], models: Any) -> None:
     """Every cell's EvalConfig and controller options, before any work: an unknown or bad
     value is a SweepSpecError naming the cell. ``models(path)`` gives the loaded model."""
     from mako_rs._control import Controller
-    from mako_rs.evaluation import METHODS, config_from_dict, validate
+    from mako_rs.evaluation import METHODS, OutOfTrainingRangeWarning, config_from_dict, validate
 
     tried: set[str] = set()
+    reported: set[str] = set()
     for c in cells:
         try:
             cfg = config_from_dict(c.config)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
                 validate(cfg)
+            for w in caught:  # out-of-range settings: reported here once each, cells run quiet
+                if issubclass(w.category, OutOfTrainingRangeWarning) and str(w.message) not in reported:
+                    reported.add(str(w.message))
+                    warnings.warn(str(w.message), OutOfTrainingRangeWarning, stacklevel=3)
             if cfg.settings is not None and not cfg.settings:
                 raise SweepSpecError("settings is empty (leave it out for the 9-point grid plus the nominal setting)")
             for v in ("episodes", "seed", "steps"):
