@@ -336,3 +336,18 @@ def test_a_sweep_reports_a_setting_outside_the_training_range_once(tmp_path):
         plan(spec)  # checks every cell before any work
     msgs = [str(x.message) for x in w if issubclass(x.category, OutOfTrainingRangeWarning)]
     assert len(msgs) == 1 and "K=9" in msgs[0], msgs
+
+
+def test_run_episodes_warns_for_a_setting_outside_the_models_training_tasks(tmp_path):
+    """A user's System without a training range: the model file's task_params give it."""
+    from test_runner import SPEC, reset, step, toy_model
+
+    model = mk.KoopmanModel.load(toy_model(tmp_path))  # tasks (0.95, 0.3), (0.7, 0.9)
+    system = mk.System(SPEC, step, reset)
+    with pytest.warns(OutOfTrainingRangeWarning, match=r"a=0.5, b=0.5 lies outside the training range a in \[0.7, 0.95\]"):
+        mk.run_episodes(system, model, settings=[(0.5, 0.5)], methods=("mako_frozen",), episodes=1, steps=5,
+                        progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OutOfTrainingRangeWarning)
+        mk.run_episodes(system, model, settings=[(0.8, 0.5)], methods=("mako_frozen",), episodes=1, steps=5,
+                        progress=False)

@@ -208,13 +208,21 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
         raise ConfigError(f"episodes must be >= 1, got {cfg.episodes}")
     settings = cfg.resolved_settings(system)
     check_settings(system, settings)
-    names_ = list(system.param_names) or [f"theta{i}" for i in range(len(settings[0]) if settings else 0)]
+    warn_out_of_range(system.name, system.param_names, system.train_low, system.train_high, settings)
+
+
+def warn_out_of_range(name: str, param_names: Any, low: Any, high: Any, settings: Any) -> None:
+    """One OutOfTrainingRangeWarning per setting outside [low, high] (None: not known)."""
+    if low is None or high is None:
+        return
+    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
     for s in settings:
-        if system.in_training_range(s) is False:
-            assert system.train_low is not None and system.train_high is not None
+        names_ = list(param_names) or [f"theta{i}" for i in range(len(s))]
+        p = np.asarray(s, dtype=float)
+        if p.shape == low.shape and not (np.all(p >= low) and np.all(p <= high)):
             at = ", ".join(f"{n}={v:g}" for n, v in zip(names_, s))
-            box = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in zip(names_, system.train_low, system.train_high))
-            warnings.warn(f"{system.name} setting {at} lies outside the training range {box}",
+            box = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in zip(names_, low, high))
+            warnings.warn(f"{name} setting {at} lies outside the training range {box}",
                           OutOfTrainingRangeWarning, stacklevel=user_stacklevel())
 
 
@@ -316,6 +324,11 @@ class _Plan:
         for ms in self.models.values():
             for mdl in ms:
                 warn_outside_data(mdl, sys_.spec, stacklevel=4)
+        if sys_.train_low is None and self.models.get("mako"):
+            # a user's System without a training range: the model's training tasks give it
+            tp = np.asarray(self.models["mako"][0].metadata.get("task_params") or [], dtype=float)
+            if tp.ndim == 2 and tp.shape[0] > 0 and all(len(s) == tp.shape[1] for s in self.settings):
+                warn_out_of_range(sys_.name, sys_.param_names, tp.min(axis=0), tp.max(axis=0), self.settings)
         # One configuration per method and model: a model file's tuned law is its default.
         target: Any = sys_.shipped or sys_.spec
         self.ctrl_cfgs = {}
