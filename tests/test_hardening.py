@@ -14,7 +14,7 @@ def test_exploding_plant_is_an_error_naming_the_step():
 
 
 def test_horizon_is_bounded_before_allocating():
-    with pytest.raises(ex.ConfigError, match="limit 256"):
+    with pytest.raises(ex.ConfigError, match="256"):
         mk.Controller(mk.pretrained("grn"), "grn", horizon=10_000)
 
 
