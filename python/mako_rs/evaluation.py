@@ -36,7 +36,11 @@ METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "M
 
 # Built-in baselines: method name -> "module:function"; function(system, cfg) gives the
 # factory(theta) of the method's policies (python/mako_rs/baselines, the `nmpc` extra).
-BASELINES: dict[str, str] = {}
+BASELINES: dict[str, str] = {
+    "nmpc_oracle": "mako_rs.baselines.nmpc:nmpc_oracle",
+    "nmpc_nominal": "mako_rs.baselines.nmpc:nmpc_nominal",
+    "nmpc_oracle_h64": "mako_rs.baselines.nmpc:nmpc_oracle_h64",
+}
 
 
 def method_label(method: str) -> str:
