@@ -1,0 +1,167 @@
+"""The NMPC baselines (python/mako_rs/baselines, issue 18): the CasADi plants against the
+Rust plants, the NMPC policies against an independent IPOPT solve of the same problem, and
+short closed loops through the evaluation harness (CI: 20-step episodes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+ca = pytest.importorskip("casadi", reason="casadi is not installed (pip install 'mako-rs[baselines]')")
+
+import mako_rs as mk
+from mako_rs.baselines import casadi_plants as cp
+from mako_rs.baselines import nmpc
+from mako_rs.evaluation import BASELINES, EvalConfig, evaluate, method_summary
+
+SYSTEMS = cp.PLANTS
+
+
+def _random_case(name: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A state near the plant's reset distribution, an input partly outside the box (the
+    clip is exercised) and parameters over the training range."""
+    info = mk.Plant(name).info
+    theta = rng.uniform(info.train_low, info.train_high)
+    x = mk.Plant(name).sample_initial_state(int(rng.integers(2**31)))
+    x = x * rng.uniform(0.7, 1.3, size=x.shape) + (rng.normal(0, 0.2, x.shape) if name == "cartpole" else 0.0)
+    lo, hi = info.u_low, info.u_high
+    u = rng.uniform(lo - 0.25 * (hi - lo), hi + 0.25 * (hi - lo))
+    return x, u, theta
+
+
+def _rel_err(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))))
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_casadi_plant_one_step_matches_rust(name: str) -> None:
+    rng = np.random.default_rng(18)
+    f = cp.step(name)
+    worst = 0.0
+    clipped = 0
+    for _ in range(200):
+        x, u, theta = _random_case(name, rng)
+        info = mk.Plant(name).info
+        clipped += bool(np.any((u < info.u_low) | (u > info.u_high)))
+        want = mk.Plant(name, theta).step(x, u)
+        got = np.asarray(f(x, u, theta)).ravel()
+        worst = max(worst, _rel_err(got, want))
+    assert clipped > 50  # the clip was exercised
+    assert worst < 1e-10, worst
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_casadi_plant_trajectory_matches_rust(name: str) -> None:
+    rng = np.random.default_rng(7)
+    info = mk.Plant(name).info
+    for _ in range(3):
+        x0, _, theta = _random_case(name, rng)
+        lo, hi = info.u_low, info.u_high
+        us = rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), size=(100, len(lo)))
+        if name == "cartpole":  # keep the pole from spinning: small forces around 0
+            us = rng.uniform(-3.0, 3.0, size=(100, 1))
+        want = mk.Plant(name, theta).simulate(x0, us)
+        got = cp.simulate(name, x0, us, theta)
+        assert got.shape == want.shape == (101, info.n)
+        assert _rel_err(got, want) < 1e-10
+
+
+def test_grn_state_clip_matches_rust() -> None:
+    # a state that the Euler step takes below 0 (m1 large decay is impossible, so start
+    # negative): both clip at 0
+    x = np.array([-1.0, 0.5, 0.2, -0.3, 1.0, 2.0])
+    u = np.array([0.0, 0.5, 0.5])
+    want = mk.Plant("grn", [5.0, 5.0]).step(x, u)
+    got = np.asarray(cp.step("grn")(x, u, [5.0, 5.0])).ravel()
+    assert want[0] == 0.0 and want[3] == 0.0
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def _independent_first_input(name: str, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """MAKO's soft MPC problem (SPEC §5) on the CasADi plant, written out again here:
+    single shooting with casadi.Opti, physical inputs scaled inside the cost."""
+    sys_ = mk.system(name)
+    spec, model = sys_.spec, mk.pretrained(name)
+    cfg = mk.controller_config(name, "none").to_dict()
+    h, q, r, ew = cfg["horizon"], np.array(cfg["q"]), np.array(cfg["r"]), cfg["end_weight"]
+    xm, xs = np.asarray(model.x_mean), np.asarray(model.x_std)
+    um, us = np.asarray(model.u_mean), np.asarray(model.u_std)
+    rbar = (np.asarray(spec.x_ref) - xm) / xs
+    lo, hi = (np.asarray(spec.u_low) - um) / us, (np.asarray(spec.u_high) - um) / us
+    opti = ca.Opti()
+    ub = opti.variable(sys_.m, h)
+    xk = ca.DM(x)
+    cost = 0
+    uprev = np.zeros(sys_.m)  # a fresh episode: ū_prev = 0 (the spec has no u_ref)
+    for t in range(h):
+        xk = cp.step_expr(name, xk, um + us * ub[:, t], theta, clip=False)
+        e = (xk - xm) / xs - rbar
+        w = ew if t == h - 1 else 1.0
+        cost += w * ca.sumsqr(ca.sqrt(q) * e)
+        prev = uprev if t == 0 else ub[:, t - 1]
+        cost += ca.sumsqr(ca.sqrt(r) * (ub[:, t] - prev))
+    opti.minimize(cost)
+    opti.subject_to(opti.bounded(np.tile(lo[:, None], (1, h)), ub, np.tile(hi[:, None], (1, h))))
+    opti.set_initial(ub, np.zeros((sys_.m, h)))
+    opti.solver("ipopt", {"print_time": False, "expand": True},
+                {"print_level": 0, "sb": "yes", "tol": 1e-10, "max_iter": 500})
+    sol = opti.solve()
+    return um + us * np.atleast_1d(np.asarray(sol.value(ub[:, 0])).ravel())
+
+
+FIXED_STATE = {
+    "cartpole": np.array([0.4, 0.0, 0.05, 0.0]),
+    "grn": np.array([2.0, 1.0, 3.0, 1.5, 4.0, 0.5]),
+    # 5 K above the set point's temperatures: the first inputs lie inside the box
+    "reactor_separator": mk.Plant("reactor_separator").x_s + np.array([0, 0, 5.0, 0, 0, 5.0, 0, 0, 5.0]),
+}
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_nmpc_first_input_matches_independent_solve(name: str) -> None:
+    sys_ = mk.system(name)
+    setting = np.asarray(sys_.settings[0])  # a grid corner, not the nominal Θ
+    nominal = mk.Plant(name).info.nominal_params
+    assert not np.allclose(setting, nominal)
+    x = FIXED_STATE[name]
+    width = np.asarray(sys_.spec.u_high) - np.asarray(sys_.spec.u_low)
+    u_oracle = nmpc.nmpc_oracle(sys_)(setting).step(x)
+    u_nominal = nmpc.nmpc_nominal(sys_)(setting).step(x)
+    want_oracle = _independent_first_input(name, x, setting)
+    want_nominal = _independent_first_input(name, x, nominal)
+    assert np.all(np.abs(u_oracle - want_oracle) <= 1e-4 * width), (u_oracle, want_oracle)
+    assert np.all(np.abs(u_nominal - want_nominal) <= 1e-4 * width), (u_nominal, want_nominal)
+    # the two problems differ (Θ matters at this state), so the comparison tells them apart
+    assert np.any(np.abs(want_oracle - want_nominal) > 1e-2 * width)
+
+
+def test_theta_schedule_matches_the_loop() -> None:
+    """The oracle's Θ schedule equals the one the Rust loop applies (recorded `params`)."""
+    scenario = [{"name": "param_step", "to": [7.0, 3.0], "at": 0.5}, {"name": "param_drift", "to": [5.0, 5.0]}]
+    cfg = EvalConfig("grn", methods=("mako_frozen",), settings=((3.0, 7.0),), episodes=1, steps=20,
+                     scenario=scenario)
+    ep = evaluate(cfg, progress=False)["results"]["mako_frozen"][0][0]
+    sched = nmpc.theta_schedule(scenario, 20)
+    got = np.array([sched(np.array([3.0, 7.0]), k) for k in range(20)])
+    np.testing.assert_allclose(got, np.asarray(ep["params"]), rtol=0, atol=1e-12)
+    assert nmpc.theta_schedule({"name": "measurement_noise", "sigma": 0.1}, 20) is None
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_baselines_control_a_short_episode(name: str) -> None:
+    methods = ("nmpc_oracle", "nmpc_nominal", "nmpc_oracle_h64")
+    assert set(methods) <= set(BASELINES)
+    sys_ = mk.system(name)
+    cfg = EvalConfig(name, methods=methods, settings=(tuple(sys_.settings[0]),), episodes=1, steps=20,
+                     noise=False)
+    ev = evaluate(cfg, progress=False)
+    lo, hi = np.asarray(sys_.spec.u_low), np.asarray(sys_.spec.u_high)
+    costs = {}
+    for method in methods:
+        (ep,) = ev["results"][method][0]
+        assert ep["error"] is None and not ep["terminated"] and not ep["diverged"]
+        u = np.asarray(ep["inputs"])
+        assert u.shape == (20, sys_.m) and np.all(u >= lo) and np.all(u <= hi)
+        assert np.isfinite(ep["total_cost"])
+        costs[method] = method_summary(ev, method)["median_cost"]
+    print(name, costs)
