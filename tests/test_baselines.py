@@ -147,6 +147,9 @@ def test_theta_schedule_matches_the_loop() -> None:
     assert nmpc.theta_schedule({"name": "measurement_noise", "sigma": 0.1}, 20) is None
 
 
+# 20 steps are too short for the reactor to settle: the collapse diagnosis (tail cost) is
+# about full episodes, not this smoke run
+@pytest.mark.filterwarnings("ignore::mako_rs._diagnose.CollapseWarning")
 @pytest.mark.parametrize("name", SYSTEMS)
 def test_baselines_control_a_short_episode(name: str) -> None:
     methods = ("nmpc_oracle", "nmpc_nominal", "nmpc_oracle_h64")

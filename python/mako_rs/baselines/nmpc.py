@@ -157,7 +157,8 @@ class Solver:
         self.step = step
         q, r = ca.DM(pb.q), ca.DM(pb.r)
         rbar = ca.DM(pb.xbar(pb.x_ref))
-        g, j = [], 0
+        g: list[Any] = []
+        j: Any = 0
         prev_x = x0b
         for t in range(h):
             g.append(xb[:, t] - step(prev_x, ub[:, t], th))
@@ -185,7 +186,7 @@ class Solver:
             raise ValueError(f"unknown NMPC cost {pb.cost!r} (mako, eval)")
         w = ca.vertcat(ca.vec(ub), ca.vec(xb))
         nlp = {"x": w, "p": ca.vertcat(x0b, uprev, th), "f": j, "g": ca.vertcat(*g)}
-        opts = {"expand": True, "print_time": False, "error_on_fail": False,
+        opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False,
                 "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps",
                           "max_iter": pb.max_iter, "tol": 1e-8}}
         self.nlp = ca.nlpsol(f"nmpc_{pb.system}", "ipopt", nlp, opts)
@@ -267,9 +268,15 @@ class NmpcPolicy:
         self.reset()
 
     def reset(self) -> None:
+        """A new episode: forget the plan; ū_prev goes back to the spec's ``u_ref`` if it
+        has one, else it keeps the last applied input (0 before the first step), as MAKO's
+        controller does (crates/mako-core/src/control.rs)."""
         pb = self.solver.pb
         self.k = 0
-        self.ubar_prev = pb.ubar(pb.u_ref) if pb.u_ref is not None else np.zeros(pb.m)
+        if pb.u_ref is not None:
+            self.ubar_prev = pb.ubar(pb.u_ref)
+        elif not hasattr(self, "ubar_prev"):
+            self.ubar_prev = np.zeros(pb.m)
         self.plan: tuple[np.ndarray, np.ndarray] | None = None
 
     def current_theta(self) -> np.ndarray:
