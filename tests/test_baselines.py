@@ -168,3 +168,25 @@ def test_baselines_control_a_short_episode(name: str) -> None:
         assert np.isfinite(ep["total_cost"])
         costs[method] = method_summary(ev, method)["median_cost"]
     print(name, costs)
+
+
+def test_policy_falls_back_and_carries_the_last_input() -> None:
+    import dataclasses
+
+    sys_ = mk.system("cartpole")
+    pb = nmpc.problem(sys_)
+    x = FIXED_STATE["cartpole"]
+    # IPOPT stopped after one iteration does not succeed: with no plan yet the policy holds
+    # the last input (ū_prev = 0 at the start, i.e. the model's u_mean), and counts it
+    starved = nmpc.NmpcPolicy(nmpc.Solver(dataclasses.replace(pb, max_iter=1)), [0.1, 0.5])
+    u = starved.step(x)
+    assert starved.failures == 1
+    np.testing.assert_allclose(u, pb.u_mean, rtol=0, atol=1e-12)
+    # a solved step, then reset(): the plan is forgotten, ū_prev is the applied input (the
+    # spec has no u_ref), so the first-move penalty starts from it as MAKO's controller does
+    pol = nmpc.NmpcPolicy(nmpc.Solver(pb), [0.1, 0.5])
+    u = pol.step(x)
+    assert pol.failures == 0 and pol.plan is not None
+    pol.reset()
+    assert pol.plan is None and pol.k == 0
+    np.testing.assert_allclose(pb.u_mean + pb.u_std * pol.ubar_prev, u, rtol=1e-12)
