@@ -31,7 +31,8 @@ METHODS: dict[str, tuple[str, str]] = {
     "desko": ("desko", "none"),
 }
 METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen",
-                 "desko": "DeSKO-style"}
+                 "desko": "DeSKO-style", "nmpc_oracle": "NMPC-oracle", "nmpc_nominal": "NMPC-nominal",
+                 "nmpc_oracle_h64": "NMPC-oracle-H64"}
 
 
 # Built-in baselines: method name -> "module:function"; function(system, cfg) gives the
