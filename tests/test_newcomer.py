@@ -351,3 +351,12 @@ def test_run_episodes_warns_for_a_setting_outside_the_models_training_tasks(tmp_
         warnings.simplefilter("error", OutOfTrainingRangeWarning)
         mk.run_episodes(system, model, settings=[(0.8, 0.5)], methods=("mako_frozen",), episodes=1, steps=5,
                         progress=False)
+
+
+def test_mako_demo_runs(tmp_path):
+    """The README's first command runs `mako demo` (the main job on the shipped models)."""
+    r = subprocess.run([sys.executable, "-m", "mako_rs", "demo", "--episodes", "1", "--steps", "5", "--out",
+                        str(tmp_path / "demo"), "--no-plots", "--no-progress"], capture_output=True, text=True,
+                       timeout=300, check=False)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "demo" / "report.md").is_file()

@@ -212,6 +212,7 @@ def _print_summary(ev: dict[str, Any]) -> None:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     args.system = args.system or DEMO_SYSTEM
+    args.plant = None  # the demo runs a shipped system
     return cmd_eval(args)
 
 
