@@ -355,7 +355,7 @@ def resolve_system(obj: Any) -> System:
     if ":" not in obj and not obj.endswith(".py") and "." not in obj:
         raise UnknownSystemError(f"unknown system {obj!r}; valid systems are {', '.join(SYSTEMS)}, "
                                  "or a System given as 'module:object' or 'file.py:object'")
-    mod = _import(where, obj)
+    mod = import_reference(where, obj)
     if attr:
         target = getattr(mod, attr, None)
         if target is None:
@@ -370,7 +370,9 @@ def resolve_system(obj: Any) -> System:
     return target
 
 
-def _import(where: str, ref: str) -> Any:
+def import_reference(where: str, ref: str) -> Any:
+    """The module a plant reference names: a ``.py`` file (its folder on sys.path for its own
+    helpers; loaded once per path) or an importable module. A ConfigError otherwise."""
     try:
         if where.endswith(".py"):
             path = Path(where)

@@ -297,25 +297,15 @@ def load_plant(text: str) -> dict[str, Any]:
     ``RESETS`` (a list of ``reset(theta, rng)``, one per start protocol), else
     ``reset_rest``/``reset_near``, else ``reset``, and
     optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold)."""
-    import importlib
-    import importlib.util
+    from mako_rs._plant import import_reference
 
     where, _, attr = text.partition(":") if not (len(text) > 1 and text[1] == ":") else (text, "", "")
+    if where.endswith(".py") and not Path(where).is_file():
+        raise MakoError(f"--plant: no such file {where}")
     try:
-        if where.endswith(".py"):
-            path = Path(where)
-            if not path.is_file():
-                raise MakoError(f"--plant: no such file {where}")
-            sys.path.insert(0, str(path.resolve().parent))
-            spec = importlib.util.spec_from_file_location(path.stem, path)
-            assert spec is not None and spec.loader is not None
-            mod: Any = importlib.util.module_from_spec(spec)
-            sys.modules[path.stem] = mod
-            spec.loader.exec_module(mod)
-        else:
-            mod = importlib.import_module(where)
-    except ImportError as e:
-        raise MakoError(f"--plant {text}: cannot import {where}: {e}") from None
+        mod: Any = import_reference(where, text)
+    except MakoError as e:
+        raise MakoError(f"--plant {text}: {e}") from None
     obj = getattr(mod, attr) if attr else mod
     get = lambda *names: next((getattr(obj, n) for n in names if hasattr(obj, n)), None)
     plant = {"spec": get("SPEC", "spec"), "step": get("step"), "resets": get("RESETS", "resets"),
