@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import time
 import warnings
-from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field, fields
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from mako_rs._diagnose import COLLAPSE_FACTOR, user_stacklevel, warn_collapses, 
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs._plant import System, resolve_system
 from mako_rs._progress import progress_bar
+from mako_rs._worker import WorkerPool
 from mako_rs.exceptions import ConfigError, ShapeError, UnknownMethodError
 
 # method name -> (model kind, adaptation law)
@@ -306,8 +308,10 @@ class _Plan:
             raise ConfigError(f"{sys_.name}: give the episode length (steps)")
         self.settings = cfg.resolved_settings(sys_)
         given = {**cfg.policies, **(policies or {})}
-        self.policies = {m: _policy_factory(given[m], m) if m in given else _baseline(m, sys_, cfg)
-                         for m in cfg.methods if m not in METHODS}
+        # the built-in baselines' factories are built on first use (a run of one that goes
+        # to a worker process is built there); the user's are loaded now
+        self.baselines = [m for m in cfg.methods if m not in METHODS and m not in given]
+        self.policies = {m: _policy_factory(given[m], m) for m in cfg.methods if m in given}
         if x0s is not None:
             X0 = np.asarray(x0s, dtype=float)
             if X0.ndim != 2 or X0.shape[1] != sys_.n or X0.shape[0] != cfg.episodes:
@@ -349,6 +353,23 @@ class _Plan:
         self.results: dict[str, list[list[dict[str, Any]]]] = {
             m: [[] for _ in self.settings] for m in cfg.methods}
 
+    def policy(self, method: str) -> Any:
+        """The policy factory of a Python method (a built-in baseline's built once)."""
+        if method not in self.policies:
+            self.policies[method] = _baseline(method, self.system, self.cfg)
+        return self.policies[method]
+
+    def in_process(self, method: str) -> bool:
+        """Whether a run of ``method`` can go to a worker process: a built-in baseline on a
+        shipped system whose configuration pickles (mako_rs._worker)."""
+        if method not in self.baselines or not self.system.shipped or not isinstance(self.cfg.system, str):
+            return False
+        try:
+            pickle.dumps(self.cfg)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            return False
+        return True
+
     def weight(self) -> float:
         """Relative cost of one run (for longest-first scheduling): steps × h²."""
         h = max((ms[0].h for ms in self.models.values()), default=1)
@@ -371,7 +392,7 @@ class _Plan:
             assert model is not None
             controller: Any = (model._inner, self.ctrl_cfgs[method][mi])
         else:
-            model, controller = None, self.policies[method]
+            model, controller = None, self.policy(method)
         job = (np.asarray(self.settings[si], dtype=float), self.x0, cfg.episodes, self.steps, si)
         scenario, scale = None, None
         if cfg.scenario:
@@ -412,7 +433,7 @@ class _Plan:
             config["regulation_threshold"] = (cfg.regulation_threshold if cfg.regulation_threshold is not None
                                               else sys_.regulation_threshold)
             config["policies"] = {m: (cfg.policies.get(m) or getattr(f, "__qualname__", repr(f)))
-                                  for m, f in self.policies.items()}
+                                  for m, f in self.policies.items() if m not in self.baselines}
         return {
             "config": config,
             "settings": self.settings,
@@ -466,34 +487,66 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     :class:`EvaluationInterrupted` with the finished runs."""
     plans = [_Plan(c, None if models is None else models[i], None if policies is None else policies[i],
                    None if x0s is None else x0s[i]) for i, c in enumerate(cfgs)]
-    # Runs with a Python part hold the GIL: one worker (more would only contend for it).
-    rust_only = all(p.system.shipped and not p.policies for p in plans)
-    threads = threads or max((c.threads or 0) for c in cfgs) or (os.cpu_count() or 1 if rust_only else 1)
+    asked = threads or max((c.threads or 0) for c in cfgs) or None
+    # Runs of a built-in Python baseline go to worker processes (mako_rs._worker) when there
+    # is more than one worker and the models are the configuration's files (a sweep hands
+    # loaded ones: its cells are the unit of parallel work there).
+    procs = models is None and (asked or os.cpu_count() or 1) > 1
+    remote = {(pi, m) for pi, p in enumerate(plans) for m in p.baselines if procs and p.in_process(m)}
+    for pi, p in enumerate(plans):  # the others are built now: a bad baseline fails before any run
+        for m in p.baselines:
+            if (pi, m) not in remote:
+                p.policy(m)
+    # Runs with a Python part in this process hold the GIL: one worker (more would only
+    # contend for it), unless worker processes do the Python runs.
+    local_python = any(not p.system.shipped or any((pi, m) not in remote for m in p.policies) for pi, p in enumerate(plans))
+    threads = asked or (1 if local_python and not remote else (os.cpu_count() or 1))
     tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
     tasks.sort(key=lambda pt: -plans[pt[0]].weight())
     label = "+".join(p.system.name for p in plans)
     bar = progress_bar(len(tasks), f"{label} eval", progress)
     t0 = time.perf_counter()
-    token = cancel if cancel is not None else _core.CancelToken()
+    token = _core.CancelToken()  # this evaluation's runs; ``cancel`` (maybe shared) is polled
+    workers = WorkerPool()
+    keys = [pickle.dumps(p.cfg) if any(pk == pi for pk, _ in remote) else b"" for pi, p in enumerate(plans)]
+
+    def run(pi: int, task: tuple[str, int, int]) -> list[dict[str, Any]]:
+        if (pi, task[0]) in remote:
+            return workers.run((keys[pi], task[0], task[2]), token)
+        return plans[pi].run(task, token)
+
     pool = ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
-    futures = {pool.submit(plans[pi].run, t, token): (pi, t) for pi, t in tasks}
+    futures = {pool.submit(run, pi, t): (pi, t) for pi, t in tasks}
     done = 0
+    pending = set(futures)
     try:
-        for fut in as_completed(futures):
-            pi, (method, _mi, si) = futures[fut]
-            plans[pi].results[method][si].extend(fut.result())
-            done += 1
-            bar.update(1)
+        while pending:
+            finished, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                pi, (method, _mi, si) = futures[fut]
+                plans[pi].results[method][si].extend(fut.result())
+                done += 1
+                bar.update(1)
+            if cancel is not None and cancel.cancelled and pending:
+                raise KeyboardInterrupt
     except KeyboardInterrupt:
         # Stop promptly: drop the queued runs, stop the in-flight ones at their next control
-        # step (through the shared token: worker threads never see the signal), keep the
-        # finished ones.
+        # step (through the shared token: worker threads never see the signal; a worker
+        # process is killed), keep the finished ones.
         token.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
+        workers.close(kill=True)
         bar.close()
         raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
                                     done, len(tasks)) from None
+    except BaseException:  # a failed run: stop the others, do not wait for the queue
+        token.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+        workers.close(kill=True)
+        bar.close()
+        raise
     pool.shutdown()
+    workers.close()
     bar.close()
     wall = time.perf_counter() - t0
     out = [p.result(threads, wall) for p in plans]
@@ -502,6 +555,16 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
         warn_collapses(ev, spec.u_low, spec.u_high, regulation_threshold(spec.name, ev["config"]),
                        list(spec.input_names))
     return out
+
+
+def _run_in_worker(plans: dict[Any, Any], key: bytes, method: str, si: int) -> list[dict[str, Any]]:
+    """One run of a built-in baseline in a worker process (mako_rs._worker): the plan of
+    that method alone, built once per configuration and reused for every setting."""
+    plan = plans.get((key, method))
+    if plan is None:
+        cfg = pickle.loads(key)
+        plan = plans[(key, method)] = _Plan(replace(cfg, methods=(method,)))
+    return plan.run((method, 0, si))
 
 
 def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
