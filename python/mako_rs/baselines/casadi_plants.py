@@ -20,7 +20,7 @@ from typing import Any
 
 import casadi as ca
 
-PLANTS = ("cartpole", "grn", "reactor_separator")
+from mako_rs.baselines._problem import PLANTS
 
 # cartpole (plant/cartpole.rs)
 FORCE_MAG = 20.0

@@ -1,0 +1,102 @@
+"""The MPC problem every built-in baseline shares (SPEC §5): MAKO's resolved controller
+options (Q, R, horizon, end weight, first-move flag) and the MAKO model's normalization for a
+shipped system under an ``EvalConfig``. numpy and mako_rs only (no casadi), so that the
+baselines that need no CasADi (:mod:`.edmdc`) import without it; :mod:`.nmpc` re-exports
+:class:`Problem` and :func:`problem`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+PLANTS = ("cartpole", "grn", "reactor_separator")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One NMPC problem's data (physical box and normalization included)."""
+
+    system: str
+    horizon: int
+    q: np.ndarray
+    r: np.ndarray
+    end_weight: float
+    first_move: bool
+    x_mean: np.ndarray
+    x_std: np.ndarray
+    u_mean: np.ndarray
+    u_std: np.ndarray
+    x_ref: np.ndarray
+    u_low: np.ndarray
+    u_high: np.ndarray
+    u_ref: np.ndarray | None = None
+    cost: str = "mako"  # "mako": MAKO's MPC cost; "eval": the evaluation's stage cost
+    masscart: float = 1.4
+    theta_threshold_deg: float = 20.0
+    max_iter: int = 200
+    carry_over: bool = True  # the controller option: adapted state kept across episodes
+
+    @property
+    def n(self) -> int:
+        return len(self.x_mean)
+
+    @property
+    def m(self) -> int:
+        return len(self.u_mean)
+
+    def ubar(self, u: Any) -> np.ndarray:
+        return (np.asarray(u, dtype=float) - self.u_mean) / self.u_std
+
+    def xbar(self, x: Any) -> np.ndarray:
+        return (np.asarray(x, dtype=float) - self.x_mean) / self.x_std
+
+
+def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | None = None,
+            method: str | None = None, own: tuple[str, ...] = ()) -> Problem:
+    """The MPC problem of a shipped ``system`` (a name or ``mk.System``) under ``cfg`` (an
+    ``EvalConfig`` or None): MAKO's resolved controller options (``cfg.controller``, then
+    ``cfg.method_options[method]`` less the baseline's ``own`` option names) and the
+    normalization of the MAKO model (``cfg.models["mako"]``'s first file, else the shipped
+    one)."""
+    import mako_rs as mk
+    from mako_rs._model import KoopmanModel
+
+    sys_ = mk.system(system) if isinstance(system, str) else system
+    name = sys_.shipped or sys_.name
+    if name not in PLANTS:
+        who = method or "the NMPC baselines"
+        raise ValueError(f"{who} needs a shipped plant ({', '.join(PLANTS)}), got {name!r}")
+    opts = dict(getattr(cfg, "controller", None) or {})
+    if method is not None:
+        given = (getattr(cfg, "method_options", None) or {}).get(method, {})
+        opts.update({k: v for k, v in given.items() if k not in own})
+    resolved = mk.controller_config(sys_.spec, "none", **opts).to_dict()
+    files = (getattr(cfg, "models", None) or {}).get("mako")
+    if files:
+        model = KoopmanModel.load(files if isinstance(files, str) else files[0])
+    else:
+        model = mk.pretrained(name)
+    spec = sys_.spec
+    return Problem(
+        system=name,
+        horizon=int(horizon or resolved["horizon"]),
+        q=np.asarray(resolved["q"], dtype=float),
+        r=np.asarray(resolved["r"], dtype=float),
+        end_weight=float(resolved["end_weight"]),
+        first_move=bool(resolved["penalize_first_move"]),
+        x_mean=np.asarray(model.x_mean, dtype=float),
+        x_std=np.asarray(model.x_std, dtype=float),
+        u_mean=np.asarray(model.u_mean, dtype=float),
+        u_std=np.asarray(model.u_std, dtype=float),
+        x_ref=np.asarray(spec.x_ref, dtype=float),
+        u_low=np.asarray(spec.u_low, dtype=float),
+        u_high=np.asarray(spec.u_high, dtype=float),
+        u_ref=None if spec.u_ref is None else np.asarray(spec.u_ref, dtype=float),
+        cost=cost,
+        masscart=float(getattr(cfg, "masscart", 1.4)),
+        theta_threshold_deg=float(getattr(cfg, "theta_threshold_deg", 20.0)),
+        carry_over=bool(resolved["carry_over"]),
+    )
