@@ -32,15 +32,17 @@ METHODS: dict[str, tuple[str, str]] = {
 }
 METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen",
                  "desko": "DeSKO-style", "nmpc_oracle": "NMPC-oracle", "nmpc_nominal": "NMPC-nominal",
-                 "nmpc_oracle_h64": "NMPC-oracle-H64"}
+                 "nmpc_oracle_h64": "NMPC-oracle-H64", "edmdc_rls": "EDMDc-RLS"}
 
 
 # Built-in baselines: method name -> "module:function"; function(system, cfg) gives the
-# factory(theta) of the method's policies (python/mako_rs/baselines, the `nmpc` extra).
+# factory(theta) of the method's policies (python/mako_rs/baselines; the nmpc_* need the
+# `baselines` extra, casadi; edmdc_rls needs nothing more).
 BASELINES: dict[str, str] = {
     "nmpc_oracle": "mako_rs.baselines.nmpc:nmpc_oracle",
     "nmpc_nominal": "mako_rs.baselines.nmpc:nmpc_nominal",
     "nmpc_oracle_h64": "mako_rs.baselines.nmpc:nmpc_oracle_h64",
+    "edmdc_rls": "mako_rs.baselines.edmdc:edmdc_rls",
 }
 
 

@@ -1,0 +1,325 @@
+"""EDMD-with-control baseline with online recursive least squares: ``edmdc_rls``.
+
+A fixed-basis lifted linear model (Korda–Mezić EDMDc) fitted offline on the same
+multi-task data MAKO meta-trains on (SPEC §2), adapted online by recursive least squares
+(RLS) with forgetting, and controlled by MAKO's own condensed MPC (``mk.solve_mpc``, SPEC
+§5) with MAKO's objective. What it isolates: a learned encoder with meta-learned operators
+and MAKO's adaptation law against a hand-chosen dictionary with a textbook adaptive
+estimator, under the same controller.
+
+Coordinates: the MAKO model's normalization (x̄ = (x − x_mean)/x_std, ū likewise;
+:func:`mako_rs.baselines._problem.problem`), so that Q, R, the set point and the input box
+are exactly MAKO's.
+
+Dictionary: ψ(x̄) = [x̄; x̄_i x̄_j for i ≤ j; 1], all monomials of degree ≤ 2, the state
+first. Lifted dimension h = n + n(n+1)/2 + 1: cartpole (n = 4) 15, GRN (n = 6) 28, reactor
+(n = 9) 55. The state itself is in the dictionary, so C (ψ → x̄, fitted by least squares)
+is the selector [I 0] to rounding and is not adapted. The constant's row of [A B] is fixed
+(1 → 1, no input) and never adapted.
+
+Offline fit: one-step pairs (ψ(x̄_t), ū_t) → ψ(x̄_{t+1}) over every training episode of
+every task (the dataset's train split), [A B] by ridge-regularized least squares
+(min (1/N)‖Y − [A B]Z‖² + ρ‖[A B]‖²). ρ is picked from {1e-8, 1e-6, 1e-4, 1e-2} by the
+validation split's 15-step prediction error (SPEC §3's error: the lifted model rolled out
+open loop over each 16-state window, mean squared x̄ error), unless given. The data are
+generated with ``mk.generate_dataset(system, num_tasks=<SPEC §2: 10 / 10 / 20>, seed=0,
+train_windows=5000)`` (a tenth of SPEC's 5e4 per task: 5e4–1e5 pairs for at most 58
+regressors, a few seconds), or read from ``method_options["edmdc_rls"]["data"]`` (a dataset
+.npz, docs/dataset_format.md). One fit per (system, normalization, data, ridge) per
+process: every setting's policies share it.
+
+Online: each policy (one per setting) keeps its own [A B] and one RLS covariance P over
+the regressor z = [ψ(x̄_{k−1}); ū_{k−1}] (shared by all rows). At each step k ≥ 1 of an
+episode, before the MPC solve (as MAKO adapts): e = ψ(x̄_k) − [A B] z,
+κ = P z / (λ + zᵀ P z), [A B] ← [A B] + e κᵀ, P ← (P − κ zᵀ P)/λ. λ = 0.995 (a memory of
+about 200 steps, under one episode). P_0 = (ZᵀZ/N + ρI)⁻¹ / n_0 with n_0 = 1/(1 − λ): the
+offline fit counts as one forgetting window's worth of data with the offline regressors'
+second moments. Against covariance wind-up (the closed loop sits near the set point, so
+most regressor directions are not excited), the division by λ is skipped whenever it would
+take trace(P) above trace(P_0). A transition with a non-finite value, or an update that
+would make [A B] non-finite, is skipped. Before the first transition of an episode the
+current estimate is used. Carry-over: as MAKO's controller does (its ``carry_over``
+option, on by default), ``reset()`` keeps the adapted [A B] and P across the episodes of
+one setting (``carry_over=False`` in the controller options goes back to the offline fit);
+the last transition is always forgotten, so no update spans two episodes.
+
+Control: ``mk.solve_mpc(A, B, C, ψ(x̄), r̄, Q, R, ū_lo, ū_hi, ū_prev, horizon=H,
+terminal="soft", end_weight=e_w, penalize_first_move=...)`` with MAKO's resolved Q, R, H
+(16), e_w and first-move flag; the first input, clipped to the box, is applied. If the QP
+is not solved (``report["problem"] == "fallback"``, an error or a non-finite plan) the
+policy applies its previous plan shifted by one step (or holds the last input) and counts
+it (``policy.failures``), as MAKO's controller and the NMPC baselines do. ``reset()``
+treats ū_prev like :class:`mako_rs.baselines.nmpc.NmpcPolicy` does (the spec's ``u_ref``
+if it has one, else the last applied input).
+
+Options (``EvalConfig.method_options["edmdc_rls"]``, besides the controller options):
+``data`` (a dataset path), ``train_windows`` (5000), ``num_tasks`` (SPEC §2's count),
+``seed`` (0), ``ridge`` (None: picked on validation), ``forgetting`` (λ, 0.995),
+``prior_samples`` (n_0, None: 1/(1 − λ)).
+
+Needs numpy and mako_rs only (no casadi).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mako_rs.baselines._problem import Problem, problem
+
+METHOD = "edmdc_rls"
+OWN_OPTIONS = ("data", "train_windows", "num_tasks", "seed", "ridge", "forgetting", "prior_samples")
+RIDGES = (1e-8, 1e-6, 1e-4, 1e-2)
+FORGETTING = 0.995
+TRAIN_WINDOWS = 5000
+
+_FITS: dict[Any, Fit] = {}
+_FITS_LOCK = threading.Lock()
+
+
+def lift_dim(n: int) -> int:
+    """h = n + n(n+1)/2 + 1."""
+    return n + n * (n + 1) // 2 + 1
+
+
+def lift(xbar: Any) -> np.ndarray:
+    """ψ(x̄) = [x̄; x̄_i x̄_j (i ≤ j, row-major); 1] of one state (n,) or of rows (N, n)."""
+    x = np.asarray(xbar, dtype=float)
+    one = x.ndim == 1
+    x = np.atleast_2d(x)
+    i, j = np.triu_indices(x.shape[1])
+    out = np.concatenate([x, x[:, i] * x[:, j], np.ones((x.shape[0], 1))], axis=1)
+    return out[0] if one else out
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The offline EDMDc model in normalized coordinates."""
+
+    A: np.ndarray  # (h, h)
+    B: np.ndarray  # (h, m)
+    C: np.ndarray  # (n, h)
+    P0: np.ndarray  # (h + m, h + m), the RLS covariance to start from
+    ridge: float
+    val_error: float  # the validation windows' 15-step prediction error (mean squared x̄)
+    pairs: int  # training pairs
+
+
+def _pairs(d: Any, pb: Problem, split: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x̄_t, ū_t, x̄_{t+1} of every consecutive pair in the episodes of ``split``."""
+    starts = np.asarray(d["episode_start"])
+    which = np.flatnonzero(np.asarray(d["episode_split"]) == split)
+    rows = np.concatenate([np.arange(starts[e], starts[e + 1] - 1) for e in which]) if which.size else \
+        np.zeros(0, dtype=np.int64)
+    xb = pb.xbar(np.asarray(d["x"]))
+    ub = pb.ubar(np.asarray(d["u"]))
+    return xb[rows], ub[rows], xb[rows + 1]
+
+
+def _rollout_error(A: np.ndarray, B: np.ndarray, C: np.ndarray, d: Any, pb: Problem) -> float:
+    """SPEC §3's prediction error on the validation windows: ψ(x̄_0) rolled out open loop
+    under the window's 15 inputs, mean of (x̄_t − C g_t)² over windows, t = 1..15, dims."""
+    w0 = np.asarray(d["val_windows"], dtype=np.int64)
+    win = int(np.asarray(d["window"])) if "window" in d else 16
+    if w0.size == 0:
+        return float("nan")
+    xb = pb.xbar(np.asarray(d["x"]))
+    ub = pb.ubar(np.asarray(d["u"]))
+    g = lift(xb[w0])
+    err = 0.0
+    with np.errstate(all="ignore"):
+        for t in range(win - 1):
+            g = g @ A.T + ub[w0 + t] @ B.T
+            err += float(np.mean((g @ C.T - xb[w0 + t + 1]) ** 2))
+    return err / (win - 1) if np.isfinite(err) else float("inf")
+
+
+def fit(d: Any, pb: Problem, ridge: float | None = None, prior_samples: float | None = None,
+        forgetting: float = FORGETTING) -> Fit:
+    """The offline EDMDc fit of the dataset ``d`` (the arrays of docs/dataset_format.md) in
+    ``pb``'s normalization; ``ridge`` None: picked from RIDGES on validation."""
+    n, m = pb.n, pb.m
+    x0, u0, x1 = _pairs(d, pb, 0)
+    if len(x0) < lift_dim(n) + m:
+        raise ValueError(f"{METHOD}: {len(x0)} training pairs are too few for {lift_dim(n) + m} regressors")
+    z = np.concatenate([lift(x0), u0], axis=1)  # (N, h + m)
+    y = lift(x1)[:, :-1]  # the constant's row is fixed
+    h, big_n = lift_dim(n), len(z)
+    zz, yz = z.T @ z / big_n, y.T @ z / big_n
+    C = np.linalg.lstsq(lift(x0), x0, rcond=None)[0].T  # (n, h): the selector [I 0]
+    best: tuple[float, float, np.ndarray] | None = None
+    for rho in RIDGES if ridge is None else (float(ridge),):
+        theta = np.linalg.solve(zz + rho * np.eye(h + m), yz.T).T  # (h − 1, h + m)
+        A, B = _with_constant_row(theta, h, m)
+        err = _rollout_error(A, B, C, d, pb) if ridge is None else float("nan")
+        if best is None or err < best[0]:
+            best = (err, rho, theta)
+    assert best is None or best[2] is not None
+    err, rho, theta = best  # type: ignore[misc]
+    A, B = _with_constant_row(theta, h, m)
+    if ridge is not None:
+        err = _rollout_error(A, B, C, d, pb)
+    n0 = prior_samples if prior_samples is not None else 1.0 / (1.0 - forgetting)
+    P0 = np.linalg.inv(zz + rho * np.eye(h + m)) / n0
+    return Fit(A=A, B=B, C=C, P0=0.5 * (P0 + P0.T), ridge=rho, val_error=err, pairs=big_n)
+
+
+def _with_constant_row(theta: np.ndarray, h: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    A = np.zeros((h, h))
+    B = np.zeros((h, m))
+    A[:-1], B[:-1] = theta[:, :h], theta[:, h:]
+    A[-1, -1] = 1.0
+    return A, B
+
+
+def _options(cfg: Any) -> dict[str, Any]:
+    return dict((getattr(cfg, "method_options", None) or {}).get(METHOD, {}))
+
+
+def fitted(pb: Problem, cfg: Any = None) -> Fit:
+    """The offline fit for ``pb`` under ``cfg``'s options, cached per process."""
+    import mako_rs as mk
+    from mako_rs._plant import system_info
+
+    opts = _options(cfg)
+    forgetting = float(opts.get("forgetting", FORGETTING))
+    data = opts.get("data")
+    info = system_info(pb.system)
+    num_tasks = int(opts.get("num_tasks") or info.num_tasks)
+    train_windows = int(opts.get("train_windows") or TRAIN_WINDOWS)
+    seed = int(opts.get("seed", 0))
+    source: Any = (os.path.abspath(os.fspath(data)),) if data is not None else (
+        num_tasks, train_windows, seed, pb.masscart, pb.theta_threshold_deg)
+    key = (pb.system, pb.x_mean.tobytes(), pb.x_std.tobytes(), pb.u_mean.tobytes(), pb.u_std.tobytes(),
+           source, opts.get("ridge"), opts.get("prior_samples"), forgetting)
+    with _FITS_LOCK:
+        if key not in _FITS:
+            if data is not None:
+                with np.load(os.fspath(data)) as f:
+                    d: Any = {k: f[k] for k in f.files}
+                got = str(d.get("system", pb.system))
+                if got != pb.system:
+                    raise ValueError(f"{METHOD}: {data} is a {got} dataset, not {pb.system}")
+            else:
+                val = max(train_windows // 10, 200)
+                d = mk.generate_dataset(pb.system, num_tasks=num_tasks, seed=seed, train_windows=train_windows,
+                                        val_windows=val, test_windows=16, masscart=pb.masscart,
+                                        theta_threshold_deg=pb.theta_threshold_deg, progress=False)
+            _FITS[key] = fit(d, pb, opts.get("ridge"), opts.get("prior_samples"), forgetting)
+        return _FITS[key]
+
+
+class EdmdcRlsPolicy:
+    """One setting's EDMDc-RLS controller: ``step(x) -> u`` (physical), ``reset()``."""
+
+    def __init__(self, pb: Problem, model: Fit, forgetting: float = FORGETTING) -> None:
+        self.pb = pb
+        self.fit = model
+        self.forgetting = float(forgetting)
+        if not 0.0 < self.forgetting <= 1.0:
+            raise ValueError(f"{METHOD}: forgetting must lie in (0, 1], got {forgetting}")
+        self.failures = 0
+        self.updates = 0
+        self.rbar = pb.xbar(pb.x_ref)
+        self.lo, self.hi = pb.ubar(pb.u_low), pb.ubar(pb.u_high)
+        self.restart()
+        self.reset()
+
+    def restart(self) -> None:
+        """Back to the offline fit (operators and covariance)."""
+        self.A, self.B = self.fit.A.copy(), self.fit.B.copy()
+        self.P = self.fit.P0.copy()
+        self.p_cap = float(np.trace(self.fit.P0))
+
+    def reset(self) -> None:
+        """A new episode: forget the plan and the last transition; ū_prev as
+        :meth:`mako_rs.baselines.nmpc.NmpcPolicy.reset`; the adapted [A B] and P are kept
+        (``carry_over``, the default) or go back to the offline fit."""
+        pb = self.pb
+        if pb.u_ref is not None:
+            self.ubar_prev = pb.ubar(pb.u_ref)
+        elif not hasattr(self, "ubar_prev"):
+            self.ubar_prev = np.zeros(pb.m)
+        if not pb.carry_over and hasattr(self, "last"):
+            self.restart()
+        self.plan: np.ndarray | None = None
+        self.last: np.ndarray | None = None  # z = [ψ(x̄_{k−1}); ū_{k−1}]
+
+    def predict(self, xbar: Any, ubar: Any) -> np.ndarray:
+        """The current model's one-step prediction of x̄' (n,) from x̄ (n,), ū (m,)."""
+        g = self.A @ lift(xbar) + self.B @ np.atleast_1d(np.asarray(ubar, dtype=float))
+        return np.asarray(self.fit.C @ g)
+
+    def update(self, z: np.ndarray, g: np.ndarray) -> bool:
+        """One RLS step of [A B] (all rows but the constant's) on z → g. False: skipped."""
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(g))):
+            return False
+        h = len(g)
+        theta = np.concatenate([self.A[:-1], self.B[:-1]], axis=1)  # (h − 1, h + m)
+        pz = self.P @ z
+        denom = self.forgetting + float(z @ pz)
+        if not np.isfinite(denom) or denom <= 0.0:
+            return False
+        k = pz / denom
+        e = g[:-1] - theta @ z
+        new = theta + np.outer(e, k)
+        p = self.P - np.outer(k, pz)
+        p = 0.5 * (p + p.T)
+        if np.trace(p) / self.forgetting <= self.p_cap:
+            p /= self.forgetting
+        if not (np.all(np.isfinite(new)) and np.all(np.isfinite(p))):
+            return False
+        self.A[:-1], self.B[:-1] = new[:, :h], new[:, h:]
+        self.P = p
+        self.updates += 1
+        return True
+
+    def step(self, x: Any) -> np.ndarray:
+        import mako_rs as mk
+        from mako_rs.exceptions import MakoError
+
+        pb = self.pb
+        g = lift(pb.xbar(x))
+        if self.last is not None:
+            self.update(self.last, g)
+        plan = None
+        if np.all(np.isfinite(g)):
+            try:
+                U, report = mk.solve_mpc(self.A, self.B, self.fit.C, g, self.rbar, pb.q, pb.r, self.lo, self.hi,
+                                         u_prev=self.ubar_prev, horizon=pb.horizon, terminal="soft",
+                                         end_weight=pb.end_weight, penalize_first_move=pb.first_move)
+                if report["problem"] != "fallback" and np.all(np.isfinite(U)):
+                    plan = np.clip(np.asarray(U, dtype=float), self.lo, self.hi)
+            except MakoError:
+                plan = None
+        if plan is None:
+            self.failures += 1
+            if self.plan is not None:
+                plan = np.vstack([self.plan[1:], self.plan[-1:]])
+            else:
+                plan = np.tile(np.clip(self.ubar_prev, self.lo, self.hi), (pb.horizon, 1))
+        self.plan = plan
+        self.ubar_prev = plan[0].copy()
+        self.last = np.concatenate([g, self.ubar_prev])
+        return np.clip(pb.u_mean + pb.u_std * self.ubar_prev, pb.u_low, pb.u_high)
+
+
+def edmdc_rls(system: Any, cfg: Any = None) -> Any:
+    """BASELINES entry: EDMDc (degree-2 monomials) fitted on the multi-task data, RLS with
+    forgetting online, MAKO's condensed MPC with the soft terminal cost."""
+    import mako_rs as mk
+
+    sys_ = mk.system(system) if isinstance(system, str) else system
+    pb = problem(sys_, cfg, method=METHOD, own=OWN_OPTIONS)
+    model = fitted(pb, cfg)
+    forgetting = float(_options(cfg).get("forgetting", FORGETTING))
+
+    def factory(theta: Any) -> EdmdcRlsPolicy:
+        return EdmdcRlsPolicy(pb, model, forgetting)
+
+    factory.__qualname__ = METHOD
+    return factory
