@@ -32,9 +32,15 @@ Online: each policy (one per setting) keeps its own [A B] and one RLS covariance
 the regressor z = [ψ(x̄_{k−1}); ū_{k−1}] (shared by all rows). At each step k ≥ 1 of an
 episode, before the MPC solve (as MAKO adapts): e = ψ(x̄_k) − [A B] z,
 κ = P z / (λ + zᵀ P z), [A B] ← [A B] + e κᵀ, P ← (P − κ zᵀ P)/λ. λ = 0.995 (a memory of
-about 200 steps, under one episode). P_0 = (ZᵀZ/N + ρI)⁻¹ / n_0 with n_0 = 1/(1 − λ): the
-offline fit counts as one forgetting window's worth of data with the offline regressors'
-second moments. Against covariance wind-up (the closed loop sits near the set point, so
+about 200 steps, under one episode). P_0 = (ZᵀZ/N + ρI)⁻¹ / n_0 with n_0 = 10: the offline
+fit counts as 10 samples with the offline regressors' second moments. The offline data
+(random inputs over the whole box) spread far wider than a closed loop near the set point,
+so a prior worth a forgetting window (n_0 = 200) left the local dynamics nearly unlearnt
+(cartpole: one-step error −13 % after two episodes at a grid corner, against −80 % with
+n_0 = 20); measured in closed loop (default grid × 2 episodes, median cumulative cost,
+n_0 = 200 / 50 / 20 / 10 / 5): cartpole 0.231 / 0.231 / 0.227 / 0.222 / 0.215, GRN
+15.3 / 14.0 / 13.7 / 13.6 / 13.6, reactor 10.4 / 9.6 / 8.6 / 8.6 / 8.3. Against
+covariance wind-up (the closed loop sits near the set point, so
 most regressor directions are not excited), the division by λ is skipped whenever it would
 take trace(P) above trace(P_0). A transition with a non-finite value, or an update that
 would make [A B] non-finite, is skipped. Before the first transition of an episode the
@@ -55,7 +61,7 @@ if it has one, else the last applied input).
 Options (``EvalConfig.method_options["edmdc_rls"]``, besides the controller options):
 ``data`` (a dataset path), ``train_windows`` (5000), ``num_tasks`` (SPEC §2's count),
 ``seed`` (0), ``ridge`` (None: picked on validation), ``forgetting`` (λ, 0.995),
-``prior_samples`` (n_0, None: 1/(1 − λ)).
+``prior_samples`` (n_0, 10).
 
 Needs numpy and mako_rs only (no casadi).
 """
@@ -75,6 +81,7 @@ METHOD = "edmdc_rls"
 OWN_OPTIONS = ("data", "train_windows", "num_tasks", "seed", "ridge", "forgetting", "prior_samples")
 RIDGES = (1e-8, 1e-6, 1e-4, 1e-2)
 FORGETTING = 0.995
+PRIOR_SAMPLES = 10.0
 TRAIN_WINDOWS = 5000
 
 _FITS: dict[Any, Fit] = {}
@@ -138,8 +145,7 @@ def _rollout_error(A: np.ndarray, B: np.ndarray, C: np.ndarray, d: Any, pb: Prob
     return err / (win - 1) if np.isfinite(err) else float("inf")
 
 
-def fit(d: Any, pb: Problem, ridge: float | None = None, prior_samples: float | None = None,
-        forgetting: float = FORGETTING) -> Fit:
+def fit(d: Any, pb: Problem, ridge: float | None = None, prior_samples: float = PRIOR_SAMPLES) -> Fit:
     """The offline EDMDc fit of the dataset ``d`` (the arrays of docs/dataset_format.md) in
     ``pb``'s normalization; ``ridge`` None: picked from RIDGES on validation."""
     n, m = pb.n, pb.m
@@ -151,20 +157,13 @@ def fit(d: Any, pb: Problem, ridge: float | None = None, prior_samples: float | 
     h, big_n = lift_dim(n), len(z)
     zz, yz = z.T @ z / big_n, y.T @ z / big_n
     C = np.linalg.lstsq(lift(x0), x0, rcond=None)[0].T  # (n, h): the selector [I 0]
-    best: tuple[float, float, np.ndarray] | None = None
+    fits = []
     for rho in RIDGES if ridge is None else (float(ridge),):
         theta = np.linalg.solve(zz + rho * np.eye(h + m), yz.T).T  # (h − 1, h + m)
         A, B = _with_constant_row(theta, h, m)
-        err = _rollout_error(A, B, C, d, pb) if ridge is None else float("nan")
-        if best is None or err < best[0]:
-            best = (err, rho, theta)
-    assert best is None or best[2] is not None
-    err, rho, theta = best  # type: ignore[misc]
-    A, B = _with_constant_row(theta, h, m)
-    if ridge is not None:
-        err = _rollout_error(A, B, C, d, pb)
-    n0 = prior_samples if prior_samples is not None else 1.0 / (1.0 - forgetting)
-    P0 = np.linalg.inv(zz + rho * np.eye(h + m)) / n0
+        fits.append((_rollout_error(A, B, C, d, pb), rho, A, B))
+    err, rho, A, B = min(fits, key=lambda f: f[0] if np.isfinite(f[0]) else np.inf)
+    P0 = np.linalg.inv(zz + rho * np.eye(h + m)) / float(prior_samples)
     return Fit(A=A, B=B, C=C, P0=0.5 * (P0 + P0.T), ridge=rho, val_error=err, pairs=big_n)
 
 
@@ -186,7 +185,9 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
     from mako_rs._plant import system_info
 
     opts = _options(cfg)
-    forgetting = float(opts.get("forgetting", FORGETTING))
+    prior_samples = float(opts.get("prior_samples", PRIOR_SAMPLES))
+    if not prior_samples > 0:
+        raise ValueError(f"{METHOD}: prior_samples must be > 0, got {prior_samples}")
     data = opts.get("data")
     info = system_info(pb.system)
     num_tasks = int(opts.get("num_tasks") or info.num_tasks)
@@ -195,7 +196,7 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
     source: Any = (os.path.abspath(os.fspath(data)),) if data is not None else (
         num_tasks, train_windows, seed, pb.masscart, pb.theta_threshold_deg)
     key = (pb.system, pb.x_mean.tobytes(), pb.x_std.tobytes(), pb.u_mean.tobytes(), pb.u_std.tobytes(),
-           source, opts.get("ridge"), opts.get("prior_samples"), forgetting)
+           source, opts.get("ridge"), prior_samples)
     with _FITS_LOCK:
         if key not in _FITS:
             if data is not None:
@@ -209,7 +210,7 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
                 d = mk.generate_dataset(pb.system, num_tasks=num_tasks, seed=seed, train_windows=train_windows,
                                         val_windows=val, test_windows=16, masscart=pb.masscart,
                                         theta_threshold_deg=pb.theta_threshold_deg, progress=False)
-            _FITS[key] = fit(d, pb, opts.get("ridge"), opts.get("prior_samples"), forgetting)
+            _FITS[key] = fit(d, pb, opts.get("ridge"), prior_samples)
         return _FITS[key]
 
 
