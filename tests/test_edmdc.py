@@ -55,7 +55,7 @@ def test_fit_structure(name: str) -> None:
     np.testing.assert_allclose(g[:n], pol.pb.xbar(x))
     assert g[-1] == 1.0
     # every setting's policy shares the one cached fit
-    assert _policy(name, mk.system(name).settings[0]).fit is fit
+    assert _policy(name, mk.Plant(name).info.eval_grid[0]).fit is fit
 
 
 def _closed_loop(pol: edmdc.EdmdcRlsPolicy, plant: mk.Plant, seed: int, steps: int) -> list[tuple]:
@@ -157,7 +157,7 @@ def test_dataset_file_option(tmp_path: object) -> None:
 @pytest.mark.parametrize("name", PLANTS)
 def test_controls_a_short_episode(name: str) -> None:
     sys_ = mk.system(name)
-    cfg = _cfg(name, settings=(tuple(sys_.settings[0]),), episodes=2, steps=20)
+    cfg = _cfg(name, settings=(tuple(mk.Plant(name).info.eval_grid[0]),), episodes=2, steps=20)
     ev = evaluate(cfg, progress=False)
     lo, hi = np.asarray(sys_.spec.u_low), np.asarray(sys_.spec.u_high)
     for ep in ev["results"]["edmdc_rls"][0]:

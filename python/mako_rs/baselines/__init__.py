@@ -1,4 +1,6 @@
 """Built-in baselines a control engineer would use (issue 18), registered by name in
 ``mako_rs.evaluation.BASELINES``: nonlinear MPC on the true plant (:mod:`.nmpc`,
 ``nmpc_oracle``, ``nmpc_nominal``, ``nmpc_oracle_h64``), on the plants as CasADi
-expressions (:mod:`.casadi_plants`). Needs the ``baselines`` extra (casadi)."""
+expressions (:mod:`.casadi_plants`), which need the ``baselines`` extra (casadi); and
+EDMD-with-control adapted by recursive least squares (:mod:`.edmdc`, ``edmdc_rls``), which
+needs numpy and mako_rs only. :mod:`._problem` holds the MPC problem they share."""
