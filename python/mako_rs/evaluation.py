@@ -32,7 +32,7 @@ METHODS: dict[str, tuple[str, str]] = {
 }
 METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen",
                  "desko": "DeSKO-style", "nmpc_oracle": "NMPC-oracle", "nmpc_nominal": "NMPC-nominal",
-                 "nmpc_oracle_h64": "NMPC-oracle-H64"}
+                 "nmpc_oracle_h64": "NMPC-oracle-H64", "nmpc_adaptive": "NMPC-adaptive"}
 
 
 # Built-in baselines: method name -> "module:function"; function(system, cfg) gives the
@@ -41,6 +41,7 @@ BASELINES: dict[str, str] = {
     "nmpc_oracle": "mako_rs.baselines.nmpc:nmpc_oracle",
     "nmpc_nominal": "mako_rs.baselines.nmpc:nmpc_nominal",
     "nmpc_oracle_h64": "mako_rs.baselines.nmpc:nmpc_oracle_h64",
+    "nmpc_adaptive": "mako_rs.baselines.estimation:nmpc_adaptive",
 }
 
 
