@@ -11,6 +11,7 @@ ca = pytest.importorskip("casadi", reason="casadi is not installed (pip install 
 
 import mako_rs as mk
 from mako_rs.baselines import casadi_plants as cp
+from mako_rs.baselines import estimation as es
 from mako_rs.baselines import nmpc
 from mako_rs.evaluation import BASELINES, EvalConfig, evaluate, method_summary
 
@@ -190,3 +191,118 @@ def test_policy_falls_back_and_carries_the_last_input() -> None:
     pol.reset()
     assert pol.plan is None and pol.k == 0
     np.testing.assert_allclose(pb.u_mean + pb.u_std * pol.ubar_prev, u, rtol=1e-12)
+
+
+# nmpc_adaptive (python/mako_rs/baselines/estimation.py): the NMPC with Θ from an EKF
+
+
+@pytest.mark.filterwarnings("ignore::mako_rs._diagnose.CollapseWarning")
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_nmpc_adaptive_controls_a_short_episode(name: str) -> None:
+    assert BASELINES["nmpc_adaptive"] == "mako_rs.baselines.estimation:nmpc_adaptive"
+    sys_ = mk.system(name)
+    cfg = EvalConfig(name, methods=("nmpc_adaptive",), settings=(tuple(_corner(name)),), episodes=1, steps=20)
+    ev = evaluate(cfg, progress=False)
+    (ep,) = ev["results"]["nmpc_adaptive"][0]
+    assert ep["error"] is None and not ep["terminated"] and not ep["diverged"]
+    u = np.asarray(ep["inputs"])
+    lo, hi = np.asarray(sys_.spec.u_low), np.asarray(sys_.spec.u_high)
+    assert u.shape == (20, sys_.m) and np.all(u >= lo) and np.all(u <= hi)
+    assert np.isfinite(ep["total_cost"]) and np.all(np.isfinite(ep["costs"]))
+
+
+def _corner(name: str) -> np.ndarray:
+    """The grid's first corner (a setting away from the nominal Θ)."""
+    settings = mk.system(name).settings
+    assert settings is not None
+    return np.asarray(settings[0], dtype=float)
+
+
+def _ekf(name: str, **kw: object) -> es.AugmentedEkf:
+    return es.AugmentedEkf(name, mk.pretrained(name).x_std, nmpc.cp_nominal(name), **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_ekf_prediction_matches_the_plant(name: str) -> None:
+    """The filter's process model (state part, and its Jacobian) is the Rust plant's step."""
+    rng = np.random.default_rng(3)
+    ekf = _ekf(name)
+    info = mk.Plant(name).info
+    for _ in range(20):
+        x, u, theta = _random_case(name, rng)
+        u = np.clip(u, info.u_low, info.u_high)  # the policy applies inputs inside the box
+        ekf.reset_theta(theta)
+        ekf.start(x)
+        zm, pm, F = ekf.predict(u)
+        np.testing.assert_allclose(ekf.theta, theta, rtol=1e-14)
+        assert _rel_err(zm[: info.n] * ekf.xs, mk.Plant(name, theta).step(x, u)) < 1e-10
+        np.testing.assert_allclose(zm[info.n:] * ekf.ts, theta, rtol=1e-14)  # Θ⁺ = Θ (+ w)
+        # the Jacobian against central differences of the scaled map
+        z0, eps = ekf.zb.copy(), 1e-6
+        fd = np.column_stack([(np.asarray(ekf.f(z0 + eps * e, u)[0]).ravel()
+                               - np.asarray(ekf.f(z0 - eps * e, u)[0]).ravel()) / (2 * eps)
+                              for e in np.eye(len(z0))])
+        np.testing.assert_allclose(F, fd, rtol=1e-5, atol=1e-6)
+        assert np.allclose(pm, pm.T)
+
+
+@pytest.mark.parametrize("name", ["grn", "reactor_separator"])
+def test_ekf_estimate_converges_off_nominal(name: str) -> None:
+    """From the nominal Θ, with the plant's process noise and random inputs, Θ̂ ends up
+    much closer to a grid corner's Θ than the nominal Θ is; P stays symmetric PD."""
+    theta, nominal = _corner(name), nmpc.cp_nominal(name)
+    info = mk.Plant(name).info
+    width = np.asarray(info.train_high) - np.asarray(info.train_low)
+    rng = np.random.default_rng(11)
+
+    def run(iterations: int) -> float:
+        ekf = _ekf(name, iterations=iterations)
+        plant = mk.Plant(name, theta, noise=True, seed=5)
+        x = plant.sample_initial_state(2)
+        ekf.start(x)
+        for _ in range(30):
+            u = rng.uniform(info.u_low, info.u_high) if name == "grn" else info.u_high / 1.5 * rng.uniform(0.9, 1.1, 3)
+            x = plant.step(x, u)
+            assert ekf.update(u, x)
+            assert np.allclose(ekf.P, ekf.P.T, rtol=0, atol=0)
+            assert np.min(np.linalg.eigvalsh(ekf.P)) > 0
+            assert np.all(ekf.theta >= ekf.lo) and np.all(ekf.theta <= ekf.hi)
+        return float(np.linalg.norm((ekf.theta - theta) / width) / np.linalg.norm((nominal - theta) / width))
+
+    assert run(es.ITERATIONS) < 0.01
+    if name == "grn":  # the plain EKF: the first steps' linearization error stays (docstring)
+        assert run(1) > 0.02
+
+
+def test_nmpc_adaptive_estimates_in_closed_loop_and_carries_theta_over() -> None:
+    """The cartpole in closed loop under the policy (noise-free: the cartpole has none):
+    Θ̂ reaches the true Θ; reset() keeps Θ̂ (the cold_start scenario does not); a setting far
+    outside the training range leaves Θ̂ on the box's edge."""
+    name, theta = "cartpole", np.array([0.05, 0.25])
+    factory = es.nmpc_adaptive(name)
+    pol = factory(tuple(theta))
+    plant = mk.Plant(name, theta)
+    x = FIXED_STATE[name]
+    for _ in range(15):
+        x = plant.step(x, pol.step(x))
+    np.testing.assert_allclose(pol.theta_hat[0], nmpc.cp_nominal(name))
+    assert np.max(np.abs(pol.theta_hat[-1] - theta) / theta) < 1e-3, pol.theta_hat[-1]
+    last = pol.ekf.theta.copy()
+    pol.reset()
+    pol.step(FIXED_STATE[name])
+    assert pol.episode_starts == [0, 15]
+    np.testing.assert_array_equal(pol.theta_hat[15], last)
+    cold = es.nmpc_adaptive(name, EvalConfig(name, scenario={"name": "cold_start"}))(tuple(theta))
+    cold.ekf.reset_theta(theta)
+    cold.reset()
+    np.testing.assert_allclose(cold.ekf.theta, nmpc.cp_nominal(name))
+    # GRN with K = 20 (box: K ≤ 9.5): Θ̂ pinned at the box's edge, not beyond
+    ekf = _ekf("grn")
+    plant = mk.Plant("grn", [20.0, 5.0])
+    x = np.array([2.0, 1.0, 3.0, 0.5, 0.5, 0.5])
+    ekf.start(x)
+    for _ in range(5):
+        u = np.array([0.3, 0.6, 0.2])
+        x = plant.step(x, u)
+        ekf.update(u, x)
+    assert ekf.theta[0] == pytest.approx(ekf.hi[0])
