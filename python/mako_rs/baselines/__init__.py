@@ -1,4 +1,5 @@
 """Built-in baselines a control engineer would use (issue 18), registered by name in
 ``mako_rs.evaluation.BASELINES``: nonlinear MPC on the true plant (:mod:`.nmpc`,
-``nmpc_oracle``, ``nmpc_nominal``, ``nmpc_oracle_h64``), on the plants as CasADi
-expressions (:mod:`.casadi_plants`). Needs the ``baselines`` extra (casadi)."""
+``nmpc_oracle``, ``nmpc_nominal``, ``nmpc_oracle_h64``) and with Θ estimated online
+(:mod:`.estimation`, ``nmpc_adaptive``), on the plants as CasADi expressions
+(:mod:`.casadi_plants`). Needs the ``baselines`` extra (casadi)."""
