@@ -7,6 +7,8 @@ shifted previous plan, the same failure fallback) with the estimate Θ̂ in plac
 estimator has to track them.
 
 Estimator: an extended Kalman filter on the augmented state z = [x; Θ] (:class:`AugmentedEkf`),
+with its update iterated (the iterated EKF: the process model re-linearized at the corrected
+estimate until it stops moving: at most 5 linearizations, 1–4 on average),
 
 - process model x⁺ = f(x, u, Θ) + w_x, the CasADi plant (:mod:`.casadi_plants`, the same
   explicit-Euler (sub)steps as the Rust plant, ``clip=False``: the applied input is already
@@ -18,13 +20,16 @@ Why an EKF and not a moving-horizon estimator: the full state is measured and th
 process noise is tiny (GRN σ = 1e-3, reactor ~1e-5 per step, cartpole none), so one
 transition's residual x_k − f(x_{k−1}, u_{k−1}, Θ) is already an almost exact system of n
 equations in the p = 2 unknowns. In that regime the augmented EKF is a recursive
-Gauss–Newton on Θ, re-linearized at the current estimate every step, which is all an MHE
-would add over it here; the parameters enter smoothly and mildly nonlinearly (b1, T10, T20
-affinely within a step, K, m_p, l rationally), the box on Θ̂ is kept by projection, and the
-random walk lets the filter follow parameter changes. The EKF costs one CasADi evaluation of
-the step and its Jacobian (built once as a ``casadi.Function``) and a few (n+p)² products
-per control step (~0.1 ms), where an MHE would be a second NLP per step on top of the NMPC's
-(the reactor's NMPC step alone is ~90 ms), and would share IPOPT's process-wide lock.
+Gauss–Newton on Θ; iterating its update makes each step the exact Gauss–Newton solution of a
+horizon-1 MHE whose arrival cost is the filter's prior, which is what a longer MHE would buy
+here (robustness to linearization error; the plain EKF's first steps from the nominal Θ do
+leave a bias on the GRN, see :class:`AugmentedEkf`). The parameters enter smoothly and
+mildly nonlinearly (b1, T10, T20 affinely within a step, K, m_p, l rationally), the box on
+Θ̂ is kept by projection, and the random walk lets the filter follow parameter changes. The
+filter costs a few CasADi evaluations of the step and its Jacobian (built once as a
+``casadi.Function``) and some (n+p)² products per control step (~1–2 ms in Python), where an
+MHE would be a second NLP per step on top of the NMPC's (the reactor's NMPC step alone is
+~90 ms), and would share IPOPT's process-wide lock.
 
 Covariances (the filter runs in scaled coordinates, x̄ = x/x_std with the MAKO model's x_std,
 Θ̄ = Θ/(the training range's width), so that P stays well conditioned):
@@ -36,7 +41,7 @@ Covariances (the filter runs in scaled coordinates, x̄ = x/x_std with the MAKO 
   below it; it keeps S invertible for the noise-free cartpole);
 - R: the ``measurement_noise`` scenario's (σ·x_std)² when there is one, else the same floor
   (the measurement is exact);
-- Q_Θ: (1e-3·width)² per step: over a 250–500-step episode a random walk of ~2–3 % of the
+- Q_Θ: (1e-3·width)² per step: over a 250–500-step episode a random walk of ~1.5–2 % of the
   training range, enough to follow ``param_step``/``param_drift`` (the transition residual
   pins Θ to the noise level in a few steps) and small enough that Θ̂ does not chase noise;
 - P_Θ at the start: ((width/2)²), i.e. one standard deviation spans half the training range
@@ -51,8 +56,17 @@ operators over the episodes of one setting, so carrying Θ̂ is the fair analogu
 the state part of the filter: the first measurement of an episode initializes x̂ (P_x = R,
 no cross-covariance) and is not an update (no transition into it). Under the ``cold_start``
 scenario Θ̂ goes back to the nominal Θ at every episode, as MAKO's operators go back to
-their means. The NMPC is started from the measured state (as the other NMPC baselines are),
+their means. An ``input_disturbance`` is not modeled (Θ̂ absorbs what it can of it). The
+NMPC is started from the measured state (as the other NMPC baselines are),
 not from the filter's x̂, so that Θ̂ is the only difference to ``nmpc_oracle``.
+
+Identifiability: b1, T10, T20 and (whenever the pole moves) m_p, l are pinned within a few
+steps. The GRN's K enters only through c1/(K + p²): once the proteins are regulated (p1 ≈ 6,
+the others larger) its effect on a step, ~c1/(K + p²)² per unit K, is of the order of the
+noise, so K̂ moves slowly (after a ``param_step`` of K from 3 to 7 halfway through a 200-step
+episode, K̂ ≈ 5.3 at the end while b1 is tracked in ~10 steps), which is also why it matters
+little to the controller there. Under ``measurement_noise`` the estimates are correspondingly
+looser (σ = 0.01: K̂ within ~0.4, the cartpole's m_p̂ within ~0.04).
 
 ``policy.theta_hat`` records the Θ̂ each step's NMPC used (all episodes, in order;
 ``policy.episode_starts`` the indices where episodes begin).
@@ -159,6 +173,8 @@ class AugmentedEkf:
         self.P[n:, n:] = self.p_theta0
         self.iterations = max(1, int(iterations))
         self.skipped = 0  # updates skipped (a non-finite prediction)
+        self.updates = 0
+        self.linearizations = 0  # over all updates (linearizations / updates: the iterations)
 
     @property
     def theta(self) -> np.ndarray:
@@ -199,7 +215,9 @@ class AugmentedEkf:
         yb = np.asarray(y, dtype=float) / self.xs
         lo, hi = self.lo / self.ts, self.hi / self.ts
         a = self.zb.copy()
+        self.updates += 1
         for _ in range(self.iterations):
+            self.linearizations += 1
             zm, pm, F = self.predict(u, a)
             if not (np.all(np.isfinite(zm)) and np.all(np.isfinite(pm))):
                 self.skipped += 1
