@@ -193,6 +193,33 @@ def test_policy_falls_back_and_carries_the_last_input() -> None:
     np.testing.assert_allclose(pb.u_mean + pb.u_std * pol.ubar_prev, u, rtol=1e-12)
 
 
+def test_compiled_nlp_is_the_same_problem_and_cached(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """method_options {"compile": true}: the NLP's functions compiled to C give the plan of
+    the interpreted NLP; a second build loads the cached library without compiling."""
+    import dataclasses
+    import subprocess
+
+    monkeypatch.setenv("MAKO_CACHE_DIR", str(tmp_path))
+    cfg = EvalConfig("cartpole", method_options={"nmpc_oracle": {"compile": True}})
+    solver = nmpc.nmpc_oracle("cartpole", cfg)((0.1, 0.5)).solver
+    assert solver.pb.compile and list(tmp_path.glob("nmpc/*.so"))
+    plain = nmpc.Solver(dataclasses.replace(solver.pb, compile=False))
+    x, theta = FIXED_STATE["cartpole"], np.array([0.15, 0.75])
+    got, want = solver.solve(x, np.zeros(1), theta), plain.solve(x, np.zeros(1), theta)
+    assert got[2] and want[2]
+    np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-9)
+    calls = []
+    real_run = subprocess.run
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: calls.append(a) or real_run(*a, **k))
+    nmpc.Solver(solver.pb)
+    assert calls == []  # the cached library
+    # no compiler: a warning, and the interpreted NLP
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        fallback = nmpc.Solver(dataclasses.replace(solver.pb, horizon=8))
+    assert fallback.solve(x, np.zeros(1), theta)[2]
+
+
 # nmpc_adaptive (python/mako_rs/baselines/estimation.py): the NMPC with Θ from an EKF
 
 

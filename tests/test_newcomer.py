@@ -360,3 +360,19 @@ def test_mako_demo_runs(tmp_path):
                        timeout=300, check=False)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "demo" / "report.md").is_file()
+
+
+def test_submodules_are_attributes_of_the_package():
+    # the README's mako_rs.report.write_results / mako_rs.evaluation.summarize after a plain
+    # `import mako_rs as mk` (a fresh interpreter: nothing imported them before)
+    import subprocess
+    import sys
+
+    code = ("import mako_rs as mk, sys; assert 'mako_rs.report' not in sys.modules; "
+            "print(mk.report.write_results.__name__, mk.evaluation.summarize.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["write_results", "summarize"]
+    with pytest.raises(AttributeError, match="no attribute 'reprot'"):
+        import mako_rs as mk
+
+        mk.reprot  # noqa: B018

@@ -66,3 +66,16 @@ try:  # Gymnasium is a runtime dependency; registering is cheap and idempotent.
     _register_envs()
 except ImportError:  # pragma: no cover - gymnasium missing in a stripped install
     pass
+
+# Submodules reached as attributes (``mk.report.write_results(ev, out)``,
+# ``mk.evaluation.summarize(ev)``), imported on first use so that ``import mako_rs`` does not
+# load matplotlib.
+_SUBMODULES = ("baselines", "envs", "evaluation", "plotting", "report")
+
+
+def __getattr__(name: str) -> object:
+    if name in _SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f"mako_rs.{name}")
+    raise AttributeError(f"module 'mako_rs' has no attribute {name!r}")

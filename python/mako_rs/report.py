@@ -13,6 +13,7 @@ import numpy as np
 
 from mako_rs.evaluation import (
     COLLAPSE_FACTOR,
+    METHODS,
     ended_finite,
     episode_rows,
     finite_stat,
@@ -159,7 +160,8 @@ def _legend(cfg: dict[str, Any], thr: float | None) -> list[str]:
         "equality), as the soft problem (terminal cost instead), and the number of fallback steps (no problem "
         "gave a plan: the rest of the previous plan, or the last input, was applied)."),
         ("- **Clarabel fallbacks**: QPs the active-set solver handed to Clarabel. **guard fallbacks**: steps at "
-        "which the guard dropped the adapted operators for the model's mean operators."),
+        "which the guard dropped the adapted operators for the model's mean operators. These three are "—" for a "
+        "controller that is not MAKO's MPC (a baseline or your own policy)."),
         ("- **step time**: the controller's time per control step (adaptation and MPC), median and 99th "
         "percentile."),
     ]
@@ -234,10 +236,10 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
             f"{sum(r['collapsed'] for r in rs)} / {sum(r['episodes'] for r in rs)} | "
             f"{sum(r['diverged'] for r in rs)} | "
             f"{100 * np.mean([r['termination_rate'] for r in rs]):.0f} % | "
-            f"{100 * np.mean([r['hard_frac'] for r in rs]):.1f} % / {100 * np.mean([r['soft_frac'] for r in rs]):.1f} % / "
-            f"{sum(r['fallbacks'] for r in rs)} | {sum(r['clarabel_fallbacks'] for r in rs)} | "
-            f"{sum(r.get('guard_resets', 0) for r in rs)} | "
-            f"{_g(finite_stat(np.median, [r['t_median_ms'] for r in rs]), '.3f')} / "
+            + (f"{100 * np.mean([r['hard_frac'] for r in rs]):.1f} % / {100 * np.mean([r['soft_frac'] for r in rs]):.1f} % / "
+               f"{sum(r['fallbacks'] for r in rs)} | {sum(r['clarabel_fallbacks'] for r in rs)} | "
+               f"{sum(r.get('guard_resets', 0) for r in rs)} | " if m in METHODS else "— | — | — | ")  # MAKO's MPC only
+            + f"{_g(finite_stat(np.median, [r['t_median_ms'] for r in rs]), '.3f')} / "
             f"{_g(finite_stat(np.max, [r['t_p99_ms'] for r in rs]), '.3f')} |")
     lines += ["", *_legend(cfg, thr), "", "## Models", ""]
     for kind, info in ev["models"].items():

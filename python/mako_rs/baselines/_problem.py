@@ -38,6 +38,7 @@ class Problem:
     theta_threshold_deg: float = 20.0
     max_iter: int = 200
     carry_over: bool = True  # the controller option: adapted state kept across episodes
+    compile: bool = False  # NMPC: the NLP's functions compiled to C (nmpc.compiled_nlpsol)
 
     @property
     def n(self) -> int:
@@ -70,6 +71,7 @@ def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | Non
         who = method or "the NMPC baselines"
         raise ValueError(f"{who} needs a shipped plant ({', '.join(PLANTS)}), got {name!r}")
     opts = dict(getattr(cfg, "controller", None) or {})
+    given: dict[str, Any] = {}
     if method is not None:
         given = (getattr(cfg, "method_options", None) or {}).get(method, {})
         opts.update({k: v for k, v in given.items() if k not in own})
@@ -99,4 +101,5 @@ def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | Non
         masscart=float(getattr(cfg, "masscart", 1.4)),
         theta_threshold_deg=float(getattr(cfg, "theta_threshold_deg", 20.0)),
         carry_over=bool(resolved["carry_over"]),
+        compile=bool(given.get("compile", False)) if method is not None and "compile" in own else False,
     )

@@ -284,7 +284,7 @@ def nmpc_adaptive(system: Any, cfg: Any = None) -> Any:
     import mako_rs as mk
 
     sys_ = mk.system(system) if isinstance(system, str) else system
-    solver = nmpc.Solver(nmpc.problem(sys_, cfg, method="nmpc_adaptive"))
+    solver = nmpc.Solver(nmpc.problem(sys_, cfg, method="nmpc_adaptive", own=nmpc.NMPC_OWN))
     pb = solver.pb
     theta0 = nmpc.cp_nominal(pb.system)
     scenario = getattr(cfg, "scenario", None)

@@ -33,8 +33,16 @@ Needs the ``baselines`` extra (``pip install mako-rs[baselines]``: casadi).
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 import threading
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -44,6 +52,58 @@ from mako_rs.baselines import casadi_plants as cp
 from mako_rs.baselines._problem import Problem, problem
 
 _IPOPT_LOCK = threading.Lock()
+NMPC_OWN = ("compile",)  # method options of the NMPC baselines that are not controller options
+
+
+def cache_dir() -> Path:
+    """Where compiled NLPs are kept: ``$MAKO_CACHE_DIR/nmpc``, else
+    ``$XDG_CACHE_HOME/mako/nmpc`` (``~/.cache/mako/nmpc``)."""
+    root = os.environ.get("MAKO_CACHE_DIR")
+    if root:
+        return Path(root) / "nmpc"
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mako" / "nmpc"
+
+
+def compiled_nlpsol(nlp: Any, name: str, opts: dict[str, Any], what: str = "") -> Any:
+    """IPOPT on the C-compiled functions of ``nlp`` (an ``nlpsol`` built on SX): the NLP's
+    functions (objective, constraints, their derivatives, the Lagrangian's Hessian) are
+    generated as C, compiled once with ``$CC`` (default ``cc``) at -O1 and kept in
+    :func:`cache_dir` under the hash of the generated code, so another process or a later
+    run with the same problem loads the library at once. The problem is the same; the
+    arithmetic is compiled instead of interpreted (the reactor's NMPC step: ~3× faster,
+    benchmarks/nmpc_compare.py). Without a working compiler: the interpreted ``nlp``, and
+    one warning."""
+    import warnings
+
+    cc = os.environ.get("CC") or "cc"
+    if shutil.which(cc) is None:
+        warnings.warn(f"no C compiler ({cc}) to compile the NMPC; it runs interpreted", RuntimeWarning, stacklevel=3)
+        return nlp
+    d = cache_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=d) as tmp:
+        gen = ca.CodeGenerator("nmpc_nlp.c", {"with_header": False})
+        gen.add(nlp.oracle())
+        for f in nlp.get_function():
+            gen.add(nlp.get_function(f))
+        gen.generate(tmp + os.sep)
+        src = Path(tmp) / "nmpc_nlp.c"
+        key = hashlib.sha256(src.read_bytes()).hexdigest()[:24]
+        lib = d / f"nmpc_{key}.so"
+        with open(d / f"nmpc_{key}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles, the others wait for it
+            if not lib.exists():
+                print(f"mako: compiling the NMPC of {what or name} to C once (a minute or two for the "
+                      f"reactor; cached in {d})", file=sys.stderr, flush=True)
+                out = Path(tmp) / "nmpc_nlp.so"
+                done = subprocess.run([cc, "-fPIC", "-shared", "-O1", str(src), "-o", str(out)],
+                                      capture_output=True, text=True, check=False)
+                if done.returncode != 0:
+                    warnings.warn(f"compiling the NMPC failed ({cc}: {done.stderr.strip()[-300:]}); it runs "
+                                  "interpreted", RuntimeWarning, stacklevel=3)
+                    return nlp
+                os.replace(out, lib)
+    return ca.nlpsol(name, "ipopt", str(lib), {k: v for k, v in opts.items() if k != "expand"})
 
 
 def _eval_stage_cost(pb: Problem, x: Any) -> Any:
@@ -109,6 +169,8 @@ class Solver:
                 "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps",
                           "max_iter": pb.max_iter, "tol": 1e-8}}
         self.nlp = ca.nlpsol(f"nmpc_{pb.system}", "ipopt", nlp, opts)
+        if pb.compile:
+            self.nlp = compiled_nlpsol(self.nlp, f"nmpc_{pb.system}", opts, what=f"{pb.system} H={h} ({pb.cost} cost)")
         lo, hi = pb.ubar(pb.u_low), pb.ubar(pb.u_high)
         self.lbw = np.concatenate([np.tile(lo, h), np.full(n * h, -np.inf)])
         self.ubw = np.concatenate([np.tile(hi, h), np.full(n * h, np.inf)])
@@ -227,7 +289,7 @@ def _factory(system: Any, cfg: Any, method: str, nominal: bool, cost: str = "mak
     import mako_rs as mk
 
     sys_ = mk.system(system) if isinstance(system, str) else system
-    solver = Solver(problem(sys_, cfg, cost=cost, horizon=horizon, method=method))
+    solver = Solver(problem(sys_, cfg, cost=cost, horizon=horizon, method=method, own=NMPC_OWN))
     nominal_theta = cp_nominal(solver.pb.system)
     schedule = None
     if not nominal:
