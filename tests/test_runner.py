@@ -282,3 +282,20 @@ def test_a_user_plant_runs_through_a_sweep_with_the_files_of_a_shipped_one(tmp_p
     assert again["ran"] == 0 and again["skipped"] == 4
     plant.write_text(plant.read_text() + "\n# changed\n")  # a changed plant: its cells run again
     assert run_sweep(user, tmp_path / "u", workers=1, progress=False, plots=False)["ran"] == 4
+
+
+def test_mako_eval_plant_without_methods_runs_the_mako_methods(tmp_path):
+    # a user's plant has no DeSKO-style model: the default methods are the MAKO ones (the
+    # README's command, without --methods, failed on the missing desko model)
+    model = toy_model(tmp_path)
+    plant = tmp_path / "toy_plant.py"
+    plant.write_text(f"import sys\nsys.path.insert(0, {str(Path(__file__).parent)!r})\nfrom test_runner import TOY\n")
+    out = tmp_path / "res"
+    cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", f"{plant}:TOY", "--mako-model", str(model),
+           "--episodes", "1", "--steps", "20", "--out", str(out), "--no-plots", "--no-progress"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "config.json").read_text())["config"]["methods"] == ["mako", "mako_robust", "mako_frozen"]
+    no_steps = [*cmd[:8], "--episodes", "1", "--out", str(tmp_path / "r2"), "--no-progress"]
+    r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode == 2 and "--steps N" in r.stderr  # no episode length: says how to give it

@@ -138,6 +138,9 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
             paths = [p.replace("{system}", system) for p in given.split(",") if p]
             models[kind] = paths[0] if len(paths) == 1 else paths
     opts["models"] = models
+    if "methods" not in opts and system not in SYSTEMS and not models.get("desko"):
+        # a user's plant has no shipped DeSKO-style model: the MAKO methods unless one is given
+        opts["methods"] = ("mako", "mako_robust", "mako_frozen")
     known = {f.name for f in fields(EvalConfig)}
     unknown = set(opts) - known
     if unknown:
@@ -370,7 +373,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _eval_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko (default all)")
+    p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko, a baseline (nmpc_oracle, nmpc_nominal, nmpc_adaptive, nmpc_oracle_h64, edmdc_rls) or a policy (default: the four MAKO-model methods; with --plant, desko only when --desko-model is given)")
     p.add_argument("--settings", type=_settings,
                    help='parameter settings "p0,p1;p0,p1;...", one value per parameter (default: 9-point grid + nominal)')
     p.add_argument("--episodes", type=_POSITIVE, help="episodes per setting (default 10)")

@@ -309,7 +309,7 @@ class _Plan:
         self.system = sys_ = cfg.resolved_system()
         self.steps = cfg.steps or (_episode_len(sys_.shipped) if sys_.shipped else None)
         if self.steps is None:
-            raise ConfigError(f"{sys_.name}: give the episode length (steps)")
+            raise ConfigError(f"{sys_.name}: give the episode length: steps=N (EvalConfig, run_episodes), --steps N (mako eval)")
         self.settings = cfg.resolved_settings(sys_)
         given = {**cfg.policies, **(policies or {})}
         # the built-in baselines' factories are built on first use (a run of one that goes

@@ -160,7 +160,7 @@ def _legend(cfg: dict[str, Any], thr: float | None) -> list[str]:
         "equality), as the soft problem (terminal cost instead), and the number of fallback steps (no problem "
         "gave a plan: the rest of the previous plan, or the last input, was applied)."),
         ("- **Clarabel fallbacks**: QPs the active-set solver handed to Clarabel. **guard fallbacks**: steps at "
-        "which the guard dropped the adapted operators for the model's mean operators. These three are "—" for a "
+        "which the guard dropped the adapted operators for the model's mean operators. These three are '—' for a "
         "controller that is not MAKO's MPC (a baseline or your own policy)."),
         ("- **step time**: the controller's time per control step (adaptation and MPC), median and 99th "
         "percentile."),
