@@ -146,3 +146,51 @@ def test_summary_reports_reregulation_under_a_step(tmp_path):
     row = summarize(ev)[0]
     assert "reregulate_steps" in row
     assert summarize(run(tmp_path, None))[0]["reregulate_steps"] is None
+
+
+SCENARIO_TARGETS = {"cartpole": [0.15, 0.75], "grn": [7.0, 7.0], "reactor_separator": [400.0, 400.0]}
+
+
+def every_scenario(system: str) -> list[dict]:
+    to = SCENARIO_TARGETS[system]
+    return [{"name": "param_step", "to": to, "at": 0.5}, {"name": "param_drift", "to": to},
+            {"name": "measurement_noise", "sigma": 0.01}, {"name": "cold_start"},
+            {"name": "input_disturbance", "offset": [0.0] * mk.system(system).m, "at": 0.5}]
+
+
+@pytest.mark.parametrize("system", list(SCENARIO_TARGETS))
+def test_every_scenario_runs_on_every_system_from_a_config_file(system, tmp_path):
+    from mako_rs.cli import main
+
+    for i, scen in enumerate(every_scenario(system)):
+        body = "\n".join(f"{k} = {json.dumps(v)}" for k, v in scen.items())
+        cfg = tmp_path / f"s{i}.toml"
+        cfg.write_text(f'methods = ["mako_robust"]\nepisodes = 1\nsteps = 12\nsettings = [{json.dumps(to_setting(system))}]\n'
+                       f"\n[scenario]\n{body}\n")
+        out = tmp_path / f"out{i}"
+        assert main(["eval", system, "--config", str(cfg), "--out", str(out), "--no-plots", "--no-progress"]) == 0
+        recorded = json.loads((out / "config.json").read_text())["config"]["scenario"]
+        assert recorded == scen
+
+
+def to_setting(system: str) -> list[float]:
+    return [float(v) for v in mk.system(system).settings[0]]
+
+
+def test_every_scenario_runs_on_every_system_from_a_sweep(tmp_path):
+    lines = ['name = "scenarios"', "[eval]", 'methods = ["mako_robust"]', "episodes = 1", "steps = 12", "[grid]",
+             f"system = {json.dumps(list(SCENARIO_TARGETS))}",
+             # the dimensions per system below replace these for every system
+             f"setting = [{json.dumps(to_setting('cartpole'))}]",
+             f"scenario = {json.dumps(every_scenario('cartpole'))}".replace('": ', '" = ').replace("{", "{ ")]
+    for system in SCENARIO_TARGETS:
+        lines += [f"[grid.{system}]", f"setting = [{json.dumps(to_setting(system))}]",
+                  f"scenario = {json.dumps(every_scenario(system))}".replace('": ', '" = ').replace("{", "{ ")]
+    spec = tmp_path / "scenarios.toml"
+    spec.write_text("\n".join(lines) + "\n")
+    import tomllib
+
+    parsed = tomllib.loads(spec.read_text())
+    assert len(parsed["grid"]["grn"]["scenario"]) == 5
+    res = mk.sweep(spec, out=tmp_path / "sweep", workers=2, progress=False, plots=False)
+    assert res["failed"] == {} and res["ran"] == 15
