@@ -51,7 +51,9 @@ from mako_rs.evaluation import (
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "baselines"
 MAIN = ("mako_robust", "mako", "mako_frozen", "nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
 NMPC = ("nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "nmpc_oracle_h64")
-COMPILE = {"reactor_separator"}  # where compiling the NLP pays (cartpole, GRN: IPOPT's own time dominates)
+# where compiling the NLP pays (cartpole, GRN: IPOPT's own time dominates), H = 16 only: the
+# reactor's H = 32/64 NLPs take gcc over 10 minutes and 5 GB at -O1, so they run interpreted
+COMPILE = {"reactor_separator"}
 
 
 def _compact(ev: dict[str, Any], rename: dict[str, str] | None = None,
@@ -133,7 +135,7 @@ def run(a: argparse.Namespace) -> None:
                 method = "nmpc_oracle_h64" if part == "h64" else "nmpc_oracle"
                 extra = {"horizon": 32} if part == "h32" else None
                 cfg = EvalConfig(system, methods=(method,), episodes=int(long_eps.get(system, a.episodes)), steps=a.steps,
-                                 threads=a.threads, method_options=_nmpc_options(system, (method,), extra))
+                                 threads=a.threads, method_options={method: extra or {}})
                 ev = evaluate(cfg, progress=True)
                 _save(system, part, ev, _compact(ev, {"nmpc_oracle": "nmpc_oracle_h32"}), time.perf_counter() - t0)
             elif part == "task":
