@@ -203,24 +203,30 @@ def tables(a: argparse.Namespace) -> None:
         ref = _medians(methods["nmpc_oracle"])
         grid = slice(0, len(ref) - 1)  # the 9-point grid (the nominal setting is last)
         print(f"### {system}\n")
-        print("| method | episodes per setting | median J / J_oracle (over settings) | mean J / J_oracle | "
-              "worst setting | settings regulated (of 9) | collapsed episodes | step median / p99 (ms) | "
-              "needs |")
+        print("| method | episodes per setting | J / J_oracle: median | mean | worst setting (medians) | "
+              "settings regulated (of 9) | collapsed episodes | step median / p99 (ms) | needs |")
         print("|---|---|---|---|---|---|---|---|---|")
         thr = regulation_threshold(system)
+
+        def pooled(v: dict[str, Any], e: int | None = None) -> list[float]:
+            return [c for cs in v["cost"] for c in cs[:e] if c is not None]
+
         for m in [m for m in ORDER if m in methods]:
             v = methods[m]
-            med = _medians(v)
-            ratio = med / ref
-            means = np.array([np.mean([c for c in cs if c is not None]) for cs in v["cost"]])
-            mean_ratio = means / np.array([np.mean([c for c in cs if c is not None])
-                                           for cs in methods["nmpc_oracle"]["cost"]])
+            # against the oracle's episodes of the same indices (a part with fewer episodes
+            # runs the first ones: the same initial states and noise)
+            e = v["episodes"]
+            same = {"cost": [cs[:e] for cs in methods["nmpc_oracle"]["cost"]]}
+            oracle = pooled(same)
+            ratio = _medians(v) / _medians(same)
             tails = [np.median(t) for t in v["tail"][grid]]
             reg = sum(t < thr for t in tails)
             col = sum(sum(c) for c in v["collapsed"])
             n = sum(len(c) for c in v["collapsed"])
+            diverged = sum(c is None for cs in v["cost"] for c in cs)
             print(f"| {method_label(m) if m != 'mako_task' else 'mako_task'} | {v['episodes']} | "
-                  f"{np.median(ratio):.3g} | {np.median(mean_ratio):.3g} | {np.max(ratio):.3g} | {reg} | {col} / {n} | "
+                  f"{np.median(pooled(v)) / np.median(oracle):.3g} | {np.mean(pooled(v)) / np.mean(oracle):.3g}"
+                  f"{f' ({diverged} diverged)' if diverged else ''} | {np.nanmax(ratio):.3g} | {reg} | {col} / {n} | "
                   f"{v['t_median_ms']:.3g} / {v['t_p99_ms']:.3g} | {NEEDS.get(m, '')} |")
         if "nmpc_oracle_h64" in methods:
             best = _medians(methods["nmpc_oracle_h64"])
