@@ -135,7 +135,8 @@ def run(a: argparse.Namespace) -> None:
                 method = "nmpc_oracle_h64" if part == "h64" else "nmpc_oracle"
                 extra = {"horizon": 32} if part == "h32" else None
                 cfg = EvalConfig(system, methods=(method,), episodes=int(long_eps.get(system, a.episodes)), steps=a.steps,
-                                 threads=a.threads, method_options={method: extra or {}})
+                                 threads=a.threads,
+                                 method_options={method: {**(extra or {}), **({"compile": True} if a.compile_long else {})}})
                 ev = evaluate(cfg, progress=True)
                 _save(system, part, ev, _compact(ev, {"nmpc_oracle": "nmpc_oracle_h32"}), time.perf_counter() - t0)
             elif part == "task":
@@ -170,6 +171,10 @@ def _load(system: str) -> tuple[dict[str, Any], dict[str, Any]]:
             for m, v in rec["methods"].items():
                 methods[m] = {**v, "episodes": rec["episodes"], "part": part}
     return first, methods
+
+
+def _label(m: str) -> str:
+    return {"nmpc_oracle_h32": "NMPC-oracle-H32", "mako_task": "mako_task (ablation)"}.get(m, method_label(m))
 
 
 def _medians(v: dict[str, Any]) -> np.ndarray:
@@ -224,29 +229,33 @@ def tables(a: argparse.Namespace) -> None:
             col = sum(sum(c) for c in v["collapsed"])
             n = sum(len(c) for c in v["collapsed"])
             diverged = sum(c is None for cs in v["cost"] for c in cs)
-            print(f"| {method_label(m) if m != 'mako_task' else 'mako_task'} | {v['episodes']} | "
+            print(f"| {_label(m)} | {v['episodes']} | "
                   f"{np.median(pooled(v)) / np.median(oracle):.3g} | {np.mean(pooled(v)) / np.mean(oracle):.3g}"
                   f"{f' ({diverged} diverged)' if diverged else ''} | {np.nanmax(ratio):.3g} | {reg} | {col} / {n} | "
                   f"{v['t_median_ms']:.3g} / {v['t_p99_ms']:.3g} | {NEEDS.get(m, '')} |")
         if "nmpc_oracle_h64" in methods:
             best = _medians(methods["nmpc_oracle_h64"])
+            e64 = methods["nmpc_oracle_h64"]["episodes"]
+            counts = []
             for m in [m for m in ORDER if m in methods and m != "nmpc_oracle_h64"]:
-                beats = int(np.sum(_medians(methods[m])[grid] < best[grid]))
-                print(f"\n- best-achievable check: {method_label(m)} below NMPC-oracle-H64 at {beats} of 9 settings",
-                      end="")
-            print()
+                same = {"cost": [cs[:e64] for cs in methods[m]["cost"]]}  # the same episodes
+                counts.append(f"{_label(m)} {int(np.sum(_medians(same)[grid] < best[grid]))}")
+            print(f"\nBest-achievable check (settings of 9 where a method's median, over the same {e64} "
+                  f"episodes, is below NMPC-oracle-H64's): {', '.join(counts)}.")
         print()
         fig, ax = plt.subplots(figsize=(8, 3.6))
         labels = [", ".join(f"{x:g}" for x in s) for s in rec["settings"]]
         shown = [m for m in ORDER if m in methods]
         w = 0.8 / len(shown)
         for i, m in enumerate(shown):
-            ax.bar(np.arange(len(ref)) + (i - len(shown) / 2) * w + w / 2, _medians(methods[m]) / ref, w,
-                   label=method_label(m) if m != "mako_task" else "mako_task")
+            e = methods[m]["episodes"]  # against the oracle's same episodes
+            ref_m = _medians({"cost": [cs[:e] for cs in methods["nmpc_oracle"]["cost"]]})
+            ax.bar(np.arange(len(ref)) + (i - len(shown) / 2) * w + w / 2, _medians(methods[m]) / ref_m, w,
+                   label=_label(m))
         ax.axhline(1.0, color="k", lw=0.8)
         ax.set_yscale("log")
         ax.set_xticks(np.arange(len(ref)), labels, rotation=30, fontsize=7)
-        ax.set_ylabel("median J / J_oracle (H16)")
+        ax.set_ylabel("median J / J_oracle (H16, same episodes)")
         ax.set_title(f"{system}: cumulative cost relative to the same-cost oracle NMPC, per setting "
                      f"({', '.join(rec['param_names'])})", fontsize=9)
         ax.legend(fontsize=6, ncol=3)
@@ -265,6 +274,8 @@ def main() -> None:
     ap.add_argument("--long-episodes", default="reactor_separator=3")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=None, help="shorter episodes (a smoke test)")
+    ap.add_argument("--compile-long", action="store_true",
+                    help="compile the H32/H64 NLPs too (with MAKO_NMPC_OPT=-O0: gcc -O1 is too slow on the reactor's)")
     ap.add_argument("--out", default=None, help="folder of the JSON records (default docs/results/baselines)")
     a = ap.parse_args()
     if a.out:

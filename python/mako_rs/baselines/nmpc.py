@@ -67,7 +67,8 @@ def cache_dir() -> Path:
 def compiled_nlpsol(nlp: Any, name: str, opts: dict[str, Any], what: str = "") -> Any:
     """IPOPT on the C-compiled functions of ``nlp`` (an ``nlpsol`` built on SX): the NLP's
     functions (objective, constraints, their derivatives, the Lagrangian's Hessian) are
-    generated as C, compiled once with ``$CC`` (default ``cc``) at -O1 and kept in
+    generated as C, compiled once with ``$CC`` (default ``cc``) at ``$MAKO_NMPC_OPT`` (default
+    -O1) and kept in
     :func:`cache_dir` under the hash of the generated code, so another process or a later
     run with the same problem loads the library at once. The problem is the same; the
     arithmetic is compiled instead of interpreted (the reactor's NMPC step: ~3× faster,
@@ -76,6 +77,7 @@ def compiled_nlpsol(nlp: Any, name: str, opts: dict[str, Any], what: str = "") -
     import warnings
 
     cc = os.environ.get("CC") or "cc"
+    opt = os.environ.get("MAKO_NMPC_OPT") or "-O1"  # -O0 compiles a large NLP several times faster
     if shutil.which(cc) is None:
         warnings.warn(f"no C compiler ({cc}) to compile the NMPC; it runs interpreted", RuntimeWarning, stacklevel=3)
         return nlp
@@ -88,7 +90,7 @@ def compiled_nlpsol(nlp: Any, name: str, opts: dict[str, Any], what: str = "") -
             gen.add(nlp.get_function(f))
         gen.generate(tmp + os.sep)
         src = Path(tmp) / "nmpc_nlp.c"
-        key = hashlib.sha256(src.read_bytes()).hexdigest()[:24]
+        key = hashlib.sha256(src.read_bytes() + opt.encode()).hexdigest()[:24]
         lib = d / f"nmpc_{key}.so"
         with open(d / f"nmpc_{key}.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles, the others wait for it
@@ -96,7 +98,7 @@ def compiled_nlpsol(nlp: Any, name: str, opts: dict[str, Any], what: str = "") -
                 print(f"mako: compiling the NMPC of {what or name} to C once (a minute or two for the "
                       f"reactor; cached in {d})", file=sys.stderr, flush=True)
                 out = Path(tmp) / "nmpc_nlp.so"
-                done = subprocess.run([cc, "-fPIC", "-shared", "-O1", str(src), "-o", str(out)],
+                done = subprocess.run([cc, "-fPIC", "-shared", opt, str(src), "-o", str(out)],
                                       capture_output=True, text=True, check=False)
                 if done.returncode != 0:
                     warnings.warn(f"compiling the NMPC failed ({cc}: {done.stderr.strip()[-300:]}); it runs "
