@@ -363,16 +363,18 @@ class _Plan:
             self.policies[method] = _baseline(method, self.system, self.cfg)
         return self.policies[method]
 
-    def in_process(self, method: str) -> bool:
-        """Whether a run of ``method`` can go to a worker process: a built-in baseline on a
-        shipped system whose configuration pickles (mako_rs._worker)."""
+    def worker_key(self, method: str) -> bytes | None:
+        """The pickled configuration a worker process (mako_rs._worker) runs ``method`` from,
+        or None when it cannot go there: only a built-in baseline on a shipped system whose
+        configuration pickles does."""
         if method not in self.baselines or not self.system.shipped or not isinstance(self.cfg.system, str):
-            return False
-        try:
-            pickle.dumps(self.cfg)
-        except (pickle.PicklingError, TypeError, AttributeError):
-            return False
-        return True
+            return None
+        if not hasattr(self, "_key"):
+            try:
+                self._key: bytes | None = pickle.dumps(self.cfg)
+            except (pickle.PicklingError, TypeError, AttributeError):
+                self._key = None
+        return self._key
 
     def weight(self) -> float:
         """Relative cost of one run (for longest-first scheduling): steps × h²."""
@@ -496,14 +498,18 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     # is more than one worker and the models are the configuration's files (a sweep hands
     # loaded ones: its cells are the unit of parallel work there).
     procs = models is None and (asked or os.cpu_count() or 1) > 1
-    remote = {(pi, m) for pi, p in enumerate(plans) for m in p.baselines if procs and p.in_process(m)}
-    for pi, p in enumerate(plans):  # the others are built now: a bad baseline fails before any run
+    remote: dict[tuple[int, str], bytes] = {}  # (plan, method) -> the worker's configuration
+    for pi, p in enumerate(plans):
         for m in p.baselines:
-            if (pi, m) not in remote:
+            key = p.worker_key(m) if procs else None
+            if key is not None:
+                remote[(pi, m)] = key
+            else:  # built now: a bad baseline fails before any run
                 p.policy(m)
     # Runs with a Python part in this process hold the GIL: one worker (more would only
-    # contend for it), unless worker processes do the Python runs.
-    local_python = any(not p.system.shipped or any((pi, m) not in remote for m in p.policies) for pi, p in enumerate(plans))
+    # contend for it), unless worker processes do the Python runs. (p.policies holds only
+    # the factories of this process: a worker's baseline is never built here.)
+    local_python = any(not p.system.shipped or p.policies for p in plans)
     threads = asked or (1 if local_python and not remote else (os.cpu_count() or 1))
     tasks = [(pi, t) for pi, p in enumerate(plans) for t in p.tasks]
     tasks.sort(key=lambda pt: -plans[pt[0]].weight())
@@ -512,11 +518,10 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     t0 = time.perf_counter()
     token = _core.CancelToken()  # this evaluation's runs; ``cancel`` (maybe shared) is polled
     workers = WorkerPool()
-    keys = [pickle.dumps(p.cfg) if any(pk == pi for pk, _ in remote) else b"" for pi, p in enumerate(plans)]
 
     def run(pi: int, task: tuple[str, int, int]) -> list[dict[str, Any]]:
         if (pi, task[0]) in remote:
-            return workers.run((keys[pi], task[0], task[2]), token)
+            return workers.run((remote[(pi, task[0])], task[0], task[2]), token)
         return plans[pi].run(task, token)
 
     pool = ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
@@ -533,21 +538,17 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
                 bar.update(1)
             if cancel is not None and cancel.cancelled and pending:
                 raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        # Stop promptly: drop the queued runs, stop the in-flight ones at their next control
-        # step (through the shared token: worker threads never see the signal; a worker
-        # process is killed), keep the finished ones.
+    except BaseException as e:
+        # Ctrl-C, a cancel or a failed run: drop the queued runs, stop the in-flight ones at
+        # their next control step (through the token: worker threads never see the signal; a
+        # worker process is killed); an interrupt keeps the finished runs.
         token.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
         workers.close(kill=True)
         bar.close()
-        raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
-                                    done, len(tasks)) from None
-    except BaseException:  # a failed run: stop the others, do not wait for the queue
-        token.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
-        workers.close(kill=True)
-        bar.close()
+        if isinstance(e, KeyboardInterrupt):
+            raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
+                                        done, len(tasks)) from None
         raise
     pool.shutdown()
     workers.close()

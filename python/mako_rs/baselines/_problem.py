@@ -54,6 +54,19 @@ class Problem:
     def xbar(self, x: Any) -> np.ndarray:
         return (np.asarray(x, dtype=float) - self.x_mean) / self.x_std
 
+    def episode_ubar_prev(self, last: np.ndarray | None) -> np.ndarray:
+        """ū_prev at the start of an episode, as MAKO's controller resets it
+        (crates/mako-core/src/control.rs): the spec's ``u_ref`` if it has one, else the last
+        applied input ``last`` (0 before the first step)."""
+        if self.u_ref is not None:
+            return self.ubar(self.u_ref)
+        return np.zeros(self.m) if last is None else last
+
+
+def scenario_items(scenario: Any) -> list[dict[str, Any]]:
+    """The entries of an ``EvalConfig.scenario`` (a table, a list of them, or None)."""
+    return [] if scenario is None else [scenario] if isinstance(scenario, dict) else list(scenario)
+
 
 def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | None = None,
             method: str | None = None, own: tuple[str, ...] = ()) -> Problem:

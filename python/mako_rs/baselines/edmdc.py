@@ -241,10 +241,7 @@ class EdmdcRlsPolicy:
         :meth:`mako_rs.baselines.nmpc.NmpcPolicy.reset`; the adapted [A B] and P are kept
         (``carry_over``, the default) or go back to the offline fit."""
         pb = self.pb
-        if pb.u_ref is not None:
-            self.ubar_prev = pb.ubar(pb.u_ref)
-        elif not hasattr(self, "ubar_prev"):
-            self.ubar_prev = np.zeros(pb.m)
+        self.ubar_prev = pb.episode_ubar_prev(getattr(self, "ubar_prev", None))
         if not pb.carry_over and hasattr(self, "last"):
             self.restart()
         self.plan: np.ndarray | None = None

@@ -83,6 +83,7 @@ import numpy as np
 
 from mako_rs.baselines import casadi_plants as cp
 from mako_rs.baselines import nmpc
+from mako_rs.baselines._problem import scenario_items
 
 FLOOR = 1e-7  # noise floor, relative to x_std
 THETA_WALK = 1e-3  # random-walk std per step, relative to the training range's width
@@ -104,19 +105,15 @@ def process_noise_var(system: str, noise: bool = True) -> np.ndarray:
     return cp.SUBSTEPS * (cp.SUBSTEP * kw) ** 2
 
 
-def _items(scenario: Any) -> list[dict[str, Any]]:
-    return [] if scenario is None else [scenario] if isinstance(scenario, dict) else list(scenario)
-
-
 def measurement_sigma(scenario: Any) -> float:
     """The ``measurement_noise`` scenario's σ (relative to x_std), 0 without one."""
-    return float(sum(float(s.get("sigma", 0.0)) ** 2 for s in _items(scenario)
+    return float(sum(float(s.get("sigma", 0.0)) ** 2 for s in scenario_items(scenario)
                      if s.get("name") == "measurement_noise") ** 0.5)
 
 
 def has_cold_start(scenario: Any) -> bool:
     """Whether ``scenario`` has a ``cold_start`` entry (docs/spec.md §7.2)."""
-    return any(s.get("name") == "cold_start" for s in _items(scenario))
+    return any(s.get("name") == "cold_start" for s in scenario_items(scenario))
 
 
 def theta_box(system: str) -> tuple[np.ndarray, np.ndarray]:

@@ -49,7 +49,7 @@ import casadi as ca
 import numpy as np
 
 from mako_rs.baselines import casadi_plants as cp
-from mako_rs.baselines._problem import Problem, problem
+from mako_rs.baselines._problem import Problem, problem, scenario_items
 
 _IPOPT_LOCK = threading.Lock()
 NMPC_OWN = ("compile",)  # method options of the NMPC baselines that are not controller options
@@ -215,8 +215,7 @@ class Solver:
 def theta_schedule(scenario: Any, steps: int) -> Any:
     """Θ_k(base, k) of the ``param_step``/``param_drift`` entries of ``scenario`` (docs/spec.md
     §7.2, as ``crates/mako-core/src/scenario.rs`` applies them), or None when Θ does not move."""
-    items = [] if scenario is None else [scenario] if isinstance(scenario, dict) else list(scenario)
-    moves = [s for s in items if s.get("name") in ("param_step", "param_drift")]
+    moves = [s for s in scenario_items(scenario) if s.get("name") in ("param_step", "param_drift")]
     if not moves:
         return None
 
@@ -254,12 +253,8 @@ class NmpcPolicy:
         """A new episode: forget the plan; ū_prev goes back to the spec's ``u_ref`` if it
         has one, else it keeps the last applied input (0 before the first step), as MAKO's
         controller does (crates/mako-core/src/control.rs)."""
-        pb = self.solver.pb
         self.k = 0
-        if pb.u_ref is not None:
-            self.ubar_prev = pb.ubar(pb.u_ref)
-        elif not hasattr(self, "ubar_prev"):
-            self.ubar_prev = np.zeros(pb.m)
+        self.ubar_prev = self.solver.pb.episode_ubar_prev(getattr(self, "ubar_prev", None))
         self.plan: tuple[np.ndarray, np.ndarray] | None = None
 
     def current_theta(self) -> np.ndarray:
@@ -295,6 +290,8 @@ def _factory(system: Any, cfg: Any, method: str, nominal: bool, cost: str = "mak
     nominal_theta = cp_nominal(solver.pb.system)
     schedule = None
     if not nominal:
+        from mako_rs.evaluation import _episode_len
+
         steps = getattr(cfg, "steps", None) or _episode_len(solver.pb.system)
         schedule = theta_schedule(getattr(cfg, "scenario", None), steps)
 
@@ -309,12 +306,6 @@ def cp_nominal(name: str) -> np.ndarray:
     from mako_rs._plant import system_info
 
     return np.asarray(system_info(name).nominal_params, dtype=float)
-
-
-def _episode_len(name: str) -> int:
-    from mako_rs._plant import system_info
-
-    return int(system_info(name).episode_len)
 
 
 def nmpc_oracle(system: Any, cfg: Any = None) -> Any:
