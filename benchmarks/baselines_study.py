@@ -38,6 +38,7 @@ from typing import Any
 
 import mako_rs as mk
 import numpy as np
+from study_common import run_tables_parser
 from mako_rs.evaluation import (
     EvalConfig,
     collapsed,
@@ -266,17 +267,11 @@ def tables(a: argparse.Namespace) -> None:
 
 def main() -> None:
     global OUT
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", choices=("run", "tables"))
-    ap.add_argument("--systems", default="cartpole,grn,reactor_separator")
-    ap.add_argument("--parts", default="main,h64,h32,task")
-    ap.add_argument("--episodes", type=int, default=10)
+    ap = run_tables_parser(__doc__, "main,h64,h32,task", 10)
     ap.add_argument("--long-episodes", default="reactor_separator=3")
-    ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=None, help="shorter episodes (a smoke test)")
     ap.add_argument("--compile-long", action="store_true",
                     help="compile the H32/H64 NLPs too (with MAKO_NMPC_OPT=-O0: gcc -O1 is too slow on the reactor's)")
-    ap.add_argument("--out", default=None, help="folder of the JSON records (default docs/results/baselines)")
     a = ap.parse_args()
     if a.out:
         OUT = Path(a.out)

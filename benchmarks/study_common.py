@@ -21,6 +21,19 @@ def parser(doc: str | None, systems: str, episodes: int) -> argparse.ArgumentPar
     return ap
 
 
+def run_tables_parser(doc: str | None, parts: str, episodes: int) -> argparse.ArgumentParser:
+    """The command line of a two-step study (baselines, scenarios): ``run`` or ``tables``,
+    --systems (all three), --parts, --episodes, --threads (2), --out (its JSON folder)."""
+    ap = argparse.ArgumentParser(description=(doc or "").split("\n\n")[0])
+    ap.add_argument("what", choices=("run", "tables"))
+    ap.add_argument("--systems", default="cartpole,grn,reactor_separator")
+    ap.add_argument("--parts", default=parts)
+    ap.add_argument("--episodes", type=int, default=episodes)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=None, help="folder of the JSON records and figures (default: the study's)")
+    return ap
+
+
 def seeds_of(args: argparse.Namespace) -> list[int]:
     return [int(v) for v in args.seeds.split(",")]
 
