@@ -62,6 +62,7 @@ nav:
           - Cartpole: results/cartpole/report.md
           - GRN: results/grn/report.md
           - Reactor-separator: results/reactor_separator/report.md
+      - Scenarios: scenarios.md
       - Performance: performance.md
       - Studies:
           - Adaptation on any plant: studies/adaptation_any_plant.md

@@ -6,7 +6,7 @@ measurement noise; the operators' drift under noise over a long episode.
     python benchmarks/scenario_study.py run [--parts main,baselines,noise,drift]
         [--systems cartpole,grn,reactor_separator] [--seeds 0,1,2] [--episodes 5]
         [--baseline-episodes 2] [--threads 2]
-    python benchmarks/scenario_study.py tables    # markdown for docs/scenarios.md + figures
+    python benchmarks/scenario_study.py tables [--doc docs/scenarios.md]   # markdown + figures
 
 Models: runs/seedS/SYSTEM_mako.safetensors (seed 0 = the shipped model; seeds 1-2 from
 ``make seeds`` with SEEDS="1 2", MAKO kind). Every run is one evaluation per setting
@@ -34,7 +34,7 @@ Parts:
   ‖ψ(x̄ + v̄) − ψ(x̄)‖ of the model's encoder over dataset states (ball sets), c in C.
 - ``drift``: one long episode (4 episode lengths) at the nominal and the hi setting, σ in
   {0, 0.05}, the nominal law, the robust law at its default ε and at c = 1, 2; the relative
-  drift ‖Ψ̂_k − Ψ̂_0‖_F / ‖Ψ̂_0‖_F of Ψ̂ = [Â B̂] (and of Ĉ) at every step.
+  drift ‖Ψ̂_k − Ψ̂_0‖_F / ‖Ψ̂_0‖_F of Ψ̂ = [Â B̂] (and of Ĉ), kept every 10th step.
 
 Each part writes docs/scenarios/SYSTEM_PART.json. Prints wall times; asserts nothing.
 """
@@ -71,6 +71,7 @@ C = (0.5, 1.0, 2.0)
 # the controlled output shown in the figures (index into the state)
 OUTPUT = {"cartpole": 2, "grn": 3, "reactor_separator": 7}
 SHOWN = 8  # the figures' setting: hi
+DRIFT_EVERY = 10
 
 
 def grid(system: str) -> tuple[list[tuple[float, ...]], np.ndarray, np.ndarray]:
@@ -116,17 +117,21 @@ def seed_models(system: str, seeds: list[int]) -> list[str]:
 def _episode_entry(system: str, e: dict[str, Any], at: float | None) -> dict[str, Any]:
     thr = regulation_threshold(system)
     fin = ended_finite(e)
-    return {"model": int(e.get("model", 0)), "cost": float(e["total_cost"]) if fin else None,
-            "tail": float(final_cost(e)), "collapsed": bool(collapsed(system, e, thr)),
-            "rereg": None if at is None else float(reregulation_steps(e, at, thr)),
-            "t_ms": float(np.median(e["t_total"]) * 1e3) if len(e["t_total"]) else None}
+    return {"model": int(e.get("model", 0)), "cost": float(f"{e['total_cost']:.6g}") if fin else None,
+            "tail": float(f"{final_cost(e):.4g}"), "collapsed": bool(collapsed(system, e, thr)),
+            "rereg": None if at is None else float(reregulation_steps(e, at, thr))}
+
+
+def _round(a: Any) -> Any:
+    """Nested lists of 5 significant digits (what a figure needs; keeps the records small)."""
+    return np.vectorize(lambda v: float(f"{v:.5g}"), otypes=[float])(np.asarray(a, dtype=float)).tolist()
 
 
 def _trace(system: str, e: dict[str, Any]) -> dict[str, Any]:
     """What a figure shows of one episode: Θ(t), the controlled output, the inputs, the cost."""
-    return {"model": int(e.get("model", 0)), "params": np.asarray(e["params"]).tolist(),
-            "output": np.asarray(e["states"])[:, OUTPUT[system]].tolist(),
-            "inputs": np.asarray(e["inputs"]).tolist(), "costs": np.asarray(e["costs"]).tolist()}
+    return {"model": int(e.get("model", 0)), "params": _round(e["params"]),
+            "output": _round(np.asarray(e["states"])[:, OUTPUT[system]]),
+            "inputs": _round(e["inputs"]), "costs": _round(e["costs"])}
 
 
 def _collect(system: str, labelled: list[tuple[dict[str, Any], EvalConfig]], threads: int) -> list[dict[str, Any]]:
@@ -138,7 +143,8 @@ def _collect(system: str, labelled: list[tuple[dict[str, Any], EvalConfig]], thr
             eps = per[0]
             row = {**lab, "method": m, "episodes": [_episode_entry(system, e, at) for e in eps]}
             if lab["setting"] == SHOWN:
-                row["traces"] = [_trace(system, e) for e in eps if int(e.get("model", 0)) == 0]
+                # the figures' episode: the first one of the seed-0 model (from the mean operators)
+                row["traces"] = [_trace(system, e) for e in eps if int(e.get("model", 0)) == 0][:1]
             rows.append(row)
     return rows
 
@@ -193,7 +199,8 @@ def drift_episode(system: str, model_path: str, theta: list[float], steps: int, 
         costs.append(float(plant.stage_cost(x)))
         if not np.all(np.isfinite(x)) or plant.terminated(x):
             break
-    return {"dpsi": dpsi, "dc": dc, "costs": costs}
+    # every DRIFT_EVERY-th step (steps DRIFT_EVERY, 2·DRIFT_EVERY, ...): the records stay small
+    return {k: _round(v[DRIFT_EVERY - 1::DRIFT_EVERY]) for k, v in (("dpsi", dpsi), ("dc", dc), ("costs", costs))}
 
 
 def run(a: argparse.Namespace) -> None:
@@ -383,12 +390,12 @@ def tables(a: argparse.Namespace) -> None:
                 cells = []
                 for sigma in (0.0, SIGMA):
                     rs = [r for r in drows if r["method"] == m and r["sigma"] == sigma]
-                    for k in (T // 4, T):
+                    for k in (T // 4 // DRIFT_EVERY, T // DRIFT_EVERY):
                         dp = np.median([r["dpsi"][min(k, len(r["dpsi"])) - 1] for r in rs])
                         dc = np.median([r["dc"][min(k, len(r["dc"])) - 1] for r in rs])
                         cells.append(f"{dp:.3g} [{dc:.3g}]")
                 rs = [r for r in drows if r["method"] == m and r["sigma"] == SIGMA]
-                cells.append(f"{np.median([np.mean(r['costs'][-T // 4:]) for r in rs]):.3g}")
+                cells.append(f"{np.median([np.mean(r['costs'][-T // 4 // DRIFT_EVERY:]) for r in rs]):.3g}")
                 print(f"| {m.replace('mako_robust', 'MAKO-Robust').replace('mako', 'MAKO')} | " + " | ".join(cells) + " |")
         print()
         _figure(plt, system, main, base)
@@ -398,8 +405,8 @@ def tables(a: argparse.Namespace) -> None:
 
 def _figure(plt: Any, system: str, main: dict[str, Any], base: dict[str, Any] | None) -> None:
     """One column per scenario: Θ(t), the controlled output and the (normalized) input of the
-    representative episode (the median-cost MAKO episode of seed 0 at the hi setting) for
-    MAKO's methods and the oracle NMPC (its same-index episode, when it ran)."""
+    first episode of the seed-0 model at the hi setting (it starts from the mean operators)
+    for MAKO's methods and the oracle NMPC (the same initial state and noise)."""
     sp = mk.system(system).spec
     scen = [s for s in SCENARIOS if s != "none"]
     fig, axes = plt.subplots(3, len(scen), figsize=(3.2 * len(scen), 6.4), sharex="col")
@@ -408,8 +415,7 @@ def _figure(plt: Any, system: str, main: dict[str, Any], base: dict[str, Any] | 
         if base is not None:
             tr.update({r["method"]: r["traces"] for r in base["rows"] if r["scenario"] == name
                        and r.get("traces") and r["method"] == "nmpc_oracle"})
-        costs = [sum(t["costs"]) for t in tr["mako"]]
-        e = int(np.argsort(costs)[len(costs) // 2])
+        e = 0
         th = np.asarray(tr["mako"][e]["params"])
         axes[0, j].plot(th / th[0], lw=1)
         axes[0, j].set_title(name, fontsize=9)
@@ -440,7 +446,7 @@ def _drift_figure(plt: Any, system: str, drift: dict[str, Any]) -> None:
             rs = [r for r in drift["rows"] if r["method"] == m and r["sigma"] == sigma and r["seed"] == 0
                   and r["setting"] == SHOWN]
             for i, r in enumerate(rs):
-                ax.plot(r["dpsi"], lw=1, label=m if i == 0 else None)
+                ax.plot(DRIFT_EVERY * np.arange(1, len(r["dpsi"]) + 1), r["dpsi"], lw=1, label=m if i == 0 else None)
         ax.set_title(f"σ = {sigma:g}", fontsize=9)
         ax.set_xlabel("step")
         ax.set_yscale("log")
@@ -457,10 +463,32 @@ def main() -> None:
     ap = run_tables_parser(__doc__, "main,baselines,noise,drift", 5)
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--baseline-episodes", type=int, default=2)
+    ap.add_argument("--doc", default=None, help="tables: write them into this page (docs/scenarios.md) between its markers")
     a = ap.parse_args()
     if a.out:
         OUT = Path(a.out)
-    (run if a.what == "run" else tables)(a)
+    if a.what == "tables" and a.doc:
+        _tables_into(a, Path(a.doc))
+    else:
+        (run if a.what == "run" else tables)(a)
+
+
+def _tables_into(a: argparse.Namespace, doc: Path) -> None:
+    """The tables' markdown into ``doc``, between its ``<!-- scenario tables -->`` and
+    ``<!-- end scenario tables -->`` lines (the figures as ``tables`` writes them)."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        tables(a)
+    text = doc.read_text()
+    start, end = "<!-- scenario tables -->\n", "<!-- end scenario tables -->"
+    if start not in text or end not in text:
+        raise SystemExit(f"{doc}: no {start.strip()} ... {end} lines")
+    head, rest = text.split(start, 1)
+    doc.write_text(head + start + buf.getvalue() + rest[rest.index(end):])
+    print(f"tables -> {doc}")
 
 
 if __name__ == "__main__":
