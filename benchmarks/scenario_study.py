@@ -326,7 +326,8 @@ def tables(a: argparse.Namespace) -> None:
                 better = "—" if m == "mako_frozen" else str(sum(
                     r < 1 for r in _per_setting_ratio(rows, m, "mako_frozen", scen, n)))
                 vs_frozen = "—" if m == "mako_frozen" else f"{_med(c) / _med(_costs(rows, 'mako_frozen', scen)):.3g}"
-                rer = f"{np.median(rr):.0f} ({nrr - len(rr)} of {nrr} never)" if scen == "param_step" and nrr else "—"
+                rer = (f"{np.median(rr):.0f}" if rr else "—") + f" ({nrr - len(rr)} of {nrr} never)" \
+                    if scen == "param_step" and nrr else "—"
                 print(f"| {scen} | {method_label(m)} | {_med(c):.4g} | {_med(c) / _med(_costs(rows, m, 'none')):.3g} | "
                       f"{vs_frozen} | {better} | {col} / {len(c)} | {rer} |")
         base = _load(system, "baselines")
