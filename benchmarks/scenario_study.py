@@ -42,6 +42,7 @@ Each part writes docs/scenarios/SYSTEM_PART.json. Prints wall times; asserts not
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -50,6 +51,7 @@ from typing import Any
 
 import mako_rs as mk
 import numpy as np
+import study_common
 from study_common import run_tables_parser
 from mako_rs.evaluation import (
     EvalConfig,
@@ -105,7 +107,8 @@ def scenario(system: str, name: str, s: tuple[float, ...]) -> Any:
 
 
 def seed_models(system: str, seeds: list[int]) -> list[str]:
-    paths = [Path("runs") / f"seed{s}" / f"{system}_mako.safetensors" for s in seeds]
+    """study_common.seed_models, checked to exist (seed 0: the shipped model when not in runs/)."""
+    paths = [Path(p) for p in study_common.seed_models(system, seeds)]
     if seeds and seeds[0] == 0 and not paths[0].exists():
         paths[0] = Path(mk.pretrained_path(system, "mako"))
     missing = [str(p) for p in paths if not p.exists()]
@@ -157,8 +160,10 @@ def _save(system: str, part: str, rows: list[dict[str, Any]], wall: float, extra
     print(f"{system} {part}: {len(rows)} rows, wall {wall:.0f} s -> {OUT / f'{system}_{part}.json'}", flush=True)
 
 
+@functools.lru_cache(maxsize=None)
 def lifted_noise(model_path: str, system: str, sigma: float, n_states: int = 2000) -> float:
-    """Median ‖ψ(x̄ + v̄) − ψ(x̄)‖ over dataset states x̄ (normalized), v̄ ~ N(0, σ² I)."""
+    """Median ‖ψ(x̄ + v̄) − ψ(x̄)‖ over dataset states x̄ (normalized), v̄ ~ N(0, σ² I); once
+    per model (it does not depend on c)."""
     model = mk.KoopmanModel.load(model_path)
     data = Path("data") / f"{system}.npz"
     rng = np.random.default_rng(0)
@@ -367,14 +372,10 @@ def tables(a: argparse.Namespace) -> None:
             for c in C:
                 lab = f"c={c:g}"
                 o = noise["options"][lab][0]
-                v = _med([x for r in nrows if r.get("variant") == lab for x in
-                          [e["cost"] for e in r["episodes"]]])
-                per_set = []
-                for si in range(n):
-                    vs = _med([e["cost"] for r in nrows if r.get("variant") == lab and r["setting"] == si
-                               for e in r["episodes"]])
-                    per_set.append(vs / _med(_costs(rows, "mako", "measurement_noise", [si])))
-                col = sum(e["collapsed"] for r in nrows if r.get("variant") == lab for e in r["episodes"])
+                v = _med(_costs(nrows, "mako_robust", "measurement_noise", variant=lab))
+                per_set = [_med(_costs(nrows, "mako_robust", "measurement_noise", [si], variant=lab))
+                           / _med(_costs(rows, "mako", "measurement_noise", [si])) for si in range(n)]
+                col = sum(_entries(nrows, "mako_robust", "measurement_noise", "collapsed", variant=lab))
                 print(f"| MAKO-Robust, c = {c:g} | {o['eps_v']:.3g} | {o['eps_w']:.3g} | {v / nom:.3g} | "
                       f"{sum(r < 1 for r in per_set)} | {col} |")
         drift = _load(system, "drift")
