@@ -42,7 +42,24 @@ def main(argv: list[str] | None = None) -> int:
                   if k in ("alpha", "input_weight", "terminal")}
         print(f"| {key[0]} | {key[1]} | {ma:.3g} | {mb:.3g} | {ga:.3g} | {gb:.3g} | {ca}/{fa} | {cb}/{fb} | "
               f"α={chosen['alpha']}, κ={chosen['input_weight']}, {chosen['terminal']} |")
+    print()
+    print(f"| plant | max ratio {la} | {lb} | geo-mean ratio {la} | {lb} | "
+          f"settings where robust collapses more than frozen {la} | {lb} |")
+    print("|---|---:|---:|---:|---:|---|---|")
+    for plant in dict.fromkeys(k[0] for k in a if k in b):
+        cells = [pooled([r for k, r in res.items() if k[0] == plant]) for res in (a, b)]
+        print(f"| {plant} | {cells[0][0]:.3g} | {cells[1][0]:.3g} | {cells[0][1]:.3g} | {cells[1][1]:.3g} | "
+              f"{cells[0][2]} | {cells[1][2]} |")
     return 0
+
+
+def pooled(results: list[dict]) -> tuple[float, float, str]:
+    """Over every protocol and setting of one plant: the largest and geometric-mean ratio, and
+    the (protocol, setting) cells where MAKO-Robust collapsed in more episodes than frozen."""
+    ratios = [s["ratio"] for r in results for s in r["settings"] if s["ratio"] is not None]
+    worse = [f"{r['protocol']} {tuple(s['params'])}" for r in results for s in r["settings"]
+             if s["methods"]["mako_robust"]["collapsed"] > s["methods"]["mako_frozen"]["collapsed"]]
+    return max(ratios), math.exp(sum(math.log(x) for x in ratios) / len(ratios)), ", ".join(worse) or "none"
 
 
 if __name__ == "__main__":
