@@ -504,11 +504,13 @@ mod tests {
         // A faulty sensor for 40 steps (an offset the law fits), then clean data again: the
         // adapted model now predicts the clean data worse than the (exact) frozen one.
         let corrupt = |k: usize| (20..60).contains(&k);
-        let (resets_off, dist_off) = run(&mut controller(false), 400, corrupt);
+        let (resets_off, dist_off) = run(&mut controller(false), 2000, corrupt);
         assert_eq!(resets_off, 0);
         assert!(dist_off > 1e-2, "the sequence must be harmful without the guard: {dist_off}");
+        // The default window (100 steps) asks for sustained evidence: the fallback comes
+        // 1000-1500 steps after the fault here (at window 20 it came within 400).
         let mut ctrl = controller(true);
-        let (resets, dist) = run(&mut ctrl, 400, corrupt);
+        let (resets, dist) = run(&mut ctrl, 2000, corrupt);
         assert!(resets >= 1, "the guard never fell back");
         assert!(dist < dist_off / 10.0, "guard on: operators {dist} from the means, off: {dist_off}");
     }

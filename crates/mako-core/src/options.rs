@@ -175,7 +175,10 @@ options! {
     guard_margin: f64 = 9.0,
     /// Time constant (steps) of the guard's exponential averages; it acts only after
     /// `guard_window / 2` steps of evidence since the last fallback or episode start.
-    guard_window: f64 = 20.0,
+    /// 100, not 20: at 20 the guard fell back at step 10 of most carried-over GRN episodes
+    /// (the carried-over operators predict a new transient worse than the means), which cost
+    /// one training seed 2.2x its mean (docs/spec.md §4).
+    guard_window: f64 = 100.0,
     /// Clarabel's duality-gap tolerance (absolute and relative). The QP objective omits the
     /// constant Σ‖f_t − r̄‖²_Q, so a relative gap is relative to a number that can be much
     /// larger than the cost itself; Clarabel's 1e-8 then leaves plans accurate to only ~1e-4
