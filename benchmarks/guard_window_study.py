@@ -1,0 +1,48 @@
+"""The guard's window and margin on the SPEC §7 protocol (docs/spec.md §4): MAKO-Robust on the
+five training seeds (runs/seedS, `make seeds`), one line per guard setting and system with the
+median, mean and largest cumulative cost, the fallbacks, and the per-seed means.
+
+    python benchmarks/guard_window_study.py [--systems grn cartpole] [--windows 20 100]
+        [--margins 9] [--off] [--seeds 0 1 2 3 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from mako_rs.evaluation import EvalConfig, evaluate_many
+
+
+def run(system: str, opts: dict, seeds: list[int]) -> str:
+    models = [f"runs/seed{s}/{system}_mako.safetensors" for s in seeds]
+    cfg = EvalConfig(system=system, methods=("mako_robust",), episodes=10, models={"mako": models}, controller=opts)
+    t0 = time.perf_counter()
+    res = evaluate_many([cfg], progress=False)[0]["results"]["mako_robust"]
+    c = np.array([[e["total_cost"] for e in eps] for eps in res])  # settings x (models * episodes)
+    resets = sum(int(np.sum(e.get("guard_reset", 0))) for eps in res for e in eps)
+    per_seed = c.reshape(c.shape[0], len(seeds), -1).transpose(1, 0, 2).reshape(len(seeds), -1)
+    return (f"{system} {json.dumps(opts)}: median {np.median(c):.4g} mean {c.mean():.4g} max {c.max():.4g} "
+            f"fallbacks {resets}; per-seed means {[float(f'{v:.4g}') for v in per_seed.mean(axis=1)]} "
+            f"({time.perf_counter() - t0:.0f} s)")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--systems", nargs="+", default=["cartpole", "grn", "reactor_separator"])
+    p.add_argument("--windows", nargs="+", type=float, default=[20.0, 100.0])
+    p.add_argument("--margins", nargs="+", type=float, default=[9.0])
+    p.add_argument("--off", action="store_true", help="also the guard switched off")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    a = p.parse_args()
+    variants = ([{"guard": False}] if a.off else []) + [
+        {"guard_window": w, "guard_margin": m} for m in a.margins for w in a.windows]
+    for system in a.systems:
+        for opts in variants:
+            print(run(system, opts, a.seeds), flush=True)
+
+
+if __name__ == "__main__":
+    main()
