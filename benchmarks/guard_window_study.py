@@ -14,11 +14,12 @@ import time
 
 import numpy as np
 from mako_rs.evaluation import EvalConfig, evaluate_many
+from study_common import seed_models
 
 
 def run(system: str, opts: dict, seeds: list[int]) -> str:
-    models = [f"runs/seed{s}/{system}_mako.safetensors" for s in seeds]
-    cfg = EvalConfig(system=system, methods=("mako_robust",), episodes=10, models={"mako": models}, controller=opts)
+    cfg = EvalConfig(system=system, methods=("mako_robust",), episodes=10, models={"mako": seed_models(system, seeds)},
+                     controller=opts)
     t0 = time.perf_counter()
     res = evaluate_many([cfg], progress=False)[0]["results"]["mako_robust"]
     c = np.array([[e["total_cost"] for e in eps] for eps in res])  # settings x (models * episodes)

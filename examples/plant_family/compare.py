@@ -17,10 +17,15 @@ from common import PLANTS
 from table import load
 
 
+def ratio_stats(results: list[dict]) -> tuple[float, float]:
+    """The largest and the geometric-mean ratio over every setting of ``results``."""
+    ratios = [s["ratio"] for r in results for s in r["settings"] if s["ratio"] is not None]
+    return max(ratios), math.exp(sum(math.log(x) for x in ratios) / len(ratios))
+
+
 def summary(res: dict) -> tuple[float, float, int, int]:
-    ratios = [s["ratio"] for s in res["settings"] if s["ratio"] is not None]
     col = [sum(s["methods"][m]["collapsed"] for s in res["settings"]) for m in ("mako_robust", "mako_frozen")]
-    return max(ratios), math.exp(sum(math.log(r) for r in ratios) / len(ratios)), col[0], col[1]
+    return (*ratio_stats([res]), col[0], col[1])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,10 +61,9 @@ def main(argv: list[str] | None = None) -> int:
 def pooled(results: list[dict]) -> tuple[float, float, str]:
     """Over every protocol and setting of one plant: the largest and geometric-mean ratio, and
     the (protocol, setting) cells where MAKO-Robust collapsed in more episodes than frozen."""
-    ratios = [s["ratio"] for r in results for s in r["settings"] if s["ratio"] is not None]
     worse = [f"{r['protocol']} {tuple(s['params'])}" for r in results for s in r["settings"]
              if s["methods"]["mako_robust"]["collapsed"] > s["methods"]["mako_frozen"]["collapsed"]]
-    return max(ratios), math.exp(sum(math.log(x) for x in ratios) / len(ratios)), ", ".join(worse) or "none"
+    return (*ratio_stats(results), ", ".join(worse) or "none")
 
 
 if __name__ == "__main__":
