@@ -85,18 +85,19 @@ clean:
 
 # Rebuild the shipped models (python/mako_rs/models) from scratch: datasets (SPEC §2,
 # seed 0; DeSKO: nominal parameters only, as many windows as MAKO gets in total, seed 1),
-# then the quick preset, seed 0. Takes ~15 min on 2 idle cores. The shipped models keep the
-# paper's hand-chosen adaptation options (--tune none): closed-loop tuning was no better beyond
-# seed noise on any of the three systems (docs/studies/adaptation_any_plant.md).
+# then the quick preset, seed 0. Takes ~15 min on 2 idle cores. The adaptation options: the
+# cartpole's and the GRN's are tuned in closed loop (mako tune, recorded in the file); the
+# reactor keeps the paper's hand-chosen ones (--tune none): tuned, its median was 8 % lower but
+# its mean 40 % higher over five seeds (docs/results.md, "Since issue 16: tuned adaptation options").
 PRESET ?= quick
 models: build
 	mkdir -p data runs/$(PRESET)
 	for s in cartpole grn reactor_separator; do \
-	  tw=500000; vw=50000; [ $$s = reactor_separator ] && tw=1000000 && vw=100000; \
+	  tw=500000; vw=50000; tune=closed-loop; [ $$s = reactor_separator ] && tw=1000000 && vw=100000 && tune=none; \
 	  test -f data/$$s.npz || $(VENV)/bin/mako dataset $$s --out data/$$s.npz --seed 0; \
 	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
 	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
-	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 --tune none || exit 1; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 --tune $$tune || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
 	  for k in mako desko; do \
 	    cp runs/$(PRESET)/$${s}_$$k.safetensors runs/$(PRESET)/$${s}_$$k.json python/mako_rs/models/; \
@@ -109,7 +110,7 @@ models: build
 STUDY_SEEDS ?= 0 1 2 3 4
 comma := ,
 study: build
-	mkdir -p runs/seed0 && cp -n python/mako_rs/models/*_mako.* python/mako_rs/models/*_desko.* runs/seed0/
+	mkdir -p runs/seed0 && cp python/mako_rs/models/*_mako.* python/mako_rs/models/*_desko.* runs/seed0/
 	$(VENV)/bin/mako eval all --episodes 10 --force --out docs/results \
 	  --mako-model $(subst $(eval) ,$(comma),$(foreach S,$(STUDY_SEEDS),runs/seed$(S)/{system}_mako.safetensors)) \
 	  --desko-model $(subst $(eval) ,$(comma),$(foreach S,$(STUDY_SEEDS),runs/seed$(S)/{system}_desko.safetensors))
@@ -141,6 +142,7 @@ sweep-study: build
 SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
-	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune none || exit 1; \
+	  tune=closed-loop; [ $$s = reactor_separator ] && tune=none; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune $$tune || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
 	done; done

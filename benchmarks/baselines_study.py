@@ -2,7 +2,7 @@
 built-in baselines on the SPEC §7 protocol, and the ablations that locate MAKO's gap.
 
     python benchmarks/baselines_study.py run [--systems cartpole,grn,reactor_separator]
-        [--parts main,h64,h32,task] [--episodes 10] [--long-episodes cartpole=10,grn=10,reactor_separator=3]
+        [--parts main,mako,h64,h32,task] [--episodes 10] [--long-episodes cartpole=10,grn=10,reactor_separator=3]
         [--threads 2]
     python benchmarks/baselines_study.py tables   # markdown for docs/results.md + figures
 
@@ -14,6 +14,10 @@ seed-0 models, process noise on):
 - ``h64``: nmpc_oracle_h64 (the best-achievable reference: the evaluation's own stage cost,
   H = 64), ``--long-episodes`` per setting.
 - ``h32``: nmpc_oracle with H = 32 (the horizon check against the H = 16 oracle of ``main``).
+- ``mako``: MAKO's three methods of ``main`` again on its episodes (after a change of the
+  engine's defaults or of the shipped models), the baselines' rows kept: its records replace
+  ``main``'s for those methods, and MAKO-frozen's costs must equal ``main``'s (checked; the
+  run stops otherwise, since then the episodes are not the same).
 - ``task``: ``mako_task``, MAKO's MPC with the operators of the training task nearest to the
   setting (in parameters scaled by the training range) and no adaptation: MAKO-frozen on a
   copy of the model whose every task carries that task's operators (so their mean is it).
@@ -51,6 +55,9 @@ from mako_rs.evaluation import (
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "baselines"
 MAIN = ("mako_robust", "mako", "mako_frozen", "nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
+MAKO_METHODS = ("mako_robust", "mako", "mako_frozen")
+# in the order their records are read: a later part's method replaces an earlier one's
+PARTS = ("main", "mako", "h64", "h32", "task")
 NMPC = ("nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "nmpc_oracle_h64")
 # where compiling the NLP pays (cartpole, GRN: IPOPT's own time dominates), H = 16 only: the
 # reactor's H = 32/64 NLPs take gcc over 10 minutes and 5 GB at -O1, so they run interpreted
@@ -122,6 +129,19 @@ def nearest_task_models(system: str, folder: Path) -> tuple[list[str], list[int]
     return paths, nearest
 
 
+def _check_same_episodes(system: str, methods: dict[str, Any]) -> None:
+    """The ``mako`` part reruns ``main``'s episodes: MAKO-frozen (no adaptation, no option the
+    tuning or the guard touches) must cost exactly what it cost there."""
+    p = OUT / f"{system}_main.json"
+    if not p.exists():
+        raise SystemExit(f"{p}: run --parts main first (the mako part replaces its MAKO rows)")
+    main = json.loads(p.read_text())["methods"]["mako_frozen"]["cost"]
+    new = methods["mako_frozen"]["cost"]
+    if len(main) != len(new) or [c[:len(n)] for c, n in zip(main, new)] != new:
+        raise SystemExit(f"{system}: MAKO-frozen's costs differ from {p.name}'s: not the same episodes")
+    print(f"{system} mako: MAKO-frozen's {sum(map(len, new))} episodes identical to the main part's")
+
+
 def run(a: argparse.Namespace) -> None:
     long_eps = dict(kv.split("=") for kv in a.long_episodes.split(",")) if a.long_episodes else {}
     for part in a.parts.split(","):
@@ -132,6 +152,12 @@ def run(a: argparse.Namespace) -> None:
                                  method_options=_nmpc_options(system, MAIN))
                 ev = evaluate(cfg, progress=True)
                 _save(system, part, ev, _compact(ev), time.perf_counter() - t0)
+            elif part == "mako":
+                cfg = EvalConfig(system, methods=MAKO_METHODS, episodes=a.episodes, threads=a.threads, steps=a.steps)
+                ev = evaluate(cfg, progress=True)
+                methods = _compact(ev)
+                _check_same_episodes(system, methods)
+                _save(system, part, ev, methods, time.perf_counter() - t0)
             elif part in ("h64", "h32"):
                 method = "nmpc_oracle_h64" if part == "h64" else "nmpc_oracle"
                 extra = {"horizon": 32} if part == "h32" else None
@@ -155,7 +181,7 @@ def run(a: argparse.Namespace) -> None:
 
                 _save(system, part, ev, _compact(ev, {"mako_frozen": "mako_task"}, pick), time.perf_counter() - t0)
             else:
-                raise SystemExit(f"unknown part {part!r} (main, h64, h32, task)")
+                raise SystemExit(f"unknown part {part!r} (main, mako, h64, h32, task)")
 
 
 # ---------------------------------------------------------------------------------------- tables
@@ -164,7 +190,7 @@ def run(a: argparse.Namespace) -> None:
 def _load(system: str) -> tuple[dict[str, Any], dict[str, Any]]:
     methods: dict[str, Any] = {}
     first: dict[str, Any] = {}
-    for part in ("main", "h64", "h32", "task"):
+    for part in PARTS:
         p = OUT / f"{system}_{part}.json"
         if p.exists():
             rec = json.loads(p.read_text())

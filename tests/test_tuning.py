@@ -46,8 +46,28 @@ def test_untuned_model_keeps_todays_defaults(tmp_path):
     assert tuning.tuning_record(model) is None and tuning.tuned_options(model) == {}
     spec_default = mk.controller_config(SPEC, "robust").to_dict()
     assert mk.Controller(model, SPEC).config_dict() == spec_default
-    shipped = mk.pretrained("grn")
-    assert mk.Controller(shipped, "grn").config_dict()["alpha"] == mk.system_spec("grn").alpha
+    # the shipped reactor is untuned (docs/results.md): the paper's alpha
+    assert tuning.tuning_record(mk.pretrained("reactor_separator")) is None
+    reactor = mk.Controller(mk.pretrained("reactor_separator"), "reactor_separator").config_dict()
+    assert reactor["alpha"] == mk.system_spec("reactor_separator").alpha
+
+
+def test_shipped_tuned_files_drive_the_controller_and_strip_back(tmp_path):
+    """The shipped cartpole and GRN carry a closed-loop tuning (adopted in docs/results.md); the
+    controller takes its values, and the same file without the record gets the spec's again."""
+    for system in ("cartpole", "grn"):
+        shipped = mk.pretrained(system)
+        rec = tuning.tuning_record(shipped)
+        assert rec is not None and rec["method"] == "closed_loop" and rec["eligible"]
+        cfg = mk.Controller(shipped, system).config_dict()
+        assert {k: cfg[k] for k in rec["chosen"]} == rec["chosen"]
+        copy = tmp_path / f"{system}_mako.safetensors"
+        copy.write_bytes(Path(shipped.path).read_bytes())
+        tuning.write_tuning(copy, None)
+        spec = mk.system_spec(system)
+        plain = mk.Controller(mk.KoopmanModel.load(copy), system).config_dict()
+        assert (plain["alpha"], plain["input_weight"], plain["terminal"]) == (spec.alpha, spec.input_weight,
+                                                                              spec.terminal)
 
 
 def test_tuned_values_round_trip_and_are_the_controllers_defaults(tmp_path):
