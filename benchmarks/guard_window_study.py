@@ -3,7 +3,11 @@ five training seeds (runs/seedS, `make seeds`), one line per guard setting and s
 median, mean and largest cumulative cost, the fallbacks, and the per-seed means.
 
     python benchmarks/guard_window_study.py [--systems grn cartpole] [--windows 20 100]
-        [--margins 9] [--off] [--seeds 0 1 2 3 4]
+        [--margins 9] [--off] [--seeds 0 1 2 3 4] [--paper-options]
+
+The table of docs/spec.md §4 was measured before the cartpole's and the GRN's files carried
+tuned adaptation options; ``--paper-options`` passes the spec's α, κ and terminal mode
+explicitly (explicit options win over a file's tuning) and reproduces it.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import argparse
 import json
 import time
 
+import mako_rs as mk
 import numpy as np
 from mako_rs.evaluation import EvalConfig, evaluate_many
 from study_common import seed_models
@@ -37,12 +42,16 @@ def main() -> None:
     p.add_argument("--margins", nargs="+", type=float, default=[9.0])
     p.add_argument("--off", action="store_true", help="also the guard switched off")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    p.add_argument("--paper-options", action="store_true",
+                   help="the spec's alpha, input_weight and terminal, not the files' tuned ones")
     a = p.parse_args()
     variants = ([{"guard": False}] if a.off else []) + [
         {"guard_window": w, "guard_margin": m} for m in a.margins for w in a.windows]
     for system in a.systems:
+        spec = mk.system_spec(system)
+        paper = {"alpha": spec.alpha, "input_weight": spec.input_weight, "terminal": spec.terminal}
         for opts in variants:
-            print(run(system, opts, a.seeds), flush=True)
+            print(run(system, {**opts, **(paper if a.paper_options else {})}, a.seeds), flush=True)
 
 
 if __name__ == "__main__":

@@ -245,3 +245,12 @@ def test_mako_tune_command_line(tmp_path, capsys):
     assert tuning.tuning_record(mk.KoopmanModel.load(model.path))["method"] == "closed_loop"
     assert "| alpha |" in table.read_text()
     assert main(["tune", model.path, "--plant", str(tmp_path / "missing.py")]) == 2
+    # --clear takes the record out again (and refuses to be mixed with tuning)
+    assert main(["tune", model.path, "--clear", "--plant", str(plant)]) == 2
+    assert tuning.tuning_record(mk.KoopmanModel.load(model.path))["method"] == "closed_loop"
+    capsys.readouterr()
+    assert main(["tune", model.path, "--clear"]) == 0
+    assert "removed the tuning" in capsys.readouterr().out
+    assert tuning.tuning_record(mk.KoopmanModel.load(model.path)) is None
+    assert main(["tune", model.path, "--clear"]) == 0
+    assert "no tuning was recorded" in capsys.readouterr().out

@@ -324,9 +324,19 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from mako_rs._model import KoopmanModel
-    from mako_rs.tuning import format_table, plain_options, tune_adaptation, tune_from_replay
+    from mako_rs.tuning import (format_table, plain_options, tune_adaptation, tune_from_replay, tuning_record,
+                                write_tuning)
 
     model = KoopmanModel.load(args.model)
+    if args.clear:
+        if args.no_write or args.plant or args.replay:
+            raise MakoError("--clear removes the recorded tuning and tunes nothing: give it alone")
+        rec = tuning_record(model)
+        write_tuning(args.model, None)
+        print(f"{args.model}: " + ("no tuning was recorded" if rec is None else
+                                   f"removed the tuning ({plain_options(rec.get('chosen', {}))}, {rec.get('method')})")
+              + "; the spec's defaults apply")
+        return 0
     settings = None if args.settings is None else [list(s) for s in args.settings]
     if args.replay:
         rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
@@ -444,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--law", choices=("robust", "nominal"), default="robust")
     pt.add_argument("--seed", type=_NONNEG, default=1, help="of the episodes (default 1: held out from eval's 0)")
     pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
+    pt.add_argument("--clear", action="store_true", help="remove the file's recorded tuning (the spec's defaults "
+                    "apply again) and tune nothing")
     pt.add_argument("--table", help="also write the score table (markdown) to this file")
     pt.add_argument("--no-progress", action="store_true")
     ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
