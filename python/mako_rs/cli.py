@@ -324,8 +324,14 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from mako_rs._model import KoopmanModel
-    from mako_rs.tuning import (format_table, plain_options, tune_adaptation, tune_from_replay, tuning_record,
-                                write_tuning)
+    from mako_rs.tuning import (
+        format_table,
+        plain_options,
+        tune_adaptation,
+        tune_from_replay,
+        tuning_record,
+        write_tuning,
+    )
 
     model = KoopmanModel.load(args.model)
     if args.clear:
