@@ -45,16 +45,18 @@ def main() -> None:
     ap.add_argument("--systems", default=",".join(mk.SYSTEMS))
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--adaptation", default="robust")
-    ap.add_argument("--terminal", default="hard_then_soft")
+    ap.add_argument("--terminal", help="default: the model file's tuned value, else the system's")
     ap.add_argument("--model", help="model file (single system only)")
     args = ap.parse_args()
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; one thread per episode run")
-    print(f"adaptation={args.adaptation}, terminal={args.terminal}; times in ms (median / p99)")
+    print(f"adaptation={args.adaptation}, terminal={args.terminal or 'the model default'}; times in ms (median / p99)")
     print(f"{'system':<18}{'encode':>16}{'adapt':>16}{'build':>16}{'solve':>16}{'total':>16}"
           f"{'iters':>7}  problems")
     for system in args.systems.split(","):
         model = mk.KoopmanModel.load(args.model) if args.model else mk.pretrained(system)
-        cfg = mk.controller_config(system, args.adaptation, terminal=args.terminal)
+        # the options a user's controller of this file gets: the file's tuning, then --terminal
+        cfg = mk.controller_config(system, args.adaptation, model=model,
+                                   **({"terminal": args.terminal} if args.terminal else {}))
         info = mk.system_info(system)
         x0 = initial_states(system, args.episodes, 0)
         res = run_one(system, model, cfg, info.nominal_params, x0, info.episode_len)
@@ -65,7 +67,9 @@ def main() -> None:
         usage = ", ".join(f"{p} {np.mean(probs == p) * 100:.0f}%" for p in ("hard", "soft", "fallback")
                           if np.any(probs == p))
         cells = "".join(f"{np.median(v):>8.3f}/{np.percentile(v, 99):<7.3f}" for v in cols.values())
-        print(f"{system:<18}{cells}{np.median(it):>7.0f}  {usage}  (h={model.h}, {len(probs)} steps)")
+        d = cfg.to_dict()
+        print(f"{system:<18}{cells}{np.median(it):>7.0f}  {usage}  (h={model.h}, {len(probs)} steps; "
+              f"alpha={d['alpha']}, input_weight={d['input_weight']}, {d['terminal']})")
 
 
 if __name__ == "__main__":
