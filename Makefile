@@ -86,14 +86,15 @@ clean:
 # Rebuild the shipped models (python/mako_rs/models) from scratch: datasets (SPEC §2,
 # seed 0; DeSKO: nominal parameters only, as many windows as MAKO gets in total, seed 1),
 # then the quick preset, seed 0. Takes ~15 min on 2 idle cores. The adaptation options: the
-# cartpole's and the GRN's are tuned in closed loop (mako tune, recorded in the file); the
-# reactor keeps the paper's hand-chosen ones (--tune none): tuned, its median was 8 % lower but
-# its mean 40 % higher over five seeds (docs/results.md, "Since issue 16: tuned adaptation options").
+# GRN's are tuned in closed loop (mako tune, recorded in the file); the cartpole and the reactor
+# keep the paper's hand-chosen ones (--tune none): tuned, the cartpole was 1 % cheaper but 3.6x
+# dearer under measurement noise, the reactor's median 8 % lower but its mean 40 % higher
+# (docs/results.md, "Since issue 16: tuned adaptation options").
 PRESET ?= quick
 models: build
 	mkdir -p data runs/$(PRESET)
 	for s in cartpole grn reactor_separator; do \
-	  tw=500000; vw=50000; tune=closed-loop; [ $$s = reactor_separator ] && tw=1000000 && vw=100000 && tune=none; \
+	  tw=500000; vw=50000; tune=none; [ $$s = grn ] && tune=closed-loop; [ $$s = reactor_separator ] && tw=1000000 && vw=100000; \
 	  test -f data/$$s.npz || $(VENV)/bin/mako dataset $$s --out data/$$s.npz --seed 0; \
 	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
 	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
@@ -142,7 +143,7 @@ sweep-study: build
 SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
-	  tune=closed-loop; [ $$s = reactor_separator ] && tune=none; \
+	  tune=none; [ $$s = grn ] && tune=closed-loop; \
 	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune $$tune || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
 	done; done

@@ -46,16 +46,16 @@ def test_untuned_model_keeps_todays_defaults(tmp_path):
     assert tuning.tuning_record(model) is None and tuning.tuned_options(model) == {}
     spec_default = mk.controller_config(SPEC, "robust").to_dict()
     assert mk.Controller(model, SPEC).config_dict() == spec_default
-    # the shipped reactor is untuned (docs/results.md): the paper's alpha
-    assert tuning.tuning_record(mk.pretrained("reactor_separator")) is None
-    reactor = mk.Controller(mk.pretrained("reactor_separator"), "reactor_separator").config_dict()
-    assert reactor["alpha"] == mk.system_spec("reactor_separator").alpha
+    # the shipped cartpole and reactor are untuned (docs/results.md): the paper's alpha
+    for system in ("cartpole", "reactor_separator"):
+        assert tuning.tuning_record(mk.pretrained(system)) is None
+        assert mk.Controller(mk.pretrained(system), system).config_dict()["alpha"] == mk.system_spec(system).alpha
 
 
 def test_shipped_tuned_files_drive_the_controller_and_strip_back(tmp_path):
-    """The shipped cartpole and GRN carry a closed-loop tuning (adopted in docs/results.md); the
-    controller takes its values, and the same file without the record gets the spec's again."""
-    for system in ("cartpole", "grn"):
+    """The shipped GRN carries a closed-loop tuning (adopted in docs/results.md); the controller
+    takes its values, and the same file without the record gets the spec's again."""
+    for system in ("grn",):
         shipped = mk.pretrained(system)
         rec = tuning.tuning_record(shipped)
         assert rec is not None and rec["method"] == "closed_loop" and rec["eligible"]
