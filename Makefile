@@ -91,10 +91,12 @@ clean:
 # dearer under measurement noise, the reactor's median 8 % lower but its mean 40 % higher
 # (docs/results.md, "Since issue 16: tuned adaptation options").
 PRESET ?= quick
+# shell: $$tune for system $$s (the closed-loop tuning is adopted for the GRN only)
+TUNE_OF_S = tune=none; [ $$s = grn ] && tune=closed-loop
 models: build
 	mkdir -p data runs/$(PRESET)
 	for s in cartpole grn reactor_separator; do \
-	  tw=500000; vw=50000; tune=none; [ $$s = grn ] && tune=closed-loop; [ $$s = reactor_separator ] && tw=1000000 && vw=100000; \
+	  tw=500000; vw=50000; $(TUNE_OF_S); [ $$s = reactor_separator ] && tw=1000000 && vw=100000; \
 	  test -f data/$$s.npz || $(VENV)/bin/mako dataset $$s --out data/$$s.npz --seed 0; \
 	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
 	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
@@ -143,7 +145,7 @@ sweep-study: build
 SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
-	  tune=none; [ $$s = grn ] && tune=closed-loop; \
+	  $(TUNE_OF_S); \
 	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune $$tune || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
 	done; done

@@ -54,8 +54,8 @@ from mako_rs.evaluation import (
 )
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "baselines"
-MAIN = ("mako_robust", "mako", "mako_frozen", "nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
 MAKO_METHODS = ("mako_robust", "mako", "mako_frozen")
+MAIN = (*MAKO_METHODS, "nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
 # in the order their records are read: a later part's method replaces an earlier one's
 PARTS = ("main", "mako", "h64", "h32", "task")
 NMPC = ("nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "nmpc_oracle_h64")

@@ -16,10 +16,9 @@ import argparse
 import json
 import time
 
-import mako_rs as mk
 import numpy as np
 from mako_rs.evaluation import EvalConfig, evaluate_many
-from study_common import seed_models
+from study_common import paper_options, seed_models
 
 
 def run(system: str, opts: dict, seeds: list[int]) -> str:
@@ -48,10 +47,9 @@ def main() -> None:
     variants = ([{"guard": False}] if a.off else []) + [
         {"guard_window": w, "guard_margin": m} for m in a.margins for w in a.windows]
     for system in a.systems:
-        spec = mk.system_spec(system)
-        paper = {"alpha": spec.alpha, "input_weight": spec.input_weight, "terminal": spec.terminal}
+        paper = paper_options(system) if a.paper_options else {}
         for opts in variants:
-            print(run(system, {**opts, **(paper if a.paper_options else {})}, a.seeds), flush=True)
+            print(run(system, {**opts, **paper}, a.seeds), flush=True)
 
 
 if __name__ == "__main__":

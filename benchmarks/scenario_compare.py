@@ -14,17 +14,13 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
-METHODS = ("mako_robust", "mako", "mako_frozen")
+from scenario_study import MAKO, SCENARIOS, _costs, _med
 
 
 def medians(folder: Path, system: str) -> dict[tuple[str, str], float]:
-    pooled: dict[tuple[str, str], list[float]] = {}
-    for r in json.loads((folder / f"{system}_main.json").read_text())["rows"]:
-        pooled.setdefault((r["scenario"], r["method"]), []).extend(
-            e["cost"] for e in r["episodes"] if e["cost"] is not None)
-    return {k: float(np.median(v)) for k, v in pooled.items()}
+    """(scenario, method) -> the median J pooled over settings and seeds (the page's "median J")."""
+    rows = json.loads((folder / f"{system}_main.json").read_text())["rows"]
+    return {(sc, m): _med(_costs(rows, m, sc)) for sc in SCENARIOS for m in MAKO}
 
 
 def main() -> None:
@@ -38,8 +34,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for system in a.systems.split(","):
         o, n = medians(a.then, system), medians(a.now, system)
-        for sc in dict.fromkeys(k[0] for k in o):
-            cells = " | ".join(f"{o[(sc, m)]:.4g} → {n[(sc, m)]:.4g}" for m in METHODS)
+        for sc in SCENARIOS:
+            cells = " | ".join(f"{o[(sc, m)]:.4g} → {n[(sc, m)]:.4g}" for m in ("mako_robust", "mako", "mako_frozen"))
             ratio = (f"{o[(sc, 'mako_robust')] / o[(sc, 'mako_frozen')]:.3g} → "
                      f"{n[(sc, 'mako_robust')] / n[(sc, 'mako_frozen')]:.3g}")
             print(f"| {system} | {sc} | {cells} | {ratio} |")

@@ -106,10 +106,10 @@ def scenario(system: str, name: str, s: tuple[float, ...]) -> Any:
     raise SystemExit(f"unknown scenario {name!r}")
 
 
-def seed_models(system: str, seeds: list[int]) -> list[str]:
+def seed_models(system: str, seeds: list[int], folder: str | None = None) -> list[str]:
     """study_common.seed_models, checked to exist (seed 0: the shipped model when not in runs/)."""
-    paths = [Path(p) for p in study_common.seed_models(system, seeds)]
-    if seeds and seeds[0] == 0 and not paths[0].exists():
+    paths = [Path(p) for p in study_common.seed_models(system, seeds, folder)]
+    if folder is None and seeds and seeds[0] == 0 and not paths[0].exists():
         paths[0] = Path(mk.pretrained_path(system, "mako"))
     missing = [str(p) for p in paths if not p.exists()]
     if missing:

@@ -38,6 +38,16 @@ def seeds_of(args: argparse.Namespace) -> list[int]:
     return [int(v) for v in args.seeds.split(",")]
 
 
+def paper_options(system: str) -> dict[str, Any]:
+    """The spec's values of the options a tuning records (mako_rs.tuning.TUNED_OPTIONS), to pass
+    explicitly: explicit options win over a model file's tuning."""
+    import mako_rs as mk
+    from mako_rs.tuning import TUNED_OPTIONS
+
+    spec = mk.system_spec(system)
+    return {k: getattr(spec, k) for k in TUNED_OPTIONS}
+
+
 def seed_models(system: str, seeds: list[int], folder: str | None = None) -> list[str]:
     """runs/[FOLDER/]seedS/SYSTEM_mako.safetensors for each training seed S."""
     root = Path("runs") / folder if folder else Path("runs")

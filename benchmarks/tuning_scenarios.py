@@ -19,8 +19,8 @@ import argparse
 import mako_rs as mk
 import numpy as np
 import scenario_study as ss
-import study_common
 from mako_rs.evaluation import EvalConfig, evaluate_many
+from study_common import paper_options
 
 
 def main() -> None:
@@ -33,9 +33,8 @@ def main() -> None:
     a = p.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     settings, _, _ = ss.grid(a.system)
-    models = study_common.seed_models(a.system, seeds, a.models_from) if a.models_from else ss.seed_models(a.system, seeds)
-    sp = mk.system_spec(a.system)
-    paper = {"alpha": sp.alpha, "input_weight": sp.input_weight, "terminal": sp.terminal}
+    models = ss.seed_models(a.system, seeds, a.models_from)
+    paper = paper_options(a.system)
     variants = {"the files' options": {}, "the paper's options": paper}
     for w in a.windows:
         variants[f"the files' options, window {w:g}"] = {"guard_window": w}

@@ -55,19 +55,19 @@ def test_untuned_model_keeps_todays_defaults(tmp_path):
 def test_shipped_tuned_files_drive_the_controller_and_strip_back(tmp_path):
     """The shipped GRN carries a closed-loop tuning (adopted in docs/results.md); the controller
     takes its values, and the same file without the record gets the spec's again."""
-    for system in ("grn",):
-        shipped = mk.pretrained(system)
-        rec = tuning.tuning_record(shipped)
-        assert rec is not None and rec["method"] == "closed_loop" and rec["eligible"]
-        cfg = mk.Controller(shipped, system).config_dict()
-        assert {k: cfg[k] for k in rec["chosen"]} == rec["chosen"]
-        copy = tmp_path / f"{system}_mako.safetensors"
-        copy.write_bytes(Path(shipped.path).read_bytes())
-        tuning.write_tuning(copy, None)
-        spec = mk.system_spec(system)
-        plain = mk.Controller(mk.KoopmanModel.load(copy), system).config_dict()
-        assert (plain["alpha"], plain["input_weight"], plain["terminal"]) == (spec.alpha, spec.input_weight,
-                                                                              spec.terminal)
+    system = "grn"
+    shipped = mk.pretrained(system)
+    rec = tuning.tuning_record(shipped)
+    assert rec is not None and rec["method"] == "closed_loop" and rec["eligible"]
+    cfg = mk.Controller(shipped, system).config_dict()
+    assert {k: cfg[k] for k in rec["chosen"]} == rec["chosen"]
+    copy = tmp_path / f"{system}_mako.safetensors"
+    copy.write_bytes(Path(shipped.path).read_bytes())
+    tuning.write_tuning(copy, None)
+    spec = mk.system_spec(system)
+    plain = mk.Controller(mk.KoopmanModel.load(copy), system).config_dict()
+    assert (plain["alpha"], plain["input_weight"], plain["terminal"]) == (spec.alpha, spec.input_weight,
+                                                                          spec.terminal)
 
 
 def test_tuned_values_round_trip_and_are_the_controllers_defaults(tmp_path):

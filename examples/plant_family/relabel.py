@@ -8,23 +8,18 @@ differs), so its model for a training seed is ball_beam's, relabelled.
 from __future__ import annotations
 
 import json
-import struct
 import sys
-from pathlib import Path
+
+from mako_rs.tuning import rewrite_metadata
 
 
 def relabel(src: str, dst: str, name: str, q: list[float]) -> None:
-    data = Path(src).read_bytes()
-    (n,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8:8 + n])
-    meta = header["__metadata__"]
-    meta["system"] = name
-    spec = json.loads(meta["spec"])
-    spec["name"], spec["q"] = name, q
-    meta["spec"] = json.dumps(spec)
-    text = json.dumps(header, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
-    Path(dst).write_bytes(struct.pack("<Q", len(text)) + text + data[8 + n:])
+    def update(meta: dict[str, str]) -> None:
+        spec = json.loads(meta["spec"])
+        spec["name"], spec["q"] = name, q
+        meta["system"], meta["spec"] = name, json.dumps(spec)
+
+    rewrite_metadata(src, update, dst)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--label", default="after")
     p.add_argument("--plants", nargs="+", default=list(PLANTS), choices=PLANTS)
     args = p.parse_args(argv)
-    rows: dict[str, list[tuple[str, float, float, str, str]]] = {}
+    rows: dict[str, list[tuple[float, float, str]]] = {}  # plant -> (max, geo-mean, worse cells) per seed
     print("| plant | seed folder | max ratio | geo-mean ratio | cells where robust collapses more than frozen "
           "| chosen (α, κ, terminal) |")
     print("|---|---|---:|---:|---|---|")
@@ -40,14 +40,14 @@ def main(argv: list[str] | None = None) -> int:
             mx, gm, worse = pooled(res)
             c = res[0]["resolved_controller"]["mako_robust"]
             chosen = f"{c['alpha']}, {c['input_weight']}, {c['terminal']}"
-            rows.setdefault(plant, []).append((str(out), mx, gm, worse, chosen))
+            rows.setdefault(plant, []).append((mx, gm, worse))
             print(f"| {plant} | {out} | {mx:.3g} | {gm:.3g} | {worse} | {chosen} |")
     print()
     print(f"| plant | seeds | largest max ratio | geo-mean ratios | seeds above {BAR_MAX} | seeds with extra collapses |")
     print("|---|---:|---:|---|---:|---:|")
     for plant, rs in rows.items():
-        print(f"| {plant} | {len(rs)} | {max(r[1] for r in rs):.3g} | {', '.join(f'{r[2]:.3g}' for r in rs)} | "
-              f"{sum(r[1] > BAR_MAX for r in rs)} | {sum(r[3] != 'none' for r in rs)} |")
+        print(f"| {plant} | {len(rs)} | {max(mx for mx, _, _ in rs):.3g} | {', '.join(f'{gm:.3g}' for _, gm, _ in rs)} | "
+              f"{sum(mx > BAR_MAX for mx, _, _ in rs)} | {sum(w != 'none' for _, _, w in rs)} |")
     return 0
 
 

@@ -332,7 +332,23 @@ def format_table(record: dict[str, Any]) -> str:
 def write_tuning(path: str | os.PathLike[str], record: dict[str, Any] | None) -> None:
     """Set (or with None remove) the ``adaptation_tuning`` metadata of a model file in place:
     the safetensors header is rewritten, the tensors are copied verbatim, atomically."""
+
+    def update(meta: dict[str, str]) -> None:
+        if record is None:
+            meta.pop(METADATA_KEY, None)
+        else:
+            meta[METADATA_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
+
+    rewrite_metadata(path, update)
+
+
+def rewrite_metadata(path: str | os.PathLike[str], update: Callable[[dict[str, str]], None],
+                     dst: str | os.PathLike[str] | None = None) -> None:
+    """Apply ``update`` to a model file's metadata (a dict of strings, changed in place) and
+    write the file to ``dst`` (default: ``path`` itself): only the safetensors header is
+    rewritten, the tensors are copied verbatim, atomically, and the engine must load the result."""
     p = Path(path)
+    out = p if dst is None else Path(dst)
     try:
         data = p.read_bytes()
     except OSError as e:
@@ -344,21 +360,17 @@ def write_tuning(path: str | os.PathLike[str], record: dict[str, Any] | None) ->
         header = json.loads(data[8:8 + hlen])
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{p}: not a safetensors header: {e}") from None
-    meta = header.setdefault("__metadata__", {})
-    if record is None:
-        meta.pop(METADATA_KEY, None)
-    else:
-        meta[METADATA_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
+    update(header.setdefault("__metadata__", {}))
     text = json.dumps(header, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
-    tmp = p.with_name(p.name + ".tmp")
+    tmp = out.with_name(out.name + ".tmp")
     try:
         tmp.write_bytes(struct.pack("<Q", len(text)) + text + data[8 + hlen:])
         KoopmanModel.load(tmp)  # the engine must read what was written
-        os.replace(tmp, p)
+        os.replace(tmp, out)
     except OSError as e:
         tmp.unlink(missing_ok=True)
-        raise MakoIOError(f"{p}: cannot write the model file: {e}") from None
+        raise MakoIOError(f"{out}: cannot write the model file: {e}") from None
     except Exception:
         tmp.unlink(missing_ok=True)
         raise
