@@ -14,7 +14,7 @@ from mako_rs._model import KoopmanModel
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.exceptions import ConfigError, ShapeError
 
-ADAPTATIONS = ("nominal", "robust", "none")
+ADAPTATIONS = ("nominal", "robust", "none", "rls")
 
 
 def controller_config(system: str | SystemSpec, adaptation: str = "robust", model: KoopmanModel | None = None,

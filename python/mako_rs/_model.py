@@ -13,7 +13,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import f64
-from mako_rs.exceptions import ConfigError, UnknownSystemError
+from mako_rs.exceptions import ConfigError, MakoIOError, UnknownSystemError
 
 KINDS = ("mako", "desko")
 # Metadata entries whose values are JSON (docs/model_format.md).
@@ -98,6 +98,12 @@ class KoopmanModel:
         """(A, B, C) averaged over tasks: the adaptation's starting point."""
         return self._inner.mean_operators()
 
+    def lifted_operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The ``rls`` law's lifted model (A_z (p, p), B_z (p, m), the regressors' second
+        moment (p+m, p+m)), p = n + h + 1, or None when the file carries none
+        (:mod:`mako_rs.lifted`)."""
+        return self._inner.lifted_operators()
+
     def task_operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, h, h), (N, h, m), (N, n, h)."""
         return self._inner.task_operators()
@@ -157,3 +163,21 @@ def pretrained(system: str, kind: str = "mako") -> KoopmanModel:
         ```
     """
     return KoopmanModel.load(pretrained_path(system, kind))
+
+
+def write_model_file(out: str | os.PathLike[str], payload: bytes) -> None:
+    """Write the bytes of a model file to ``out`` atomically (a temporary file unique to
+    this process beside it, then a rename), after the engine has loaded them: a file that
+    does not load is never put in place."""
+    out = Path(out)
+    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(payload)
+        KoopmanModel.load(tmp)  # the engine must read what was written
+        os.replace(tmp, out)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise MakoIOError(f"{out}: cannot write the model file: {e}") from None
+    except Exception:
+        tmp.unlink(missing_ok=True)
+        raise

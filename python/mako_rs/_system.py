@@ -78,6 +78,10 @@ class SystemSpec:
     guard_window: float | None = None
     tol_gap: float | None = None
     tol_feas: float | None = None
+    # the rls law's (crates/mako-core/src/rls.rs)
+    forgetting: float | None = None
+    prior_samples: float | None = None
+    prior_ridge: float | None = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -99,7 +103,7 @@ class SystemSpec:
                     raise ConfigError(f"SystemSpec {key} must be a list of names, got a str")
                 raw[key] = [str(s) for s in raw[key]]
         for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
-                    "tol_gap", "tol_feas"):
+                    "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])

@@ -322,6 +322,39 @@ def load_plant(text: str) -> dict[str, Any]:
     return plant
 
 
+def cmd_lift(args: argparse.Namespace) -> int:
+    """mako lift MODEL [--data D] [--ridge R] [--out O]: the rls law's lifted model (mako_rs.lifted)."""
+    import os
+
+    import mako_rs as mk
+    from mako_rs import lifted
+    from mako_rs._model import KoopmanModel
+    from mako_rs.exceptions import ConfigError
+
+    model = KoopmanModel.load(args.model)
+    info: dict[str, Any] = {}
+    if args.data:
+        data: Any = args.data
+        info["data"] = os.path.abspath(args.data)
+    elif model.system in SYSTEMS:
+        from mako_rs._plant import system_info
+
+        tasks = system_info(model.system).num_tasks
+        print(f"mako lift: generating {model.system} data ({tasks} tasks, 5000 training windows each, seed 0)",
+              file=sys.stderr)
+        data = mk.generate_dataset(model.system, num_tasks=tasks, seed=0, train_windows=5000, val_windows=500,
+                                   test_windows=16, progress=False)
+        info["data"] = {"generated": model.system, "num_tasks": tasks, "train_windows": 5000, "seed": 0}
+    else:
+        raise ConfigError(f"{model.system} is not a shipped system: give its dataset (--data)")
+    fit = lifted.fit(model, data, args.ridge, args.center)
+    info["center"] = args.center
+    lifted.write(args.model, fit, info, args.out)
+    print(f"{args.out or args.model}: lifted model p = {fit.A.shape[0]} (ridge {fit.ridge:g}, "
+          f"validation 15-step error {fit.val_error:.3g}, {fit.pairs} pairs)")
+    return 0
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     from mako_rs._model import KoopmanModel
     from mako_rs.tuning import (
@@ -464,6 +497,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "apply again) and tune nothing")
     pt.add_argument("--table", help="also write the score table (markdown) to this file")
     pt.add_argument("--no-progress", action="store_true")
+    pl = sub.add_parser("lift", help="fit the rls law's lifted model [x̄; ψ(x̄); 1] into a MAKO model file")
+    pl.add_argument("model", type=_existing_file, help="the MAKO model file (.safetensors); the lifted model is added to it")
+    pl.add_argument("--data", type=_existing_file, help="a dataset of the model's system (.npz, docs/dataset_format.md); "
+                    "default for a shipped system: SPEC §2's tasks, 5000 training windows per task, seed 0")
+    pl.add_argument("--ridge", type=float, help="the fit's ridge (default: picked on the validation split)")
+    pl.add_argument("--center", choices=("mean", "zero"), default="mean",
+                    help="the fit's ridge pulls toward the meta-model's mean operators (default) or 0")
+    pl.add_argument("--out", help="write a copy here instead of changing MODEL")
     ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
     ps.add_argument("system", choices=SYSTEMS)
     ps.add_argument("--steps", type=_POSITIVE, default=200)
@@ -487,7 +528,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {"eval": cmd_eval, "demo": cmd_demo, "dataset": cmd_dataset, "simulate": cmd_simulate,
-                "sweep": cmd_sweep, "tune": cmd_tune}[args.cmd](args)
+                "sweep": cmd_sweep, "tune": cmd_tune, "lift": cmd_lift}[args.cmd](args)
     except OSError as e:  # I/O (MakoIOError included, before MakoError): the path and the reason, exit 1
         where = f"{e.filename}: " if e.filename else ""
         print(f"mako: error: {where}{e.strerror or e}", file=sys.stderr)

@@ -31,8 +31,13 @@ METHODS: dict[str, tuple[str, str]] = {
     "mako_robust": ("mako", "robust"),
     "mako_frozen": ("mako", "none"),
     "desko": ("desko", "none"),
+    # recursive least squares on the state-inclusive lifted model (mako_rs.lifted): needs a
+    # model file with lifted operators
+    "mako_rls": ("mako", "rls"),
 }
-METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen",
+# what an evaluation runs when no method is named (the SPEC §7 four)
+DEFAULT_METHODS = ("mako", "mako_robust", "mako_frozen", "desko")
+METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen", "mako_rls": "MAKO-RLS",
                  "desko": "DeSKO-style", "nmpc_oracle": "NMPC-oracle", "nmpc_nominal": "NMPC-nominal",
                  "nmpc_oracle_h64": "NMPC-oracle-H64", "nmpc_adaptive": "NMPC-adaptive",
                  "edmdc_rls": "EDMDc-RLS"}
@@ -130,7 +135,7 @@ class EvalConfig:
     # a shipped system's name, a System, or a reference "module:object" / "file.py:object"
     # to one (mako_rs.System)
     system: Any
-    methods: tuple[str, ...] = tuple(METHODS)
+    methods: tuple[str, ...] = DEFAULT_METHODS
     # None: the system's settings (shipped: the 9-point grid plus the nominal setting)
     settings: tuple[tuple[float, ...], ...] | None = None
     episodes: int = 10

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs._diagnose import user_stacklevel
-from mako_rs._model import KoopmanModel
+from mako_rs._model import KoopmanModel, write_model_file
 from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, MakoIOError
 
@@ -363,14 +363,4 @@ def rewrite_metadata(path: str | os.PathLike[str], update: Callable[[dict[str, s
     update(header.setdefault("__metadata__", {}))
     text = json.dumps(header, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
-    tmp = out.with_name(out.name + ".tmp")
-    try:
-        tmp.write_bytes(struct.pack("<Q", len(text)) + text + data[8 + hlen:])
-        KoopmanModel.load(tmp)  # the engine must read what was written
-        os.replace(tmp, out)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise MakoIOError(f"{out}: cannot write the model file: {e}") from None
-    except Exception:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_model_file(out, struct.pack("<Q", len(text)) + text + data[8 + hlen:])

@@ -140,6 +140,7 @@ fn encoder_model(rng: &mut Rng, n: usize, m: usize, h: usize) -> KoopmanModel {
         u_std: vec![1.0; m],
         metadata: BTreeMap::new(),
         path: "<bench>".into(),
+        lifted: None,
     }
 }
 

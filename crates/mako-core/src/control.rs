@@ -15,7 +15,48 @@ use crate::model::{EncoderScratch, KoopmanModel};
 use crate::mpc::{Mpc, MpcInfo};
 use crate::options::{unknown_option, ControllerOptions};
 use crate::plant::System;
+use crate::rls::{prior_covariance, Rls};
 use crate::system::SystemSpec;
+
+/// The estimator behind the adaptation: the paper's laws on (Â, B̂, Ĉ) (`adapt`), or RLS on
+/// the lifted model (`rls`). Both take the transition (z_{k−1}, ū_{k−1}) → (z_k, x̄_k) in
+/// their own lifted coordinates and report the a priori one-step state error for the guard.
+#[derive(Clone, Debug)]
+enum Estimator {
+    Lms(Adapter),
+    Rls(Rls),
+}
+
+impl Estimator {
+    fn update(&mut self, z_prev: &[f64], u_prev: &[f64], z: &[f64], xbar: &[f64]) -> Result<AdaptInfo> {
+        match self {
+            Estimator::Lms(a) => a.update(z_prev, u_prev, z, xbar),
+            Estimator::Rls(r) => Ok(r.update(z_prev, u_prev, z)),
+        }
+    }
+
+    fn prior_error(&self) -> &[f64] {
+        match self {
+            Estimator::Lms(a) => a.prior_error(),
+            Estimator::Rls(r) => r.prior_error(),
+        }
+    }
+
+    fn operators(&self) -> (&[f64], &[f64], &[f64]) {
+        match self {
+            Estimator::Lms(a) => (a.a(), a.b(), a.c()),
+            Estimator::Rls(r) => (r.a(), r.b(), r.c()),
+        }
+    }
+
+    /// Back to the starting operators (and, for RLS, the prior covariance).
+    fn restart(&mut self, a0: &[f64], b0: &[f64], c0: &[f64]) {
+        match self {
+            Estimator::Lms(a) => a.set_operators(a0, b0, c0).expect("mean operators have the adapter's shapes"),
+            Estimator::Rls(r) => r.restart(a0, b0),
+        }
+    }
+}
 
 /// Which adaptation law the controller runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -23,6 +64,9 @@ pub enum Adaptation {
     None,
     Nominal,
     Robust,
+    /// Recursive least squares on the state-inclusive lifted model (`crate::rls`); needs a
+    /// model file with `lifted.*` operators.
+    Rls,
 }
 
 impl Adaptation {
@@ -31,9 +75,10 @@ impl Adaptation {
             "none" | "frozen" => Ok(Adaptation::None),
             "nominal" => Ok(Adaptation::Nominal),
             "robust" => Ok(Adaptation::Robust),
+            "rls" => Ok(Adaptation::Rls),
             _ => Err(MakoError::InvalidConfig {
                 what: "adaptation".into(),
-                reason: format!("unknown law {s:?}; valid: none, nominal, robust"),
+                reason: format!("unknown law {s:?}; valid: none, nominal, robust, rls"),
             }),
         }
     }
@@ -44,15 +89,22 @@ impl Adaptation {
             Adaptation::None => "none",
             Adaptation::Nominal => "nominal",
             Adaptation::Robust => "robust",
+            Adaptation::Rls => "rls",
         }
     }
 
-    /// The adaptation law this choice runs (the noise sets matter only for `Robust`).
-    pub fn law(self, set: NoiseSet, eps_w: f64, eps_v: f64) -> Law {
+    /// The law of `adapt` this choice runs (the noise sets matter only for `Robust`); `Rls`
+    /// is not one of them (it runs on the lifted model, `crate::rls`) and is refused.
+    pub fn law(self, set: NoiseSet, eps_w: f64, eps_v: f64) -> Result<Law> {
         match self {
-            Adaptation::None => Law::None,
-            Adaptation::Nominal => Law::Nominal,
-            Adaptation::Robust => Law::Robust { set, eps_w, eps_v },
+            Adaptation::None => Ok(Law::None),
+            Adaptation::Nominal => Ok(Law::Nominal),
+            Adaptation::Robust => Ok(Law::Robust { set, eps_w, eps_v }),
+            Adaptation::Rls => Err(MakoError::InvalidConfig {
+                what: "adaptation".into(),
+                reason: "the rls law runs on a model's lifted operators inside a Controller; this kernel takes nominal, robust or none"
+                    .into(),
+            }),
         }
     }
 }
@@ -106,7 +158,10 @@ impl ControllerConfig {
     /// in physical units: its order is what the MPC checks).
     pub fn validate(&self, spec: &SystemSpec) -> Result<()> {
         SystemSpec { options: self.options.clone(), ..spec.clone() }.validate()?;
-        self.options.adapt_config(self.adaptation)?;
+        match self.adaptation {
+            Adaptation::Rls => self.options.rls_config().map(|_| ())?,
+            a => self.options.adapt_config(a).map(|_| ())?,
+        }
         self.validate_guard()?;
         self.options.mpc_config(spec.u_low.clone(), spec.u_high.clone()).validate(spec.n, spec.m)
     }
@@ -244,7 +299,9 @@ pub struct Controller {
     model: Arc<KoopmanModel>,
     spec: SystemSpec,
     cfg: ControllerConfig,
-    adapter: Adapter,
+    adapter: Estimator,
+    /// z = [x̄; ψ(x̄); 1] (the `rls` law's lifted state) instead of ψ(x̄).
+    lifted: bool,
     mpc: Mpc,
     guard: Guard,
     scratch: EncoderScratch,
@@ -288,16 +345,33 @@ impl Controller {
         let ubar_ref = spec.u_ref.as_ref().map(|u| norm(u, &model.u_mean, &model.u_std));
         let u_lo = norm(&spec.u_low, &model.u_mean, &model.u_std);
         let u_hi = norm(&spec.u_high, &model.u_mean, &model.u_std);
-        let (a0, b0, c0) = model.mean_operators();
-        let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.options.adapt_config(cfg.adaptation)?)?;
+        let lifted = cfg.adaptation == Adaptation::Rls;
+        let (hz, a0, b0, c0, adapter) = if lifted {
+            let l = model.lifted.as_ref().ok_or_else(|| MakoError::InvalidConfig {
+                what: "adaptation".into(),
+                reason: format!(
+                    "the rls law needs the model's lifted operators, and {} has none: add them with `mako lift {} --data DATASET`",
+                    model.path, model.path
+                ),
+            })?;
+            let pz = model.lifted_dim();
+            let rc = cfg.options.rls_config()?;
+            let rls = Rls::new(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, rc.forgetting)?;
+            (pz, l.a.clone(), l.b.clone(), rls.c().to_vec(), Estimator::Rls(rls))
+        } else {
+            let (a0, b0, c0) = model.mean_operators();
+            let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.options.adapt_config(cfg.adaptation)?)?;
+            (h, a0, b0, c0, Estimator::Lms(adapter))
+        };
         cfg.validate_guard()?;
-        let guard = Guard::new(&cfg, (h, m, n), &a0, &b0, &c0);
-        let mut mpc = Mpc::new(n, m, h, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
+        let guard = Guard::new(&cfg, (hz, m, n), &a0, &b0, &c0);
+        let mut mpc = Mpc::new(n, m, hz, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();
         Ok(Controller {
             scratch,
             adapter,
+            lifted,
             mpc,
             guard,
             a0,
@@ -309,8 +383,8 @@ impl Controller {
             u_lo_phys: spec.u_low.clone(),
             u_hi_phys: spec.u_high.clone(),
             xbar: vec![0.0; n],
-            g_prev: vec![0.0; h],
-            g: vec![0.0; h],
+            g_prev: vec![0.0; hz],
+            g: vec![0.0; hz],
             ubar_prev: ubar_ref.clone().unwrap_or_else(|| vec![0.0; m]),
             ubar_ref,
             plan: vec![0.0; m * cfg.options.horizon],
@@ -335,9 +409,9 @@ impl Controller {
     pub fn last_step(&self) -> Option<&StepReport> {
         self.last.as_ref()
     }
-    /// Current (Â, B̂, Ĉ), row-major.
+    /// Current (Â, B̂, Ĉ), row-major (for the `rls` law: the lifted model's, p = n + h + 1).
     pub fn operators(&self) -> (&[f64], &[f64], &[f64]) {
-        (self.adapter.a(), self.adapter.b(), self.adapter.c())
+        self.adapter.operators()
     }
     /// The last plan, physical units, row-major (H, m).
     pub fn plan_physical(&self, out: &mut [f64]) {
@@ -355,7 +429,7 @@ impl Controller {
             self.ubar_prev.copy_from_slice(u);
         }
         if !self.cfg.options.carry_over || force_operators {
-            self.adapter.set_operators(&self.a0, &self.b0, &self.c0).expect("mean operators have the adapter's shapes");
+            self.adapter.restart(&self.a0, &self.b0, &self.c0);
             self.model_dirty = true;
         }
     }
@@ -371,7 +445,15 @@ impl Controller {
         }
         let t0 = Instant::now();
         self.model.normalize_x(x, &mut self.xbar);
-        self.model.encode_normalized_into(&self.xbar, &mut self.scratch, &mut self.g);
+        if self.lifted {
+            let h = self.model.h;
+            let (xpart, rest) = self.g.split_at_mut(n);
+            xpart.copy_from_slice(&self.xbar);
+            self.model.encode_normalized_into(&self.xbar, &mut self.scratch, &mut rest[..h]);
+            rest[h] = 1.0;
+        } else {
+            self.model.encode_normalized_into(&self.xbar, &mut self.scratch, &mut self.g);
+        }
         let t1 = Instant::now();
         let mut adapt = AdaptInfo::default();
         let mut adapted = false;
@@ -381,7 +463,7 @@ impl Controller {
             adapted = adapt.updated_psi || adapt.updated_c;
             self.model_dirty |= adapted;
             if self.guard.enabled && self.guard.observe(self.adapter.prior_error(), &self.g_prev, &self.ubar_prev, &self.xbar) {
-                self.adapter.set_operators(&self.a0, &self.b0, &self.c0).expect("mean operators have the adapter's shapes");
+                self.adapter.restart(&self.a0, &self.b0, &self.c0);
                 self.guard.restart();
                 self.model_dirty = true;
                 guard_reset = true;
@@ -389,7 +471,7 @@ impl Controller {
         }
         let t2 = Instant::now();
         if self.model_dirty {
-            let (a, b, c) = (self.adapter.a(), self.adapter.b(), self.adapter.c());
+            let (a, b, c) = self.adapter.operators();
             self.mpc.set_model(a, b, c)?;
             self.model_dirty = false;
         }
@@ -458,6 +540,7 @@ mod tests {
             u_std: vec![1.0],
             metadata: BTreeMap::new(),
             path: "exact".into(),
+            lifted: None,
         };
         m.check().unwrap();
         Arc::new(m)

@@ -18,6 +18,7 @@ pub mod mpc;
 pub mod options;
 pub mod plant;
 pub mod replay;
+pub mod rls;
 pub mod rng;
 pub mod scenario;
 pub mod system;

@@ -172,6 +172,67 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     (s[0] + s[1]) + (s[2] + s[3]) + tail
 }
 
+// Dense Cholesky and triangular solves (the active-set QP, the infeasibility certificate,
+// the RLS prior), row-major with a leading dimension.
+
+/// Lower Cholesky of a small dense n×n matrix in place (row-major); false if not definite.
+pub(crate) fn cholesky(a: &mut [f64], n: usize) -> bool {
+    cholesky_in_place(a, n, n)
+}
+
+/// Solve (LLᵀ) x = b in place with the factor of `cholesky`.
+pub(crate) fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    forward(l, n, n, b);
+    backward(l, n, n, b);
+}
+
+pub(crate) fn cholesky_in_place(a: &mut [f64], n: usize, ld: usize) -> bool {
+    // Lower Cholesky, row-major with leading dimension `ld`; only the lower triangle is read.
+    for j in 0..n {
+        let mut d = a[j * ld + j];
+        for k in 0..j {
+            d -= a[j * ld + k] * a[j * ld + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * ld + j] = d;
+        let inv = 1.0 / d;
+        for i in (j + 1)..n {
+            let (ri, rj) = (i * ld, j * ld);
+            let mut s = a[ri + j];
+            for k in 0..j {
+                s -= a[ri + k] * a[rj + k];
+            }
+            a[ri + j] = s * inv;
+        }
+    }
+    true
+}
+
+/// Solve L y = b in place (L lower, row-major, leading dimension ld).
+pub(crate) fn forward(l: &[f64], n: usize, ld: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i * ld + k] * b[k];
+        }
+        b[i] = s / l[i * ld + i];
+    }
+}
+
+/// Solve Lᵀ x = b in place.
+pub(crate) fn backward(l: &[f64], n: usize, ld: usize, b: &mut [f64]) {
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in (i + 1)..n {
+            s -= l[k * ld + i] * b[k];
+        }
+        b[i] = s / l[i * ld + i];
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;

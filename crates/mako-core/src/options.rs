@@ -18,6 +18,7 @@ use crate::adapt::{AdaptConfig, NoiseSet};
 use crate::control::Adaptation;
 use crate::error::{MakoError, Result};
 use crate::mpc::{MpcConfig, QpSolver, TerminalComponents, TerminalMode};
+use crate::rls::RlsConfig;
 
 /// A value an option can hold: written to and read from JSON, the reader naming the option
 /// in its error.
@@ -186,6 +187,14 @@ options! {
     tol_gap: f64 = 1e-10,
     /// Clarabel's primal/dual feasibility tolerance.
     tol_feas: f64 = 1e-8,
+    /// λ ∈ (0, 1] of the `rls` law (`crate::rls`): a memory of about 1/(1 − λ) samples.
+    forgetting: f64 = 0.995,
+    /// n_0 > 0 of the `rls` law: the offline fit's prior counts as this many samples.
+    prior_samples: f64 = 10.0,
+    /// ρ_P ≥ 0 of the `rls` law: the prior P_0 = (M + ρ_P I)⁻¹/n_0. Separate from the
+    /// fit's ridge: small (1e-8) makes P_0 huge along poorly excited features and the law
+    /// follows measurement noise there (docs/studies/adaptation_law.md).
+    prior_ridge: f64 = 1e-2,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
@@ -238,9 +247,16 @@ impl ControllerOptions {
         }
     }
 
+    /// The `rls` law's configuration (validated).
+    pub fn rls_config(&self) -> Result<RlsConfig> {
+        let c = RlsConfig { forgetting: self.forgetting, prior_samples: self.prior_samples, prior_ridge: self.prior_ridge };
+        c.validate()?;
+        Ok(c)
+    }
+
     /// The adaptation law's configuration (validated) for `adaptation`.
     pub fn adapt_config(&self, adaptation: Adaptation) -> Result<AdaptConfig> {
-        let mut c = AdaptConfig::new(adaptation.law(self.noise_set, self.eps_w, self.eps_v), self.alpha)?;
+        let mut c = AdaptConfig::new(adaptation.law(self.noise_set, self.eps_w, self.eps_v)?, self.alpha)?;
         c.input_weight = self.input_weight;
         c.validate()?;
         Ok(c)

@@ -54,6 +54,7 @@ fn linear_cartpole() -> KoopmanModel {
         u_std: vec![su],
         metadata: BTreeMap::new(),
         path: "<linearized cartpole>".into(),
+        lifted: None,
     };
     model.check().unwrap();
     model

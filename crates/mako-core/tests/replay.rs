@@ -52,6 +52,7 @@ fn model() -> (KoopmanModel, Vec<f64>, Vec<f64>) {
         u_std: U_STD.to_vec(),
         metadata: BTreeMap::new(),
         path: "<linear>".into(),
+        lifted: None,
     };
     model.check().unwrap();
     (model, a0, b0)

@@ -159,7 +159,8 @@ impl PyController {
     ) -> PyMakoResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
         let (a, b, c) = self.inner.operators();
         let k = self.inner.model();
-        Ok((out2(py, a.to_vec(), k.h, k.h)?, out2(py, b.to_vec(), k.h, k.m)?, out2(py, c.to_vec(), k.n, k.h)?))
+        let h = b.len() / k.m; // the lifted dimension the law runs on (h, or n + h + 1 for rls)
+        Ok((out2(py, a.to_vec(), h, h)?, out2(py, b.to_vec(), h, k.m)?, out2(py, c.to_vec(), k.n, h)?))
     }
 
     /// The last plan in physical units, (H, m).
@@ -190,8 +191,7 @@ fn adapt<'py>(
     eps_w: f64,
     eps_v: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
-    let law =
-        Adaptation::from_name(law).and_then(|a| Ok(a.law(NoiseSet::from_name(noise_set)?, eps_w, eps_v))).map_err(PyMakoError::from)?;
+    let law = Adaptation::from_name(law).and_then(|a| a.law(NoiseSet::from_name(noise_set)?, eps_w, eps_v)).map_err(PyMakoError::from)?;
     let cfg = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
     // Shapes from the vectors: h = len(g_prev), m = len(u_prev), n = len(x_next).
     let (h, m, n) = (g_prev.len()?, u_prev.len()?, x_next.len()?);

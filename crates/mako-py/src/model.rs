@@ -125,6 +125,19 @@ impl PyKoopmanModel {
         Ok((out2(py, a, h, h)?, out2(py, b, h, m)?, out2(py, c, n, h)?))
     }
 
+    /// The `rls` law's lifted (A, B, moment): (p, p), (p, m), (p+m, p+m), p = n + h + 1; None
+    /// when the file carries none.
+    #[allow(clippy::type_complexity)]
+    fn lifted_operators<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyMakoResult<Option<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)>> {
+        let k = &self.inner;
+        let Some(l) = &k.lifted else { return Ok(None) };
+        let p = k.lifted_dim();
+        Ok(Some((out2(py, l.a.clone(), p, p)?, out2(py, l.b.clone(), p, k.m)?, out2(py, l.moment.clone(), p + k.m, p + k.m)?)))
+    }
+
     /// All task operators as (N, h, h), (N, h, m), (N, n, h).
     fn task_operators<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray3<f64>>, Bound<'py, PyArray3<f64>>, Bound<'py, PyArray3<f64>>) {
         let k = &self.inner;

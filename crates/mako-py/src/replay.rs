@@ -37,8 +37,7 @@ fn replay_prediction_error<'py>(
     max_steps: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let mdl = model.inner.clone();
-    let law =
-        Adaptation::from_name(law).and_then(|a| Ok(a.law(NoiseSet::from_name(noise_set)?, eps_w, eps_v))).map_err(PyMakoError::from)?;
+    let law = Adaptation::from_name(law).and_then(|a| a.law(NoiseSet::from_name(noise_set)?, eps_w, eps_v)).map_err(PyMakoError::from)?;
     let mut adapt = AdaptConfig::new(law, alpha).map_err(PyMakoError::from)?;
     adapt.input_weight = input_weight;
     let cfg = ReplayConfig { adapt, horizon, stride, max_steps, carry_over };

@@ -68,6 +68,7 @@ Needs numpy and mako_rs only (no casadi).
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 from dataclasses import dataclass
@@ -76,10 +77,13 @@ from typing import Any
 import numpy as np
 
 from mako_rs.baselines._problem import Problem, problem
+from mako_rs.lifted import RIDGES, features, ridge_fit
 
 METHOD = "edmdc_rls"
-OWN_OPTIONS = ("data", "train_windows", "num_tasks", "seed", "ridge", "forgetting", "prior_samples")
-RIDGES = (1e-8, 1e-6, 1e-4, 1e-2)
+__all__ = ["RIDGES", "edmdc_rls", "fit", "fitted", "lift", "lift_dim"]
+OWN_OPTIONS = ("data", "train_windows", "num_tasks", "seed", "ridge", "forgetting", "prior_samples",
+               "dictionary", "prior_ridge")
+DICTIONARIES = ("monomials", "mako")
 FORGETTING = 0.995
 PRIOR_SAMPLES = 10.0
 TRAIN_WINDOWS = 5000
@@ -114,65 +118,20 @@ class Fit:
     ridge: float
     val_error: float  # the validation windows' 15-step prediction error (mean squared x̄)
     pairs: int  # training pairs
+    lift: Any = lift  # the dictionary ψ(x̄) (rows or one state)
 
 
-def _pairs(d: Any, pb: Problem, split: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x̄_t, ū_t, x̄_{t+1} of every consecutive pair in the episodes of ``split``."""
-    starts = np.asarray(d["episode_start"])
-    which = np.flatnonzero(np.asarray(d["episode_split"]) == split)
-    rows = np.concatenate([np.arange(starts[e], starts[e + 1] - 1) for e in which]) if which.size else \
-        np.zeros(0, dtype=np.int64)
-    xb = pb.xbar(np.asarray(d["x"]))
-    ub = pb.ubar(np.asarray(d["u"]))
-    return xb[rows], ub[rows], xb[rows + 1]
-
-
-def _rollout_error(A: np.ndarray, B: np.ndarray, C: np.ndarray, d: Any, pb: Problem) -> float:
-    """SPEC §3's prediction error on the validation windows: ψ(x̄_0) rolled out open loop
-    under the window's 15 inputs, mean of (x̄_t − C g_t)² over windows, t = 1..15, dims."""
-    w0 = np.asarray(d["val_windows"], dtype=np.int64)
-    win = int(np.asarray(d["window"])) if "window" in d else 16
-    if w0.size == 0:
-        return float("nan")
-    xb = pb.xbar(np.asarray(d["x"]))
-    ub = pb.ubar(np.asarray(d["u"]))
-    g = lift(xb[w0])
-    err = 0.0
-    with np.errstate(all="ignore"):
-        for t in range(win - 1):
-            g = g @ A.T + ub[w0 + t] @ B.T
-            err += float(np.mean((g @ C.T - xb[w0 + t + 1]) ** 2))
-    return err / (win - 1) if np.isfinite(err) else float("inf")
-
-
-def fit(d: Any, pb: Problem, ridge: float | None = None, prior_samples: float = PRIOR_SAMPLES) -> Fit:
+def fit(d: Any, pb: Problem, ridge: float | None = None, prior_samples: float = PRIOR_SAMPLES,
+        lifter: Any = lift, prior_ridge: float | None = None) -> Fit:
     """The offline EDMDc fit of the dataset ``d`` (the arrays of docs/dataset_format.md) in
-    ``pb``'s normalization; ``ridge`` None: picked from RIDGES on validation."""
-    n, m = pb.n, pb.m
-    x0, u0, x1 = _pairs(d, pb, 0)
-    if len(x0) < lift_dim(n) + m:
-        raise ValueError(f"{METHOD}: {len(x0)} training pairs are too few for {lift_dim(n) + m} regressors")
-    z = np.concatenate([lift(x0), u0], axis=1)  # (N, h + m)
-    y = lift(x1)[:, :-1]  # the constant's row is fixed
-    h, big_n = lift_dim(n), len(z)
-    zz, yz = z.T @ z / big_n, y.T @ z / big_n
-    C = np.linalg.lstsq(lift(x0), x0, rcond=None)[0].T  # (n, h): the selector [I 0]
-    fits = []
-    for rho in RIDGES if ridge is None else (float(ridge),):
-        theta = np.linalg.solve(zz + rho * np.eye(h + m), yz.T).T  # (h − 1, h + m)
-        A, B = _with_constant_row(theta, h, m)
-        fits.append((_rollout_error(A, B, C, d, pb), rho, A, B))
-    err, rho, A, B = min(fits, key=lambda f: f[0] if np.isfinite(f[0]) else np.inf)
-    P0 = np.linalg.inv(zz + rho * np.eye(h + m)) / float(prior_samples)
-    return Fit(A=A, B=B, C=C, P0=0.5 * (P0 + P0.T), ridge=rho, val_error=err, pairs=big_n)
-
-
-def _with_constant_row(theta: np.ndarray, h: int, m: int) -> tuple[np.ndarray, np.ndarray]:
-    A = np.zeros((h, h))
-    B = np.zeros((h, m))
-    A[:-1], B[:-1] = theta[:, :h], theta[:, h:]
-    A[-1, -1] = 1.0
-    return A, B
+    ``pb``'s normalization; ``ridge`` None: picked from RIDGES on validation. ``lifter``: the
+    dictionary (:func:`lift`, or :func:`mako_rs.lifted.features` of a model); ``prior_ridge``: the ridge of the RLS
+    prior P_0 = (ZᵀZ/N + ρ_P I)⁻¹/n_0 alone (None: the fit's)."""
+    r = ridge_fit(d, pb.xbar, pb.ubar, lifter, ridge)
+    rho_p = r.ridge if prior_ridge is None else float(prior_ridge)
+    P0 = np.linalg.inv(r.moment + rho_p * np.eye(len(r.moment))) / float(prior_samples)
+    return Fit(A=r.A, B=r.B, C=r.C, P0=0.5 * (P0 + P0.T), ridge=r.ridge, val_error=r.val_error, pairs=r.pairs,
+               lift=lifter)
 
 
 def _options(cfg: Any) -> dict[str, Any]:
@@ -195,8 +154,21 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
     seed = int(opts.get("seed", 0))
     source: Any = (os.path.abspath(os.fspath(data)),) if data is not None else (
         num_tasks, train_windows, seed, pb.masscart, pb.theta_threshold_deg)
+    dictionary = str(opts.get("dictionary", "monomials"))
+    if dictionary not in DICTIONARIES:
+        raise ValueError(f"{METHOD}: dictionary must be one of {', '.join(DICTIONARIES)}, got {dictionary!r}")
+    lifter: Any = lift
+    if dictionary == "mako":  # [x̄; ψ(x̄); 1], ψ the MAKO model's encoder (mako_rs.lifted)
+        files = (getattr(cfg, "models", None) or {}).get("mako")
+        from mako_rs._model import KoopmanModel
+
+        mpath = (files if isinstance(files, str) else files[0]) if files else None
+        mako_model = KoopmanModel.load(mpath) if mpath else mk.pretrained(pb.system)
+        lifter = functools.partial(features, mako_model)
+        dictionary = f"mako:{mako_model.path}"
+    prior_ridge = opts.get("prior_ridge")
     key = (pb.system, pb.x_mean.tobytes(), pb.x_std.tobytes(), pb.u_mean.tobytes(), pb.u_std.tobytes(),
-           source, opts.get("ridge"), prior_samples)
+           source, opts.get("ridge"), prior_samples, dictionary, prior_ridge)
     with _FITS_LOCK:
         if key not in _FITS:
             if data is not None:
@@ -210,7 +182,8 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
                 d = mk.generate_dataset(pb.system, num_tasks=num_tasks, seed=seed, train_windows=train_windows,
                                         val_windows=val, test_windows=16, masscart=pb.masscart,
                                         theta_threshold_deg=pb.theta_threshold_deg, progress=False)
-            _FITS[key] = fit(d, pb, opts.get("ridge"), prior_samples)
+            _FITS[key] = fit(d, pb, opts.get("ridge"), prior_samples, lifter,
+                             None if prior_ridge is None else float(prior_ridge))
         return _FITS[key]
 
 
@@ -249,7 +222,7 @@ class EdmdcRlsPolicy:
 
     def predict(self, xbar: Any, ubar: Any) -> np.ndarray:
         """The current model's one-step prediction of x̄' (n,) from x̄ (n,), ū (m,)."""
-        g = self.A @ lift(xbar) + self.B @ np.atleast_1d(np.asarray(ubar, dtype=float))
+        g = self.A @ self.fit.lift(xbar) + self.B @ np.atleast_1d(np.asarray(ubar, dtype=float))
         return np.asarray(self.fit.C @ g)
 
     def update(self, z: np.ndarray, g: np.ndarray) -> bool:
@@ -281,7 +254,7 @@ class EdmdcRlsPolicy:
         from mako_rs.exceptions import MakoError
 
         pb = self.pb
-        g = lift(pb.xbar(x))
+        g = self.fit.lift(pb.xbar(x))
         if self.last is not None:
             self.update(self.last, g)
         plan = None

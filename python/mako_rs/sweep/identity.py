@@ -103,7 +103,7 @@ def _model_path(spec: SweepSpec, kind: str, system: str, values: dict[str, Any])
 
 def resolve(spec: SweepSpec, values: dict[str, Any]) -> dict[str, Any]:
     """The EvalConfig fields (plain data) of the cell with these swept values."""
-    from mako_rs.evaluation import METHODS
+    from mako_rs.evaluation import DEFAULT_METHODS, METHODS
 
     ev = dict(spec.eval)
     system = values.get("system", ev.get("system"))
@@ -121,7 +121,7 @@ def resolve(spec: SweepSpec, values: dict[str, Any]) -> dict[str, Any]:
         elif k not in ("system", "train_seed") and not k.startswith("models."):
             cfg[k] = v
     cfg["system"] = system
-    methods = cfg.get("methods") or list(METHODS)
+    methods = cfg.get("methods") or list(DEFAULT_METHODS)
     if isinstance(methods, str):
         methods = [methods]
     cfg["methods"] = list(methods)

@@ -7,6 +7,8 @@
 //!   `operators.B` F32 (N, h, m), `operators.C` F32 (N, n, h); `norm.x_mean`, `norm.x_std`
 //!   F64 (n,), `norm.u_mean`, `norm.u_std` F64 (m,). `aux.*` and other unknown names are
 //!   ignored, except `encoder.*` names that `encoder_widths` does not account for.
+//! - optional, for the `rls` law: `lifted.A` F64 (p, p), `lifted.B` F64 (p, m),
+//!   `lifted.moment` F64 (p+m, p+m), p = n + h + 1; any `lifted.*` name asks for all three.
 //! - `__metadata__` strings: `format` = `mako-koopman`, `format_version` = `1`, `system`,
 //!   `kind`, `n`, `m`, `h`, `num_tasks` (decimal), `encoder_widths` (JSON list
 //!   `[d_0 = n, …, d_L = h]`), `activation` = `relu`, plus free-form `task_params`, `config`,
@@ -187,6 +189,17 @@ impl KoopmanModel {
         let u_mean = read_f64(&st, "norm.u_mean", &[m], "(m,)", path)?;
         let u_std = read_f64(&st, "norm.u_std", &[m], "(m,)", path)?;
 
+        let lifted = if st.names().iter().any(|k| k.starts_with("lifted.")) {
+            let pz = n + h + 1;
+            let q = pz + m;
+            Some(super::LiftedOperators {
+                a: read_f64(&st, "lifted.A", &[pz, pz], "(p, p), p = n + h + 1", path)?,
+                b: read_f64(&st, "lifted.B", &[pz, m], "(p, m), p = n + h + 1", path)?,
+                moment: read_f64(&st, "lifted.moment", &[q, q], "(p + m, p + m), p = n + h + 1", path)?,
+            })
+        } else {
+            None
+        };
         let model = KoopmanModel {
             system,
             kind,
@@ -205,6 +218,7 @@ impl KoopmanModel {
             u_std,
             metadata: meta,
             path: path.to_string(),
+            lifted,
         };
         model.check()?;
         Ok(model)
@@ -288,6 +302,24 @@ impl KoopmanModel {
             // (dividing by it overflows the normalized state).
             if let Some(i) = v.iter().position(|&s| s < MIN_STD) {
                 return Err(format_err(path, format!("{name}[{i}] = {:e} is below {MIN_STD:e} (not a valid std)", v[i])));
+            }
+        }
+        if let Some(l) = &self.lifted {
+            let pz = n + h + 1;
+            let q = pz + m;
+            len_check("lifted.A", l.a.len(), pz * pz)?;
+            len_check("lifted.B", l.b.len(), pz * m)?;
+            len_check("lifted.moment", l.moment.len(), q * q)?;
+            for (name, v) in [("lifted.A", &l.a), ("lifted.B", &l.b), ("lifted.moment", &l.moment)] {
+                finite_check(name, v)?;
+            }
+            let last = &l.a[(pz - 1) * pz..];
+            if last.iter().enumerate().any(|(j, &v)| v != f64::from(u8::from(j == pz - 1))) || l.b[(pz - 1) * m..].iter().any(|&v| v != 0.0)
+            {
+                return Err(format_err(path, "lifted.A/lifted.B: the constant's (last) row must map 1 to 1 with no input"));
+            }
+            if (0..q).any(|i| (0..i).any(|j| l.moment[i * q + j] != l.moment[j * q + i])) {
+                return Err(format_err(path, "lifted.moment is not symmetric"));
             }
         }
         // The optional system description: parses, and agrees with the tensors and `system`.

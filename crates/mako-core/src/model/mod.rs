@@ -21,6 +21,21 @@ use std::collections::BTreeMap;
 
 use crate::error::{check_vec, MakoError, Result};
 
+/// The state-inclusive lifted model of the `rls` law (`crate::rls`): z = [x̄; ψ(x̄); 1] of
+/// dimension p = n + h + 1, z⁺ ≈ A z + B ū, x̄ = [I 0 0] z, fitted by ridge least squares on
+/// the meta-training data after training (`mako_rs.lifted`). The constant's row of A is e_pᵀ
+/// and of B zero.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiftedOperators {
+    /// (p, p) row-major.
+    pub a: Vec<f64>,
+    /// (p, m) row-major.
+    pub b: Vec<f64>,
+    /// (p + m, p + m): the second moment ZᵀZ/N of the fit's regressors [z; ū], from which
+    /// the RLS prior is built (`rls::prior_covariance`).
+    pub moment: Vec<f64>,
+}
+
 /// One `nn.Linear` layer of the encoder: y = W x + b, W row-major (out_dim × in_dim).
 #[derive(Debug, Clone, PartialEq)]
 pub struct EncoderLayer {
@@ -88,6 +103,8 @@ pub struct KoopmanModel {
     pub u_std: Vec<f64>,
     /// The whole `__metadata__` map, verbatim.
     pub metadata: BTreeMap<String, String>,
+    /// The lifted model of the `rls` law, when the file carries one (`lifted.*` tensors).
+    pub lifted: Option<LiftedOperators>,
     /// Where the model came from (file path, or the label given to `from_bytes`).
     pub path: String,
 }
@@ -181,6 +198,11 @@ impl KoopmanModel {
     // -----------------------------------------------------------------------------------
     // Operators
     // -----------------------------------------------------------------------------------
+
+    /// The lifted dimension p = n + h + 1 of the `rls` law's model.
+    pub fn lifted_dim(&self) -> usize {
+        self.n + self.h + 1
+    }
 
     /// Means over the N tasks of A (h×h), B (h×m), C (n×h), row-major.
     pub fn mean_operators(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -316,6 +338,7 @@ mod tests {
             u_std: vec![4.0],
             metadata: BTreeMap::new(),
             path: "tiny".into(),
+            lifted: None,
         }
     }
 

@@ -25,6 +25,7 @@
 //! anything but `Solved` the caller solves with Clarabel. Everything is preallocated at construction; `solve`
 //! allocates nothing.
 
+use crate::linalg;
 /// What one active-set solve ended with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AsStatus {
@@ -78,64 +79,6 @@ pub struct ActiveSet {
     /// Relative KKT residual of the last solve's point (`kkt_residual`; NaN when the
     /// iteration did not end on a repeated active set).
     pub last_residual: f64,
-}
-
-/// Lower Cholesky of a small dense n×n matrix in place (row-major); false if not definite.
-pub(crate) fn cholesky(a: &mut [f64], n: usize) -> bool {
-    cholesky_in_place(a, n, n)
-}
-
-/// Solve (LLᵀ) x = b in place with the factor of `cholesky`.
-pub(crate) fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
-    forward(l, n, n, b);
-    backward(l, n, n, b);
-}
-
-fn cholesky_in_place(a: &mut [f64], n: usize, ld: usize) -> bool {
-    // Lower Cholesky, row-major with leading dimension `ld`; only the lower triangle is read.
-    for j in 0..n {
-        let mut d = a[j * ld + j];
-        for k in 0..j {
-            d -= a[j * ld + k] * a[j * ld + k];
-        }
-        if !(d > 0.0 && d.is_finite()) {
-            return false;
-        }
-        let d = d.sqrt();
-        a[j * ld + j] = d;
-        let inv = 1.0 / d;
-        for i in (j + 1)..n {
-            let (ri, rj) = (i * ld, j * ld);
-            let mut s = a[ri + j];
-            for k in 0..j {
-                s -= a[ri + k] * a[rj + k];
-            }
-            a[ri + j] = s * inv;
-        }
-    }
-    true
-}
-
-/// Solve L y = b in place (L lower, row-major, leading dimension ld).
-fn forward(l: &[f64], n: usize, ld: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i * ld + k] * b[k];
-        }
-        b[i] = s / l[i * ld + i];
-    }
-}
-
-/// Solve Lᵀ x = b in place.
-fn backward(l: &[f64], n: usize, ld: usize, b: &mut [f64]) {
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in (i + 1)..n {
-            s -= l[k * ld + i] * b[k];
-        }
-        b[i] = s / l[i * ld + i];
-    }
 }
 
 impl ActiveSet {
@@ -225,12 +168,12 @@ impl ActiveSet {
                     self.l[a * nu + b] = row[j];
                 }
             }
-            if !cholesky_in_place(&mut self.l, nf, nu) {
+            if !linalg::cholesky_in_place(&mut self.l, nf, nu) {
                 status = AsStatus::Factorization;
                 break;
             }
             self.z[..nf].copy_from_slice(&self.rhs[..nf]);
-            forward(&self.l, nf, nu, &mut self.z[..nf]);
+            linalg::forward(&self.l, nf, nu, &mut self.z[..nf]);
             if let Some((e, d)) = eq {
                 // W = L⁻¹E_Fᵀ, d' = d − E_A x_A, S = WᵀW, ν = S⁻¹(Wᵀz − d'), y = z − Wν.
                 for r in 0..n_eq {
@@ -246,7 +189,7 @@ impl ActiveSet {
                     for (a, &i) in self.free.iter().enumerate() {
                         col[a] = erow[i];
                     }
-                    forward(&self.l, nf, nu, col);
+                    linalg::forward(&self.l, nf, nu, col);
                 }
                 for r in 0..n_eq {
                     for c in 0..=r {
@@ -256,12 +199,12 @@ impl ActiveSet {
                     let wr = &self.w[r * nu..r * nu + nf];
                     self.nu_mult[r] = wr.iter().zip(&self.z[..nf]).map(|(a, b)| a * b).sum::<f64>() - self.d_eff[r];
                 }
-                if !cholesky_in_place(&mut self.s, n_eq, n_eq) {
+                if !linalg::cholesky_in_place(&mut self.s, n_eq, n_eq) {
                     status = AsStatus::Factorization;
                     break;
                 }
-                forward(&self.s, n_eq, n_eq, &mut self.nu_mult);
-                backward(&self.s, n_eq, n_eq, &mut self.nu_mult);
+                linalg::forward(&self.s, n_eq, n_eq, &mut self.nu_mult);
+                linalg::backward(&self.s, n_eq, n_eq, &mut self.nu_mult);
                 for r in 0..n_eq {
                     let nr = self.nu_mult[r];
                     let wr = &self.w[r * nu..r * nu + nf];
@@ -270,7 +213,7 @@ impl ActiveSet {
                     }
                 }
             }
-            backward(&self.l, nf, nu, &mut self.z[..nf]);
+            linalg::backward(&self.l, nf, nu, &mut self.z[..nf]);
             for (a, &i) in self.free.iter().enumerate() {
                 self.x[i] = self.z[a];
             }

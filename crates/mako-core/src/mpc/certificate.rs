@@ -2,8 +2,6 @@
 //! the input box): the exact re-check of a stored Farkas vector, and the search for one
 //! when neither the active-set solver nor a previous certificate settles the question.
 
-use super::active_set;
-
 /// Margin of the re-check, relative to the size of the terms it compares: the lower bound
 /// of yᵀ(EU − d) over the box must exceed CERT_MARGIN · (Σ_i |w_i|·max(|lo_i|, |hi_i|) +
 /// |yᵀd|), w = Eᵀy. Scale-free (E, d, the box and y may each be scaled by anything), and
@@ -170,11 +168,11 @@ impl Certificate {
                     self.jac[r * ne + c] = v / rho + if r == c { 1.0 } else { 0.0 };
                 }
             }
-            if !active_set::cholesky(&mut self.jac, ne) {
+            if !crate::linalg::cholesky(&mut self.jac, ne) {
                 return (false, iters);
             }
             self.dy.copy_from_slice(&self.f);
-            active_set::chol_solve(&self.jac, ne, &mut self.dy);
+            crate::linalg::chol_solve(&self.jac, ne, &mut self.dy);
             let slope: f64 = self.f.iter().zip(&self.dy).map(|(a, b)| a * b).sum();
             self.y_old.copy_from_slice(&self.y);
             let mut step = 1.0;
