@@ -101,6 +101,7 @@ models: build
 	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
 	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
 	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 --tune $$tune || exit 1; \
+	  $(VENV)/bin/mako lift runs/$(PRESET)/$${s}_mako.safetensors || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
 	  for k in mako desko; do \
 	    cp runs/$(PRESET)/$${s}_$$k.safetensors runs/$(PRESET)/$${s}_$$k.json python/mako_rs/models/; \

@@ -17,11 +17,17 @@ use common::allocs;
 
 #[test]
 fn control_step_allocates_nothing() {
+    for law in [Adaptation::Robust, Adaptation::Rls] {
+        steps_allocate_nothing(law);
+    }
+}
+
+fn steps_allocate_nothing(law: Adaptation) {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/mako_rs/models");
     for (system, name) in [(System::Cartpole, "cartpole"), (System::Grn, "grn"), (System::ReactorSeparator, "reactor_separator")] {
         let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
         let (n, m) = (model.n, model.m);
-        let cfg = ControllerConfig::for_system(system, Adaptation::Robust);
+        let cfg = ControllerConfig::for_system(system, law);
         let mut ctrl = Controller::new(model, system.control_spec(), cfg).unwrap();
         let spec = system.info();
         let mut plant = Plant::new(system, Some(&spec.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
@@ -45,7 +51,7 @@ fn control_step_allocates_nothing() {
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        eprintln!("{name}: {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check");
+        eprintln!("{name} ({}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check", law.as_str());
         assert!(checked > 100, "{name}: only {checked} steps checked");
     }
 }
