@@ -68,6 +68,7 @@ nav:
           - Adaptation on any plant: studies/adaptation_any_plant.md
           - Encoder L2: studies/l2.md
           - The robust law: studies/robust_law.md
+          - The adaptation law (least squares): studies/adaptation_law.md
   - API reference:
       - reference/index.md
       - Plants and systems: reference/plants.md
