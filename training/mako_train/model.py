@@ -15,6 +15,19 @@ Loss = mse_weight · MSE − α · H[q(g_0|x̄_0)], with H the Gaussian entropy 
 h dimensions and averaged over the batch; α = exp(log α) is tuned SAC-style by minimizing
 log α · (H − H_target) with its own Adam optimizer, so α grows when the entropy falls
 below the target (−80) and shrinks when it is above.
+
+Fast training step (``loss(batch, fast=True)``, the default; ``fast=False`` is the
+reference path, kept for tests and benchmarks/bench_training.py). Same loss and gradients
+up to float rounding, two changes in how they are computed:
+
+* only ψ(x̄_0) of each window carries gradient (ψ(x̄_t), t ≥ 1, enters the loss only as the
+  detached target sg[ψ(x̄_t)]), so the encoder runs with autograd on the first states alone
+  and on the others under ``torch.no_grad`` (and not at all when w_g = 0), instead of a
+  backward pass over all G·b·H encoded states with zero gradient on 15 of every 16;
+* the latent recursion g_{t+1} = A g_t + (Bu)_t is one autograd node
+  (:class:`LinearRollout`): its backward runs the adjoint recursion
+  λ_t = ∂L/∂g_t + Aᵀ λ_{t+1} and then forms ∂L/∂A = Σ_t λ_{t+1} g_tᵀ as one batched matmul
+  over all steps and windows, instead of one small matmul per step.
 """
 
 from __future__ import annotations
@@ -40,6 +53,48 @@ def mlp(widths: list[int]) -> nn.Sequential:
 
 def linears(seq: nn.Sequential) -> list[nn.Linear]:
     return [mod for mod in seq if isinstance(mod, nn.Linear)]
+
+
+class LinearRollout(torch.autograd.Function):
+    """g_1..g_T (G,b,T,h) of g_{t+1} = A g_t + Bu_t, row form g_{t+1} = g_t Aᵀ + Bu_t.
+
+    Inputs g0 (G,b,h), Bu (G,b,T,h), A (G,h,h). The forward is the reference loop
+    (``baddbmm`` per step, bit-identical values); the backward is the adjoint recursion with
+    the gradient of A formed once, ∂L/∂A = Σ_{b,t} λ_{t+1} g_tᵀ, as a single bmm over b·T.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx, g0: torch.Tensor, Bu: torch.Tensor, A: torch.Tensor
+    ) -> torch.Tensor:
+        At = A.transpose(1, 2)
+        g = g0
+        gs = []
+        for t in range(Bu.shape[2]):
+            g = torch.baddbmm(Bu[:, :, t], g, At)
+            gs.append(g)
+        out = torch.stack(gs, dim=2)
+        ctx.save_for_backward(g0, out, A)
+        return out
+
+    @staticmethod
+    def backward(ctx, dout: torch.Tensor):  # type: ignore[override]
+        g0, out, A = ctx.saved_tensors
+        T = out.shape[2]
+        # lam[:, :, s] = total gradient of g_{s+1}: lam_s = dout_s + lam_{s+1} A (row form)
+        lams: list[torch.Tensor] = [dout[:, :, T - 1]]
+        for s in range(T - 2, -1, -1):
+            lams.append(torch.baddbmm(dout[:, :, s], lams[-1], A))
+        lams.reverse()
+        lam = torch.stack(lams, dim=2)  # (G,b,T,h)
+        d_g0 = torch.bmm(lam[:, :, 0], A) if ctx.needs_input_grad[0] else None
+        d_bu = lam if ctx.needs_input_grad[1] else None
+        d_a = None
+        if ctx.needs_input_grad[2]:
+            G, b, _, h = out.shape
+            prev = torch.cat([g0.unsqueeze(2), out[:, :, : T - 1]], dim=2)  # g_0..g_{T-1}
+            d_a = torch.bmm(lam.reshape(G, b * T, h).transpose(1, 2), prev.reshape(G, b * T, h))
+        return d_g0, d_bu, d_a
 
 
 def _init_operators(
@@ -89,21 +144,30 @@ class KoopmanBase(nn.Module):
         return self.A[task], self.B[task], self.C[task]
 
     def rollout(
-        self, g0: torch.Tensor, u: torch.Tensor, task: torch.Tensor | None
+        self,
+        g0: torch.Tensor,
+        u: torch.Tensor,
+        task: torch.Tensor | None,
+        fast: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """g0 (G,b,h), u (G,b,T,m), task (G,) → g_1..g_T (G,b,T,h), x̂_1..x̂_T (G,b,T,n).
 
         ``task=None`` means G = N groups in task order (the training batches).
+        ``fast``: the recursion as one :class:`LinearRollout` node (same values, a cheaper
+        backward); ``False`` is the reference per-step autograd graph.
         """
         A, B, C = self._operators(task)
-        At = A.transpose(1, 2)
         Bu = torch.einsum("gbtm,ghm->gbth", u, B)
-        g = g0
-        gs = []
-        for t in range(u.shape[2]):
-            g = torch.baddbmm(Bu[:, :, t], g, At)
-            gs.append(g)
-        G = torch.stack(gs, dim=2)
+        if fast:
+            G = LinearRollout.apply(g0, Bu, A)
+        else:
+            At = A.transpose(1, 2)
+            g = g0
+            gs = []
+            for t in range(u.shape[2]):
+                g = torch.baddbmm(Bu[:, :, t], g, At)
+                gs.append(g)
+            G = torch.stack(gs, dim=2)
         xhat = torch.einsum("gbth,gnh->gbtn", G, C)
         return G, xhat
 
@@ -138,14 +202,26 @@ class MakoModel(KoopmanBase):
             self.B.copy_(B)
             self.C.copy_(C)
 
-    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        psi = self.encode(batch.x)  # (G,b,H,h): ψ of every state, encoded once
-        g, xhat = self.rollout(psi[:, :, 0], batch.u, batch.rollout_task)
+    def loss(
+        self, batch: Batch, fast: bool = True
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Training loss and its parts; ``fast=False`` is the reference computation."""
+        if fast:
+            g0 = self.encode(batch.x[:, :, 0])  # the only encoded states that carry gradient
+            target = None
+            if self.cfg.w_g:
+                with torch.no_grad():
+                    target = self.encode(batch.x[:, :, 1:])  # sg[ψ(x̄_t)], t = 1..H-1
+        else:
+            psi = self.encode(batch.x)  # (G,b,H,h): ψ of every state, encoded once
+            g0, target = psi[:, :, 0], psi[:, :, 1:].detach()
+        g, xhat = self.rollout(g0, batch.u, batch.rollout_task, fast=fast)
         pred = (batch.x[:, :, 1:] - xhat).square().mean()
         total = pred
         parts = {"pred": pred.detach()}
         if self.cfg.w_g:
-            latent = (psi[:, :, 1:].detach() - g).square().mean()
+            assert target is not None
+            latent = (target - g).square().mean()
             total = total + self.cfg.w_g * latent
             parts["latent"] = latent.detach()
         if self.cfg.l2:
@@ -184,7 +260,10 @@ class DeskoModel(KoopmanBase):
     def log_sigma(self, x: torch.Tensor) -> torch.Tensor:
         return self.logsigma_encoder(x).clamp(self.cfg.log_sigma_min, self.cfg.log_sigma_max)
 
-    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def loss(
+        self, batch: Batch, fast: bool = True
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Training loss and its parts; ``fast`` selects the rollout (see the module doc)."""
         x0 = batch.x[:, :, 0]
         mu = self.encode(x0)
         log_sigma = self.log_sigma(x0)
@@ -192,7 +271,7 @@ class DeskoModel(KoopmanBase):
             g0 = mu + log_sigma.exp() * torch.randn_like(mu)
         else:
             g0 = mu
-        _, xhat = self.rollout(g0, batch.u, batch.rollout_task)
+        _, xhat = self.rollout(g0, batch.u, batch.rollout_task, fast=fast)
         mse = (batch.x[:, :, 1:] - xhat).square().mean()
         entropy = (log_sigma + 0.5 * math.log(2 * math.pi * math.e)).sum(-1).mean()
         alpha = self.log_alpha.exp().detach()
