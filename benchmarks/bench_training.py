@@ -22,18 +22,13 @@ import math
 import os
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
-
-from mako_train import config as mcfg  # noqa: E402
-from mako_train import trainer as mtrainer  # noqa: E402
-from mako_train.data import Batch, per_task_batch  # noqa: E402
-from mako_train.model import MakoModel  # noqa: E402
+from mako_train import config as mcfg
+from mako_train import trainer as mtrainer
+from mako_train.data import Batch, per_task_batch
+from mako_train.model import MakoModel
 
 SHAPES = {  # n, m, N (SPEC §1, §2)
     "cartpole": (4, 1, 10),

@@ -17,7 +17,7 @@ from mako_train.data import Batch, MakoDataset
 from mako_train.model import DeskoModel, LinearRollout, MakoModel
 
 N_TASKS, N, M, H_WIN, B = 3, 4, 2, 16, 5
-TOL = {torch.float32: dict(rtol=1e-5, atol=1e-7), torch.float64: dict(rtol=1e-10, atol=1e-13)}
+TOL = {torch.float32: {"rtol": 1e-5, "atol": 1e-7}, torch.float64: {"rtol": 1e-10, "atol": 1e-13}}
 
 
 def _batch(dtype: torch.dtype, all_tasks: bool, seed: int) -> Batch:
