@@ -262,8 +262,40 @@ def test_a_user_policy_that_loses_control_gets_no_advice_meant_for_mako():
     with pytest.warns(CollapseWarning) as w:
         tank_ev()
     msgs = [str(x.message) for x in w if issubclass(x.category, CollapseWarning)]
-    assert msgs == ["tank: p lost control in 1 of 3 episodes at setting 0 (a=0.5), e.g. diverged",
-                    "tank: p lost control in 3 of 3 episodes at setting 1 (a=2), e.g. diverged"]
+    # the fragile plant's own inf is blamed on the plant (issue 28, item 7), with no advice for MAKO
+    assert msgs == [("tank: the plant's step(x, u, theta, rng) returned a non-finite state in 1 of 3 episodes of p at "
+                     "setting 0 (a=0.5), first in episode 1 at step 0 from x = [10]: a fault of the plant's simulation, "
+                     "not p losing control"),
+                    ("tank: the plant's step(x, u, theta, rng) returned a non-finite state in 3 of 3 episodes of p at "
+                     "setting 1 (a=2), first in episode 0 at step 0 from x = [0.5]: a fault of the plant's simulation, "
+                     "not p losing control")]
+
+
+def test_a_plant_that_returns_nan_is_blamed_not_the_model(tmp_path):
+    """Issue 28, item 7: when the user's plant returns a non-finite state, the
+    CollapseWarning says so and names the episode, the step and the state it came from; it
+    does not say the model does not control the setting. A collapse of the controller at
+    another setting keeps its advice."""
+    from mako_rs._diagnose import _ADVICE_FIXED, CollapseWarning
+    from test_runner import SPEC as TOY_SPEC
+    from test_runner import toy_model
+
+    def step(x, u, theta, rng):  # a clock: x = k after k steps; breaks at x = 3 when a > 0.8
+        return np.array([np.nan]) if theta[0] > 0.8 and x[0] >= 3 else x + 1.0
+
+    clock = mk.System(TOY_SPEC, step, lambda theta, rng: np.zeros(1), cost=lambda x, u: float((x[0] - 1.0) ** 2),
+                      regulation_threshold=0.01)
+    model = mk.KoopmanModel.load(toy_model(tmp_path))
+    with pytest.warns(CollapseWarning) as w:
+        ev = mk.run_episodes(clock, model, settings=[(0.7, 0.3), (0.9, 0.4)], methods=("mako_frozen",), episodes=2,
+                             steps=6, progress=False)
+    msgs = sorted(str(x.message) for x in w if issubclass(x.category, CollapseWarning))
+    assert [e["diverged"] for e in ev["results"]["mako_frozen"][1]] == [True, True]
+    assert msgs[1] == ("scalar_toy: the plant's step(x, u, theta, rng) returned a non-finite state in 2 of 2 episodes "
+                       "of mako_frozen at setting 1 (a=0.9, b=0.4), first in episode 0 at step 3 from x = [3]: a fault "
+                       "of the plant's simulation, not mako_frozen losing control")
+    assert msgs[0].startswith("scalar_toy: mako_frozen lost control in 2 of 2 episodes at setting 0 (a=0.7, b=0.3)")
+    assert _ADVICE_FIXED in msgs[0] and len(msgs) == 2
 
 
 def test_sweep_tables_are_over_the_episodes_that_ended_finite():

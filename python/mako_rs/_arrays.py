@@ -23,9 +23,9 @@ def f64(a: object, what: str, ndim: int | tuple[int, ...]) -> np.ndarray:
 def seed_arg(seed: object, what: str = "seed") -> int:
     """A seed: an integer in [0, 2**64)."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise InvalidParameterError(f"{what} must be an integer, got {seed!r}")
+        raise InvalidParameterError(f"{what} must be an integer in [0, 2**64), got {seed!r}")
     if not 0 <= int(seed) < 2**64:
-        raise InvalidParameterError(f"{what} must be in [0, 2**64), got {seed}")
+        raise InvalidParameterError(f"{what} must be an integer in [0, 2**64), got {seed}")
     return int(seed)
 
 

@@ -152,4 +152,29 @@ def load_dataset(path: str | os.PathLike[str]) -> dict[str, Any]:
         if k not in d:
             raise DatasetError(f"{p}: mako dataset without its {k!r} field")
         d[k] = str(d[k])
+    check_task_indices(d, str(p))
     return d
+
+
+def check_task_indices(d: dict[str, Any], label: str = "dataset") -> None:
+    """Every task index (``episode_task``, ``train_task``, ``val_task``, ``test_task``) names
+    a row of ``task_params`` (docs/dataset_format.md: the tasks are 0..N-1): a DatasetError
+    naming the field, the index and the task count otherwise. Checked where a dataset is
+    read (load_dataset) and before a replay, so that no tuning is chosen from a task that
+    does not exist."""
+    if "task_params" not in d:
+        return
+    tp = np.asarray(d["task_params"])
+    count = int(tp.shape[0]) if tp.ndim >= 1 else 0
+    for key in ("episode_task", "train_task", "val_task", "test_task"):
+        if key not in d:
+            continue
+        t = np.asarray(d[key])
+        if t.size == 0:
+            continue
+        if not np.issubdtype(t.dtype, np.integer):
+            raise DatasetError(f"{label}: {key} must hold integer task indices, got dtype {t.dtype}")
+        bad = t[(t < 0) | (t >= count)]
+        if bad.size:
+            raise DatasetError(f"{label}: {key} holds task {int(bad[0])}, but task_params has {count} row(s) "
+                               f"(tasks 0..{count - 1}; docs/dataset_format.md)")

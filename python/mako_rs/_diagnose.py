@@ -82,18 +82,42 @@ def collapse_reason(ep: dict[str, Any], u_low: Any, u_high: Any, threshold: floa
     return None
 
 
+def plant_fault(ep: dict[str, Any]) -> tuple[int, np.ndarray] | None:
+    """``(step, x)`` when the episode ended because the plant's step returned a non-finite
+    state (``diverged`` with no ``error``: no step raised), from state ``x`` at ``step``
+    (0-based, as the runner's messages count); None otherwise."""
+    if not ep.get("diverged") or ep.get("error"):
+        return None
+    states = np.asarray(ep.get("states", []), dtype=float)
+    return len(ep["costs"]), (states[-1] if states.ndim == 2 and len(states) else states)
+
+
 def warn_collapses(ev: dict[str, Any], u_low: Any, u_high: Any, threshold: float | None,
-                   input_names: list[str] | None = None) -> int:
+                   input_names: list[str] | None = None, user_plant: bool = False) -> int:
     """One warning per (method, setting) of an evaluation with collapsed episodes; returns
-    how many were issued."""
+    how many were issued. With ``user_plant`` (a user's Python plant), episodes that ended
+    because the plant returned a non-finite state get their own warning, which names the
+    step and the state and blames the plant, not the model; the other collapses are
+    reported as before."""
     issued = 0
     names = ev.get("param_names") or []
     for method, per_setting in ev["results"].items():
         for si, eps in enumerate(per_setting):
-            reasons = [r for r in (collapse_reason(e, u_low, u_high, threshold, input_names) for e in eps) if r]
+            setting = ", ".join(f"{n}={v:g}" for n, v in zip(names, ev["settings"][si])) or str(ev["settings"][si])
+            faults = [(ei, f) for ei, f in ((ei, plant_fault(e) if user_plant else None) for ei, e in enumerate(eps)) if f]
+            if faults:
+                ei, (step, x) = faults[0]
+                at = ", ".join(f"{v:.4g}" for v in np.atleast_1d(x))
+                warnings.warn(f"{ev['config']['system']}: the plant's step(x, u, theta, rng) returned a non-finite state "
+                              f"in {len(faults)} of {len(eps)} episodes of {method} at setting {si} ({setting}), first "
+                              f"in episode {ei} at step {step} from x = [{at}]: a fault of the plant's simulation, not "
+                              f"{method} losing control", CollapseWarning, stacklevel=user_stacklevel())
+                issued += 1
+            faulted = {ei for ei, _ in faults}
+            reasons = [r for r in (collapse_reason(e, u_low, u_high, threshold, input_names)
+                                   for ei, e in enumerate(eps) if ei not in faulted) if r]
             if not reasons:
                 continue
-            setting = ", ".join(f"{n}={v:g}" for n, v in zip(names, ev["settings"][si])) or str(ev["settings"][si])
             common = max(set(reasons), key=reasons.count)
             # advice for the MAKO methods; a user's policy is the user's to fix
             advice = {"mako_frozen": _ADVICE_FIXED, "desko": _ADVICE_FIXED, "mako": _ADVICE_ADAPTIVE,
@@ -112,15 +136,17 @@ class OutOfDataRangeWarning(UserWarning):
 def data_range_problems(model: Any, spec: Any) -> list[str]:
     """Where ``spec``'s set point or input box leaves the per-dimension range of the data
     ``model`` was trained on (its ``data_range`` metadata; none: nothing to say). A margin
-    of 1 % of the data's span on each side is allowed."""
-    rng = (getattr(model, "metadata", None) or {}).get("data_range")
-    if not isinstance(rng, dict):
+    of 1 % of the data's span on each side is allowed. A ``data_range`` of the wrong form or
+    length is a ModelFormatError naming the field (:func:`mako_rs._model.check_data_range`)."""
+    from mako_rs._model import check_data_range
+
+    rng = check_data_range(model)
+    if rng is None:
         return []
     out = []
     names_x = list(spec.state_names or [f"x{i}" for i in range(spec.state_dim)])
     names_u = list(spec.input_names or [f"u{i}" for i in range(spec.input_dim)])
-    x_lo, x_hi = np.asarray(rng["x_min"], dtype=float), np.asarray(rng["x_max"], dtype=float)
-    u_lo, u_hi = np.asarray(rng["u_min"], dtype=float), np.asarray(rng["u_max"], dtype=float)
+    x_lo, x_hi, u_lo, u_hi = rng["x_min"], rng["x_max"], rng["u_min"], rng["u_max"]
     for i, r in enumerate(np.asarray(spec.x_ref, dtype=float)):
         tol = 0.01 * (x_hi[i] - x_lo[i])
         if r < x_lo[i] - tol or r > x_hi[i] + tol:

@@ -132,8 +132,8 @@ def run_episodes(system: Any, models: Any = None, step: Callable[..., Any] | Non
     all_methods = tuple(methods) + tuple(p for p in policies if p not in methods)
     th = None if settings is None else _settings_rows(settings)
     x0 = None if x0s is None else np.asarray(x0s, dtype=float)
-    cfg = EvalConfig(system=system, methods=all_methods, settings=th, episodes=int(x0.shape[0]) if x0 is not None and x0.ndim == 2 else int(episodes),
-                     steps=steps or (None if system.shipped else 200), seed=seed,
+    cfg = EvalConfig(system=system, methods=all_methods, settings=th, episodes=int(x0.shape[0]) if x0 is not None and x0.ndim == 2 else episodes,
+                     steps=steps if steps is not None else (None if system.shipped else 200), seed=seed,
                      models={k: m.path for k, m in models.items()}, controller=dict(controller or {}))
     return evaluate_many([cfg], progress=progress, threads=threads, models=[{k: [m] for k, m in models.items()}],
                          policies=[policies], x0s=[x0])[0]

@@ -43,12 +43,16 @@ class KoopmanModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> KoopmanModel:
         """Load and validate a .safetensors model file (shapes, dtypes, metadata, version)."""
-        return cls(_core.KoopmanModel.load(os.fspath(path)))
+        model = cls(_core.KoopmanModel.load(os.fspath(path)))
+        check_data_range(model)
+        return model
 
     @classmethod
     def from_bytes(cls, data: bytes, label: str = "<bytes>") -> KoopmanModel:
         """:meth:`load` from the bytes of a file; ``label`` names it in errors."""
-        return cls(_core.KoopmanModel.from_bytes(data, label))
+        model = cls(_core.KoopmanModel.from_bytes(data, label))
+        check_data_range(model)
+        return model
 
     n = property(lambda self: self._inner.n)
     m = property(lambda self: self._inner.m)
@@ -127,6 +131,34 @@ class KoopmanModel:
     def __repr__(self) -> str:
         return (f"KoopmanModel(system={self.system!r}, kind={self.kind!r}, n={self.n}, m={self.m}, "
                 f"h={self.h}, num_tasks={self.num_tasks})")
+
+
+def check_data_range(model: Any) -> dict[str, np.ndarray] | None:
+    """The model's ``data_range`` metadata (docs/model_format.md) as arrays, or None when
+    the file has none: a JSON object whose ``x_min``, ``x_max`` hold n finite numbers and
+    ``u_min``, ``u_max`` m. Anything else is a ModelFormatError naming the file and the
+    field (checked when the file is loaded, and again where the range is used)."""
+    from mako_rs.exceptions import ModelFormatError
+
+    rng = (getattr(model, "metadata", None) or {}).get("data_range")  # decoded JSON, else the text
+    if rng is None:
+        return None
+    where = f"{getattr(model, 'path', None) or 'the model'}: metadata data_range"
+    keys = ("x_min", "x_max", "u_min", "u_max")
+    if not isinstance(rng, dict) or any(k not in rng for k in keys):
+        raise ModelFormatError(f"{where} must be a JSON object {{{', '.join(keys)}}} (docs/model_format.md)")
+    out = {}
+    for k in keys:
+        size, dim = (model.n, "n") if k.startswith("x") else (model.m, "m")
+        try:
+            a = np.asarray(rng[k], dtype=float)
+        except (TypeError, ValueError):
+            a = np.empty(0)
+        if a.shape != (size,) or not np.all(np.isfinite(a)):
+            raise ModelFormatError(f"{where}.{k} must be a list of {size} finite number(s) ({dim} = {size}), got {rng[k]!r} "
+                                   "(docs/model_format.md)")
+        out[k] = a
+    return out
 
 
 def pretrained_path(system: str, kind: str = "mako") -> Path:

@@ -18,7 +18,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._control import controller_config, resolve_spec
-from mako_rs._dataset import load_dataset
+from mako_rs._dataset import check_task_indices, load_dataset
 from mako_rs._model import KoopmanModel
 from mako_rs.exceptions import ConfigError, DatasetError, ShapeError
 
@@ -59,6 +59,7 @@ def split_episodes(dataset: dict[str, Any], split: str, n: int, m: int,
         raise ShapeError(f"dataset x {x.shape} and u {u.shape} do not fit the model (n = {n}, m = {m})")
     if len(start) != len(task) + 1 or len(task) != len(which):
         raise DatasetError("dataset episode_start / episode_task / episode_split lengths disagree")
+    check_task_indices(dataset)
     episodes: list[tuple[np.ndarray, np.ndarray]] = []
     tasks: list[int] = []
     used: dict[int, int] = {}

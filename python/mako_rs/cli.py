@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from dataclasses import fields
@@ -118,12 +119,8 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
         opts.pop("system", None)
     if args.methods:
         opts["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    elif "methods" in opts:
-        opts["methods"] = tuple(opts["methods"])
     if args.settings:
         opts["settings"] = args.settings
-    elif "settings" in opts:
-        opts["settings"] = tuple(tuple(s) for s in opts["settings"])
     for key in ("episodes", "steps", "seed", "threads"):
         if getattr(args, key) is not None:
             opts[key] = getattr(args, key)
@@ -131,7 +128,10 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
         opts["noise"] = False
     if args.solver:
         opts["controller"] = {**opts.get("controller", {}), "solver": args.solver}
-    models = dict(opts.get("models", {}))
+    models = opts.get("models", {})
+    if not isinstance(models, dict):
+        raise MakoError(f"--config {args.config}: models must be a table {{mako = \"path\", ...}}, got {models!r}")
+    models = dict(models)
     for kind, given in (("mako", args.mako_model), ("desko", args.desko_model)):
         if given:
             # "{system}" in a path stands for the system being evaluated (for `eval all`).
@@ -145,7 +145,12 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
     unknown = set(opts) - known
     if unknown:
         raise MakoError(f"unknown evaluation option(s) {sorted(unknown)}; valid: {sorted(known)}")
-    return EvalConfig(system=system, **opts)
+    try:  # every field's type and range (EvalConfig), before any file is written
+        return EvalConfig(system=system, **opts)
+    except MakoError as e:
+        if not args.config:
+            raise
+        raise type(e)(f"--config {args.config}: {e}") from None
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -172,6 +177,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     out_root = Path(args.out)
     cfgs = [_eval_config(system, args) for system in systems]
     for c in cfgs:
+        c.resolved_system()  # a bad --plant reference: one line, before any file is written
         _check_settings(c.system, args.settings)
     _prepare_out(out_root, args.force)
     plots = _plots_available(not args.no_plots)
@@ -296,20 +302,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def load_plant(text: str) -> dict[str, Any]:
     """A user's plant from ``path/to/plant.py`` or ``package.module``, optionally ``:object``
-    (an object with the same attributes): ``SPEC`` (a SystemSpec), ``step(x, u, theta, rng)``,
+    (an object with the same attributes, a mako_rs.System, or a function returning one;
+    a module without ``SPEC``: its ``SYSTEM``), resolved by the one reference loader
+    (:func:`mako_rs._plant.load_reference`): ``SPEC`` (a SystemSpec), ``step(x, u, theta, rng)``,
     ``RESETS`` (a list of ``reset(theta, rng)``, one per start protocol), else
     ``reset_rest``/``reset_near``, else ``reset``, and
     optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold)."""
-    from mako_rs._plant import import_reference
+    import inspect
 
-    where, _, attr = text.partition(":") if not (len(text) > 1 and text[1] == ":") else (text, "", "")
-    if where.endswith(".py") and not Path(where).is_file():
-        raise MakoError(f"--plant: no such file {where}")
-    try:
-        mod: Any = import_reference(where, text)
-    except MakoError as e:
-        raise MakoError(f"--plant {text}: {e}") from None
-    obj = getattr(mod, attr) if attr else mod
+    from mako_rs._plant import System, load_reference, split_reference
+
+    obj: Any = load_reference(text, "--plant")
+    has_spec = lambda o: getattr(o, "SPEC", None) is not None or getattr(o, "spec", None) is not None
+    if inspect.ismodule(obj) and not has_spec(obj) and isinstance(getattr(obj, "SYSTEM", None), System):
+        obj = obj.SYSTEM
+    elif split_reference(text)[1] and callable(obj) and not inspect.ismodule(obj) and not has_spec(obj):
+        obj = obj()  # a function returning the plant
     get = lambda *names: next((getattr(obj, n) for n in names if hasattr(obj, n)), None)
     plant = {"spec": get("SPEC", "spec"), "step": get("step"), "resets": get("RESETS", "resets"),
              "cost": get("cost"), "done": get("done"), "threshold": get("REGULATED", "regulation_threshold")}
@@ -324,8 +332,6 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_lift(args: argparse.Namespace) -> int:
     """mako lift MODEL [--data D] [--ridge R] [--out O]: the rls law's lifted model (mako_rs.lifted)."""
-    import os
-
     import mako_rs as mk
     from mako_rs import lifted
     from mako_rs._model import KoopmanModel
@@ -523,6 +529,10 @@ def _one_line_warning(message: Any, category: type[Warning], filename: str, line
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     warnings.showwarning = _one_line_warning
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        # a reference 'package.module:object' finds the current folder's packages, as under
+        # `python -m mako_rs` (last: it shadows nothing installed)
+        sys.path.append(os.getcwd())
     if argv and argv[0] == "train":
         return cmd_train(argparse.Namespace(), argv[1:])
     args = build_parser().parse_args(argv)

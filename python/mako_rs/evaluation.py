@@ -4,7 +4,9 @@ in parallel. Results are plain dicts/arrays; `report.py` turns them into files."
 
 from __future__ import annotations
 
+import inspect
 import json
+import numbers
 import os
 import pickle
 import time
@@ -17,10 +19,11 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
+from mako_rs._arrays import seed_arg
 from mako_rs._control import controller_config
 from mako_rs._diagnose import COLLAPSE_FACTOR, user_stacklevel, warn_collapses, warn_outside_data
 from mako_rs._model import KoopmanModel, pretrained_path
-from mako_rs._plant import System, resolve_system
+from mako_rs._plant import System, load_reference, resolve_system
 from mako_rs._progress import progress_bar
 from mako_rs._worker import WorkerPool
 from mako_rs.exceptions import ConfigError, ShapeError, UnknownMethodError
@@ -159,6 +162,35 @@ class EvalConfig:
     # or a list of them; None: nothing (the plain loop)
     scenario: Any = None
 
+    def __post_init__(self) -> None:
+        """Every field's type and range, checked here, once, whoever builds the config
+        (``EvalConfig(...)``, ``config_from_dict``, a config file, a sweep cell): a bad
+        value is one error naming the field and the expected form, before any work.
+        ``methods`` and ``settings`` are stored as tuples."""
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        methods = self.methods
+        if isinstance(methods, str) or not isinstance(methods, (list, tuple)) or \
+                not all(isinstance(m, str) for m in methods):
+            raise ConfigError(f"methods must be a list of method names [\"mako_robust\", ...], got {methods!r}")
+        set_("methods", tuple(methods))
+        if self.settings is not None:
+            set_("settings", _settings_field(self.settings))
+        set_("episodes", _count_field("episodes", self.episodes))
+        if self.steps is not None:
+            set_("steps", _count_field("steps", self.steps, " (leave it out for the system's episode length)"))
+        if self.threads is not None:
+            set_("threads", _count_field("threads", self.threads, " (leave it out for all cores)"))
+        set_("seed", seed_arg(self.seed, "seed"))
+        if not isinstance(self.noise, (bool, np.bool_)):
+            raise ConfigError(f"noise must be true or false, got {self.noise!r}")
+        for name in ("models", "controller", "method_options", "policies"):
+            if not isinstance(getattr(self, name), dict):
+                raise ConfigError(f"{name} must be a table {{name: value, ...}}, got {getattr(self, name)!r}")
+        for name in ("masscart", "theta_threshold_deg", "regulation_threshold"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v)):
+                raise ConfigError(f"{name} must be a finite number, got {v!r}")
+
     def resolved_system(self) -> System:
         return resolve_system(self.system)
 
@@ -174,21 +206,44 @@ class EvalConfig:
         return [tuple(map(float, p)) for p in sys_.settings]
 
 
+def _count_field(name: str, value: Any, default: str = "") -> int:
+    """An integer >= 1 (a bool is not one): a ConfigError naming the field otherwise."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ConfigError(f"{name} must be an integer >= 1{default}, got {value!r}")
+    return int(value)
+
+
+def _settings_field(value: Any) -> tuple[tuple[float, ...], ...]:
+    """``settings``: at least one setting, each a non-empty list of finite numbers."""
+    form = "[[p0, p1, ...], ...], one list of parameter values per setting"
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, np.ndarray)):
+        raise ConfigError(f"settings must be a list of settings {form}, got {value!r}")
+    if len(value) == 0:
+        raise ConfigError(f"settings must hold at least one setting {form} (leave it out for the system's own "
+                          f"settings), got {value!r}")
+    rows = []
+    for i, row in enumerate(value):
+        ok = isinstance(row, (list, tuple, np.ndarray)) and len(row) > 0 and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v) for v in row)
+        if not ok:
+            raise ConfigError(f"settings[{i}] must be a non-empty list of finite numbers [p0, p1, ...], got {row!r}")
+        rows.append(tuple(float(v) for v in row))
+    return tuple(rows)
+
+
 def _policy_factory(ref: Any, method: str) -> Any:
-    """A policy factory from a callable or a "module:object" reference."""
+    """A policy factory from a callable or a reference ``"module:object"`` /
+    ``"path/to/file.py:object"`` (:func:`mako_rs._plant.load_reference`)."""
     if callable(ref):
         return ref
-    if not isinstance(ref, str) or ":" not in ref:
-        raise ConfigError(f"policy {method!r}: expected a factory(theta) or 'module:object', got {ref!r}")
-    import importlib
-
-    where, _, attr = ref.rpartition(":")
-    try:
-        obj = getattr(importlib.import_module(where), attr)
-    except (ImportError, AttributeError) as e:
-        raise ConfigError(f"policy {method!r}: cannot load {ref!r} ({e})") from None
+    what = f"policy {method!r}"
+    if not isinstance(ref, str):
+        raise ConfigError(f"{what}: expected a factory(theta) or 'module:object', got {ref!r}")
+    obj = load_reference(ref, what)
+    if inspect.ismodule(obj):
+        raise ConfigError(f"{what} {ref!r} names a module: give its factory(theta) as 'module:object'")
     if not callable(obj):
-        raise ConfigError(f"policy {method!r}: {ref!r} is not callable")
+        raise ConfigError(f"{what} {ref!r} is not callable (expected a factory(theta) of policies)")
     return obj
 
 
@@ -220,9 +275,7 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
         raise UnknownMethodError(f"unknown method(s) {', '.join(bad)}; valid methods are {', '.join(names)}")
     if not cfg.methods:
         raise ConfigError("no method selected")
-    if cfg.episodes < 1:
-        raise ConfigError(f"episodes must be >= 1, got {cfg.episodes}")
-    settings = cfg.resolved_settings(system)
+    settings = cfg.resolved_settings(system)  # the fields' own types and ranges: EvalConfig.__post_init__
     check_settings(system, settings)
     warn_out_of_range(system.name, system.param_names, system.train_low, system.train_high, settings)
 
@@ -312,7 +365,7 @@ class _Plan:
         validate(cfg, policies)
         self.cfg = cfg
         self.system = sys_ = cfg.resolved_system()
-        self.steps = cfg.steps or (_episode_len(sys_.shipped) if sys_.shipped else None)
+        self.steps = cfg.steps if cfg.steps is not None else (_episode_len(sys_.shipped) if sys_.shipped else None)
         if self.steps is None:
             raise ConfigError(f"{sys_.name}: give the episode length: steps=N (EvalConfig, run_episodes), --steps N (mako eval)")
         self.settings = cfg.resolved_settings(sys_)
@@ -563,7 +616,7 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     for p, ev in zip(plans, out):
         spec = p.system.spec
         warn_collapses(ev, spec.u_low, spec.u_high, regulation_threshold(spec.name, ev["config"]),
-                       list(spec.input_names))
+                       list(spec.input_names), user_plant=not p.system.shipped)
     return out
 
 
@@ -735,10 +788,14 @@ def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def config_from_dict(d: dict[str, Any]) -> EvalConfig:
-    """An EvalConfig from plain data (lists where the dataclass has tuples)."""
-    d = dict(d)
-    if d.get("methods") is not None:
-        d["methods"] = tuple(d["methods"])
-    if d.get("settings") is not None:
-        d["settings"] = tuple(tuple(float(v) for v in s) for s in d["settings"])
+    """An EvalConfig from plain data (lists where the dataclass has tuples): an unknown or
+    missing key, or a bad value, is a ConfigError naming it (EvalConfig checks the values)."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"an evaluation config is a table of EvalConfig fields, got {type(d).__name__}")
+    known = {f.name for f in fields(EvalConfig)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ConfigError(f"unknown evaluation option(s) {unknown}; valid: {sorted(known)}")
+    if "system" not in d:
+        raise ConfigError("an evaluation config needs its system (a shipped system's name or 'module:object')")
     return EvalConfig(**d)

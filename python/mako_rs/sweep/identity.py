@@ -79,7 +79,9 @@ def plant_fingerprint(ref: str) -> str:
     loads, so that a changed plant does not serve stale cells."""
     import importlib.util
 
-    where = ref.rpartition(":")[0] if ":" in ref else ref
+    from mako_rs._plant import split_reference
+
+    where = split_reference(ref)[0]
     if where.endswith(".py"):
         return sha256_file(where)
     spec = importlib.util.find_spec(where)
@@ -161,7 +163,7 @@ def check(cells: list[Cell], models: Any) -> None:
     reported: set[str] = set()
     for c in cells:
         try:
-            cfg = config_from_dict(c.config)
+            cfg = config_from_dict(c.config)  # every field's type and range (EvalConfig)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 validate(cfg)
@@ -169,12 +171,6 @@ def check(cells: list[Cell], models: Any) -> None:
                 if issubclass(w.category, OutOfTrainingRangeWarning) and str(w.message) not in reported:
                     reported.add(str(w.message))
                     warnings.warn(str(w.message), OutOfTrainingRangeWarning, stacklevel=3)
-            if cfg.settings is not None and not cfg.settings:
-                raise SweepSpecError("settings is empty (leave it out for the 9-point grid plus the nominal setting)")
-            for v in ("episodes", "seed", "steps"):
-                x = getattr(cfg, v)
-                if x is not None and (not isinstance(x, int) or isinstance(x, bool) or x < 0):
-                    raise SweepSpecError(f"{v} must be a non-negative integer, got {x!r}")
             for method in cfg.methods:
                 kind, law = METHODS[method]
                 opts = {**cfg.controller, **cfg.method_options.get(method, {})}

@@ -1,0 +1,221 @@
+"""Issue 28, item 3 (part): a bad value is refused before any work, in one line naming the
+field and the expected form (exit 2 on the command line, nothing written).
+
+- EvalConfig's fields, checked once in EvalConfig itself (so `EvalConfig(...)`,
+  `config_from_dict`, a `--config` file, `run_episodes` and a sweep cell all meet the same
+  check): `steps = 0` used to run the default 250 steps, `settings = []` wrote a report with
+  no episodes, `episodes = "ten"` and `seed = -1` ended in TypeError / OverflowError
+  tracebacks.
+- A dataset whose `episode_task` (or a `*_task` array) names a task that `task_params` does
+  not have is refused when it is read or replayed (a tuning was chosen from task 99 of a
+  two-task file).
+- A model whose `data_range` metadata has the wrong length is a ModelFormatError naming the
+  field, when the file is loaded (it was an IndexError while building a Controller)."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import mako_rs as mk
+import numpy as np
+import pytest
+from mako_rs.cli import main
+from mako_rs.evaluation import EvalConfig, config_from_dict
+from mako_rs.exceptions import ConfigError, DatasetError, InvalidParameterError, ModelFormatError
+from model_factory import write_model
+
+# field value -> (error class, words of the one-line message)
+BAD_FIELDS = [
+    ({"steps": 0}, ConfigError, "steps must be an integer >= 1 (leave it out for the system's episode length), got 0"),
+    ({"steps": 2.5}, ConfigError, "steps must be an integer >= 1"),
+    ({"settings": []}, ConfigError, "settings must hold at least one setting [[p0, p1, ...], ...]"),
+    ({"settings": 5}, ConfigError, "settings must be a list of settings [[p0, p1, ...], ...]"),
+    ({"settings": [[3.0, "a"]]}, ConfigError, "settings[0] must be a non-empty list of finite numbers"),
+    ({"settings": [[3.0, float("nan")]]}, ConfigError, "settings[0] must be a non-empty list of finite numbers"),
+    ({"episodes": "ten"}, ConfigError, "episodes must be an integer >= 1, got 'ten'"),
+    ({"episodes": 0}, ConfigError, "episodes must be an integer >= 1, got 0"),
+    ({"episodes": True}, ConfigError, "episodes must be an integer >= 1, got True"),
+    ({"seed": -1}, InvalidParameterError, "seed must be an integer in [0, 2**64), got -1"),
+    ({"seed": "3"}, InvalidParameterError, "seed must be an integer in [0, 2**64), got '3'"),
+    ({"threads": 0}, ConfigError, "threads must be an integer >= 1"),
+    ({"noise": "no"}, ConfigError, "noise must be true or false, got 'no'"),
+    ({"methods": "mako"}, ConfigError, "methods must be a list of method names"),
+    ({"models": "m.safetensors"}, ConfigError, "models must be a table"),
+]
+
+
+@pytest.mark.parametrize("change,error,words", BAD_FIELDS,
+                         ids=[f"{k}={v!r}" for c, _, _ in BAD_FIELDS for k, v in c.items()])
+def test_evalconfig_refuses_a_bad_field_naming_it(change, error, words):
+    with pytest.raises(error) as e:
+        EvalConfig(system="grn", **change)
+    assert words in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(error, match=next(iter(change))):  # the same check from plain data (a sweep cell, a file)
+        config_from_dict({"system": "grn", **change})
+
+
+def test_a_good_config_is_normalized_once():
+    cfg = EvalConfig(system="grn", methods=["mako"], settings=[[3, 4]], episodes=np.int64(2), steps=5, seed=np.uint64(7))
+    assert cfg.methods == ("mako",) and cfg.settings == ((3.0, 4.0),) and cfg.episodes == 2 and cfg.seed == 7
+    assert config_from_dict({"system": "grn", "settings": [[3, 4]]}).settings == ((3.0, 4.0),)
+    assert EvalConfig(system="grn").steps is None  # None: the system's own episode length
+
+
+def test_config_from_dict_names_an_unknown_or_missing_key():
+    with pytest.raises(ConfigError, match=r"unknown evaluation option\(s\) \['episodez'\]"):
+        config_from_dict({"system": "grn", "episodez": 2})
+    with pytest.raises(ConfigError, match="needs its system"):
+        config_from_dict({"episodes": 2})
+
+
+def test_run_episodes_refuses_zero_steps_instead_of_running_the_default():
+    for kw, error, words in (({"steps": 0}, ConfigError, "steps must be an integer >= 1"),
+                             ({"episodes": "ten"}, ConfigError, "episodes must be"),
+                             ({"seed": -1}, InvalidParameterError, "seed must be")):
+        with pytest.raises(error, match=words):
+            mk.run_episodes("grn", settings=[(3.0, 4.0)], methods=("mako_frozen",), progress=False,
+                            **{"episodes": 1, "steps": 5, **kw})
+
+
+CLI_CASES = [
+    ("steps = 0", "steps must be an integer >= 1 (leave it out for the system's episode length), got 0"),
+    ("settings = []", "settings must hold at least one setting"),
+    ('episodes = "ten"', "episodes must be an integer >= 1, got 'ten'"),
+    ("seed = -1", "seed must be an integer in [0, 2**64), got -1"),
+    ("settings = 5", "settings must be a list of settings"),
+    ('models = "x.safetensors"', "models must be a table"),
+]
+
+
+@pytest.mark.parametrize("line,words", CLI_CASES, ids=[c[0] for c in CLI_CASES])
+def test_mako_eval_refuses_a_bad_config_value_in_one_line_before_any_file(tmp_path, capsys, line, words):
+    config = tmp_path / "c.toml"
+    config.write_text(line + "\n")
+    out = tmp_path / "never"
+    assert main(["eval", "grn", "--config", str(config), "--out", str(out), "--no-progress", "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"mako: error: --config {config}: {words}" or (err.startswith(f"mako: error: --config {config}: ")
+                                                                and words in err), err
+    assert "\n" not in err and not out.exists()
+
+
+def test_a_sweep_cell_with_zero_steps_is_refused_before_any_work(tmp_path):
+    from mako_rs.sweep import SweepSpecError
+    from mako_rs.sweep import sweep as run_sweep
+
+    out = tmp_path / "never"
+    spec = {"name": "s", "eval": {"system": "grn", "methods": ["mako_robust"], "episodes": 1, "steps": 0},
+            "grid": {"alpha": [1.5]}}
+    with pytest.raises(SweepSpecError, match="steps must be an integer >= 1"):
+        run_sweep(spec, out, progress=False)
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------ datasets
+
+
+@pytest.fixture(scope="module")
+def grn_dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "grn2.npz"
+    mk.generate_dataset("grn", path, num_tasks=2, train_windows=100, val_windows=20, test_windows=20, progress=False)
+    return path
+
+
+def _with(path, out, **changes):
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    for k, f in changes.items():
+        d[k] = f(d[k])
+    np.savez(out, **d)
+    return out
+
+
+def _set_first(value):
+    def change(a):
+        a = a.copy()
+        a[0] = value
+        return a
+    return change
+
+
+@pytest.mark.parametrize("key,value", [("episode_task", 99), ("episode_task", -1), ("test_task", 2)])
+def test_a_dataset_naming_a_task_it_does_not_have_is_refused(grn_dataset, tmp_path, key, value):
+    bad = _with(grn_dataset, tmp_path / "bad.npz", **{key: _set_first(value)})
+    with pytest.raises(DatasetError) as e:
+        mk.load_dataset(bad)
+    assert str(e.value) == (f"{bad}: {key} holds task {value}, but task_params has 2 row(s) (tasks 0..1; "
+                            "docs/dataset_format.md)")
+    assert mk.load_dataset(grn_dataset)["task_params"].shape == (2, 2)  # the good file still reads
+
+
+def test_a_replay_refuses_a_task_index_outside_the_task_count(grn_dataset, tmp_path, capsys):
+    from mako_rs import tuning
+    from mako_rs._replay import replay_table
+
+    bad = _with(grn_dataset, tmp_path / "bad.npz", episode_task=lambda a: np.full_like(a, 99))
+    model = mk.pretrained("grn")
+    with pytest.raises(DatasetError, match="episode_task holds task 99"):
+        tuning.tune_from_replay(model, bad, write=False, progress=False)
+    data = mk.load_dataset(grn_dataset)
+    data["episode_task"] = np.full_like(data["episode_task"], 99)  # a dict, not a file: checked as well
+    with pytest.raises(DatasetError, match="episode_task holds task 99"):
+        replay_table(model, data, [{"alpha": 1.5, "input_weight": 1.0}], progress=False)
+    copy = tmp_path / "grn.safetensors"
+    copy.write_bytes(mk.pretrained_path("grn").read_bytes())
+    assert main(["tune", str(copy), "--replay", str(bad), "--no-write", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "episode_task holds task 99" in err and "\n" not in err
+
+
+# ------------------------------------------------------------------ model metadata
+
+SPEC = mk.SystemSpec("ranged", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[0.5], q=[1.0], r=0.1)
+
+
+def _model(tmp_path, data_range):
+    return write_model(tmp_path / "r.safetensors", "ranged", [(np.eye(1), np.zeros(1))], np.ones((1, 1, 1)) * 0.9,
+                       np.ones((1, 1, 1)) * 0.1, np.ones((1, 1, 1)), np.zeros(1), np.ones(1), np.zeros(1), np.ones(1),
+                       metadata={"spec": SPEC.to_json(), "data_range": json.dumps(data_range)})
+
+
+GOOD = {"x_min": [-1.0], "x_max": [1.0], "u_min": [-1.0], "u_max": [1.0]}
+
+
+@pytest.mark.parametrize("data_range,words", [
+    ({**GOOD, "x_min": [-1.0, 0.0]}, "metadata data_range.x_min must be a list of 1 finite number(s) (n = 1), got [-1.0, 0.0]"),
+    ({**GOOD, "u_max": []}, "metadata data_range.u_max must be a list of 1 finite number(s) (m = 1), got []"),
+    ({**GOOD, "x_max": ["a"]}, "metadata data_range.x_max must be a list of 1 finite number(s)"),
+    ({"x_min": [-1.0], "x_max": [1.0]}, "metadata data_range must be a JSON object {x_min, x_max, u_min, u_max}"),
+    ([1, 2], "metadata data_range must be a JSON object"),
+])
+def test_a_model_with_a_bad_data_range_is_refused_when_loaded(tmp_path, data_range, words):
+    path = _model(tmp_path, data_range)
+    with pytest.raises(ModelFormatError) as e:
+        mk.KoopmanModel.load(path)
+    assert str(e.value).startswith(f"{path}: ") and words in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(ModelFormatError, match="data_range"):
+        mk.KoopmanModel.from_bytes(path.read_bytes())
+
+
+def test_the_data_range_check_itself_refuses_a_wrong_length_instead_of_an_index_error():
+    from mako_rs._diagnose import data_range_problems
+
+    fake = SimpleNamespace(metadata={"data_range": {**GOOD, "u_min": []}}, n=1, m=1, path="fake.safetensors")
+    with pytest.raises(ModelFormatError, match=r"fake.safetensors: metadata data_range.u_min must be a list of 1"):
+        data_range_problems(fake, SPEC)
+    good = SimpleNamespace(metadata={"data_range": GOOD}, n=1, m=1, path="ok.safetensors")
+    assert data_range_problems(good, SPEC) == []
+
+
+def test_mako_eval_with_a_bad_data_range_model_is_one_line_exit_2(tmp_path, capsys):
+    path = _model(tmp_path, {**GOOD, "x_min": [-1.0, 0.0]})
+    plant = tmp_path / "ranged_plant.py"
+    plant.write_text("import numpy as np\nimport mako_rs as mk\n"
+                     f"SPEC = mk.SystemSpec.from_json({SPEC.to_json()!r})\n"
+                     "step = lambda x, u, theta, rng: 0.9 * x + 0.1 * u\n"
+                     "reset = lambda theta, rng: np.zeros(1)\nSETTINGS = [(1.0,)]\n")
+    assert main(["eval", "--plant", str(plant), "--mako-model", str(path), "--methods", "mako_frozen",
+                 "--steps", "5", "--out", str(tmp_path / "o"), "--no-progress", "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "data_range.x_min must be a list of 1 finite number(s)" in err and "\n" not in err
