@@ -8,7 +8,7 @@ the scenarios, with the oracle NMPC's same-index episodes as the clean reference
         [--tag T] [--out runs/adaptation_law]
     python benchmarks/adaptation_law_study.py tables [--out runs/adaptation_law]
 
-A variant is ``name`` or ``name:key=value,key=value``: a method of the evaluation
+A variant is ``name`` or ``name:key=value+key=value``: a method of the evaluation
 (``mako_robust``, ``mako_frozen``, ``edmdc_rls``, ``mako_rls`` ...) with ``method_options``,
 or one of the shorthands of VARIANTS. Every variant of a run sees the same episodes
 (evaluation seed 0: initial states and process noise per episode index), so a clean run's
@@ -42,17 +42,17 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 
 
 def parse_variant(v: str) -> tuple[str, str, dict[str, Any]]:
-    """label, method, method_options of ``name`` or ``name:key=value,...``."""
+    """label, method, method_options of ``name`` or ``name:key=value+...``."""
     name, _, rest = v.partition(":")
     method, opts = VARIANTS.get(name, (name, {}))
     opts = dict(opts)
-    for kv in filter(None, rest.split(",")):
+    for kv in filter(None, rest.split("+")):
         k, _, val = kv.partition("=")
         try:
             opts[k] = json.loads(val)
         except json.JSONDecodeError:
             opts[k] = val
-    return v.replace(":", "_").replace(",", "_").replace("=", ""), method, opts
+    return v.replace(":", "_").replace("+", "_").replace("=", ""), method, opts
 
 
 def scenario_of(system: str, name: str, setting: Any) -> Any:
@@ -119,6 +119,26 @@ def _oracle(system: str) -> list[list[float | None]] | None:
     return json.loads(f.read_text())["methods"]["nmpc_oracle"]["cost"]
 
 
+def _published(system: str, episodes: int) -> dict[str, dict[str, Any]]:
+    """The main baseline study's records (docs/results/baselines/SYSTEM_main.json) of the
+    same evaluation seed, cut to the first ``episodes`` episodes of every setting, as
+    variants ``METHOD (published)`` (the same initial states and noise as a run here)."""
+    f = BASELINES / f"{system}_main.json"
+    if not f.exists():
+        return {}
+    rec = json.loads(f.read_text())
+    out = {}
+    for m, v in rec["methods"].items():
+        if m == "nmpc_oracle":
+            continue
+        out[f"{m} (published)"] = {"variant": f"{m} (published)", "episodes": episodes,
+                                   "setting_index": list(range(len(v["cost"]))),
+                                   "cost": [cs[:episodes] for cs in v["cost"]],
+                                   "collapsed": [cs[:episodes] for cs in v["collapsed"]],
+                                   "t_median_ms": v["t_median_ms"], "t_p99_ms": v["t_p99_ms"]}
+    return out
+
+
 def _ratio_row(rec: dict[str, Any], ref: list[list[float | None]]) -> dict[str, Any]:
     """Pooled median ratio over the same (setting, episode) cells, worst setting, settings worse."""
     num, den, per = [], [], []
@@ -143,6 +163,9 @@ def tables(a: argparse.Namespace) -> None:
             if not recs:
                 continue
             clean = scen.name.split("_")[0] == "none"
+            if clean and getattr(a, "published", False):
+                e = next(iter(recs.values()))["episodes"]
+                recs = {**_published(system, e), **recs}
             frozen = recs.get("mako_frozen")
             print(f"\n### {system}, {scen.name}\n")
             ref_name = "the oracle NMPC (same episodes)" if clean and oracle else "MAKO-frozen (same run)"
@@ -178,6 +201,8 @@ def main() -> None:
     r.add_argument("--out", default=str(ROOT / "runs" / "adaptation_law"))
     t = sub.add_parser("tables")
     t.add_argument("--out", default=str(ROOT / "runs" / "adaptation_law"))
+    t.add_argument("--published", action="store_true",
+                   help="clean tables: add the baseline study's methods (docs/results/baselines), same episodes")
     a = p.parse_args()
     run(a) if a.cmd == "run" else tables(a)
 

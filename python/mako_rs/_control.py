@@ -20,7 +20,7 @@ ADAPTATIONS = ("nominal", "robust", "none", "rls")
 def controller_config(system: str | SystemSpec, adaptation: str = "robust", model: KoopmanModel | None = None,
                       **options: Any) -> Any:
     """The resolved configuration: the defaults of ``system`` (a shipped plant's name or a
-    :class:`SystemSpec`), then, for the adaptive laws, the values a tuning recorded in
+    :class:`SystemSpec`), then, for the paper's adaptive laws, the values a tuning recorded in
     ``model`` (:mod:`mako_rs.tuning`), then ``options``: any of :func:`controller_options`
     (the core's one table, crates/mako-core/src/options.rs, with its defaults in
     :func:`controller_option_defaults`).
@@ -34,7 +34,7 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
         ```
     """
     valid = controller_options()
-    if model is not None and adaptation != "none":
+    if model is not None and adaptation in ("nominal", "robust"):  # a tuning is of the paper's laws
         from mako_rs.tuning import tuned_options
 
         options = {**tuned_options(model), **options}

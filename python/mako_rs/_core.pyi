@@ -161,7 +161,8 @@ class ControllerConfig:
                  guard: bool | None = None, guard_margin: float | None = None,
                  guard_window: float | None = None, tol_gap: float | None = None,
                  tol_feas: float | None = None, forgetting: float | None = None,
-                 prior_samples: float | None = None, prior_ridge: float | None = None) -> Self: ...
+                 prior_samples: float | None = None, prior_ridge: float | None = None,
+                 covariance_reset: float | None = None) -> Self: ...
     def to_dict(self) -> dict[str, Any]: ...
 
 @final

@@ -125,8 +125,17 @@ impl ControllerConfig {
     }
 
     /// The options a system's spec carries.
+    ///
+    /// The `rls` law solves the soft problem only (an explicit `terminal` option still wins):
+    /// with its exact output map the hard terminal equality becomes feasible at most reactor
+    /// steps, and using it cost more (J/J_oracle 1.213 against 1.117, SPEC §7 episodes of the
+    /// shipped model) and a p99 step of 4 ms against 0.9 (docs/studies/adaptation_law.md).
     pub fn for_spec(spec: &SystemSpec, adaptation: Adaptation) -> Self {
-        ControllerConfig { adaptation, options: spec.options.clone() }
+        let mut options = spec.options.clone();
+        if adaptation == Adaptation::Rls {
+            options.terminal = crate::mpc::TerminalMode::SoftOnly;
+        }
+        ControllerConfig { adaptation, options }
     }
 
     /// The configuration as JSON: `adaptation` and every option under its name.
@@ -356,7 +365,7 @@ impl Controller {
             })?;
             let pz = model.lifted_dim();
             let rc = cfg.options.rls_config()?;
-            let rls = Rls::new(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, rc.forgetting)?;
+            let rls = Rls::new(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, rc.forgetting, rc.reset_ratio)?;
             (pz, l.a.clone(), l.b.clone(), rls.c().to_vec(), Estimator::Rls(rls))
         } else {
             let (a0, b0, c0) = model.mean_operators();
@@ -572,6 +581,17 @@ mod tests {
         let (a, b, _) = ctrl.operators();
         let dist = a.iter().zip(&A).chain(b.iter().zip(&B)).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt();
         (resets, dist)
+    }
+
+    #[test]
+    fn rls_solves_the_soft_problem_unless_told_otherwise() {
+        let cfg = ControllerConfig::for_system(System::ReactorSeparator, Adaptation::Rls);
+        assert_eq!(cfg.options.terminal, crate::mpc::TerminalMode::SoftOnly);
+        let robust = ControllerConfig::for_system(System::ReactorSeparator, Adaptation::Robust);
+        assert_eq!(robust.options.terminal, crate::mpc::TerminalMode::HardThenSoft);
+        let mut explicit = cfg.clone();
+        explicit.apply_json(serde_json::json!({"terminal": "hard_then_soft"}).as_object().unwrap()).unwrap();
+        assert_eq!(explicit.options.terminal, crate::mpc::TerminalMode::HardThenSoft);
     }
 
     #[test]

@@ -195,6 +195,9 @@ options! {
     /// fit's ridge: small (1e-8) makes P_0 huge along poorly excited features and the law
     /// follows measurement noise there (docs/studies/adaptation_law.md).
     prior_ridge: f64 = 1e-2,
+    /// r ≥ 0 of the `rls` law (0 = off): reset its covariance to the prior when the short
+    /// average of the one-step state error exceeds r × its long average (a change).
+    covariance_reset: f64 = 0.0,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
@@ -249,7 +252,12 @@ impl ControllerOptions {
 
     /// The `rls` law's configuration (validated).
     pub fn rls_config(&self) -> Result<RlsConfig> {
-        let c = RlsConfig { forgetting: self.forgetting, prior_samples: self.prior_samples, prior_ridge: self.prior_ridge };
+        let c = RlsConfig {
+            forgetting: self.forgetting,
+            prior_samples: self.prior_samples,
+            prior_ridge: self.prior_ridge,
+            reset_ratio: self.covariance_reset,
+        };
         c.validate()?;
         Ok(c)
     }

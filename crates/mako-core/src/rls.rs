@@ -50,7 +50,15 @@ pub struct RlsConfig {
     pub prior_samples: f64,
     /// ρ_P ≥ 0: the ridge of the prior P_0 = (M + ρ_P I)⁻¹ / n_0.
     pub prior_ridge: f64,
+    /// r ≥ 0 (0 = off): reset P to P_0 (Θ kept) when the short average of the a priori
+    /// one-step state error exceeds r × its long average: after a converged estimate meets a
+    /// change (a parameter step, a new regime), P is small and the law would re-learn slowly.
+    pub reset_ratio: f64,
 }
+
+/// Time constants (steps) of the change detector's short and long error averages.
+const FAST_WINDOW: f64 = 5.0;
+const SLOW_WINDOW: f64 = 100.0;
 
 impl RlsConfig {
     pub fn validate(&self) -> Result<()> {
@@ -63,6 +71,9 @@ impl RlsConfig {
         }
         if !(self.prior_ridge.is_finite() && self.prior_ridge >= 0.0) {
             return Err(bad("prior_ridge", self.prior_ridge, "must be finite and >= 0"));
+        }
+        if !(self.reset_ratio.is_finite() && self.reset_ratio >= 0.0) {
+            return Err(bad("covariance_reset", self.reset_ratio, "must be finite and >= 0 (0 = off)"));
         }
         Ok(())
     }
@@ -117,6 +128,11 @@ pub struct Rls {
     m: usize,
     n: usize,
     forgetting: f64,
+    reset_ratio: f64,
+    fast: f64,
+    slow: f64,
+    seen: u32,
+    resets: u64,
     a: Vec<f64>,
     b: Vec<f64>,
     c: Vec<f64>,
@@ -132,7 +148,7 @@ pub struct Rls {
 impl Rls {
     /// Start from A_z (p×p), B_z (p×m) and the prior P_0 ((p+m)², from [`prior_covariance`]);
     /// C_z = [I_n 0 0]. The constant's row of A_z must be e_pᵀ and of B_z zero.
-    pub fn new(n: usize, m: usize, a: &[f64], b: &[f64], cov0: Vec<f64>, forgetting: f64) -> Result<Self> {
+    pub fn new(n: usize, m: usize, a: &[f64], b: &[f64], cov0: Vec<f64>, forgetting: f64, reset_ratio: f64) -> Result<Self> {
         let p = b.len() / m.max(1);
         let q = p + m;
         let shape = |what: &str, v: &[f64], want: usize, desc: String| -> Result<()> {
@@ -161,6 +177,11 @@ impl Rls {
             m,
             n,
             forgetting,
+            reset_ratio,
+            fast: 0.0,
+            slow: 0.0,
+            seen: 0,
+            resets: 0,
             a: a.to_vec(),
             b: b.to_vec(),
             c,
@@ -179,6 +200,36 @@ impl Rls {
         self.a.copy_from_slice(a);
         self.b.copy_from_slice(b);
         self.cov.copy_from_slice(&self.cov0);
+        self.restart_detector();
+    }
+
+    fn restart_detector(&mut self) {
+        (self.fast, self.slow, self.seen) = (0.0, 0.0, 0);
+    }
+
+    /// Fold the a priori state error into the change detector; true when P must go back to P_0.
+    fn change_detected(&mut self) -> bool {
+        if self.reset_ratio <= 0.0 {
+            return false;
+        }
+        let e2 = linalg::dot(&self.prior, &self.prior);
+        if !e2.is_finite() {
+            return false;
+        }
+        let (bf, bs) = (1.0 - 1.0 / FAST_WINDOW, 1.0 - 1.0 / SLOW_WINDOW);
+        if self.seen == 0 {
+            (self.fast, self.slow) = (e2, e2);
+        } else {
+            self.fast = bf * self.fast + (1.0 - bf) * e2;
+            self.slow = bs * self.slow + (1.0 - bs) * e2;
+        }
+        self.seen = self.seen.saturating_add(1);
+        self.seen as f64 >= SLOW_WINDOW / 2.0 && self.fast > self.reset_ratio * self.slow + 1e-300
+    }
+
+    /// How many times the change detector reset P since construction.
+    pub fn covariance_resets(&self) -> u64 {
+        self.resets
     }
 
     /// One RLS step on the transition (z_{k−1}, ū_{k−1}) → z_k (lengths p, m, p; the caller
@@ -195,6 +246,11 @@ impl Rls {
         }
         self.e[p - 1] = 0.0;
         self.prior.copy_from_slice(&self.e[..n]);
+        if self.change_detected() {
+            self.cov.copy_from_slice(&self.cov0);
+            self.restart_detector();
+            self.resets += 1;
+        }
         let mut info = AdaptInfo { g_err_norm: linalg::dot(&self.e, &self.e).sqrt(), x_err_norm: 0.0, ..AdaptInfo::default() };
         if !(self.phi.iter().all(|v| v.is_finite()) && info.g_err_norm.is_finite()) {
             return info;
@@ -256,7 +312,7 @@ mod tests {
     use super::*;
 
     fn cfg() -> RlsConfig {
-        RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0 }
+        RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0, reset_ratio: 0.0 }
     }
 
     #[test]
@@ -283,7 +339,7 @@ mod tests {
         for i in 0..q {
             cov0[i * q + i] = 1e6;
         }
-        let mut rls = Rls::new(n, m, &a0, &b0, cov0, 1.0).unwrap();
+        let mut rls = Rls::new(n, m, &a0, &b0, cov0, 1.0, 0.0).unwrap();
         let mut x: f64 = 0.3;
         for k in 0..40 {
             let u = ((k * 7919) % 13) as f64 / 6.0 - 1.0;
@@ -304,7 +360,7 @@ mod tests {
     fn non_finite_transitions_are_skipped() {
         let a0 = vec![0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
         let mut rls =
-            Rls::new(1, 1, &a0, &[0.0; 3], vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], 0.99)
+            Rls::new(1, 1, &a0, &[0.0; 3], vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], 0.99, 0.0)
                 .unwrap();
         let before = rls.a().to_vec();
         let info = rls.update(&[f64::NAN, 0.0, 1.0], &[0.0], &[1.0, 1.0, 1.0]);
@@ -312,5 +368,41 @@ mod tests {
         assert_eq!(rls.a(), &before[..]);
         let info = rls.update(&[1.0, 0.0, 1.0], &[0.0], &[1e308, 1e308, 1.0]);
         assert!(!info.updated_psi || rls.a().iter().all(|v| v.is_finite()));
+    }
+}
+
+#[cfg(test)]
+mod detector_tests {
+    use super::*;
+
+    /// x⁺ = a x + u on z = [x; x; 1]: a converged estimate meets a step in a; with the detector
+    /// on, P goes back to P_0 once and the new a is learnt within a few samples.
+    #[test]
+    fn a_step_in_the_dynamics_resets_the_covariance() {
+        let run = |ratio: f64| {
+            let a0 = vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+            let q = 4;
+            let mut cov0 = vec![0.0; q * q];
+            (0..q).for_each(|i| cov0[i * q + i] = 10.0);
+            let mut rls = Rls::new(1, 1, &a0, &[0.0; 3], cov0, 0.999, ratio).unwrap();
+            let mut x: f64 = 0.5;
+            let mut err_after = 0.0;
+            for k in 0..1200 {
+                let a = if k < 1000 { 0.9 } else { 0.5 };
+                let u = (k as f64 * 0.7).sin();
+                let x1 = a * x + u;
+                rls.update(&[x, x, 1.0], &[u], &[x1, x1, 1.0]);
+                if (1010..1030).contains(&k) {
+                    err_after += rls.prior_error()[0].abs();
+                }
+                x = x1;
+            }
+            (rls.covariance_resets(), err_after)
+        };
+        let (resets_off, err_off) = run(0.0);
+        let (resets_on, err_on) = run(10.0);
+        assert_eq!(resets_off, 0);
+        assert!(resets_on >= 1, "the step was not detected");
+        assert!(err_on < err_off, "re-learning must be faster with the reset: {err_on} vs {err_off}");
     }
 }
