@@ -120,15 +120,19 @@ def _oracle(system: str) -> list[list[float | None]] | None:
 
 
 def _published(system: str, episodes: int) -> dict[str, dict[str, Any]]:
-    """The main baseline study's records (docs/results/baselines/SYSTEM_main.json) of the
+    """The main baseline study's records (docs/results/baselines/SYSTEM_main.json, MAKO's rows
+    from SYSTEM_mako.json where rerun) of the
     same evaluation seed, cut to the first ``episodes`` episodes of every setting, as
     variants ``METHOD (published)`` (the same initial states and noise as a run here)."""
     f = BASELINES / f"{system}_main.json"
     if not f.exists():
         return {}
-    rec = json.loads(f.read_text())
+    methods = json.loads(f.read_text())["methods"]
+    rerun = BASELINES / f"{system}_mako.json"  # MAKO's rows rerun with today's defaults
+    if rerun.exists():
+        methods.update(json.loads(rerun.read_text())["methods"])
     out = {}
-    for m, v in rec["methods"].items():
+    for m, v in methods.items():
         if m == "nmpc_oracle":
             continue
         out[f"{m} (published)"] = {"variant": f"{m} (published)", "episodes": episodes,

@@ -22,7 +22,7 @@ Examples:
 
     model = mk.pretrained("grn")
     z = lifted.features(model, model.normalize_x([1.0, 1.0, 1.0, 6.0, 1.0, 1.0]))
-    print(z.shape)  # (136,) = n + h + 1 + ... : [x̄; ψ(x̄); 1]
+    print(z.shape)  # (135,): n + h + 1, [x̄; ψ(x̄); 1]
     ```
 """
 

@@ -189,8 +189,11 @@ options! {
     tol_feas: f64 = 1e-8,
     /// λ ∈ (0, 1] of the `rls` law (`crate::rls`): a memory of about 1/(1 − λ) samples.
     forgetting: f64 = 0.995,
-    /// n_0 > 0 of the `rls` law: the offline fit's prior counts as this many samples.
-    prior_samples: f64 = 10.0,
+    /// n_0 > 0 of the `rls` law: the offline fit's prior counts as this many samples. 100,
+    /// not EDMDc-RLS's 10: on the SPEC §7 episodes of the shipped models under measurement
+    /// noise (σ = 0.05) 10 cost 1.03 / 0.51 / 0.19 × MAKO-frozen (cartpole / GRN / reactor),
+    /// 100 cost 0.98 / 0.33 / 0.17; clean within 1 % either way (docs/studies/adaptation_law.md).
+    prior_samples: f64 = 100.0,
     /// ρ_P ≥ 0 of the `rls` law: the prior P_0 = (M + ρ_P I)⁻¹/n_0. Separate from the
     /// fit's ridge: small (1e-8) makes P_0 huge along poorly excited features and the law
     /// follows measurement noise there (docs/studies/adaptation_law.md).
