@@ -190,6 +190,55 @@ def tables(a: argparse.Namespace) -> None:
                       f"{r['worse']} / {r['settings']} | {col} / {n} | {rec['t_median_ms']:.2f} / {rec['t_p99_ms']:.2f} |")
 
 
+def pool(a: argparse.Namespace) -> None:
+    """One table over several training seeds: per method (a variant's name before ':'), the
+    episodes of every given scenario folder pooled setting by setting; clean folders are
+    divided by the oracle's same episodes (repeated per seed), others by the pooled
+    MAKO-frozen of the same folders."""
+    folders = [Path(f) for f in a.folders.split(",")]
+    system = folders[0].parent.name
+    clean = folders[0].name.split("_")[0] == "none"
+    pooled: dict[str, dict[str, Any]] = {}
+    oracle = _oracle(system)
+    ref_cost: list[list[float | None]] | None = None
+    for f in folders:
+        recs = {p.stem: json.loads(p.read_text()) for p in sorted(f.glob("*.json"))}
+        e = next(iter(recs.values()))["episodes"]
+        # runs here first; a published record only for a method not run here (same episodes)
+        ordered = [*recs.values(), *(_published(system, e).values() if clean else [])]
+        for rec in ordered:
+            name = rec["variant"].split(":")[0].replace(" (published)", "")
+            if name in pooled and pooled[name]["_from"] == str(f):
+                continue  # one record per method and folder
+            dst = pooled.setdefault(name, {"variant": f"{name} ({len(folders)} seeds)", "episodes": e,
+                                           "setting_index": rec["setting_index"], "cost": None,
+                                           "collapsed": None, "t_median_ms": rec["t_median_ms"],
+                                           "t_p99_ms": rec["t_p99_ms"], "_from": ""})
+            dst["_from"] = str(f)
+            dst["cost"] = rec["cost"] if dst["cost"] is None else [x + y for x, y in zip(dst["cost"], rec["cost"])]
+            dst["collapsed"] = rec["collapsed"] if dst["collapsed"] is None else [
+                x + y for x, y in zip(dst["collapsed"], rec["collapsed"])]
+    if clean and oracle is not None:
+        first = next(iter(pooled.values()))
+        ref_cost = [oracle[i][:first["episodes"]] * len(folders) for i in first["setting_index"]]
+    elif "mako_frozen" in pooled:
+        ref_cost = pooled["mako_frozen"]["cost"]
+    if ref_cost is None:
+        raise SystemExit("no reference (oracle or mako_frozen) for these folders")
+    print(f"\n### {system}, {folders[0].name.split('_')[0]}, {len(folders)} training seeds "
+          f"({'J / J_oracle' if clean else 'J / J_frozen'})\n")
+    print("| method | median | mean | worst setting | settings worse than ref | collapsed |")
+    print("|---|---|---|---|---|---|")
+    for name, rec in sorted(pooled.items()):
+        if name.startswith("nmpc"):
+            continue
+        r = _ratio_row(rec, ref_cost)
+        col = sum(sum(c) for c in rec["collapsed"])
+        n = sum(len(c) for c in rec["collapsed"])
+        print(f"| {name} | {r['median']:.3f} | {r['mean']:.3f} | {r['worst']:.3f} | {r['worse']} / {r['settings']} | "
+              f"{col} / {n} |")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -207,8 +256,10 @@ def main() -> None:
     t.add_argument("--out", default=str(ROOT / "runs" / "adaptation_law"))
     t.add_argument("--published", action="store_true",
                    help="clean tables: add the baseline study's methods (docs/results/baselines), same episodes")
+    pl = sub.add_parser("pool")
+    pl.add_argument("folders", help="comma-separated scenario folders of one system and scenario (one per seed)")
     a = p.parse_args()
-    run(a) if a.cmd == "run" else tables(a)
+    {"run": run, "tables": tables, "pool": pool}[a.cmd](a)
 
 
 if __name__ == "__main__":
