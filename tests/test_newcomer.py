@@ -42,7 +42,9 @@ def test_write_results_takes_a_str_and_refuses_to_overwrite_without_force(small_
         write_results(small_ev, out, plots=False)
     assert "\n" not in str(e.value)
     report.write_text("edited")
-    assert write_results(small_ev, tmp_path / "results" / "x", plots=False, force=True).read_text() == before
+    again = write_results(small_ev, tmp_path / "results" / "x", plots=False, force=True).read_text()
+    no_id = lambda text: [ln for ln in text.splitlines() if not ln.startswith("Run id")]  # one per run
+    assert no_id(again) == no_id(before) and again != before
 
 
 def test_figures_take_a_str_folder(small_ev, tmp_path):
@@ -224,6 +226,19 @@ def test_the_tuning_warning_names_the_kept_options_plainly():
     with pytest.warns(tuning.TuningWarning) as w:
         tuning._conclude(type("M", (), {"path": "m.safetensors"})(), record, write=False)
     assert "kept the least harmful alpha=0.3, input_weight=1, terminal=soft --" in str(w[0].message)
+    assert "adaptation='none' for this model" in str(w[0].message)
+
+
+def test_replay_tuning_does_not_advise_against_adaptation_it_has_not_seen_in_closed_loop():
+    from mako_rs import tuning
+
+    record = {"eligible": False, "ratio_max": 1.5, "method": "replay",
+              "chosen": {"alpha": 0.3, "input_weight": 1.0}}
+    with pytest.warns(tuning.TuningWarning) as w:
+        tuning._conclude(type("M", (), {"path": "m.safetensors"})(), record, write=False)
+    text = str(w[0].message)
+    assert "every task" in text and "replayed prediction error, not control" in text and "closed loop" in text
+    assert "consider adaptation='none'" not in text
 
 
 ONE = mk.SystemSpec("one_param", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[1.0], q=[1.0], r=0.01,

@@ -303,10 +303,19 @@ def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict
 
 def _conclude(model: KoopmanModel, record: dict[str, Any], write: bool) -> None:
     if not record["eligible"]:
+        if record.get("method") == "replay":
+            # A replayed prediction error is not closed-loop cost: on an unseen magnetic-levitation
+            # plant no candidate passed here while adaptation cut the closed-loop cost ~25x.
+            advice = ("this is the replayed prediction error, not control: check the law in closed loop "
+                      "(mako tune MODEL --plant ..., or mako eval) before choosing adaptation='none'")
+            what = "task"
+        else:
+            advice = "consider adaptation='none' for this model, or a better model (more tasks, data near the set point)"
+            what = "setting"
         warnings.warn(
-            f"{model.path}: no candidate was as good as MAKO-frozen at every setting (best worst-setting ratio "
-            f"{record['ratio_max']:.2f}); kept the least harmful {plain_options(record['chosen'])} -- consider adaptation='none' "
-            "for this model, or a better model (more tasks, data near the set point)", TuningWarning, stacklevel=user_stacklevel())
+            f"{model.path}: no candidate was as good as MAKO-frozen at every {what} (best worst-{what} ratio "
+            f"{record['ratio_max']:.2f}); kept the least harmful {plain_options(record['chosen'])} -- {advice}",
+            TuningWarning, stacklevel=user_stacklevel())
     if write:
         write_tuning(model.path, record)
 
