@@ -165,3 +165,23 @@ def test_mako_lift_cli(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as e:  # argparse: the missing file named, exit 2
         main(["lift", str(out), "--data", str(tmp_path / "missing.npz")])
     assert e.value.code == 2
+
+
+def test_shipped_models_carry_their_data_range() -> None:
+    """The set-point and input-box check fires for the shipped files too (issue 28, item 6),
+    and stays quiet for the shipped specs themselves."""
+    import warnings
+
+    from mako_rs._diagnose import OutOfDataRangeWarning
+
+    for system in mk.SYSTEMS:
+        model = mk.pretrained(system)
+        rng = model.metadata["data_range"]
+        assert len(rng["x_min"]) == model.n and len(rng["u_max"]) == model.m
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", OutOfDataRangeWarning)
+            mk.Controller(model, system)
+    spec = mk.system_spec("cartpole")
+    far = mk.SystemSpec(**{**spec.to_dict(), "x_ref": [50.0, 0.0, 0.0, 0.0]})
+    with pytest.warns(OutOfDataRangeWarning, match="set point"):
+        mk.Controller(mk.pretrained("cartpole"), far)
