@@ -3,6 +3,7 @@ described in docs/dataset_format.md (version 2: version 1 plus the system's spec
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -14,6 +15,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import ensure_writable_dir, f64, seed_arg
+from mako_rs._atomic import atomic_file, output_lock
 from mako_rs._plant import system_info
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.exceptions import DatasetError, MakoIOError
@@ -57,28 +59,30 @@ def generate_dataset(
     tp = None if task_params is None else f64(task_params, "task_params", 2)
     if path is not None:
         path = writable_npz(path)
-    t0 = time.perf_counter()
-    d = _core.generate_dataset(
-        system, num_tasks, train_windows, val_windows, test_windows, seed_arg(seed), noise, tp,
-        masscart, theta_threshold_deg, progress,
-    )
-    elapsed = time.perf_counter() - t0
-    config = {
-        "system": system,
-        "num_tasks": int(d["task_params"].shape[0]),
-        "train_windows": train_windows,
-        "val_windows": val_windows,
-        "test_windows": test_windows,
-        "seed": seed,
-        "noise": noise,
-        "task_params_given": task_params is not None,
-        "masscart": masscart,
-        "theta_threshold_deg": theta_threshold_deg,
-        "n": info.n,
-        "m": info.m,
-        "generation_seconds": elapsed,
-    }
-    return finish_dataset(d, system_spec(system), config, path)
+    # one writer of `path` at a time, from before the work to the rename (mako_rs._atomic)
+    with contextlib.nullcontext() if path is None else output_lock(path, "dataset"):
+        t0 = time.perf_counter()
+        d = _core.generate_dataset(
+            system, num_tasks, train_windows, val_windows, test_windows, seed_arg(seed), noise, tp,
+            masscart, theta_threshold_deg, progress,
+        )
+        elapsed = time.perf_counter() - t0
+        config = {
+            "system": system,
+            "num_tasks": int(d["task_params"].shape[0]),
+            "train_windows": train_windows,
+            "val_windows": val_windows,
+            "test_windows": test_windows,
+            "seed": seed,
+            "noise": noise,
+            "task_params_given": task_params is not None,
+            "masscart": masscart,
+            "theta_threshold_deg": theta_threshold_deg,
+            "n": info.n,
+            "m": info.m,
+            "generation_seconds": elapsed,
+        }
+        return finish_dataset(d, system_spec(system), config, path)
 
 
 def finish_dataset(d: dict[str, Any], spec: SystemSpec, config: dict[str, Any],
@@ -94,14 +98,11 @@ def finish_dataset(d: dict[str, Any], spec: SystemSpec, config: dict[str, Any],
         window=np.array(_core.WINDOW, dtype=np.int64),
     )
     if path is not None:
-        # Written next to the target and renamed: an interrupted write never leaves a
-        # truncated file under the final name.
-        tmp = path.with_name(path.name + ".partial.npz")
-        try:
+        # Written under a name unique to this process next to the target and renamed, under
+        # the target's lock: an interrupted write never leaves a truncated file under the
+        # final name, and two writers never share a temporary file.
+        with output_lock(path, "dataset"), atomic_file(path, suffix=".npz") as tmp:
             np.savez(tmp, **d)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
     return d
 
 

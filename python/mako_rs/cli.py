@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -86,8 +87,10 @@ def _prepare_out(out: Path, force: bool) -> None:
     if out.is_dir() and any(out.glob("**/report.md")) and not force:
         raise MakoError(f"--out {out}: already holds results (report.md); use --force to overwrite or "
                         "choose another --out")
-    try:
-        ensure_writable_dir(out)
+    try:  # probed beside it: the results folder itself is only ever replaced whole (mako_rs._atomic)
+        ensure_writable_dir(out.absolute().parent)
+        if out.is_dir() and not os.access(out, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied", str(out))
     except OSError as e:
         raise OSError(e.errno, f"cannot write results: {e.strerror}", str(out)) from None
 
@@ -154,8 +157,7 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from mako_rs.evaluation import EvaluationInterrupted, evaluate_many
-    from mako_rs.report import write_results
+    from mako_rs._atomic import output_lock
 
     if args.config and not args.system and not args.plant:  # the system the config names
         from mako_rs.evaluation import load_config_file
@@ -180,6 +182,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
         c.resolved_system()  # a bad --plant reference: one line, before any file is written
         _check_settings(c.system, args.settings)
     _prepare_out(out_root, args.force)
+    per_system = len(systems) > 1 or args.out_per_system
+    with contextlib.ExitStack() as locks:
+        # one writer at a time, before any work: --out and each system's folder in it
+        locks.enter_context(output_lock(out_root, "results folder"))
+        if per_system:
+            for c in cfgs:
+                locks.enter_context(output_lock(out_root / c.system, "results folder"))
+        return _run_eval(args, cfgs, out_root, per_system)
+
+
+def _run_eval(args: argparse.Namespace, cfgs: list[Any], out_root: Path, per_system: bool) -> int:
+    from mako_rs.evaluation import EvaluationInterrupted, evaluate_many
+    from mako_rs.report import write_results
+
     plots = _plots_available(not args.no_plots)
     interrupted = None
     with warnings.catch_warnings():
@@ -188,15 +204,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
             evs = evaluate_many(cfgs, progress=not args.no_progress)
         except EvaluationInterrupted as e:
             evs, interrupted = e.partial, e
+    written = []
     for ev in evs:
         system = ev["config"]["system"]
-        out = out_root / system if len(systems) > 1 or args.out_per_system else out_root
+        out = out_root / system if per_system else out_root
+        # each folder replaced as a whole (mako_rs._atomic); an interrupted run's episodes
+        # beside the earlier results (OUT.interrupted-<time>) when the folder held some
         report = write_results(ev, out, plots=plots and interrupted is None, force=args.force)
+        written.append(report.parent)
         print(f"{system}: report written to {report}")
         _print_summary(ev)
     if interrupted is not None:
+        where = ", ".join(str(w) for w in written) if written else str(out_root)
         print(f"mako: interrupted: {interrupted.done} of {interrupted.total} runs finished; "
-              f"their episodes are in {out_root}", file=sys.stderr)
+              f"their episodes are in {where}", file=sys.stderr)
         return 130
     return 0
 

@@ -3,6 +3,7 @@ Markdown report with the cumulative-cost table (mean ± std per setting and meth
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -52,28 +53,82 @@ def write_csv(path: str | os.PathLike[str], rows: list[dict[str, Any]]) -> None:
     tmp.replace(path)
 
 
-def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool = True, force: bool = False) -> Path:
+# The entries an evaluation writes into its folder: on a rerun these are replaced as a whole;
+# anything else in the folder (another command's subfolder) is carried over (mako_rs._atomic).
+RESULT_FILES = frozenset({"config.json", "episodes.csv", "episodes.json", "summary.csv", "trajectories.npz",
+                          "report.md", "stage_costs.png", "cumulative_costs.png", "inputs.png",
+                          "prediction_error.png", ".mako-write-test"})
+
+
+def is_result_file(name: str) -> bool:
+    return name in RESULT_FILES or name.endswith(".tmp")
+
+
+def new_run_id() -> str:
+    """A run's id, in config.json and report.md: files that belong together carry the same."""
+    import time
+    import uuid
+
+    return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:8]
+
+
+def interrupted_folder(out: Path) -> Path:
+    """Where an interrupted run's partial results go when ``out`` holds a finished run's:
+    ``OUT.interrupted-<UTC time>`` beside it (never mixed with the earlier run's files)."""
+    import time
+
+    base = out.absolute().with_name(f"{out.name}.interrupted-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
+    p, k = base, 1
+    while p.exists():
+        p, k = base.with_name(f"{base.name}-{k}"), k + 1
+    return p
+
+
+def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool = True, force: bool = False,
+                  lock: bool = True) -> Path:
     """Write everything into ``out`` (a str or path); returns the report path. A folder that
     already holds results (a ``report.md``) is refused unless ``force=True``, as the CLI
-    refuses it without ``--force``."""
+    refuses it without ``--force``.
+
+    The folder is replaced as a whole (written into a hidden staging folder beside it and
+    swapped into place at the end, under a lock that keeps a second writer out): whatever
+    stops the process, a reader finds the complete earlier results or the complete new ones.
+    An interrupted evaluation's finished episodes go into ``out`` when it held no results,
+    else into ``OUT.interrupted-<time>`` beside it, leaving the earlier results as they are.
+    ``lock=False`` for a caller that owns the folder's name already (a sweep's private
+    temporary cell folder): no lock file beside it."""
+    from mako_rs._atomic import output_lock, staged_folder
+
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a directory")
-    if (out / "report.md").exists() and not force:
+    interrupted = any(not eps for per in ev["results"].values() for eps in per)
+    if interrupted and (out / "report.md").exists():
+        out = interrupted_folder(out)
+    elif (out / "report.md").exists() and not force:
         raise ConfigError(f"{out}: already holds results (report.md); pass force=True to overwrite or choose "
                           "another folder")
-    out.mkdir(parents=True, exist_ok=True)
+    with (output_lock(out, "results folder") if lock else contextlib.nullcontext()), \
+            staged_folder(out, is_result_file) as stage:
+        name = _write_into(ev, stage, plots and not interrupted, interrupted)
+    return out / name
+
+
+def _write_into(ev: dict[str, Any], out: Path, plots: bool, interrupted: bool) -> str:
+    """Every result file into the (staging) folder ``out``; the report's file name."""
+    run_id = new_run_id()
     (out / "config.json").write_text(json.dumps(
-        {"config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2, default=_json_default))
+        {"run_id": run_id, "config": ev["config"], "x0": ev["x0"], "models": ev["models"]}, indent=2,
+        default=_json_default))
     episodes = episode_rows(ev)
     write_csv(out / "episodes.csv", episodes)
     (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default))
-    if any(not eps for per in ev["results"].values() for eps in per):
+    if interrupted:
         # An interrupted evaluation: the finished runs' episodes, no tables.
-        report = out / "report.md"
-        report.write_text(f"# mako evaluation: {ev['config']['system']} (interrupted)\n\n"
-                          f"{len(episodes)} finished episodes in `episodes.csv`; rerun for the tables.\n")
-        return report
+        (out / "report.md").write_text(f"# mako evaluation: {ev['config']['system']} (interrupted)\n\n"
+                                       f"{len(episodes)} finished episodes in `episodes.csv`; rerun for the "
+                                       f"tables.\n\nRun id `{run_id}`.\n")
+        return "report.md"
     summary = summarize(ev)
     write_csv(out / "summary.csv", summary)
     arrays: dict[str, np.ndarray] = {}
@@ -88,9 +143,8 @@ def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool =
         from mako_rs import plotting
 
         figures = plotting.all_figures(ev, summary, out)
-    report = out / "report.md"
-    report.write_text(_markdown(ev, summary, figures))
-    return report
+    (out / "report.md").write_text(_markdown(ev, summary, figures, run_id))
+    return "report.md"
 
 
 def _stack(seqs: list[np.ndarray]) -> np.ndarray:
@@ -173,7 +227,8 @@ def _noise(cfg: dict[str, Any]) -> str:
     return "as the plant's step function has it" if noise is None else "on" if noise else "off"
 
 
-def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[tuple[str, str]]) -> str:
+def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[tuple[str, str]],
+              run_id: str = "") -> str:
     cfg = ev["config"]
     methods = list(ev["results"])
     lines = [
@@ -256,4 +311,6 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
     lines += ["", ("Files: `summary.csv` (per setting and method), `episodes.csv`/`episodes.json` "
               "(per episode), `trajectories.npz` (stage costs, inputs, step times), `config.json` "
               "(full configuration, seeds, initial states).")]
+    if run_id:
+        lines += ["", f"Run id `{run_id}` (the same in `config.json`: these files belong together)."]
     return "\n".join(lines) + "\n"

@@ -83,7 +83,7 @@ class CellStore:
         tmp = self.root / f".tmp-{cell.name}-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         try:
-            write_results(ev, tmp, plots=False)
+            write_results(ev, tmp, plots=False, lock=False)  # tmp is this process's own name
             record = {"format": CELL_FORMAT, "version": CELL_VERSION, "id": cell.id, "name": cell.name,
                       "values": cell.values, "config": cell.config, "model_sha": cell.model_sha,
                       "engine": cell.engine, "files": {f: sha256_file(tmp / f) for f in CHECKED_FILES},
