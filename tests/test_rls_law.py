@@ -185,3 +185,15 @@ def test_shipped_models_carry_their_data_range() -> None:
     far = mk.SystemSpec(**{**spec.to_dict(), "x_ref": [50.0, 0.0, 0.0, 0.0]})
     with pytest.warns(OutOfDataRangeWarning, match="set point"):
         mk.Controller(mk.pretrained("cartpole"), far)
+
+
+def test_measurement_noise_on_a_shipped_system_needs_no_model_argument() -> None:
+    """Baselines alone under measurement noise (σ relative to the MAKO model's x_std) take the
+    shipped model's scales (issue 28: it asked for models={'mako': path})."""
+    from mako_rs.evaluation import EvalConfig, evaluate
+
+    ev = evaluate(EvalConfig("cartpole", methods=("edmdc_rls",), settings=[(0.1, 0.5)], episodes=1, steps=5,
+                             method_options={"edmdc_rls": {"train_windows": 300}},
+                             scenario={"name": "measurement_noise", "sigma": 0.05}), progress=False)
+    (ep,) = ev["results"]["edmdc_rls"][0]
+    assert np.isfinite(ep["total_cost"])

@@ -387,7 +387,7 @@ class _Plan:
         needs_cost = sys_.cost is None and not sys_.shipped
         needs_scale = "measurement_noise" in json.dumps(cfg.scenario)  # σ is relative to x_std
         if not kinds and (needs_cost or needs_scale):
-            if not cfg.models.get("mako"):
+            if not cfg.models.get("mako") and not sys_.shipped:  # a shipped system has its shipped model
                 why = "no cost(x, u)" if needs_cost else "measurement noise relative to the states' scales"
                 raise ConfigError(f"{sys_.name}: {why} needs a MAKO model (models={{'mako': path}})")
             kinds = ["mako"]
