@@ -217,7 +217,7 @@ def test_ctrl_c_keeps_the_old_results_whole_and_the_partial_ones_apart(tmp_path)
     assert "(interrupted)" in (q / "report.md").read_text() and str(q) in text
     assert json.loads((q / "config.json").read_text())["config"]["seed"] == 2
     assert json.loads((q / "episodes.json").read_text())
-    assert not [q for q in tmp_path.iterdir() if ".staging-" in q.name or ".old-" in q.name]
+    assert sorted(q.name for q in tmp_path.iterdir() if q.name.startswith(".")) == [".R.lock"]  # no leftovers
 
 
 # ------------------------------------------------------------------ the helper itself, in process

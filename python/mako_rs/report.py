@@ -104,7 +104,7 @@ def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool =
         raise ConfigError(f"{out}: exists and is not a directory")
     interrupted = any(not eps for per in ev["results"].values() for eps in per)
     if interrupted and (out / "report.md").exists():
-        out = interrupted_folder(out)
+        out, lock = interrupted_folder(out), False  # a fresh name, found under the lock of `out`
     elif (out / "report.md").exists() and not force:
         raise ConfigError(f"{out}: already holds results (report.md); pass force=True to overwrite or choose "
                           "another folder")
