@@ -204,8 +204,12 @@ def pool(a: argparse.Namespace) -> None:
     for f in folders:
         recs = {p.stem: json.loads(p.read_text()) for p in sorted(f.glob("*.json"))}
         e = next(iter(recs.values()))["episodes"]
-        # runs here first; a published record only for a method not run here (same episodes)
-        ordered = [*recs.values(), *(_published(system, e).values() if clean else [])]
+        # runs here first; a published record only for a method not run here (same episodes),
+        # and MAKO's published rows only where this folder ran the shipped models
+        shipped = all("mako_rs/models/" in m for r in recs.values() for m in r.get("models", []))
+        published = [r for r in (_published(system, e).values() if clean else [])
+                     if shipped or not r["variant"].startswith("mako")]
+        ordered = [*recs.values(), *published]
         for rec in ordered:
             name = rec["variant"].split(":")[0].replace(" (published)", "")
             if name in pooled and pooled[name]["_from"] == str(f):

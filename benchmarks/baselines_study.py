@@ -42,7 +42,6 @@ from typing import Any
 
 import mako_rs as mk
 import numpy as np
-from study_common import run_tables_parser
 from mako_rs.evaluation import (
     EvalConfig,
     collapsed,
@@ -52,6 +51,7 @@ from mako_rs.evaluation import (
     method_label,
     regulation_threshold,
 )
+from study_common import run_tables_parser
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "baselines"
 MAKO_METHODS = ("mako_robust", "mako", "mako_frozen")

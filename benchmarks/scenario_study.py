@@ -52,7 +52,6 @@ from typing import Any
 import mako_rs as mk
 import numpy as np
 import study_common
-from study_common import run_tables_parser
 from mako_rs.evaluation import (
     EvalConfig,
     collapsed,
@@ -63,6 +62,7 @@ from mako_rs.evaluation import (
     regulation_threshold,
     reregulation_steps,
 )
+from study_common import run_tables_parser
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "scenarios"
 MAKO = ("mako", "mako_robust", "mako_frozen")
@@ -160,7 +160,7 @@ def _save(system: str, part: str, rows: list[dict[str, Any]], wall: float, extra
     print(f"{system} {part}: {len(rows)} rows, wall {wall:.0f} s -> {OUT / f'{system}_{part}.json'}", flush=True)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def lifted_noise(model_path: str, system: str, sigma: float, n_states: int = 2000) -> float:
     """Median ‖ψ(x̄ + v̄) − ψ(x̄)‖ over dataset states x̄ (normalized), v̄ ~ N(0, σ² I); once
     per model (it does not depend on c)."""
