@@ -83,6 +83,7 @@ class SystemSpec:
     prior_samples: float | None = None
     prior_ridge: float | None = None
     covariance_reset: float | None = None
+    leakage: float | None = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -104,7 +105,8 @@ class SystemSpec:
                     raise ConfigError(f"SystemSpec {key} must be a list of names, got a str")
                 raw[key] = [str(s) for s in raw[key]]
         for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
-                    "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge", "covariance_reset"):
+                    "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge", "covariance_reset",
+                    "leakage"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])

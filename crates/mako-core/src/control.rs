@@ -365,7 +365,8 @@ impl Controller {
             })?;
             let pz = model.lifted_dim();
             let rc = cfg.options.rls_config()?;
-            let rls = Rls::new(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, rc.forgetting, rc.reset_ratio)?;
+            let rls =
+                Rls::with_leakage(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, rc.forgetting, rc.reset_ratio, rc.leakage)?;
             (pz, l.a.clone(), l.b.clone(), rls.c().to_vec(), Estimator::Rls(rls))
         } else {
             let (a0, b0, c0) = model.mean_operators();

@@ -201,6 +201,9 @@ options! {
     /// r ≥ 0 of the `rls` law (0 = off): reset its covariance to the prior when the short
     /// average of the one-step state error exceeds r × its long average (a change).
     covariance_reset: f64 = 0.0,
+    /// σ ∈ [0, 1) of the `rls` law (0 = off): a leak of the operators toward the offline fit
+    /// at every step (`rls::RlsConfig::leakage`).
+    leakage: f64 = 0.0,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
@@ -260,6 +263,7 @@ impl ControllerOptions {
             prior_samples: self.prior_samples,
             prior_ridge: self.prior_ridge,
             reset_ratio: self.covariance_reset,
+            leakage: self.leakage,
         };
         c.validate()?;
         Ok(c)

@@ -54,6 +54,10 @@ pub struct RlsConfig {
     /// one-step state error exceeds r × its long average: after a converged estimate meets a
     /// change (a parameter step, a new regime), P is small and the law would re-learn slowly.
     pub reset_ratio: f64,
+    /// σ ∈ [0, 1) (0 = off): before each update Θ ← Θ − σ(Θ − Θ_0), a leak toward the offline
+    /// fit Θ_0 (the σ-modification of adaptive control): directions the closed loop no
+    /// longer excites drift back to the global fit instead of keeping what a past regime taught.
+    pub leakage: f64,
 }
 
 /// Time constants (steps) of the change detector's short and long error averages.
@@ -71,6 +75,9 @@ impl RlsConfig {
         }
         if !(self.prior_ridge.is_finite() && self.prior_ridge >= 0.0) {
             return Err(bad("prior_ridge", self.prior_ridge, "must be finite and >= 0"));
+        }
+        if !(self.leakage.is_finite() && (0.0..1.0).contains(&self.leakage)) {
+            return Err(bad("leakage", self.leakage, "must satisfy 0 <= leakage < 1 (0 = off)"));
         }
         if !(self.reset_ratio.is_finite() && self.reset_ratio >= 0.0) {
             return Err(bad("covariance_reset", self.reset_ratio, "must be finite and >= 0 (0 = off)"));
@@ -129,6 +136,9 @@ pub struct Rls {
     n: usize,
     forgetting: f64,
     reset_ratio: f64,
+    leakage: f64,
+    a0: Vec<f64>,
+    b0: Vec<f64>,
     fast: f64,
     slow: f64,
     seen: u32,
@@ -149,6 +159,21 @@ impl Rls {
     /// Start from A_z (p×p), B_z (p×m) and the prior P_0 ((p+m)², from [`prior_covariance`]);
     /// C_z = [I_n 0 0]. The constant's row of A_z must be e_pᵀ and of B_z zero.
     pub fn new(n: usize, m: usize, a: &[f64], b: &[f64], cov0: Vec<f64>, forgetting: f64, reset_ratio: f64) -> Result<Self> {
+        Self::with_leakage(n, m, a, b, cov0, forgetting, reset_ratio, 0.0)
+    }
+
+    /// [`Rls::new`] with a leak σ toward the starting operators (see [`RlsConfig::leakage`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_leakage(
+        n: usize,
+        m: usize,
+        a: &[f64],
+        b: &[f64],
+        cov0: Vec<f64>,
+        forgetting: f64,
+        reset_ratio: f64,
+        leakage: f64,
+    ) -> Result<Self> {
         let p = b.len() / m.max(1);
         let q = p + m;
         let shape = |what: &str, v: &[f64], want: usize, desc: String| -> Result<()> {
@@ -178,6 +203,9 @@ impl Rls {
             n,
             forgetting,
             reset_ratio,
+            leakage,
+            a0: a.to_vec(),
+            b0: b.to_vec(),
             fast: 0.0,
             slow: 0.0,
             seen: 0,
@@ -263,6 +291,12 @@ impl Rls {
             return info;
         }
         let inv_d = 1.0 / d;
+        if self.leakage > 0.0 {
+            // Θ ← Θ − σ(Θ − Θ_0) (the constant's row equals Θ_0's and stays)
+            let s = self.leakage;
+            self.a.iter_mut().zip(&self.a0).for_each(|(v, v0)| *v -= s * (*v - v0));
+            self.b.iter_mut().zip(&self.b0).for_each(|(v, v0)| *v -= s * (*v - v0));
+        }
         // Θ ← Θ + e πᵀ/d (rows 0..p−1; the constant's error is 0)
         for i in 0..p - 1 {
             let s = self.e[i] * inv_d;
@@ -312,7 +346,7 @@ mod tests {
     use super::*;
 
     fn cfg() -> RlsConfig {
-        RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0, reset_ratio: 0.0 }
+        RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0, reset_ratio: 0.0, leakage: 0.0 }
     }
 
     #[test]
@@ -404,5 +438,20 @@ mod detector_tests {
         assert_eq!(resets_off, 0);
         assert!(resets_on >= 1, "the step was not detected");
         assert!(err_on < err_off, "re-learning must be faster with the reset: {err_on} vs {err_off}");
+    }
+
+    #[test]
+    fn leakage_pulls_the_operators_back_to_the_fit() {
+        let a0 = vec![0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let mut cov0 = vec![0.0; 16];
+        (0..4).for_each(|i| cov0[i * 4 + i] = 1.0);
+        let mut rls = Rls::with_leakage(1, 1, &a0, &[0.0; 3], cov0, 1.0, 0.0, 0.5).unwrap();
+        let moved = vec![0.9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        rls.restart(&moved, &[0.0; 3]);
+        // a regressor of zeros and the constant carries no information on the first entry
+        rls.update(&[0.0, 0.0, 1.0], &[0.0], &[0.0, 0.0, 1.0]);
+        assert!((rls.a()[0] - 0.7).abs() < 1e-12, "halfway back to 0.5: {}", rls.a()[0]);
+        assert_eq!(&rls.a()[6..], &[0.0, 0.0, 1.0]);
+        assert!(RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0, reset_ratio: 0.0, leakage: 1.0 }.validate().is_err());
     }
 }
