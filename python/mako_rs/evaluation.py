@@ -252,11 +252,17 @@ def _baseline(method: str, system: System, cfg: EvalConfig) -> Any:
     return _policy_factory(BASELINES[method], method)(system, cfg)
 
 
+def param_count(system: System) -> int | None:
+    """The system's number of parameters: its ``param_names``, else the length of its
+    training range; None when neither is known."""
+    return len(system.param_names) or (len(system.train_low) if system.train_low is not None else None)
+
+
 def check_settings(system: System, settings: Any) -> None:
     """Every setting has the system's number of parameters (its ``param_names``, else the
     length of its training range; not checked when neither is known): a ConfigError
     naming the count otherwise."""
-    p = len(system.param_names) or (len(system.train_low) if system.train_low is not None else None)
+    p = param_count(system)
     for s in settings:
         if p is not None and len(s) != p:
             known = f" ({', '.join(system.param_names)})" if system.param_names else " (the length of its training range)"
@@ -277,7 +283,91 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
         raise ConfigError("no method selected")
     settings = cfg.resolved_settings(system)  # the fields' own types and ranges: EvalConfig.__post_init__
     check_settings(system, settings)
+    check_scenario(system, cfg.scenario)
+    check_memory(cfg, system, len(settings))
     warn_out_of_range(system.name, system.param_names, system.train_low, system.train_high, settings)
+
+
+_SCENARIO_KEYS = {"param_step": ("to", "at"), "param_drift": ("to",), "measurement_noise": ("sigma",),
+                  "cold_start": (), "input_disturbance": ("offset", "at")}
+
+
+def check_scenario(system: System, scenario: Any) -> None:
+    """The scenario's fields (docs/spec.md §7.2) against the system, before any work: names,
+    keys, numbers, ``at`` in [0, 1], ``to`` of the system's parameter count, ``offset`` of
+    its input count (or one value); the core checks the same again when it runs."""
+    if scenario is None:
+        return
+    tables = scenario if isinstance(scenario, (list, tuple)) else [scenario]
+    p = param_count(system)
+    for t in tables:
+        if not isinstance(t, dict) or not isinstance(t.get("name"), str):
+            raise ConfigError(f"scenario: each scenario is a table {{name = \"param_step\", ...}}, got {t!r}")
+        name = t["name"]
+        if name not in _SCENARIO_KEYS:
+            raise ConfigError(f"scenario {name}: unknown scenario; valid: {', '.join(_SCENARIO_KEYS)}")
+        allowed = _SCENARIO_KEYS[name]
+        extra = [k for k in t if k != "name" and k not in allowed]
+        if extra:
+            raise ConfigError(f"scenario {name}: unknown key `{extra[0]}`; valid: {', '.join(allowed)}")
+        for key in allowed:
+            if key not in t:
+                if key == "at" and name == "input_disturbance":
+                    continue
+                raise ConfigError(f"scenario {name}: needs `{key}`")
+            v = t[key]
+            vals = list(v) if isinstance(v, (list, tuple)) and key in ("to", "offset") else [v]
+            if not vals or not all(isinstance(x, numbers.Real) and not isinstance(x, bool) and np.isfinite(x)
+                                   for x in vals):
+                form = "a number or a list of finite numbers" if key in ("to", "offset") else "a finite number"
+                raise ConfigError(f"scenario {name}: `{key}` must be {form}, got {v!r}")
+            if key == "at" and not 0.0 <= float(v) <= 1.0:
+                raise ConfigError(f"scenario {name}: `at` = {v} must lie in [0, 1] (a fraction of the episode)")
+            if key == "sigma" and float(v) < 0.0:
+                raise ConfigError(f"scenario {name}: `sigma` = {v} must be >= 0")
+            if key == "to" and p is not None and len(vals) != p:
+                known = f" ({', '.join(system.param_names)})" if system.param_names else ""
+                raise ConfigError(f"scenario {name}: `to` has {len(vals)} values, the plant ({system.name}) has {p} "
+                                  f"parameters{known}")
+            if key == "offset" and len(vals) not in (1, system.m):
+                raise ConfigError(f"scenario {name}: `offset` has {len(vals)} values, the plant ({system.name}) has "
+                                  f"{system.m} inputs (or give one value for all)")
+
+
+# what one step of one episode keeps until the results are written: the state, input,
+# cost, time and parameter rows (f64 each) and the controller's step report (about 160
+# bytes: solver statuses, iterations, the adaptation's and guard's values, five timings)
+STEP_REPORT_BYTES = 160
+
+
+def step_record_bytes(system: System) -> int:
+    return 8 * (system.n + system.m + 2 + (param_count(system) or 0)) + STEP_REPORT_BYTES
+
+
+def available_bytes() -> float | None:
+    """MemAvailable from /proc/meminfo (the dataset generator's figure); None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            line = next(ln for ln in f if ln.startswith("MemAvailable:"))
+        return float(line.split()[1]) * 1024.0
+    except (OSError, StopIteration, ValueError, IndexError):
+        return None
+
+
+def check_memory(cfg: EvalConfig, system: System, n_settings: int) -> None:
+    """Refuse, before any work, a run whose episodes would not fit in the available memory
+    (steps × episodes × settings × methods × the per-step record), with the figure, as the
+    dataset generator does."""
+    steps = cfg.steps if cfg.steps is not None else (_episode_len(system.shipped) if system.shipped else None)
+    avail = available_bytes()
+    if steps is None or avail is None:
+        return
+    need = float(steps) * cfg.episodes * n_settings * len(cfg.methods) * step_record_bytes(system)
+    if need > avail:
+        gib = 1024.0 ** 3
+        raise ConfigError(f"evaluation: {steps} steps × {cfg.episodes} episodes × {n_settings} settings × "
+                          f"{len(cfg.methods)} methods would need about {need / gib:.1f} GiB of memory, "
+                          f"{avail / gib:.1f} GiB are available (lower steps or episodes)")
 
 
 def warn_out_of_range(name: str, param_names: Any, low: Any, high: Any, settings: Any) -> None:
@@ -577,16 +667,27 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     token = _core.CancelToken()  # this evaluation's runs; ``cancel`` (maybe shared) is polled
     workers = WorkerPool()
 
-    def run(pi: int, task: tuple[str, int, int]) -> list[dict[str, Any]]:
+    def run(pi: int, task: tuple[str, int, int], tok: Any = token) -> list[dict[str, Any]]:
         if (pi, task[0]) in remote:
-            return workers.run((remote[(pi, task[0])], task[0], task[2]), token)
-        return plans[pi].run(task, token)
+            return workers.run((remote[(pi, task[0])], task[0], task[2]), tok)
+        return plans[pi].run(task, tok)
 
-    pool = ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
-    futures = {pool.submit(run, pi, t): (pi, t) for pi, t in tasks}
+    # One worker with a Python part and no worker process: the runs go on the calling
+    # thread, where Ctrl-C reaches a user's blocking callback (time.sleep, I/O) at once, as
+    # in collect_dataset; a worker thread never sees the signal and would only stop at the
+    # next control step. ``cancel`` stops the in-flight run there directly.
+    serial = threads == 1 and local_python and not remote
+    pool = None if serial else ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
+    futures = {} if pool is None else {pool.submit(run, pi, t): (pi, t) for pi, t in tasks}
     done = 0
     pending = set(futures)
     try:
+        for pi, t in tasks if serial else ():
+            if cancel is not None and cancel.cancelled:
+                raise KeyboardInterrupt
+            plans[pi].results[t[0]][t[2]].extend(run(pi, t, token if cancel is None else cancel))
+            done += 1
+            bar.update(1)
         while pending:
             finished, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
             for fut in finished:
@@ -601,14 +702,16 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
         # their next control step (through the token: worker threads never see the signal; a
         # worker process is killed); an interrupt keeps the finished runs.
         token.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         workers.close(kill=True)
         bar.close()
         if isinstance(e, KeyboardInterrupt):
             raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
                                         done, len(tasks)) from None
         raise
-    pool.shutdown()
+    if pool is not None:
+        pool.shutdown()
     workers.close()
     bar.close()
     wall = time.perf_counter() - t0

@@ -57,7 +57,11 @@ fn read_vec(py: Python<'_>, v: &Bound<'_, PyAny>, out: &mut [f64], what: &str, s
     }
     let arr = (|| -> PyResult<Vec<f64>> {
         let np = py.import("numpy")?;
-        let a = np.call_method1("asarray", (v, "float64"))?;
+        // not numbers (e.g. ["a", "b"]): the ShapeError collect_dataset gives for the same
+        let a = np.call_method1("asarray", (v, "float64")).map_err(|e| {
+            let kind = v.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+            ShapeError::new_err(format!("{what} returned {kind}, not a numeric array ({})", e.value(py)))
+        })?;
         let shape: Vec<usize> = a.getattr("shape")?.extract()?;
         if shape.len() > 1 && shape.iter().filter(|&&d| d != 1).count() > 1 {
             return Err(ShapeError::new_err(format!("{what} returned shape {shape:?}, expected ({},)", out.len())));
@@ -173,6 +177,11 @@ impl Policy for PyPolicy<'_, '_> {
         check_signals(self.py, self.stash)?;
         let r = self.obj.call_method1("step", (PyArray1::from_slice(self.py, x),)).map_err(|e| stash_err(self.stash, e))?;
         read_vec(self.py, &r, u, "policy step(x)", self.stash)?;
+        // a non-finite input ends the episode as `diverged`, as a non-finite state does
+        // (the plant would otherwise clip an inf to its box and record it)
+        if let Some(index) = u.iter().position(|v| !v.is_finite()) {
+            return Err(MakoError::NonFinite { what: "policy step(x) input".into(), index });
+        }
         Ok(None)
     }
 }
