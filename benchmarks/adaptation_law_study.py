@@ -58,8 +58,7 @@ def parse_variant(v: str) -> tuple[str, str, dict[str, Any]]:
 def scenario_of(system: str, name: str, setting: Any) -> Any:
     if name == "none":
         return None
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from scenario_study import scenario
+    from scenario_study import scenario  # this script's folder is on sys.path
 
     return scenario(system, name, setting)
 
@@ -157,6 +156,15 @@ def _ratio_row(rec: dict[str, Any], ref: list[list[float | None]]) -> dict[str, 
             "worst": float(np.nanmax(per)), "worse": int(sum(p > 1.0 for p in per)), "settings": len(per)}
 
 
+def _table_row(label: str, rec: dict[str, Any], ref: list[list[float | None]]) -> str:
+    """``| label | median | mean | worst | worse / settings | collapsed / episodes |``."""
+    r = _ratio_row(rec, ref)
+    col = sum(sum(c) for c in rec["collapsed"])
+    n = sum(len(c) for c in rec["collapsed"])
+    return (f"| {label} | {r['median']:.3f} | {r['mean']:.3f} | {r['worst']:.3f} | {r['worse']} / {r['settings']} | "
+            f"{col} / {n} |")
+
+
 def tables(a: argparse.Namespace) -> None:
     out = Path(a.out)
     for sysdir in sorted(p for p in out.iterdir() if p.is_dir()):
@@ -183,11 +191,7 @@ def tables(a: argparse.Namespace) -> None:
                     ref = frozen["cost"]
                 else:
                     continue
-                r = _ratio_row(rec, ref)
-                col = sum(sum(c) for c in rec["collapsed"])
-                n = sum(len(c) for c in rec["collapsed"])
-                print(f"| {rec['variant']} | {r['median']:.3f} | {r['mean']:.3f} | {r['worst']:.3f} | "
-                      f"{r['worse']} / {r['settings']} | {col} / {n} | {rec['t_median_ms']:.2f} / {rec['t_p99_ms']:.2f} |")
+                print(f"{_table_row(rec['variant'], rec, ref)} {rec['t_median_ms']:.2f} / {rec['t_p99_ms']:.2f} |")
 
 
 def pool(a: argparse.Namespace) -> None:
@@ -236,11 +240,7 @@ def pool(a: argparse.Namespace) -> None:
     for name, rec in sorted(pooled.items()):
         if name.startswith("nmpc"):
             continue
-        r = _ratio_row(rec, ref_cost)
-        col = sum(sum(c) for c in rec["collapsed"])
-        n = sum(len(c) for c in rec["collapsed"])
-        print(f"| {name} | {r['median']:.3f} | {r['mean']:.3f} | {r['worst']:.3f} | {r['worse']} / {r['settings']} | "
-              f"{col} / {n} |")
+        print(_table_row(name, rec, ref_cost))
 
 
 def main() -> None:

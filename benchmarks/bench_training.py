@@ -20,11 +20,11 @@ import argparse
 import copy
 import math
 import os
-import platform
 import statistics
 import time
 
 import torch
+from bench_step import cpu_name  # the same machine line as the step benchmark
 from mako_train import config as mcfg
 from mako_train import trainer as mtrainer
 from mako_train.data import Batch, per_task_batch
@@ -36,17 +36,6 @@ SHAPES = {  # n, m, N (SPEC §1, §2)
     "reactor_separator": (9, 3, 20),
 }
 H_WINDOW = 16
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def batches(n: int, m: int, num_tasks: int, b: int, count: int, seed: int) -> list[Batch]:

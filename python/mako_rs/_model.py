@@ -197,6 +197,26 @@ def pretrained(system: str, kind: str = "mako") -> KoopmanModel:
     return KoopmanModel.load(pretrained_path(system, kind))
 
 
+def read_model_file(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]:
+    """A model file's safetensors header (a dict, ``__metadata__`` included) and its tensor
+    bytes, for the writers that rewrite a file (:func:`write_model_file`)."""
+    import struct
+
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise MakoIOError(f"{p}: cannot read the model file: {e}") from None
+    if len(data) < 8:
+        raise ConfigError(f"{p}: not a safetensors file")
+    (hlen,) = struct.unpack("<Q", data[:8])
+    try:
+        header = json.loads(data[8:8 + hlen])
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: not a safetensors header: {e}") from None
+    return header, data[8 + hlen:]
+
+
 def write_model_file(out: str | os.PathLike[str], payload: bytes) -> None:
     """Write the bytes of a model file to ``out`` atomically (a temporary file unique to
     this process beside it, then a rename), after the engine has loaded them: a file that

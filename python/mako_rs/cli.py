@@ -353,7 +353,6 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_lift(args: argparse.Namespace) -> int:
     """mako lift MODEL [--data D] [--ridge R] [--out O]: the rls law's lifted model (mako_rs.lifted)."""
-    import mako_rs as mk
     from mako_rs import lifted
     from mako_rs._model import KoopmanModel
     from mako_rs.exceptions import ConfigError
@@ -364,14 +363,11 @@ def cmd_lift(args: argparse.Namespace) -> int:
         data: Any = args.data
         info["data"] = os.path.abspath(args.data)
     elif model.system in SYSTEMS:
-        from mako_rs._plant import system_info
-
-        tasks = system_info(model.system).num_tasks
-        print(f"mako lift: generating {model.system} data ({tasks} tasks, 5000 training windows each, seed 0)",
-              file=sys.stderr)
-        data = mk.generate_dataset(model.system, num_tasks=tasks, seed=0, train_windows=5000, val_windows=500,
-                                   test_windows=16, progress=False)
-        info["data"] = {"generated": model.system, "num_tasks": tasks, "train_windows": 5000, "seed": 0}
+        print(f"mako lift: generating {model.system} data ({lifted.TRAIN_WINDOWS} training windows per task, "
+              "seed 0)", file=sys.stderr)
+        data = lifted.default_dataset(model.system)
+        info["data"] = {"generated": model.system, "num_tasks": len(data["task_params"]),
+                        "train_windows": lifted.TRAIN_WINDOWS, "seed": 0}
     else:
         raise ConfigError(f"{model.system} is not a shipped system: give its dataset (--data)")
     fit = lifted.fit(model, data, args.ridge, args.center)

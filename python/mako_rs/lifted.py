@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs._model import KoopmanModel, write_model_file
+from mako_rs._model import KoopmanModel, read_model_file, write_model_file
 from mako_rs.exceptions import ConfigError, MakoIOError
 
 RIDGES = (1e-8, 1e-6, 1e-4, 1e-2)
@@ -88,6 +88,24 @@ def rollout_error(A: np.ndarray, B: np.ndarray, C: np.ndarray, d: Any, xbar: Cal
             g = g @ A.T + ub[w0 + t] @ B.T
             err += float(np.mean((g @ C.T - xb[w0 + t + 1]) ** 2))
     return err / (win - 1) if np.isfinite(err) else float("inf")
+
+
+# The default fit data of a shipped system (the lifted model's and EDMDc-RLS's): SPEC §2's
+# tasks, a tenth of its windows (5e4-1e5 pairs for at most 269 regressors, a few seconds).
+TRAIN_WINDOWS = 5000
+
+
+def default_dataset(system: str, train_windows: int = TRAIN_WINDOWS, num_tasks: int | None = None,
+                    seed: int = 0, **plant: Any) -> dict[str, Any]:
+    """The fit data of a shipped ``system``: ``num_tasks`` (default SPEC §2's) tasks of
+    ``train_windows`` training windows, a tenth as many validation windows (at least 200),
+    seed 0, generated in memory; ``plant``: the generator's plant options (masscart, ...)."""
+    from mako_rs._dataset import generate_dataset
+    from mako_rs._plant import system_info
+
+    tasks = num_tasks or system_info(system).num_tasks
+    return generate_dataset(system, num_tasks=tasks, seed=seed, train_windows=train_windows,
+                            val_windows=max(train_windows // 10, 200), test_windows=16, progress=False, **plant)
 
 
 @dataclass(frozen=True)
@@ -192,15 +210,8 @@ def write(path: str | os.PathLike[str], result: RidgeFit, info: dict[str, Any] |
     """Write ``result`` into the model file ``path`` (or a copy at ``dst``): the ``lifted.*``
     tensors (replacing any there) and the ``lifted`` metadata; every other tensor's bytes are
     copied verbatim; atomic, and the engine must load the result."""
-    p = Path(path)
-    out = p if dst is None else Path(dst)
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise MakoIOError(f"{p}: cannot read the model file: {e}") from None
-    (hlen,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8:8 + hlen])
-    body = data[8 + hlen:]
+    out = Path(path) if dst is None else Path(dst)
+    header, body = read_model_file(path)
     meta = header.pop("__metadata__", {})
     kept = sorted(((k, v) for k, v in header.items() if not k.startswith("lifted.")),
                   key=lambda kv: kv[1]["data_offsets"][0])

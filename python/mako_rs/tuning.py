@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 
 from mako_rs._diagnose import user_stacklevel
-from mako_rs._model import KoopmanModel, write_model_file
+from mako_rs._model import KoopmanModel, read_model_file, write_model_file
 from mako_rs._system import SystemSpec
-from mako_rs.exceptions import ConfigError, MakoIOError
+from mako_rs.exceptions import ConfigError
 
 METADATA_KEY = "adaptation_tuning"
 # The options a tuning may set (controller option names).
@@ -356,20 +356,9 @@ def rewrite_metadata(path: str | os.PathLike[str], update: Callable[[dict[str, s
     """Apply ``update`` to a model file's metadata (a dict of strings, changed in place) and
     write the file to ``dst`` (default: ``path`` itself): only the safetensors header is
     rewritten, the tensors are copied verbatim, atomically, and the engine must load the result."""
-    p = Path(path)
-    out = p if dst is None else Path(dst)
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise MakoIOError(f"{p}: cannot read the model file: {e}") from None
-    if len(data) < 8:
-        raise ConfigError(f"{p}: not a safetensors file")
-    (hlen,) = struct.unpack("<Q", data[:8])
-    try:
-        header = json.loads(data[8:8 + hlen])
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{p}: not a safetensors header: {e}") from None
+    out = Path(path) if dst is None else Path(dst)
+    header, body = read_model_file(path)
     update(header.setdefault("__metadata__", {}))
     text = json.dumps(header, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
-    write_model_file(out, struct.pack("<Q", len(text)) + text + data[8 + hlen:])
+    write_model_file(out, struct.pack("<Q", len(text)) + text + body)

@@ -55,6 +55,18 @@ def linears(seq: nn.Sequential) -> list[nn.Linear]:
     return [mod for mod in seq if isinstance(mod, nn.Linear)]
 
 
+def _rollout_loop(g0: torch.Tensor, Bu: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
+    """g_{t+1} = A g_t + (Bu)_t for t = 0..T−1, stacked (G, b, T, h): the reference recursion
+    (one ``baddbmm`` per step), also the forward of :class:`LinearRollout`."""
+    At = A.transpose(1, 2)
+    g = g0
+    gs = []
+    for t in range(Bu.shape[2]):
+        g = torch.baddbmm(Bu[:, :, t], g, At)
+        gs.append(g)
+    return torch.stack(gs, dim=2)
+
+
 class LinearRollout(torch.autograd.Function):
     """g_1..g_T (G,b,T,h) of g_{t+1} = A g_t + Bu_t, row form g_{t+1} = g_t Aᵀ + Bu_t.
 
@@ -67,13 +79,7 @@ class LinearRollout(torch.autograd.Function):
     def forward(  # type: ignore[override]
         ctx, g0: torch.Tensor, Bu: torch.Tensor, A: torch.Tensor
     ) -> torch.Tensor:
-        At = A.transpose(1, 2)
-        g = g0
-        gs = []
-        for t in range(Bu.shape[2]):
-            g = torch.baddbmm(Bu[:, :, t], g, At)
-            gs.append(g)
-        out = torch.stack(gs, dim=2)
+        out = _rollout_loop(g0, Bu, A)
         ctx.save_for_backward(g0, out, A)
         return out
 
@@ -161,13 +167,7 @@ class KoopmanBase(nn.Module):
         if fast:
             G = LinearRollout.apply(g0, Bu, A)
         else:
-            At = A.transpose(1, 2)
-            g = g0
-            gs = []
-            for t in range(u.shape[2]):
-                g = torch.baddbmm(Bu[:, :, t], g, At)
-                gs.append(g)
-            G = torch.stack(gs, dim=2)
+            G = _rollout_loop(g0, Bu, A)
         xhat = torch.einsum("gbth,gnh->gbtn", G, C)
         return G, xhat
 

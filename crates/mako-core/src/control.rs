@@ -53,7 +53,7 @@ impl Estimator {
     fn restart(&mut self, a0: &[f64], b0: &[f64], c0: &[f64]) {
         match self {
             Estimator::Lms(a) => a.set_operators(a0, b0, c0).expect("mean operators have the adapter's shapes"),
-            Estimator::Rls(r) => r.restart(a0, b0),
+            Estimator::Rls(r) => r.restart(), // back to its own starting (fitted) operators
         }
     }
 }
@@ -365,8 +365,7 @@ impl Controller {
             })?;
             let pz = model.lifted_dim();
             let rc = cfg.options.rls_config()?;
-            let rls =
-                Rls::with_leakage(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, rc.forgetting, rc.reset_ratio, rc.leakage)?;
+            let rls = Rls::new(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, &rc)?;
             (pz, l.a.clone(), l.b.clone(), rls.c().to_vec(), Estimator::Rls(rls))
         } else {
             let (a0, b0, c0) = model.mean_operators();

@@ -156,24 +156,11 @@ pub struct Rls {
 }
 
 impl Rls {
-    /// Start from A_z (p×p), B_z (p×m) and the prior P_0 ((p+m)², from [`prior_covariance`]);
+    /// Start from A_z (p×p), B_z (p×m) and the prior P_0 ((p+m)², from [`prior_covariance`]),
+    /// with `cfg`'s forgetting, change detector and leakage (its prior fields built `cov0`);
     /// C_z = [I_n 0 0]. The constant's row of A_z must be e_pᵀ and of B_z zero.
-    pub fn new(n: usize, m: usize, a: &[f64], b: &[f64], cov0: Vec<f64>, forgetting: f64, reset_ratio: f64) -> Result<Self> {
-        Self::with_leakage(n, m, a, b, cov0, forgetting, reset_ratio, 0.0)
-    }
-
-    /// [`Rls::new`] with a leak σ toward the starting operators (see [`RlsConfig::leakage`]).
-    #[allow(clippy::too_many_arguments)]
-    pub fn with_leakage(
-        n: usize,
-        m: usize,
-        a: &[f64],
-        b: &[f64],
-        cov0: Vec<f64>,
-        forgetting: f64,
-        reset_ratio: f64,
-        leakage: f64,
-    ) -> Result<Self> {
+    pub fn new(n: usize, m: usize, a: &[f64], b: &[f64], cov0: Vec<f64>, cfg: &RlsConfig) -> Result<Self> {
+        cfg.validate()?;
         let p = b.len() / m.max(1);
         let q = p + m;
         let shape = |what: &str, v: &[f64], want: usize, desc: String| -> Result<()> {
@@ -201,9 +188,9 @@ impl Rls {
             p,
             m,
             n,
-            forgetting,
-            reset_ratio,
-            leakage,
+            forgetting: cfg.forgetting,
+            reset_ratio: cfg.reset_ratio,
+            leakage: cfg.leakage,
             a0: a.to_vec(),
             b0: b.to_vec(),
             fast: 0.0,
@@ -223,12 +210,18 @@ impl Rls {
         })
     }
 
-    /// Back to the given operators and the prior covariance.
-    pub fn restart(&mut self, a: &[f64], b: &[f64]) {
-        self.a.copy_from_slice(a);
-        self.b.copy_from_slice(b);
+    /// Back to the starting operators and the prior covariance.
+    pub fn restart(&mut self) {
+        self.a.copy_from_slice(&self.a0);
+        self.b.copy_from_slice(&self.b0);
         self.cov.copy_from_slice(&self.cov0);
         self.restart_detector();
+    }
+
+    /// Overwrite the current operators (the covariance is kept); shapes as at construction.
+    pub fn set_operators(&mut self, a: &[f64], b: &[f64]) {
+        self.a.copy_from_slice(a);
+        self.b.copy_from_slice(b);
     }
 
     fn restart_detector(&mut self) {
@@ -345,7 +338,7 @@ impl Rls {
 mod tests {
     use super::*;
 
-    fn cfg() -> RlsConfig {
+    pub(super) fn cfg() -> RlsConfig {
         RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0, reset_ratio: 0.0, leakage: 0.0 }
     }
 
@@ -373,7 +366,7 @@ mod tests {
         for i in 0..q {
             cov0[i * q + i] = 1e6;
         }
-        let mut rls = Rls::new(n, m, &a0, &b0, cov0, 1.0, 0.0).unwrap();
+        let mut rls = Rls::new(n, m, &a0, &b0, cov0, &cfg()).unwrap();
         let mut x: f64 = 0.3;
         for k in 0..40 {
             let u = ((k * 7919) % 13) as f64 / 6.0 - 1.0;
@@ -393,9 +386,15 @@ mod tests {
     #[test]
     fn non_finite_transitions_are_skipped() {
         let a0 = vec![0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
-        let mut rls =
-            Rls::new(1, 1, &a0, &[0.0; 3], vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0], 0.99, 0.0)
-                .unwrap();
+        let mut rls = Rls::new(
+            1,
+            1,
+            &a0,
+            &[0.0; 3],
+            vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            &RlsConfig { forgetting: 0.99, ..cfg() },
+        )
+        .unwrap();
         let before = rls.a().to_vec();
         let info = rls.update(&[f64::NAN, 0.0, 1.0], &[0.0], &[1.0, 1.0, 1.0]);
         assert!(!info.updated_psi);
@@ -418,7 +417,8 @@ mod detector_tests {
             let q = 4;
             let mut cov0 = vec![0.0; q * q];
             (0..q).for_each(|i| cov0[i * q + i] = 10.0);
-            let mut rls = Rls::new(1, 1, &a0, &[0.0; 3], cov0, 0.999, ratio).unwrap();
+            let mut rls =
+                Rls::new(1, 1, &a0, &[0.0; 3], cov0, &RlsConfig { forgetting: 0.999, reset_ratio: ratio, ..super::tests::cfg() }).unwrap();
             let mut x: f64 = 0.5;
             let mut err_after = 0.0;
             for k in 0..1200 {
@@ -445,13 +445,13 @@ mod detector_tests {
         let a0 = vec![0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
         let mut cov0 = vec![0.0; 16];
         (0..4).for_each(|i| cov0[i * 4 + i] = 1.0);
-        let mut rls = Rls::with_leakage(1, 1, &a0, &[0.0; 3], cov0, 1.0, 0.0, 0.5).unwrap();
+        let mut rls = Rls::new(1, 1, &a0, &[0.0; 3], cov0, &RlsConfig { leakage: 0.5, ..super::tests::cfg() }).unwrap();
         let moved = vec![0.9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
-        rls.restart(&moved, &[0.0; 3]);
+        rls.set_operators(&moved, &[0.0; 3]);
         // a regressor of zeros and the constant carries no information on the first entry
         rls.update(&[0.0, 0.0, 1.0], &[0.0], &[0.0, 0.0, 1.0]);
         assert!((rls.a()[0] - 0.7).abs() < 1e-12, "halfway back to 0.5: {}", rls.a()[0]);
         assert_eq!(&rls.a()[6..], &[0.0, 0.0, 1.0]);
-        assert!(RlsConfig { forgetting: 1.0, prior_samples: 1.0, prior_ridge: 0.0, reset_ratio: 0.0, leakage: 1.0 }.validate().is_err());
+        assert!(RlsConfig { leakage: 1.0, ..super::tests::cfg() }.validate().is_err());
     }
 }

@@ -77,7 +77,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs.baselines._problem import Problem, problem
-from mako_rs.lifted import RIDGES, features, ridge_fit
+from mako_rs.lifted import RIDGES, TRAIN_WINDOWS, default_dataset, features, ridge_fit
 
 METHOD = "edmdc_rls"
 __all__ = ["RIDGES", "edmdc_rls", "fit", "fitted", "lift", "lift_dim"]
@@ -86,7 +86,6 @@ OWN_OPTIONS = ("data", "train_windows", "num_tasks", "seed", "ridge", "forgettin
 DICTIONARIES = ("monomials", "mako")
 FORGETTING = 0.995
 PRIOR_SAMPLES = 10.0
-TRAIN_WINDOWS = 5000
 
 _FITS: dict[Any, Fit] = {}
 _FITS_LOCK = threading.Lock()
@@ -178,10 +177,8 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
                 if got != pb.system:
                     raise ValueError(f"{METHOD}: {data} is a {got} dataset, not {pb.system}")
             else:
-                val = max(train_windows // 10, 200)
-                d = mk.generate_dataset(pb.system, num_tasks=num_tasks, seed=seed, train_windows=train_windows,
-                                        val_windows=val, test_windows=16, masscart=pb.masscart,
-                                        theta_threshold_deg=pb.theta_threshold_deg, progress=False)
+                d = default_dataset(pb.system, train_windows, num_tasks, seed, masscart=pb.masscart,
+                                    theta_threshold_deg=pb.theta_threshold_deg)
             _FITS[key] = fit(d, pb, opts.get("ridge"), prior_samples, lifter,
                              None if prior_ridge is None else float(prior_ridge))
         return _FITS[key]
