@@ -38,6 +38,10 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # the lead of issue 27: EDMDc-RLS with the dictionary [x̄; g(x̄); 1], prior ridge 1e-2
     "lifted": ("edmdc_rls", {"dictionary": "mako", "prior_ridge": 1e-2}),
     "lifted_p0": ("edmdc_rls", {"dictionary": "mako"}),
+    # the reactor's MPC with a weight w on the (unweighted) temperatures: keeps the plan out
+    # of the hot region the lifted model extrapolates into (runaway episodes)
+    "mako_rls_noq": ("mako_rls", {"q": [1.0, 1.0, 0.0] * 3}),  # the reactor before rls_q
+    **{f"rls_qT{w}": ("mako_rls", {"q": [1.0, 1.0, float(w)] * 3}) for w in ("0.01", "0.1", "1", "3", "10")},
 }
 
 

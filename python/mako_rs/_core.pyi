@@ -162,7 +162,8 @@ class ControllerConfig:
                  guard_window: float | None = None, tol_gap: float | None = None,
                  tol_feas: float | None = None, forgetting: float | None = None,
                  prior_samples: float | None = None, prior_ridge: float | None = None,
-                 covariance_reset: float | None = None, leakage: float | None = None) -> Self: ...
+                 covariance_reset: float | None = None, leakage: float | None = None,
+                 rls_q: list[float] | None = None) -> Self: ...
     def to_dict(self) -> dict[str, Any]: ...
 
 @final

@@ -16,7 +16,7 @@ from mako_rs import _core
 from mako_rs.exceptions import ConfigError, InvalidParameterError, NonFiniteError, ShapeError
 
 _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
-            "r": "input_dim", "u_ref": "input_dim"}
+            "r": "input_dim", "u_ref": "input_dim", "rls_q": "state_dim"}
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,7 @@ class SystemSpec:
     prior_ridge: float | None = None
     covariance_reset: float | None = None
     leakage: float | None = None
+    rls_q: Any = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -96,6 +97,8 @@ class SystemSpec:
             raw[key] = int(v)
         if not isinstance(raw["name"], str):
             raise ConfigError(f"SystemSpec name must be a str, got {raw['name']!r}")
+        if raw["rls_q"] is not None and np.size(raw["rls_q"]) == 0:
+            raw["rls_q"] = None  # empty: the rls law's MPC uses q
         for key, dim_key in _VECTORS.items():
             if raw[key] is not None:
                 raw[key] = _vector(raw[key], key, raw[dim_key])

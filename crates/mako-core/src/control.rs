@@ -134,6 +134,9 @@ impl ControllerConfig {
         let mut options = spec.options.clone();
         if adaptation == Adaptation::Rls {
             options.terminal = crate::mpc::TerminalMode::SoftOnly;
+            if !options.rls_q.is_empty() {
+                options.q = options.rls_q.clone();
+            }
         }
         ControllerConfig { adaptation, options }
     }
@@ -592,6 +595,27 @@ mod tests {
         let mut explicit = cfg.clone();
         explicit.apply_json(serde_json::json!({"terminal": "hard_then_soft"}).as_object().unwrap()).unwrap();
         assert_eq!(explicit.options.terminal, crate::mpc::TerminalMode::HardThenSoft);
+    }
+
+    #[test]
+    fn rls_uses_its_own_state_weights_where_the_spec_gives_them() {
+        let rls = ControllerConfig::for_system(System::ReactorSeparator, Adaptation::Rls);
+        assert_eq!(rls.options.q, vec![1.0; 9]);
+        let robust = ControllerConfig::for_system(System::ReactorSeparator, Adaptation::Robust);
+        assert_eq!(robust.options.q, System::ReactorSeparator.control_spec().options.q);
+        assert_ne!(robust.options.q, rls.options.q);
+        // an explicit q wins; a plant without rls_q keeps its q
+        let mut explicit = rls.clone();
+        explicit.apply_json(serde_json::json!({"q": vec![2.0; 9]}).as_object().unwrap()).unwrap();
+        assert_eq!(explicit.options.q, vec![2.0; 9]);
+        let grn = ControllerConfig::for_system(System::Grn, Adaptation::Rls);
+        assert_eq!(grn.options.q, System::Grn.control_spec().options.q);
+        // a wrong length or a negative weight is refused by the spec's rules
+        let mut spec = System::Grn.control_spec();
+        spec.options.rls_q = vec![1.0; 2];
+        assert!(spec.validate().is_err());
+        spec.options.rls_q = vec![-1.0; 6];
+        assert!(spec.validate().is_err());
     }
 
     #[test]

@@ -204,6 +204,12 @@ options! {
     /// σ ∈ [0, 1) of the `rls` law (0 = off): a leak of the operators toward the offline fit
     /// at every step (`rls::RlsConfig::leakage`).
     leakage: f64 = 0.0,
+    /// Diag Q of the `rls` law's MPC (length n; empty: `q`). The law's lifted model is fitted
+    /// on the training data and extrapolates badly outside it; weighting states the cost
+    /// leaves free (the reactor's temperatures) keeps the plan where the model was fitted.
+    /// The shipped reactor sets it (`System::control_spec`); the evaluation's cost is the
+    /// plant's either way (docs/studies/adaptation_law.md).
+    rls_q: Vec<f64> = Vec::new(),
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).

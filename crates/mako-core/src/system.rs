@@ -96,6 +96,13 @@ impl SystemSpec {
                 return Err(out_of_range(format!("system spec {what}[{i}]"), w[i], "is negative (weights are >= 0)"));
             }
         }
+        if !o.rls_q.is_empty() {
+            check_len("spec.rls_q", &o.rls_q, n)?;
+            check_finite("spec.rls_q", &o.rls_q)?;
+            if let Some(i) = o.rls_q.iter().position(|&v| v < 0.0) {
+                return Err(out_of_range(format!("system spec rls_q[{i}]"), o.rls_q[i], "is negative (weights are >= 0)"));
+            }
+        }
         if let Some(u) = &self.u_ref {
             check_len("spec.u_ref", u, m)?;
             check_finite("spec.u_ref", u)?;
@@ -264,6 +271,13 @@ impl System {
                 eps_v,
                 end_weight,
                 terminal: TerminalMode::HardThenSoft,
+                rls_q: match self {
+                    // the temperatures weighted like the fractions: without it the rls law's
+                    // plan heats into a region past the training data where its lifted model
+                    // says heat makes product (runaway episodes; the study's rls_qT rows)
+                    System::ReactorSeparator => vec![1.0; 9],
+                    _ => Vec::new(),
+                },
                 ..base.options.clone()
             },
             state_names: names(&info.state_names),
