@@ -6,6 +6,11 @@ SYSTEM ?= cartpole
 STAMP := $(VENV)/.deps-stamp
 RUNTIME_STAMP := $(VENV)/.runtime-stamp
 DOCS_STAMP := $(VENV)/.docs-stamp
+# PyTorch's own index for torch alone, e.g. https://download.pytorch.org/whl/cpu for its CPU
+# build on a machine without a GPU (docs/install.md). Empty: torch comes from PyPI with the
+# training package, as in CI.
+TORCH_INDEX ?=
+TORCH_PIN := $(shell sed -n 's/^ *"\(torch==[^"]*\)".*/\1/p' training/pyproject.toml)
 
 .PHONY: own-system setup build demo docs test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
 
@@ -25,6 +30,7 @@ $(DOCS_STAMP): $(RUNTIME_STAMP) requirements-docs.txt
 # Everything for the tests: dev tools, doc tools and the training package (with its pinned torch).
 $(STAMP): $(RUNTIME_STAMP) $(DOCS_STAMP) pyproject.toml training/pyproject.toml requirements-dev.txt
 	$(PIP) install -q -r requirements-dev.txt
+	$(if $(TORCH_INDEX),$(PIP) install -q --index-url $(TORCH_INDEX) "$(TORCH_PIN)")
 	$(PIP) install -q -e ./training
 	touch $(STAMP)
 
@@ -87,9 +93,8 @@ clean:
 # seed 0; DeSKO: nominal parameters only, as many windows as MAKO gets in total, seed 1),
 # then the quick preset, seed 0. Takes ~15 min on 2 idle cores. The adaptation options: the
 # GRN's are tuned in closed loop (mako tune, recorded in the file); the cartpole and the reactor
-# keep the paper's hand-chosen ones (--tune none): tuned, the cartpole was 1 % cheaper but 3.6x
-# dearer under measurement noise, the reactor's median 8 % lower but its mean 40 % higher
-# (docs/results.md, "Since issue 16: tuned adaptation options").
+# keep the paper's hand-chosen ones (--tune none), for the reasons measured in docs/results.md,
+# "Tuned adaptation options for the shipped GRN".
 PRESET ?= quick
 # shell: $$tune for system $$s (the closed-loop tuning is adopted for the GRN only)
 TUNE_OF_S = tune=none; [ $$s = grn ] && tune=closed-loop
