@@ -6,6 +6,9 @@ site_description: Meta-adaptive Koopman operators for learning-based adaptive MP
 docs_dir: docs
 site_dir: site
 strict: true
+# A link to a heading or a figure's anchor that does not exist fails the strict build too.
+validation:
+  anchors: warn
 
 theme:
   name: material
@@ -48,27 +51,36 @@ plugins:
 
 nav:
   - Home: index.md
-  - Guides:
-      - Specification: spec.md
-      - Glossary: glossary.md
-      - Model format: model_format.md
-      - Dataset format: dataset_format.md
+  - Use it:
+      - Install: install.md
+      - Get started: getting_started.md
+      - Your own system: own_system.md
+      - When adaptation hurts: adaptation.md
+      - Scenarios: scenarios.md
+      - Baselines: baselines.md
       - Sweeps:
           - sweeps.md
           - The eps x alpha sweep: sweeps/eps_alpha/report.md
           - Its tables: sweeps/eps_alpha/tables.md
-      - Results:
-          - results.md
-          - Cartpole: results/cartpole/report.md
-          - GRN: results/grn/report.md
-          - Reactor-separator: results/reactor_separator/report.md
-      - Scenarios: scenarios.md
       - Performance: performance.md
-      - Studies:
-          - Adaptation on any plant: studies/adaptation_any_plant.md
-          - Encoder L2: studies/l2.md
-          - The robust law: studies/robust_law.md
-          - The adaptation law (least squares): studies/adaptation_law.md
+  - Results:
+      - Numbers: numbers.md
+      - results.md
+      - Cartpole: results/cartpole/report.md
+      - GRN: results/grn/report.md
+      - Reactor-separator: results/reactor_separator/report.md
+  - Studies:
+      - Adaptation on any plant: studies/adaptation_any_plant.md
+      - The guard: studies/guard.md
+      - Encoder L2: studies/l2.md
+      - The robust law: studies/robust_law.md
+      - The adaptation law (least squares): studies/adaptation_law.md
+  - Reference:
+      - Specification: spec.md
+      - Glossary: glossary.md
+      - Model format: model_format.md
+      - Dataset format: dataset_format.md
+      - Code layout: layout.md
   - API reference:
       - reference/index.md
       - Plants and systems: reference/plants.md

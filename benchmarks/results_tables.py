@@ -15,6 +15,8 @@ import mako_rs as mk
 import numpy as np
 from mako_rs.evaluation import METHOD_LABELS, REGULATION_THRESHOLD
 
+KIND_LABELS = {"mako": "MAKO", "desko": "DeSKO-style"}
+
 
 def main() -> None:
     root = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/results")
@@ -50,9 +52,10 @@ def system_table(path: Path) -> None:
     names = mk.system_info(s).param_names
     k = max(len(v) for v in seeds.values())
     thr = REGULATION_THRESHOLD[s]
-    print(f"### {path.parent.name}: cumulative cost, median [mean] over {cfg['episodes']} episodes × {k} "
-          f"models (training seeds {seeds}); tail stage cost median; ✗ = not regulated (median tail ≥ {thr:g}); "
-          "(c: collapsed episodes)\n")
+    kinds = "; ".join(f"{KIND_LABELS.get(kind, kind)} {', '.join(str(x) for x in v)}" for kind, v in seeds.items())
+    print(f"### {path.parent.name}: cumulative cost per setting\n")
+    print(f"Median [mean] over {cfg['episodes']} episodes × {k} models (training seeds: {kinds}); tail stage "
+          f"cost median; ✗ = not regulated (median tail ≥ {thr:g}); (c: collapsed episodes)\n")
     print("| setting | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |")
     print("|---|" + "---|" * len(methods))
     by = {(r["method"], int(r["setting"])): r for r in rows}

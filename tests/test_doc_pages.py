@@ -48,9 +48,18 @@ def test_the_numbers_page_is_what_the_script_writes_from_the_records():
         "docs/numbers.md is not what the records give now: run python benchmarks/numbers_page.py"
 
 
+def _sections(text: str) -> set[str]:
+    """The anchors of a page's headings (Python-Markdown's slugs): a link to a section of the
+    numbers page is not a quoted figure."""
+    return {re.sub(r"[-\s]+", "-", re.sub(r"[^\w\s-]", "", h).strip().lower())
+            for h in re.findall(r"^#+ (.+)$", text, re.M)}
+
+
 def test_a_quoted_figure_is_the_figure_on_the_numbers_page():
-    figures = _figures(NUMBERS.read_text())
-    quotes = [(page, text, key) for page, body in _pages().items() for text, key in QUOTE.findall(body)]
+    text = NUMBERS.read_text()
+    figures, sections = _figures(text), _sections(text)
+    quotes = [(page, text, key) for page, body in _pages().items() for text, key in QUOTE.findall(body)
+              if key not in sections]
     assert len(quotes) >= 20 and len({p for p, _, _ in quotes}) >= 6  # the pages do quote it
     wrong = [f"{page}: [{text}] -> #{key}: " + (f"the numbers page says {figures[key]!r}" if key in figures
                                                    else "no such figure")
@@ -63,7 +72,8 @@ def test_no_page_copies_a_figure_of_the_numbers_page_without_quoting_it():
     copies = []
     for page, body in _pages().items():
         bare = QUOTE.sub("", body)
-        copies += [f"{page}: {value!r} (#{key})" for key, value in figures.items() if value in bare]
+        copies += [f"{page}: {value!r} (#{key})" for key, value in figures.items()
+                   if re.search(rf"(?<![\w.]){re.escape(value)}(?!\w)", bare)]
     assert not copies, "link these to docs/numbers.md instead of copying them:\n" + "\n".join(copies)
 
 
