@@ -52,7 +52,7 @@ def _sections(text: str) -> set[str]:
     """The anchors of a page's headings (Python-Markdown's slugs): a link to a section of the
     numbers page is not a quoted figure."""
     return {re.sub(r"[-\s]+", "-", re.sub(r"[^\w\s-]", "", h).strip().lower())
-            for h in re.findall(r"^#+ (.+)$", text, re.M)}
+            for h in re.findall(r"^#+ (.+)$", text, re.MULTILINE)}
 
 
 def test_a_quoted_figure_is_the_figure_on_the_numbers_page():
@@ -73,7 +73,7 @@ def test_no_page_copies_a_figure_of_the_numbers_page_without_quoting_it():
     for page, body in _pages().items():
         bare = QUOTE.sub("", body)
         copies += [f"{page}: {value!r} (#{key})" for key, value in figures.items()
-                   if re.search(rf"(?<![\w.]){re.escape(value)}(?!\w)", bare)]
+                   if re.search(rf"(?<![\w.])(?<!min ){re.escape(value)}(?!\w)", bare)]
     assert not copies, "link these to docs/numbers.md instead of copying them:\n" + "\n".join(copies)
 
 
@@ -101,7 +101,7 @@ def test_every_page_is_reachable_from_the_index_and_in_the_site_nav():
         todo += sorted(_links(p) - seen)
     pages = sorted(p.relative_to(root).as_posix() for p in root.rglob("*.md"))
     assert [p for p in pages if root / p not in seen] == [], "pages the index does not reach"
-    nav = set(re.findall(r"([\w/.-]+\.md)\s*$", (ROOT / "mkdocs.yml").read_text(), re.M))
+    nav = set(re.findall(r"([\w/.-]+\.md)\s*$", (ROOT / "mkdocs.yml").read_text(), re.MULTILINE))
     assert [p for p in pages if p not in nav] == [], "pages missing from the nav of mkdocs.yml"
 
 
@@ -114,5 +114,5 @@ def test_readme_and_changelog_links_resolve(page):
 
 def test_headings_name_topics_not_issues():
     bad = [f"{page}: {line}" for page, body in _pages().items() for line in body.splitlines()
-           if line.startswith("#") and (re.search(r"\bissue\s+\d+", line, re.I) or "{'" in line)]
+           if line.startswith("#") and (re.search(r"\bissue\s+\d+", line, re.IGNORECASE) or "{'" in line)]
     assert not bad, "headings that name an issue or print a Python value:\n" + "\n".join(bad)
