@@ -64,8 +64,8 @@ nav:
           - Its tables: sweeps/eps_alpha/tables.md
       - Performance: performance.md
   - Results:
-      - Numbers: numbers.md
       - results.md
+      - Numbers: numbers.md
       - Cartpole: results/cartpole/report.md
       - GRN: results/grn/report.md
       - Reactor-separator: results/reactor_separator/report.md
