@@ -46,9 +46,11 @@ def lock_path(target: str | os.PathLike[str]) -> Path:
 
 
 @contextlib.contextmanager
-def output_lock(target: str | os.PathLike[str], what: str = "output") -> Iterator[Path]:
+def output_lock(target: str | os.PathLike[str], what: str = "output", wait: bool = False) -> Iterator[Path]:
     """Hold the advisory lock of ``target`` (creating its parent folder); a second holder
-    in another process gets :class:`OutputBusyError` naming this process's PID."""
+    in another process gets :class:`OutputBusyError` naming this process's PID, or with
+    ``wait`` waits for it (for a short write that several processes share, such as a
+    sweep's report)."""
     lp = lock_path(target)
     key = str(lp)
     if key in _held:
@@ -64,8 +66,11 @@ def output_lock(target: str | os.PathLike[str], what: str = "output") -> Iterato
     except OSError as e:
         raise MakoIOError(e.errno, f"cannot write here: {e.strerror}", str(e.filename or lp.parent)) from None
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as e:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except BaseException as e:
+        if not isinstance(e, OSError):  # Ctrl-C while waiting
+            os.close(fd)
+            raise
         holder = _read_pid(fd)
         os.close(fd)
         if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):

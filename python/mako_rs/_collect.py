@@ -25,7 +25,7 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg
-from mako_rs._dataset import finish_dataset, writable_npz
+from mako_rs._dataset import dataset_lock, finish_dataset, writable_npz
 from mako_rs._plant import reset_caller
 from mako_rs._progress import progress_bar
 from mako_rs._system import SystemSpec
@@ -131,75 +131,76 @@ def collect_dataset(
             raise ConfigError(f"{name} must be callable, got {fn!r}")
     reset = reset_caller(reset)  # reset(theta, rng); the older reset(rng, theta) warns
     path = None if out is None else writable_npz(out)
-    n, m = spec.state_dim, spec.input_dim
-    lo, hi = np.asarray(spec.u_low), np.asarray(spec.u_high)
-    # One probe call of each callable before the long work: a wrong shape or a NaN is
-    # reported now, not after minutes.
-    probe = np.random.default_rng([seed, 2**32])
-    x = state_vector(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
-    state_vector(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
+    with dataset_lock(path):  # before any work: a second writer of `out` fails at once
+        n, m = spec.state_dim, spec.input_dim
+        lo, hi = np.asarray(spec.u_low), np.asarray(spec.u_high)
+        # One probe call of each callable before the long work: a wrong shape or a NaN is
+        # reported now, not after minutes.
+        probe = np.random.default_rng([seed, 2**32])
+        x = state_vector(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
+        state_vector(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
 
-    targets = (int(train_windows), int(val_windows), int(test_windows))
-    limit = max_attempts or 1000 + 10 * sum(targets)
-    xs_all: list[np.ndarray] = []
-    us_all: list[np.ndarray] = []
-    ep_task: list[int] = []
-    ep_split: list[int] = []
-    ep_take: list[int] = []
-    bar = progress_bar(sum(targets) * len(tp), f"{spec.name} dataset", progress, unit="window")
-    t0 = time.perf_counter()
-    steps = 0
-    try:
-        for task, theta in enumerate(tp):
-            input_rng = np.random.default_rng([seed, task, 0])
-            plant_rng = np.random.default_rng([seed, task, 1])
-            attempts = 0
-            for split, target in enumerate(targets):
-                have = 0
-                while have < target:
-                    attempts += 1
-                    if attempts > limit:
-                        raise DatasetError(
-                            f"task {task}: {attempts - 1} episodes and still short of windows; episodes keep "
-                            f"ending (done) before {WINDOW} states")
-                    who = f"task {task} episode {len(ep_task)}"
-                    x = state_vector(reset(theta.copy(), plant_rng), n, f"reset(theta, rng) ({who})")
-                    U = input_rng.uniform(lo, hi, size=(episode_len, m))
-                    X = np.empty((episode_len + 1, n))
-                    X[0] = x
-                    length = 1
-                    for k in range(episode_len):
-                        x = state_vector(step(x, U[k].copy(), theta.copy(), plant_rng), n,
-                                   f"step(x, u, theta, rng) ({who}, step {k})")
-                        X[length] = x
-                        length += 1
-                        if done is not None and done(x):
-                            break
-                    steps += length - 1
-                    if length < WINDOW:
-                        continue
-                    take = min(length - WINDOW + 1, target - have)
-                    xs_all.append(X[:length])
-                    us_all.append(np.vstack([U[: length - 1], np.zeros((1, m))]))
-                    ep_task.append(task)
-                    ep_split.append(split)
-                    ep_take.append(take)
-                    have += take
-                    bar.update(take)
-    finally:
-        bar.close()
-    elapsed = time.perf_counter() - t0
-    d = _core.index_episodes(np.concatenate(xs_all), np.concatenate(us_all), _starts(xs_all), ep_task,
-                             ep_split, ep_take)
-    d["task_params"] = tp
-    config = {
-        "source": "collect_dataset", "system": spec.name, "num_tasks": len(tp),
-        "train_windows": targets[0], "val_windows": targets[1], "test_windows": targets[2],
-        "episode_len": int(episode_len), "seed": seed, "early_stop": done is not None,
-        "n": n, "m": m, "steps": steps, "generation_seconds": elapsed,
-        "steps_per_second": steps / elapsed if elapsed > 0 else None,
-    }
-    return finish_dataset(d, spec, config, path)
+        targets = (int(train_windows), int(val_windows), int(test_windows))
+        limit = max_attempts or 1000 + 10 * sum(targets)
+        xs_all: list[np.ndarray] = []
+        us_all: list[np.ndarray] = []
+        ep_task: list[int] = []
+        ep_split: list[int] = []
+        ep_take: list[int] = []
+        bar = progress_bar(sum(targets) * len(tp), f"{spec.name} dataset", progress, unit="window")
+        t0 = time.perf_counter()
+        steps = 0
+        try:
+            for task, theta in enumerate(tp):
+                input_rng = np.random.default_rng([seed, task, 0])
+                plant_rng = np.random.default_rng([seed, task, 1])
+                attempts = 0
+                for split, target in enumerate(targets):
+                    have = 0
+                    while have < target:
+                        attempts += 1
+                        if attempts > limit:
+                            raise DatasetError(
+                                f"task {task}: {attempts - 1} episodes and still short of windows; episodes keep "
+                                f"ending (done) before {WINDOW} states")
+                        who = f"task {task} episode {len(ep_task)}"
+                        x = state_vector(reset(theta.copy(), plant_rng), n, f"reset(theta, rng) ({who})")
+                        U = input_rng.uniform(lo, hi, size=(episode_len, m))
+                        X = np.empty((episode_len + 1, n))
+                        X[0] = x
+                        length = 1
+                        for k in range(episode_len):
+                            x = state_vector(step(x, U[k].copy(), theta.copy(), plant_rng), n,
+                                       f"step(x, u, theta, rng) ({who}, step {k})")
+                            X[length] = x
+                            length += 1
+                            if done is not None and done(x):
+                                break
+                        steps += length - 1
+                        if length < WINDOW:
+                            continue
+                        take = min(length - WINDOW + 1, target - have)
+                        xs_all.append(X[:length])
+                        us_all.append(np.vstack([U[: length - 1], np.zeros((1, m))]))
+                        ep_task.append(task)
+                        ep_split.append(split)
+                        ep_take.append(take)
+                        have += take
+                        bar.update(take)
+        finally:
+            bar.close()
+        elapsed = time.perf_counter() - t0
+        d = _core.index_episodes(np.concatenate(xs_all), np.concatenate(us_all), _starts(xs_all), ep_task,
+                                 ep_split, ep_take)
+        d["task_params"] = tp
+        config = {
+            "source": "collect_dataset", "system": spec.name, "num_tasks": len(tp),
+            "train_windows": targets[0], "val_windows": targets[1], "test_windows": targets[2],
+            "episode_len": int(episode_len), "seed": seed, "early_stop": done is not None,
+            "n": n, "m": m, "steps": steps, "generation_seconds": elapsed,
+            "steps_per_second": steps / elapsed if elapsed > 0 else None,
+        }
+        return finish_dataset(d, spec, config, path)
 
 
 def _starts(xs: Sequence[np.ndarray]) -> list[int]:

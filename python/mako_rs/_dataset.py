@@ -59,8 +59,7 @@ def generate_dataset(
     tp = None if task_params is None else f64(task_params, "task_params", 2)
     if path is not None:
         path = writable_npz(path)
-    # one writer of `path` at a time, from before the work to the rename (mako_rs._atomic)
-    with contextlib.nullcontext() if path is None else output_lock(path, "dataset"):
+    with dataset_lock(path):
         t0 = time.perf_counter()
         d = _core.generate_dataset(
             system, num_tasks, train_windows, val_windows, test_windows, seed_arg(seed), noise, tp,
@@ -83,6 +82,13 @@ def generate_dataset(
             "generation_seconds": elapsed,
         }
         return finish_dataset(d, system_spec(system), config, path)
+
+
+def dataset_lock(path: Path | None) -> Any:
+    """One writer of the dataset file ``path`` at a time, held from before the work to the
+    rename: a second writer fails at once with OutputBusyError naming the holder's PID
+    (mako_rs._atomic); nothing to hold without a path."""
+    return contextlib.nullcontext() if path is None else output_lock(path, "dataset")
 
 
 def finish_dataset(d: dict[str, Any], spec: SystemSpec, config: dict[str, Any],

@@ -379,8 +379,25 @@ def cmd_lift(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    from mako_rs._atomic import output_lock
+
+    if args.table and Path(args.table).is_dir():
+        raise MakoError(f"--table {args.table}: is a directory (give the markdown file to write)")
+    with contextlib.ExitStack() as locks:
+        # one writer at a time, before any work: the model file (its tuning is rewritten)
+        # and the --table file
+        if not args.no_write or args.clear:
+            locks.enter_context(output_lock(args.model, "model file"))
+        if args.table:
+            locks.enter_context(output_lock(args.table, "table"))
+        return _run_tune(args)
+
+
+def _run_tune(args: argparse.Namespace) -> int:
+    from mako_rs._atomic import atomic_file
     from mako_rs._model import KoopmanModel
     from mako_rs.tuning import (
+        TuningInterrupted,
         format_table,
         plain_options,
         tune_adaptation,
@@ -400,17 +417,25 @@ def cmd_tune(args: argparse.Namespace) -> int:
               + "; the spec's defaults apply")
         return 0
     settings = None if args.settings is None else [list(s) for s in args.settings]
-    if args.replay:
-        rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
-    elif args.plant:
-        pl = load_plant(args.plant)
-        rec = tune_adaptation(model, pl["spec"], pl["step"], list(pl["resets"]), settings=settings, law=args.law,
-                              episodes=args.episodes, steps=args.steps, cost=pl["cost"], done=pl["done"],
-                              regulation_threshold=pl["threshold"], seed=args.seed, write=not args.no_write,
-                              progress=not args.no_progress)
-    else:
-        rec = tune_adaptation(model, args.system, settings=settings, law=args.law, episodes=args.episodes,
-                              steps=args.steps, seed=args.seed, write=not args.no_write, progress=not args.no_progress)
+    try:
+        if args.replay:
+            rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
+        elif args.plant:
+            pl = load_plant(args.plant)
+            rec = tune_adaptation(model, pl["spec"], pl["step"], list(pl["resets"]), settings=settings, law=args.law,
+                                  episodes=args.episodes, steps=args.steps, cost=pl["cost"], done=pl["done"],
+                                  regulation_threshold=pl["threshold"], seed=args.seed, write=not args.no_write,
+                                  progress=not args.no_progress)
+        else:
+            rec = tune_adaptation(model, args.system, settings=settings, law=args.law, episodes=args.episodes,
+                                  steps=args.steps, seed=args.seed, write=not args.no_write,
+                                  progress=not args.no_progress)
+    except TuningInterrupted as e:  # the finished candidates' scores, nothing recorded or written
+        if e.table:
+            print(format_table({"table": e.table, "chosen": None}))
+        print(f"mako: {e}; nothing recorded in {args.model}" + (f" nor written to {args.table}" if args.table else ""),
+              file=sys.stderr)
+        return 130
     table = format_table(rec)
     print(table)
     print(f"\nchosen {plain_options(rec['chosen'])} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
@@ -418,7 +443,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
           + ("" if rec["eligible"] else " -- NO candidate was as good as frozen everywhere")
           + ("" if args.no_write else f"; recorded in {args.model}"))
     if args.table:
-        Path(args.table).write_text(table + "\n")
+        with atomic_file(args.table, suffix=Path(args.table).suffix) as tmp:  # whole or absent
+            tmp.write_text(table + "\n")
     return 0
 
 

@@ -11,7 +11,7 @@ import os
 import pickle
 import time
 import warnings
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -25,6 +25,7 @@ from mako_rs._diagnose import COLLAPSE_FACTOR, user_stacklevel, warn_collapses, 
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs._plant import System, load_reference, resolve_system
 from mako_rs._progress import progress_bar
+from mako_rs._threads import DaemonPool, settle
 from mako_rs._worker import WorkerPool
 from mako_rs.exceptions import ConfigError, ShapeError, UnknownMethodError
 
@@ -677,8 +678,18 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
     # in collect_dataset; a worker thread never sees the signal and would only stop at the
     # next control step. ``cancel`` stops the in-flight run there directly.
     serial = threads == 1 and local_python and not remote
-    pool = None if serial else ThreadPoolExecutor(max_workers=threads)  # the GIL is released in Rust
+    # Daemon threads (the GIL is released in Rust): after Ctrl-C a run blocked in a user's
+    # callback is left behind (mako_rs._threads) instead of holding the process.
+    pool = None if serial else DaemonPool(threads)
     futures = {} if pool is None else {pool.submit(run, pi, t): (pi, t) for pi, t in tasks}
+    collected: set[Any] = set()
+
+    def collect(fut: Any) -> None:
+        pi, (method, _mi, si) = futures[fut]
+        collected.add(fut)
+        plans[pi].results[method][si].extend(fut.result())
+        bar.update(1)
+
     done = 0
     pending = set(futures)
     try:
@@ -691,24 +702,26 @@ def evaluate_many(cfgs: list[EvalConfig], progress: bool = True, threads: int | 
         while pending:
             finished, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
             for fut in finished:
-                pi, (method, _mi, si) = futures[fut]
-                plans[pi].results[method][si].extend(fut.result())
-                done += 1
-                bar.update(1)
+                collect(fut)
             if cancel is not None and cancel.cancelled and pending:
                 raise KeyboardInterrupt
     except BaseException as e:
         # Ctrl-C, a cancel or a failed run: drop the queued runs, stop the in-flight ones at
         # their next control step (through the token: worker threads never see the signal; a
-        # worker process is killed); an interrupt keeps the finished runs.
+        # worker process is killed) and wait for them a moment; an interrupt keeps the
+        # finished runs.
         token.cancel()
         if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(cancel_futures=True)
         workers.close(kill=True)
+        settle(futures)
         bar.close()
         if isinstance(e, KeyboardInterrupt):
+            for fut in futures:
+                if fut not in collected and fut.done() and not fut.cancelled() and fut.exception() is None:
+                    collect(fut)
             raise EvaluationInterrupted([p.result(threads, time.perf_counter() - t0) for p in plans],
-                                        done, len(tasks)) from None
+                                        done + len(collected), len(tasks)) from None
         raise
     if pool is not None:
         pool.shutdown()

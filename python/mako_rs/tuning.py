@@ -49,6 +49,18 @@ class TuningWarning(UserWarning):
     """No candidate was as good as MAKO-frozen everywhere: adaptation hurts on this model."""
 
 
+class TuningInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`tune_adaptation`: nothing was recorded. ``finished``: candidate
+    index (0 the MAKO-frozen reference) -> (median cost per setting, collapsed episodes) of
+    the candidates whose episodes all finished, of ``total``; ``table``: their score rows
+    (empty unless the reference finished)."""
+
+    def __init__(self, finished: dict[int, tuple[list[float], int]], total: int) -> None:
+        super().__init__(f"interrupted: {max(len(finished) - 1, 0)} of {total - 1} candidates scored")
+        self.finished, self.total = finished, total
+        self.table: list[dict[str, Any]] = []
+
+
 def tuned_options(model: KoopmanModel) -> dict[str, Any]:
     """The controller options a tuning recorded in ``model`` (empty for an untuned file)."""
     rec = tuning_record(model)
@@ -136,18 +148,22 @@ def _method(law: str, options: dict[str, Any]) -> str:
 
 def _medians_shipped(model: KoopmanModel, system: str, settings: list[tuple[float, ...]], opts: list[dict[str, Any]],
                      law: str, episodes: int, steps: int | None, seed: int, progress: bool) -> list[tuple[list[float], int]]:
-    from mako_rs.evaluation import EvalConfig, collapsed, evaluate_many
+    from mako_rs.evaluation import EvalConfig, EvaluationInterrupted, collapsed, evaluate_many
 
     cfgs = [EvalConfig(system=system, methods=(_method(law, o),), settings=tuple(settings), episodes=episodes,
                        steps=steps, seed=seed, method_options={_method(law, o): o} if o else {})
             for o in opts]
-    evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [model]} for _ in cfgs])
-    out = []
-    for ev in evs:
+    def medians(ev: dict[str, Any]) -> tuple[list[float], int]:
         (per,) = ev["results"].values()
-        out.append(([float(np.median([e["total_cost"] for e in eps])) for eps in per],
-                    int(sum(collapsed(system, e) for eps in per for e in eps))))
-    return out
+        return ([float(np.median([e["total_cost"] for e in eps])) for eps in per],
+                int(sum(collapsed(system, e) for eps in per for e in eps)))
+
+    try:
+        evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [model]} for _ in cfgs])
+    except EvaluationInterrupted as e:  # the candidates whose every run finished are kept
+        raise TuningInterrupted({i: medians(ev) for i, ev in enumerate(e.partial)
+                                 if all(eps for per in ev["results"].values() for eps in per)}, len(cfgs)) from None
+    return [medians(ev) for ev in evs]
 
 
 def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., Any], resets: list[Callable[..., Any]],
@@ -158,7 +174,7 @@ def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., A
     from mako_rs.evaluation import collapsed
 
     bar = progress_bar(len(opts), f"{spec.name} tuning", progress, unit="candidate")
-    out = []
+    out: list[tuple[list[float], int]] = []
     try:
         for o in opts:
             meds, col = [], 0
@@ -171,6 +187,8 @@ def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., A
                 col += int(sum(collapsed(spec.name, e, threshold) for eps in per for e in eps))
             out.append((meds, col))
             bar.update(1)
+    except KeyboardInterrupt:  # Ctrl-C (EvaluationInterrupted in a run): the candidates scored so far
+        raise TuningInterrupted(dict(enumerate(out)), len(opts)) from None
     finally:
         bar.close()
     return out
@@ -234,11 +252,18 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
         # candidate would bury the result.
         warnings.simplefilter("ignore", CollapseWarning)
         warnings.simplefilter("ignore", OutOfTrainingRangeWarning)
-        if shipped:
-            res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
-        else:
-            res = _medians_python(model, spec, step, resets, th, opts, law, episodes, steps or 200, cost, done,  # type: ignore[arg-type]
-                                  seed, regulation_threshold, progress)
+        try:
+            if shipped:
+                res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
+            else:
+                res = _medians_python(model, spec, step, resets, th, opts, law, episodes, steps or 200, cost,  # type: ignore[arg-type]
+                                      done, seed, regulation_threshold, progress)
+        except TuningInterrupted as e:
+            if 0 in e.finished:
+                done_ = sorted(i for i in e.finished if i > 0)
+                e.table = _score([cands[i - 1] for i in done_], [e.finished[i][0] for i in done_],
+                                 [e.finished[i][1] for i in done_], *e.finished[0], tolerance)[0] if done_ else []
+            raise
     (ref, ref_col), rest = res[0], res[1:]
     rows, chosen, ok = _score(cands, [r[0] for r in rest], [r[1] for r in rest], ref, ref_col, tolerance)
     record = {

@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from .config import KINDS, PRESETS, SYSTEMS, override, preset, to_dict
 
@@ -137,10 +138,22 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     assert dataset is not None and args.out is not None
 
+    stem = args.stem or f"{cfg.system}_{cfg.kind}"
+    from ._output import output_lock
+
+    try:
+        # one writer of OUT/STEM.* at a time, from before the training to the last file
+        with output_lock(args.out / stem, "training output"):
+            return _train_and_export(args, cfg, dataset, stem)
+    except OSError as e:  # busy (another mako-train writes these files) or not writable
+        where = f"{e.filename}: " if e.filename else ""
+        return _fail(f"{where}{e.strerror or e}", 1)
+
+
+def _train_and_export(args: argparse.Namespace, cfg: Any, dataset: Any, stem: str) -> int:
     from .export import export_all
     from .trainer import train
 
-    stem = args.stem or f"{cfg.system}_{cfg.kind}"
     args.out.mkdir(parents=True, exist_ok=True)
     ckpt = args.out / f"{stem}.best.pt" if args.checkpoint else None
     if not args.quiet:

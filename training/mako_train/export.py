@@ -4,7 +4,9 @@ Files written next to each other by :func:`export_all`:
 ``{system}_{kind}.safetensors`` (the model), ``{system}_{kind}.json`` (training record:
 config, seed, metrics, history, dataset summary) and ``{system}_{kind}.png`` (validation
 and test prediction error per epoch, log y axis, paper Fig. 2 style). The model's metadata
-carries the dataset's ``spec`` (format version 2) verbatim when it has one.
+carries the dataset's ``spec`` (format version 2) verbatim when it has one. Each file is
+written under a temporary name and renamed into place, the model file last: a model file
+that exists is a finished export, and an interrupted one leaves the earlier files whole.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from . import __version__
+from ._output import atomic_file, output_lock
 from .config import TrainConfig, from_dict, to_dict
 from .model import DeskoModel, KoopmanBase, build_model, linears
 from .trainer import TrainResult
@@ -106,9 +109,7 @@ def model_metadata(result: TrainResult) -> dict[str, str]:
     return meta
 
 
-def save_model(result: TrainResult, path: str | Path) -> Path:
-    """Write the model file; refuses non-finite weights or a non-positive std."""
-    path = Path(path)
+def _checked_tensors(result: TrainResult, path: Path) -> dict[str, torch.Tensor]:
     tensors = model_tensors(result.model, result.norm)
     for name, t in tensors.items():
         if not bool(torch.isfinite(t).all()):
@@ -116,8 +117,16 @@ def save_model(result: TrainResult, path: str | Path) -> Path:
     for k in ("norm.x_std", "norm.u_std"):
         if not bool((tensors[k] > 0).all()):
             raise ModelExportError(f"{path}: {k} has a non-positive entry")
+    return tensors
+
+
+def save_model(result: TrainResult, path: str | Path) -> Path:
+    """Write the model file; refuses non-finite weights or a non-positive std."""
+    path = Path(path)
+    tensors = _checked_tensors(result, path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=model_metadata(result))
+    with atomic_file(path, suffix=".safetensors") as tmp:
+        save_file(tensors, str(tmp), metadata=model_metadata(result))
     return path
 
 
@@ -144,7 +153,9 @@ def save_record(
     result: TrainResult, path: str | Path, model_path: str | Path | None = None
 ) -> Path:
     path = Path(path)
-    path.write_text(json.dumps(training_record(result, model_path), indent=2, allow_nan=False))
+    text = json.dumps(training_record(result, model_path), indent=2, allow_nan=False)
+    with atomic_file(path, suffix=".json") as tmp:
+        tmp.write_text(text)
     return path
 
 
@@ -171,7 +182,8 @@ def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_file(path, suffix=path.suffix) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
     return path
 
@@ -183,13 +195,16 @@ def export_all(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = stem or f"{result.config.system}_{result.config.kind}"
-    model_path = save_model(result, out_dir / f"{stem}.safetensors")
-    record_path = save_record(result, out_dir / f"{stem}.json", model_path.name)
-    png_path = plot_curves(
-        result.history,
-        out_dir / f"{stem}.png",
-        f"{result.config.system} / {result.config.kind} (seed {result.config.seed})",
-    )
+    model_path = out_dir / f"{stem}.safetensors"
+    _checked_tensors(result, model_path)  # a model that cannot be exported: no file written
+    with output_lock(out_dir / stem, "training output"):  # one writer of these files at a time
+        record_path = save_record(result, out_dir / f"{stem}.json", model_path.name)
+        png_path = plot_curves(
+            result.history,
+            out_dir / f"{stem}.png",
+            f"{result.config.system} / {result.config.kind} (seed {result.config.seed})",
+        )
+        save_model(result, model_path)  # last: a model file that exists is a finished export
     return {"model": model_path, "record": record_path, "curves": png_path}
 
 

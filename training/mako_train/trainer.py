@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ._output import atomic_file
 from .config import TrainConfig
 from .data import (
     MakoDataset,
@@ -223,9 +224,8 @@ def train(
             best_val, best_epoch, best_test = val, epoch, test
             best_state = copy.deepcopy(model.state_dict())
             if checkpoint_path is not None:
-                torch.save(
-                    {"state_dict": best_state, "epoch": epoch, "val_pred": val}, checkpoint_path
-                )
+                with atomic_file(checkpoint_path, suffix=".pt") as tmp:  # whole or the previous one
+                    torch.save({"state_dict": best_state, "epoch": epoch, "val_pred": val}, tmp)
         record = {
             "epoch": epoch,
             "train_loss": means["loss"],

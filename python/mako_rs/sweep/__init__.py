@@ -191,34 +191,54 @@ def _model_cache() -> Any:
 
 def _write_spec(out: Path, spec: SweepSpec, cells: list[Cell]) -> None:
     from mako_rs import __version__
+    from mako_rs._atomic import atomic_file
 
     data = {"format": "mako-sweep", "version": 1, "mako_rs": __version__, "engine": engine_fingerprint(),
             "spec": spec.to_dict(),
             "cells": [{"id": c.id, "name": c.name, "values": c.values, "config": c.config,
                        "model_sha": c.model_sha} for c in cells]}
-    tmp = out / "sweep_spec.json.tmp"
-    tmp.write_text(json.dumps(data, indent=1, default=str))
-    tmp.replace(out / "sweep_spec.json")
+    with report_lock(out), atomic_file(out / "sweep_spec.json", suffix=".json") as tmp:
+        tmp.write_text(json.dumps(data, indent=1, default=str))
+
+
+def report_lock(out: Path) -> Any:
+    """The lock of a sweep's shared files (``sweep_spec.json``, the report, its tables and
+    ``failed.json``): several sweeps may fill one OUT's cells at once, so a second writer
+    waits for the first (a short write) instead of failing."""
+    from mako_rs._atomic import output_lock
+
+    return output_lock(out / "report", "sweep report", wait=True)
 
 
 def _finish(out: Path, spec: SweepSpec, cells: list[Cell], todo: list[Cell], outcome: Outcome, backend: str,
             t0: float, plots: bool) -> dict[str, Any]:
+    """The report, its tables and ``failed.json``, built under the report lock from the
+    cells on disk: a cell that is there (written by this run, an earlier one or another
+    sweep filling the same OUT) is never listed as not run; this run's errors name the
+    others."""
+    from mako_rs._atomic import atomic_file
     from mako_rs.sweep import report
 
     finished = set(outcome.finished)
-    unfinished = {c.id: outcome.failed.get(c.id, "not run (interrupted)") for c in todo if c.id not in finished}
-    failed = {cid: err for cid, err in unfinished.items() if cid in outcome.failed}
-    path = out / "failed.json"
-    if unfinished:
-        by = {c.id: c for c in cells}
-        path.write_text(json.dumps([{"id": cid, "name": by[cid].name, "values": by[cid].values, "error": err,
-                                     "attempts": outcome.attempts.get(cid, 0)}
-                                    for cid, err in unfinished.items()], indent=1, default=str))
-    elif path.exists():
-        path.unlink()
     wall = time.perf_counter() - t0
     stats = {"ran": len(finished), "skipped": len(cells) - len(todo), "backend": backend, "wall_seconds": wall}
-    rep = report.write_report(out, spec.name, cells, unfinished, stats, plots)
+    with report_lock(out):
+        store = CellStore(out)
+        unfinished = {c.id: outcome.failed.get(c.id, "not run (interrupted)") for c in cells if not store.done(c)}
+        failed = {cid: err for cid, err in unfinished.items() if cid in outcome.failed}
+        # report.md goes first and comes back last: where it is, the tables and failed.json
+        # beside it were built with it (each file replaced whole)
+        (out / "report.md").unlink(missing_ok=True)
+        path = out / "failed.json"
+        if unfinished:
+            by = {c.id: c for c in cells}
+            with atomic_file(path, suffix=".json") as tmp:
+                tmp.write_text(json.dumps([{"id": cid, "name": by[cid].name, "values": by[cid].values, "error": err,
+                                            "attempts": outcome.attempts.get(cid, 0)}
+                                           for cid, err in unfinished.items()], indent=1, default=str))
+        else:
+            path.unlink(missing_ok=True)
+        rep = report.write_report(out, spec.name, cells, unfinished, stats, plots)
     return {"out": out, "report": rep, "cells": len(cells), "ran": len(finished), "skipped": stats["skipped"],
             "failed": failed, "unfinished": unfinished, "lost": outcome.lost, "attempts": dict(outcome.attempts),
             "wall_seconds": wall}

@@ -16,10 +16,11 @@ import os
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from typing import Any
 
+from mako_rs._threads import DaemonPool, settle
 from mako_rs.exceptions import MakoError
 from mako_rs.sweep.identity import Cell, engine_fingerprint
 from mako_rs.sweep.run import loaded_models, run_cell
@@ -72,7 +73,7 @@ def run_local(cells: list[Cell], store: CellStore, model: Callable[[str], Any], 
 
     drv = _Driver(store, bar, "local")
     workers = max(1, min(workers or os.cpu_count() or 1, len(cells) or 1))
-    pool = ThreadPoolExecutor(max_workers=workers)
+    pool = DaemonPool(workers)  # a cell blocked in a user's callback does not hold Ctrl-C
     token = _core.CancelToken()  # shared by every in-flight cell: Ctrl-C stops them all
     todo = list(cells)
     running: dict[Any, Cell] = {}
@@ -102,11 +103,12 @@ def run_local(cells: list[Cell], store: CellStore, model: Callable[[str], Any], 
                 del running[fut]  # only once written: a Ctrl-C meanwhile still keeps the cell
     except KeyboardInterrupt:
         # Submit nothing more, stop the in-flight cells at their next control step, wait for
-        # them (well under a second), then keep those that had finished before the signal.
+        # them a moment (mako_rs._threads), then keep those that had finished.
         token.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.shutdown(cancel_futures=True)
+        settle(running)
         for fut, cell in running.items():
-            if not fut.cancelled():
+            if fut.done() and not fut.cancelled():
                 collect(fut, cell)
         raise SweepInterrupted(drv.outcome) from None
     pool.shutdown()

@@ -175,8 +175,12 @@ def markdown(name: str, rows: list[dict[str, Any]], cells: list[Cell], options: 
 
 def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str], stats: dict[str, Any],
                  plots: bool) -> Path:
+    """The tables, the figures and ``report.md`` (last) from the cells on disk, each file
+    replaced whole (call with the sweep's report lock held)."""
+    from mako_rs._atomic import atomic_file
+
     rows = table(cells, out)
-    if rows:
+    if rows:  # write_csv replaces each file whole
         write_csv(out / "sweep.csv", rows)
         write_csv(out / "sweep_cells.csv", cell_rows(rows))
     options = swept_options(cells)
@@ -190,10 +194,12 @@ def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str]
         (out / "figures").mkdir(exist_ok=True)
         for opt in options:
             f = f"figures/sensitivity_{opt}.png"
-            figure(rows, opt, out / f)
+            with atomic_file(out / f, suffix=".png") as tmp:
+                figure(rows, opt, tmp)
             figures.append((f"sensitivity to {opt}", f))
     report = out / "report.md"
-    report.write_text(markdown(name, rows, cells, options, figures, failed, stats))
+    with atomic_file(report, suffix=".md") as tmp:
+        tmp.write_text(markdown(name, rows, cells, options, figures, failed, stats))
     return report
 
 

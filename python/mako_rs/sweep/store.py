@@ -5,8 +5,10 @@ Layout of OUT/cells/NAME/ (NAME = SYSTEM-METHODS-ID12): the evaluation's own fil
 (`config.json`, `episodes.csv`/`.json`, `summary.csv`, `trajectories.npz`, `report.md`) and
 `cell.json` (format tag, id, swept values, engine fingerprint, SHA-256 of the episode,
 trajectory and config files and of the record itself, attempts, where and how long it ran).
-The folder is written as OUT/cells/.tmp-NAME-PID and renamed into place, so a cell is
-either there whole or not at all. Any I/O failure is a MakoIOError naming the path.
+The folder is written as OUT/cells/.tmp-NAME.PID@HOST and renamed into place, so a cell is
+either there whole or not at all; a leftover of a killed writer is removed by the next
+store on that host once its PID is gone (never one of a writer still at work: several
+sweeps may share one OUT). Any I/O failure is a MakoIOError naming the path.
 """
 
 from __future__ import annotations
@@ -50,8 +52,9 @@ class CellStore:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise io_error(self.root, "cannot create the cell store", e) from None
-        for stale in self.root.glob(".tmp-*"):  # a writer killed mid-write
-            shutil.rmtree(stale, ignore_errors=True)
+        for stale in self.root.glob(".tmp-*"):  # a writer killed mid-write, not one at work
+            if not _writer_alive(stale.name):
+                shutil.rmtree(stale, ignore_errors=True)
 
     def folder(self, cell: Cell) -> Path:
         return self.root / cell.name
@@ -80,7 +83,7 @@ class CellStore:
         final = self.folder(cell)
         if final.exists():
             return False
-        tmp = self.root / f".tmp-{cell.name}-{os.getpid()}"
+        tmp = self.root / f".tmp-{cell.name}.{os.getpid()}@{socket.gethostname()}"
         shutil.rmtree(tmp, ignore_errors=True)
         try:
             write_results(ev, tmp, plots=False, lock=False)  # tmp is this process's own name
@@ -104,6 +107,24 @@ class CellStore:
             shutil.rmtree(tmp, ignore_errors=True)
             return False
         return True
+
+
+def _writer_alive(name: str) -> bool:
+    """Whether the writer of the temporary cell folder ``name`` (.tmp-NAME.PID@HOST) may
+    still be at work: another host's is assumed to be; this host's while its PID lives."""
+    head, _, host = name.rpartition("@")
+    pid = head.rpartition(".")[2]
+    if not pid.isdigit():
+        return False  # not a name this store writes
+    if host != socket.gethostname():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
 
 
 def _record_sha(record: dict[str, Any]) -> str:
