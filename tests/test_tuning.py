@@ -223,10 +223,8 @@ def test_tuner_prefers_the_small_step_where_large_steps_predict_better_but_contr
     assert rec["chosen"]["alpha"] == 1.999, tuning.format_table(rec)
 
 
-def test_mako_tune_command_line(tmp_path, capsys):
-    from mako_rs.cli import main
-
-    model = _scalar_model(tmp_path)
+def toy_plant_file(tmp_path):
+    """The scalar toy plant as a `--plant` module file."""
     plant = tmp_path / "toy_plant.py"
     plant.write_text(
         "import numpy as np\nimport mako_rs as mk\n"
@@ -235,6 +233,14 @@ def test_mako_tune_command_line(tmp_path, capsys):
         "    return np.array([theta[0] * x[0] + theta[1] * np.clip(u[0], -1, 1)])\n"
         "def reset(theta, rng):\n"
         "    return rng.uniform(-0.2, 0.2, size=1)\n")
+    return plant
+
+
+def test_mako_tune_command_line(tmp_path, capsys):
+    from mako_rs.cli import main
+
+    model = _scalar_model(tmp_path)
+    plant = toy_plant_file(tmp_path)
     before = tuning.tuning_record(model)
     args = ["tune", model.path, "--plant", str(plant), "--episodes", "1", "--steps", "40", "--no-progress"]
     assert main([*args, "--no-write"]) == 0

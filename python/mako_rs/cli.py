@@ -532,7 +532,8 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("model", type=_existing_file, help="the MAKO model file (.safetensors); the choice is recorded in it")
     pt.add_argument("--system", help="a shipped plant (default: the model's)")
     pt.add_argument("--plant", help="a user's plant: path/to/plant.py or package.module[:object] with SPEC, step, "
-                    "RESETS or reset (and optionally cost, done, REGULATED)")
+                    "RESETS or reset (and optionally cost, done, REGULATED); a done(x) there ends each tuning "
+                    "episode (docs/reference/tuning.md: not the data-collection stop of the plant-family examples)")
     pt.add_argument("--replay", type=_existing_file, help="no simulator: score by the replayed prediction error on "
                     "this dataset's test episodes (weaker than closed loop)")
     pt.add_argument("--settings", type=_settings,

@@ -11,6 +11,7 @@ that exists is a finished export, and an interrupted one leaves the earlier file
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -130,6 +131,10 @@ def save_model(result: TrainResult, path: str | Path) -> Path:
     return path
 
 
+def _record_text(result: TrainResult, model_path: str | Path | None) -> str:
+    return json.dumps(training_record(result, model_path), indent=2, allow_nan=False)
+
+
 def training_record(result: TrainResult, model_path: str | Path | None = None) -> dict[str, Any]:
     return _clean(
         {
@@ -153,7 +158,7 @@ def save_record(
     result: TrainResult, path: str | Path, model_path: str | Path | None = None
 ) -> Path:
     path = Path(path)
-    text = json.dumps(training_record(result, model_path), indent=2, allow_nan=False)
+    text = _record_text(result, model_path)
     with atomic_file(path, suffix=".json") as tmp:
         tmp.write_text(text)
     return path
@@ -161,12 +166,18 @@ def save_record(
 
 def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = "") -> Path:
     """Validation and test prediction error per epoch, log y axis (paper Fig. 2 style)."""
+    path = Path(path)
+    with atomic_file(path, suffix=path.suffix) as tmp:
+        _draw_curves(history, tmp, title)
+    return path
+
+
+def _draw_curves(history: dict[str, list[float]], path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
     ep = history["epoch"]
     for key, label, style in (("val_pred", "validation", "-"), ("test_pred", "test", "--")):
@@ -182,30 +193,31 @@ def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    with atomic_file(path, suffix=path.suffix) as tmp:
-        fig.savefig(tmp)
+    fig.savefig(path)
     plt.close(fig)
-    return path
 
 
 def export_all(
     result: TrainResult, out_dir: str | Path, stem: str | None = None
 ) -> dict[str, Path]:
-    """Write ``{stem}.safetensors``, ``{stem}.json``, ``{stem}.png`` into ``out_dir``."""
+    """Write ``{stem}.safetensors``, ``{stem}.json``, ``{stem}.png`` into ``out_dir``: all
+    three under temporary names first, then renamed into place, the model file last (an
+    error before leaves the earlier files as they were; a model file that exists is a
+    finished export), one writer of ``{stem}.*`` at a time."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = stem or f"{result.config.system}_{result.config.kind}"
-    model_path = out_dir / f"{stem}.safetensors"
-    _checked_tensors(result, model_path)  # a model that cannot be exported: no file written
-    with output_lock(out_dir / stem, "training output"):  # one writer of these files at a time
-        record_path = save_record(result, out_dir / f"{stem}.json", model_path.name)
-        png_path = plot_curves(
-            result.history,
-            out_dir / f"{stem}.png",
-            f"{result.config.system} / {result.config.kind} (seed {result.config.seed})",
-        )
-        save_model(result, model_path)  # last: a model file that exists is a finished export
-    return {"model": model_path, "record": record_path, "curves": png_path}
+    paths = {"model": out_dir / f"{stem}.safetensors", "record": out_dir / f"{stem}.json",
+             "curves": out_dir / f"{stem}.png"}
+    tensors = _checked_tensors(result, paths["model"])  # a model that cannot be exported: no file written
+    with output_lock(out_dir / stem, "training output"), contextlib.ExitStack() as files:
+        # entered in this order, renamed in the reverse one: the model file last
+        tmp = {k: files.enter_context(atomic_file(p, suffix=p.suffix)) for k, p in paths.items()}
+        save_file(tensors, str(tmp["model"]), metadata=model_metadata(result))
+        tmp["record"].write_text(_record_text(result, paths["model"].name))
+        _draw_curves(result.history, tmp["curves"],
+                     f"{result.config.system} / {result.config.kind} (seed {result.config.seed})")
+    return paths
 
 
 def load_model(path: str | Path) -> tuple[KoopmanBase, dict[str, str], dict[str, np.ndarray]]:

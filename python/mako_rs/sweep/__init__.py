@@ -197,8 +197,25 @@ def _write_spec(out: Path, spec: SweepSpec, cells: list[Cell]) -> None:
             "spec": spec.to_dict(),
             "cells": [{"id": c.id, "name": c.name, "values": c.values, "config": c.config,
                        "model_sha": c.model_sha} for c in cells]}
-    with report_lock(out), atomic_file(out / "sweep_spec.json", suffix=".json") as tmp:
-        tmp.write_text(json.dumps(data, indent=1, default=str))
+    path = out / "sweep_spec.json"
+    with report_lock(out):
+        if _cell_ids(path) != [c.id for c in cells]:
+            # another grid: the report of the last one goes first (report.md first), so that a
+            # report found beside sweep_spec.json is always that specification's
+            for f in ("report.md", "failed.json", "sweep.csv", "sweep_cells.csv"):
+                (out / f).unlink(missing_ok=True)
+            for f in (out / "figures").glob("sensitivity_*.png"):
+                f.unlink(missing_ok=True)
+        with atomic_file(path, suffix=".json") as tmp:
+            tmp.write_text(json.dumps(data, indent=1, default=str))
+
+
+def _cell_ids(path: Path) -> list[str] | None:
+    """The cell ids a sweep_spec.json lists (None: none there, or not readable)."""
+    try:
+        return [c["id"] for c in json.loads(path.read_text())["cells"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def report_lock(out: Path) -> Any:

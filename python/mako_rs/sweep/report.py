@@ -175,11 +175,12 @@ def markdown(name: str, rows: list[dict[str, Any]], cells: list[Cell], options: 
 
 def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str], stats: dict[str, Any],
                  plots: bool) -> Path:
-    """The tables, the figures and ``report.md`` (last) from the cells on disk, each file
-    replaced whole (call with the sweep's report lock held)."""
+    """The tables, the figures and ``report.md`` (last) from the cells on disk (those not in
+    ``failed``: the caller's one look at the disk), each file replaced whole (call with the
+    sweep's report lock held)."""
     from mako_rs._atomic import atomic_file
 
-    rows = table(cells, out)
+    rows = table([c for c in cells if c.id not in failed], out)  # the finished cells the caller found
     if rows:  # write_csv replaces each file whole
         write_csv(out / "sweep.csv", rows)
         write_csv(out / "sweep_cells.csv", cell_rows(rows))

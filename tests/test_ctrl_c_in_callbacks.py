@@ -1,0 +1,150 @@
+"""The first Ctrl-C (SIGINT) while a user's Python callback blocks stops every loop at once
+and keeps what had finished: run_episodes on several threads, `mako eval --plant` on
+several threads, `mako tune --plant` (the candidates scored so far). Single-thread
+run_episodes and collect_dataset: tests/test_faults_remaining.py, tests/test_interrupt.py.
+
+Each signal goes to its own process. The blocking step would take 60 s; the bound of 20 s
+on the stop only tells a stop from a hang (the stop itself takes well under a second)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+TESTS = Path(__file__).parent
+
+# A plant of tests/test_runner.py whose step blocks at the second setting (a < 0.8) once the
+# first setting's run has finished all its steps.
+PLANT = textwrap.dedent(f"""
+    import sys, threading, time
+    sys.path.insert(0, {str(TESTS)!r})
+    import numpy as np
+    import mako_rs as mk
+    from test_runner import SPEC, reset, step
+
+    first_done = threading.Event()
+    calls = [0]
+
+    def blocking_step(x, u, theta, rng):
+        if theta[0] > 0.8:
+            calls[0] += 1
+            if calls[0] == 2 * 5:  # episodes x steps of the first setting
+                first_done.set()
+        else:
+            first_done.wait(60)
+            print("blocking", flush=True)
+            time.sleep(60)
+        return step(x, u, theta, rng)
+
+    PLANT = mk.System(SPEC, blocking_step, reset, settings=[(0.9, 0.4), (0.75, 0.8)],
+                      cost=lambda x, u: float((x[0] - 1.0) ** 2))
+    """)
+
+
+def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str, float]:
+    """Start ``cmd``, send SIGINT once its plant blocks; (status, stdout, stderr, seconds
+    from the signal to the exit)."""
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=cwd)
+    try:
+        lines = []
+        while True:
+            line = p.stdout.readline()
+            assert line, f"exited before blocking: {p.wait()} {p.stderr.read()}"
+            lines.append(line)
+            if line.strip() == "blocking":
+                break
+        time.sleep(0.3)  # the finished run is handed back meanwhile
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+        return p.returncode, "".join(lines) + out, err, time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_ctrl_c_stops_run_episodes_on_several_threads_with_the_finished_runs(tmp_path):
+    (tmp_path / "blocking_plant.py").write_text(PLANT)
+    (tmp_path / "run.py").write_text(textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(TESTS)!r})
+        import numpy as np
+        import mako_rs as mk
+        from mako_rs.evaluation import EvaluationInterrupted
+        from blocking_plant import PLANT
+        from test_runner import Proportional
+
+        try:
+            mk.run_episodes(PLANT, methods=(), policies={{"p": Proportional}}, episodes=2, steps=5, threads=2,
+                            progress=False)
+        except EvaluationInterrupted as e:
+            eps = e.partial[0]["results"]["p"]
+            print("interrupted", e.done, len(eps[0]), len(eps[1]), flush=True)
+            sys.exit(130)
+        print("not interrupted", flush=True)
+        """))
+    rc, out, err, took = interrupt_when_blocked([sys.executable, "run.py"], tmp_path)
+    assert rc == 130, err
+    assert took < 20, took
+    assert out.strip().splitlines()[-1] == "interrupted 1 2 0", out  # the first setting's 2 episodes kept
+
+
+def test_ctrl_c_stops_mako_eval_with_a_python_plant_on_several_threads(tmp_path):
+    sys.path.insert(0, str(TESTS))
+    from test_runner import toy_model
+
+    (tmp_path / "blocking_plant.py").write_text(PLANT)
+    model = toy_model(tmp_path)
+    out = tmp_path / "R"
+    cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", "blocking_plant.py:PLANT", "--mako-model", str(model),
+           "--methods", "mako_frozen", "--episodes", "2", "--steps", "5", "--threads", "2", "--out", str(out),
+           "--no-plots", "--no-progress"]
+    rc, _out, err, took = interrupt_when_blocked(cmd, tmp_path)
+    assert rc == 130, err
+    assert took < 20, took
+    assert "interrupted: 1 of 2 runs finished" in err and "Traceback" not in err, err
+    episodes = json.loads((out / "episodes.json").read_text())  # the finished run's episodes, written
+    assert [(e["setting"], e["episode"]) for e in episodes] == [(0, 0), (0, 1)]
+
+
+def test_ctrl_c_stops_mako_tune_with_the_candidates_scored_so_far(tmp_path):
+    sys.path.insert(0, str(TESTS))
+    from test_runner import SPEC, toy_model
+
+    # one setting, one episode of 10 steps per candidate: the step blocks in the third
+    # candidate (after MAKO-frozen's and the first candidate's episodes)
+    (tmp_path / "counting_plant.py").write_text(textwrap.dedent(f"""
+        import sys, time
+        sys.path.insert(0, {str(TESTS)!r})
+        from test_runner import SPEC, reset, step as _step
+
+        calls = [0]
+
+        def step(x, u, theta, rng):
+            calls[0] += 1
+            if calls[0] == 25:
+                print("blocking", flush=True)
+                time.sleep(60)
+            return _step(x, u, theta, rng)
+        """))
+    model = toy_model(tmp_path)
+    before = model.read_bytes()
+    table = tmp_path / "table.md"
+    cmd = [sys.executable, "-m", "mako_rs", "tune", str(model), "--plant", "counting_plant.py", "--settings",
+           "0.9,0.4", "--episodes", "1", "--steps", "10", "--no-progress", "--table", str(table)]
+    rc, out, err, took = interrupt_when_blocked(cmd, tmp_path)
+    assert rc == 130, err
+    assert took < 20, took
+    assert "Traceback" not in err and "interrupted: 1 of " in err and "candidates scored" in err, err
+    rows = [ln for ln in out.splitlines() if ln.startswith("| ") and "alpha" not in ln]
+    assert len(rows) == 1, out  # the one candidate that finished, scored against MAKO-frozen
+    assert model.read_bytes() == before and not table.exists()  # nothing recorded or written
+    assert SPEC.name == "scalar_toy"
