@@ -1,6 +1,6 @@
 """The first Ctrl-C (SIGINT) while a user's Python callback blocks stops every loop at once
-and keeps what had finished: run_episodes on several threads, `mako eval --plant` on
-several threads, `mako tune --plant` (the candidates scored so far). Single-thread
+and keeps what had finished: run_episodes on several threads, `mako eval --plant` (one
+thread or several), `mako tune --plant` (the candidates scored so far). Single-thread
 run_episodes and collect_dataset: tests/test_faults_remaining.py, tests/test_interrupt.py.
 
 Each signal goes to its own process. The blocking step would take 60 s; the bound of 20 s
@@ -16,6 +16,8 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+
+import pytest
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 TESTS = Path(__file__).parent
@@ -64,6 +66,8 @@ def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str, fl
         t0 = time.monotonic()
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=20)
+        print(f"{cmd[-1] if cmd[-1].endswith('.py') else cmd[3]}: exit {p.returncode} "
+              f"{time.monotonic() - t0:.2f} s after SIGINT")
         return p.returncode, "".join(lines) + out, err, time.monotonic() - t0
     finally:
         if p.poll() is None:
@@ -97,7 +101,8 @@ def test_ctrl_c_stops_run_episodes_on_several_threads_with_the_finished_runs(tmp
     assert out.strip().splitlines()[-1] == "interrupted 1 2 0", out  # the first setting's 2 episodes kept
 
 
-def test_ctrl_c_stops_mako_eval_with_a_python_plant_on_several_threads(tmp_path):
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_ctrl_c_stops_mako_eval_with_a_python_plant(tmp_path, threads):
     sys.path.insert(0, str(TESTS))
     from test_runner import toy_model
 
@@ -105,7 +110,7 @@ def test_ctrl_c_stops_mako_eval_with_a_python_plant_on_several_threads(tmp_path)
     model = toy_model(tmp_path)
     out = tmp_path / "R"
     cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", "blocking_plant.py:PLANT", "--mako-model", str(model),
-           "--methods", "mako_frozen", "--episodes", "2", "--steps", "5", "--threads", "2", "--out", str(out),
+           "--methods", "mako_frozen", "--episodes", "2", "--steps", "5", "--threads", threads, "--out", str(out),
            "--no-plots", "--no-progress"]
     rc, _out, err, took = interrupt_when_blocked(cmd, tmp_path)
     assert rc == 130, err

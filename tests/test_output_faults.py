@@ -63,7 +63,7 @@ def check_sweep(out: Path) -> tuple[int, int] | None:
             load_cell(d)  # SweepFileError for anything missing, truncated or altered
     if not (out / "report.md").exists():
         return None
-    m = re.search(r"^(\d+) cells, (\d+) finished", (out / "report.md").read_text(), re.M)
+    m = re.search(r"^(\d+) cells, (\d+) finished", (out / "report.md").read_text(), re.MULTILINE)
     assert m, (out / "report.md").read_text()
     n, k = int(m[1]), int(m[2])
     assert n == len(spec_cells), "the report is of another specification than sweep_spec.json"
@@ -284,7 +284,7 @@ def test_training_outputs_are_replaced_together_and_one_trainer_writes_them(tmp_
     old = {k: p.read_bytes() for k, p in paths.items()}
     assert visible(out) == {"grn_mako.safetensors", "grn_mako.json", "grn_mako.png"}
     # an export that fails part-way (here: writing the model) replaces none of the files
-    import mako_train.export as export
+    from mako_train import export
 
     def broken(*a, **k):
         raise OSError(28, "No space left on device")

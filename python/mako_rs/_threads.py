@@ -20,7 +20,7 @@ from concurrent.futures import Future, wait
 from typing import Any
 
 # how long Ctrl-C waits for the in-flight runs to stop at their next control step
-GRACE_SECONDS = 0.5
+GRACE_SECONDS = 0.3
 
 
 class DaemonPool:

@@ -231,8 +231,8 @@ def _finish(out: Path, spec: SweepSpec, cells: list[Cell], todo: list[Cell], out
             t0: float, plots: bool) -> dict[str, Any]:
     """The report, its tables and ``failed.json``, built under the report lock from the
     cells on disk: a cell that is there (written by this run, an earlier one or another
-    sweep filling the same OUT) is never listed as not run; this run's errors name the
-    others."""
+    sweep filling the same OUT) is never listed as not run; a missing one is listed with
+    this run's error for it, else as "not run (interrupted)"."""
     from mako_rs._atomic import atomic_file
     from mako_rs.sweep import report
 
