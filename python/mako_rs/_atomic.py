@@ -3,7 +3,9 @@
 - :func:`output_lock`: an advisory lock (``fcntl.flock``) on the file ``.NAME.lock`` beside
   the target ``NAME`` (a folder or a file), taken before any work and holding the writer's
   PID. A second writer fails at once with :class:`OutputBusyError` (an ``OSError``: one line,
-  exit 1 on the command line) naming the holder's PID. Reentrant within one process.
+  exit 1 on the command line) naming the holder's PID. Reentrant within one process. The
+  lock file stays beside a target that exists; where none was written (a refused or failed
+  first write) it is removed too.
 - :func:`staged_folder`: everything is written into a hidden staging folder beside the
   target (``.NAME.staging-XXXX``) and swapped into place at the end, so that after SIGKILL,
   SIGINT or an exception a reader finds the complete old folder or the complete new one
@@ -60,23 +62,7 @@ def output_lock(target: str | os.PathLike[str], what: str = "output", wait: bool
         finally:
             _held[key][1] -= 1
         return
-    try:
-        lp.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
-    except OSError as e:
-        raise MakoIOError(e.errno, f"cannot write here: {e.strerror}", str(e.filename or lp.parent)) from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
-    except BaseException as e:
-        if not isinstance(e, OSError):  # Ctrl-C while waiting
-            os.close(fd)
-            raise
-        holder = _read_pid(fd)
-        os.close(fd)
-        if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-            raise MakoIOError(e.errno, f"cannot lock {lp.name}: {e.strerror}", str(target)) from None
-        raise OutputBusyError(errno.EBUSY, f"another mako process (PID {holder}) is writing this {what} now "
-                              f"(lock {lp}); wait for it or choose another output", str(target)) from None
+    fd = _acquire(lp, target, what, wait)
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -86,7 +72,46 @@ def output_lock(target: str | os.PathLike[str], what: str = "output", wait: bool
         _held.pop(key, None)
         with contextlib.suppress(OSError):
             os.ftruncate(fd, 0)
-        os.close(fd)  # releases the lock (the file stays: removing it would race a new holder)
+            if not os.path.lexists(target):
+                # nothing was written (a first write that failed or was refused): no lock
+                # file left behind either; removed while held, so a process that opened it
+                # meanwhile finds it gone once it gets the lock and takes a new one (_acquire)
+                os.unlink(lp)
+        os.close(fd)  # releases the lock
+
+
+def _acquire(lp: Path, target: str | os.PathLike[str], what: str, wait: bool) -> int:
+    """The locked file descriptor of the lock file ``lp`` (the file at ``lp`` now, not one
+    its last holder removed)."""
+    while True:
+        try:
+            lp.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as e:
+            raise MakoIOError(e.errno, f"cannot write here: {e.strerror}", str(e.filename or lp.parent)) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BaseException as e:
+            if not isinstance(e, OSError):  # Ctrl-C while waiting
+                os.close(fd)
+                raise
+            holder = _read_pid(fd)
+            os.close(fd)
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise MakoIOError(e.errno, f"cannot lock {lp.name}: {e.strerror}", str(target)) from None
+            raise OutputBusyError(errno.EBUSY, f"another mako process (PID {holder}) is writing this {what} now "
+                                  f"(lock {lp}); wait for it or choose another output", str(target)) from None
+        held, now = os.fstat(fd), _stat(lp)
+        if now is not None and (now.st_dev, now.st_ino) == (held.st_dev, held.st_ino):
+            return fd
+        os.close(fd)  # its holder removed it before we got it: lock the one there now
+
+
+def _stat(path: Path) -> os.stat_result | None:
+    try:
+        return os.stat(path)
+    except FileNotFoundError:
+        return None
 
 
 def _read_pid(fd: int) -> str:
