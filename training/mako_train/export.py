@@ -4,11 +4,14 @@ Files written next to each other by :func:`export_all`:
 ``{system}_{kind}.safetensors`` (the model), ``{system}_{kind}.json`` (training record:
 config, seed, metrics, history, dataset summary) and ``{system}_{kind}.png`` (validation
 and test prediction error per epoch, log y axis, paper Fig. 2 style). The model's metadata
-carries the dataset's ``spec`` (format version 2) verbatim when it has one.
+carries the dataset's ``spec`` (format version 2) verbatim when it has one. Each file is
+written under a temporary name and renamed into place, the model file last: a model file
+that exists is a finished export, and an interrupted one leaves the earlier files whole.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -21,6 +24,7 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from . import __version__
+from ._output import atomic_file, output_lock
 from .config import TrainConfig, from_dict, to_dict
 from .model import DeskoModel, KoopmanBase, build_model, linears
 from .trainer import TrainResult
@@ -106,9 +110,7 @@ def model_metadata(result: TrainResult) -> dict[str, str]:
     return meta
 
 
-def save_model(result: TrainResult, path: str | Path) -> Path:
-    """Write the model file; refuses non-finite weights or a non-positive std."""
-    path = Path(path)
+def _checked_tensors(result: TrainResult, path: Path) -> dict[str, torch.Tensor]:
     tensors = model_tensors(result.model, result.norm)
     for name, t in tensors.items():
         if not bool(torch.isfinite(t).all()):
@@ -116,9 +118,21 @@ def save_model(result: TrainResult, path: str | Path) -> Path:
     for k in ("norm.x_std", "norm.u_std"):
         if not bool((tensors[k] > 0).all()):
             raise ModelExportError(f"{path}: {k} has a non-positive entry")
+    return tensors
+
+
+def save_model(result: TrainResult, path: str | Path) -> Path:
+    """Write the model file; refuses non-finite weights or a non-positive std."""
+    path = Path(path)
+    tensors = _checked_tensors(result, path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata=model_metadata(result))
+    with atomic_file(path, suffix=".safetensors") as tmp:
+        save_file(tensors, str(tmp), metadata=model_metadata(result))
     return path
+
+
+def _record_text(result: TrainResult, model_path: str | Path | None) -> str:
+    return json.dumps(training_record(result, model_path), indent=2, allow_nan=False)
 
 
 def training_record(result: TrainResult, model_path: str | Path | None = None) -> dict[str, Any]:
@@ -144,18 +158,26 @@ def save_record(
     result: TrainResult, path: str | Path, model_path: str | Path | None = None
 ) -> Path:
     path = Path(path)
-    path.write_text(json.dumps(training_record(result, model_path), indent=2, allow_nan=False))
+    text = _record_text(result, model_path)
+    with atomic_file(path, suffix=".json") as tmp:
+        tmp.write_text(text)
     return path
 
 
 def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = "") -> Path:
     """Validation and test prediction error per epoch, log y axis (paper Fig. 2 style)."""
+    path = Path(path)
+    with atomic_file(path, suffix=path.suffix) as tmp:
+        _draw_curves(history, tmp, title)
+    return path
+
+
+def _draw_curves(history: dict[str, list[float]], path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
     ep = history["epoch"]
     for key, label, style in (("val_pred", "validation", "-"), ("test_pred", "test", "--")):
@@ -173,24 +195,29 @@ def plot_curves(history: dict[str, list[float]], path: str | Path, title: str = 
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
-    return path
 
 
 def export_all(
     result: TrainResult, out_dir: str | Path, stem: str | None = None
 ) -> dict[str, Path]:
-    """Write ``{stem}.safetensors``, ``{stem}.json``, ``{stem}.png`` into ``out_dir``."""
+    """Write ``{stem}.safetensors``, ``{stem}.json``, ``{stem}.png`` into ``out_dir``: all
+    three under temporary names first, then renamed into place, the model file last (an
+    error before leaves the earlier files as they were; a model file that exists is a
+    finished export), one writer of ``{stem}.*`` at a time."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = stem or f"{result.config.system}_{result.config.kind}"
-    model_path = save_model(result, out_dir / f"{stem}.safetensors")
-    record_path = save_record(result, out_dir / f"{stem}.json", model_path.name)
-    png_path = plot_curves(
-        result.history,
-        out_dir / f"{stem}.png",
-        f"{result.config.system} / {result.config.kind} (seed {result.config.seed})",
-    )
-    return {"model": model_path, "record": record_path, "curves": png_path}
+    paths = {"model": out_dir / f"{stem}.safetensors", "record": out_dir / f"{stem}.json",
+             "curves": out_dir / f"{stem}.png"}
+    tensors = _checked_tensors(result, paths["model"])  # a model that cannot be exported: no file written
+    with output_lock(out_dir / stem, "training output"), contextlib.ExitStack() as files:
+        # entered in this order, renamed in the reverse one: the model file last
+        tmp = {k: files.enter_context(atomic_file(p, suffix=p.suffix)) for k, p in paths.items()}
+        save_file(tensors, str(tmp["model"]), metadata=model_metadata(result))
+        tmp["record"].write_text(_record_text(result, paths["model"].name))
+        _draw_curves(result.history, tmp["curves"],
+                     f"{result.config.system} / {result.config.kind} (seed {result.config.seed})")
+    return paths
 
 
 def load_model(path: str | Path) -> tuple[KoopmanBase, dict[str, str], dict[str, np.ndarray]]:
