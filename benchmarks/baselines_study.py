@@ -9,12 +9,12 @@ built-in baselines on the SPEC §7 protocol, and the ablations that locate MAKO'
 Parts (every one with the evaluation's seeded initial states and noise, seed 0, the shipped
 seed-0 models, process noise on):
 
-- ``main``: mako_robust, mako, mako_frozen, nmpc_oracle, nmpc_nominal, nmpc_adaptive,
+- ``main``: mako_robust, mako, mako_frozen, mako_rls, nmpc_oracle, nmpc_nominal, nmpc_adaptive,
   edmdc_rls on the 9-point grid plus the nominal setting, ``--episodes`` each.
 - ``h64``: nmpc_oracle_h64 (the best-achievable reference: the evaluation's own stage cost,
   H = 64), ``--long-episodes`` per setting.
 - ``h32``: nmpc_oracle with H = 32 (the horizon check against the H = 16 oracle of ``main``).
-- ``mako``: MAKO's three methods of ``main`` again on its episodes (after a change of the
+- ``mako``: MAKO's methods of ``main`` again (and ``mako_rls``, the least-squares law) on its episodes (after a change of the
   engine's defaults or of the shipped models), the baselines' rows kept: its records replace
   ``main``'s for those methods, and MAKO-frozen's costs must equal ``main``'s (checked; the
   run stops otherwise, since then the episodes are not the same).
@@ -54,7 +54,7 @@ from mako_rs.evaluation import (
 from study_common import run_tables_parser
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "baselines"
-MAKO_METHODS = ("mako_robust", "mako", "mako_frozen")
+MAKO_METHODS = ("mako_robust", "mako", "mako_frozen", "mako_rls")
 MAIN = (*MAKO_METHODS, "nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
 # in the order their records are read: a later part's method replaces an earlier one's
 PARTS = ("main", "mako", "h64", "h32", "task")
@@ -216,9 +216,10 @@ NEEDS = {
     "nmpc_oracle_h64": "equations + the true Θ (and the evaluation's cost)",
     "nmpc_nominal": "equations + the nominal Θ", "nmpc_adaptive": "equations + the nominal Θ (estimates Θ online)",
     "edmdc_rls": "data from many Θ (fixed dictionary)",
+    "mako_rls": "data from many Θ (MAKO's encoder as the dictionary, least squares)",
 }
 ORDER = ("nmpc_oracle_h64", "nmpc_oracle_h32", "nmpc_oracle", "nmpc_adaptive", "nmpc_nominal", "edmdc_rls",
-         "mako_robust", "mako", "mako_frozen", "mako_task")
+         "mako_rls", "mako_robust", "mako", "mako_frozen", "mako_task")
 
 
 def tables(a: argparse.Namespace) -> None:

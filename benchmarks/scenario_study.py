@@ -3,7 +3,7 @@ and MAKO-frozen on 3 training seeds, and the baselines where they exist, under e
 of docs/spec.md §7.2 on the three systems; the robust law's noise sets scaled to the
 measurement noise; the operators' drift under noise over a long episode.
 
-    python benchmarks/scenario_study.py run [--parts main,baselines,noise,drift]
+    python benchmarks/scenario_study.py run [--parts main,baselines,noise,rls,drift]
         [--systems cartpole,grn,reactor_separator] [--seeds 0,1,2] [--episodes 5]
         [--baseline-episodes 2] [--threads 2]
     python benchmarks/scenario_study.py tables [--doc docs/scenarios.md]   # markdown + figures
@@ -32,6 +32,9 @@ Parts:
 - ``noise``: measurement_noise σ = 0.05, MAKO-Robust with its noise sets scaled to the noise:
   ε_v = c·σ·√n (the noise's norm in the normalized states) and ε_w = c·δg, δg the median
   ‖ψ(x̄ + v̄) − ψ(x̄)‖ of the model's encoder over dataset states (ball sets), c in C.
+- ``rls``: the least-squares law (``mako_rls``) and MAKO-frozen on the seed-0 model under every
+  scenario, ``--episodes`` per setting: the same episodes as ``main``'s seed-0 model (MAKO-frozen's
+  costs must equal ``main``'s; checked), so its rows compare with MAKO's seed-0 episodes.
 - ``drift``: one long episode (4 episode lengths) at the nominal and the hi setting, σ in
   {0, 0.05}, the nominal law, the robust law at its default ε and at c = 1, 2; the relative
   drift ‖Ψ̂_k − Ψ̂_0‖_F / ‖Ψ̂_0‖_F of Ψ̂ = [Â B̂] (and of Ĉ), kept every 10th step.
@@ -66,6 +69,7 @@ from study_common import run_tables_parser
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "scenarios"
 MAKO = ("mako", "mako_robust", "mako_frozen")
+RLS = ("mako_rls", "mako_frozen")  # the rls part: the least-squares law and its check
 BASE = ("nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
 SCENARIOS = ("none", "param_step", "param_drift", "measurement_noise", "cold_start", "input_disturbance")
 SIGMA = 0.05
@@ -208,6 +212,28 @@ def drift_episode(system: str, model_path: str, theta: list[float], steps: int, 
     return {k: _round(v[DRIFT_EVERY - 1::DRIFT_EVERY]) for k, v in (("dpsi", dpsi), ("dc", dc), ("costs", costs))}
 
 
+def _seed0(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows with only the seed-0 model's episodes (model index 0)."""
+    return [{**r, "episodes": [e for e in r["episodes"] if e["model"] == 0]} for r in rows]
+
+
+def _check_same_episodes(system: str, rows: list[dict[str, Any]]) -> None:
+    """The rls part's MAKO-frozen must cost exactly what ``main``'s seed-0 MAKO-frozen cost:
+    otherwise its episodes are not ``main``'s."""
+    main = _load(system, "main")
+    if main is None:
+        raise SystemExit(f"{system}: run --parts main first (the rls part is compared with it)")
+    ref = _seed0(main["rows"])
+    for scen in SCENARIOS:
+        for si in range(len(main["settings"])):
+            new = _costs(rows, "mako_frozen", scen, [si])
+            old = _costs(ref, "mako_frozen", scen, [si])[:len(new)]
+            if new != old:
+                raise SystemExit(f"{system} {scen} setting {si}: MAKO-frozen's costs differ from main's seed-0 "
+                                 f"episodes ({new[:3]} vs {old[:3]}): not the same episodes")
+    print(f"{system} rls: MAKO-frozen identical to main's seed-0 episodes under every scenario", flush=True)
+
+
 def run(a: argparse.Namespace) -> None:
     seeds = [int(s) for s in a.seeds.split(",")]
     for part in a.parts.split(","):
@@ -243,6 +269,16 @@ def run(a: argparse.Namespace) -> None:
                                 system, methods=("mako_robust",), settings=[s], episodes=a.episodes, threads=1,
                                 models={"mako": [models[mi]]}, controller=o,
                                 scenario=scenario(system, "measurement_noise", s))))
+            elif part == "rls":
+                for name in SCENARIOS:
+                    for si, s in enumerate(settings):
+                        labelled.append(({"scenario": name, "setting": si}, EvalConfig(
+                            system, methods=RLS, settings=[s], episodes=a.episodes, threads=1,
+                            models={"mako": models[:1]}, scenario=scenario(system, name, s))))
+                rows = _collect(system, labelled, a.threads)
+                _check_same_episodes(system, rows)
+                _save(system, part, rows, time.perf_counter() - t0, {**extra, "seeds": seeds[:1]})
+                continue
             elif part == "drift":
                 steps = 4 * mk.system_info(system).episode_len
                 rows = []
@@ -259,7 +295,7 @@ def run(a: argparse.Namespace) -> None:
                 _save(system, part, rows, time.perf_counter() - t0, {**extra, "steps": steps})
                 continue
             else:
-                raise SystemExit(f"unknown part {part!r} (main, baselines, noise, drift)")
+                raise SystemExit(f"unknown part {part!r} (main, baselines, noise, rls, drift)")
             rows = _collect(system, labelled, a.threads)
             _save(system, part, rows, time.perf_counter() - t0, extra)
 
@@ -335,15 +371,38 @@ def tables(a: argparse.Namespace) -> None:
                     if scen == "param_step" and nrr else "—"
                 print(f"| {scen} | {method_label(m)} | {_med(c):.4g} | {_med(c) / _med(_costs(rows, m, 'none')):.3g} | "
                       f"{vs_frozen} | {better} | {col} / {len(c)} | {rer} |")
+        rls = _load(system, "rls")
+        if rls is not None:
+            rrows, ref0 = rls["rows"], _seed0(rows)
+            e = len(rrows[0]["episodes"])
+            print(f"\nThe least-squares law (MAKO-RLS, `mako_rls`), the seed-0 model only, {e} episodes per "
+                  "setting: the same episodes as MAKO's seed-0 rows above, against them (pooled medians):\n")
+            print("| scenario | MAKO-RLS median J | vs MAKO-RLS, no scenario | vs MAKO-frozen (seed 0) | "
+                  "settings worse than frozen (of 10) | vs MAKO-Robust (seed 0) | collapsed | "
+                  "median steps to re-regulate |")
+            print("|---|---|---|---|---|---|---|---|")
+            for scen in SCENARIOS:
+                c = _costs(rrows, "mako_rls", scen)
+                fz = _med(_costs(ref0, "mako_frozen", scen, first=e))
+                rb = _med(_costs(ref0, "mako_robust", scen, first=e))
+                worse = sum(_med(_costs(rrows, "mako_rls", scen, [si]))
+                            > _med(_costs(ref0, "mako_frozen", scen, [si], first=e)) for si in range(n))
+                col = sum(_entries(rrows, "mako_rls", scen, "collapsed"))
+                rr = [x for x in _entries(rrows, "mako_rls", scen, "rereg") if x is not None and np.isfinite(x)]
+                nrr = len(_entries(rrows, "mako_rls", scen, "rereg"))
+                rer = (f"{np.median(rr):.0f}" if rr else "—") + f" ({nrr - len(rr)} of {nrr} never)" \
+                    if scen == "param_step" and nrr else "—"
+                print(f"| {scen} | {_med(c):.4g} | {_med(c) / _med(_costs(rrows, 'mako_rls', 'none')):.3g} | "
+                      f"{_med(c) / fz:.3g} | {worse} | {_med(c) / rb:.3g} | {col} / {len(c)} | {rer} |")
         base = _load(system, "baselines")
         if base is not None:
             brows = base["rows"]
             sub = sorted({r["setting"] for r in brows})
             e = max(len(r["episodes"]) for r in brows)
             print(f"\nAgainst the baselines at the settings lo, hi and nominal, the first {e} episodes "
-                  f"(MAKO's: the same episodes of each of its {len(seeds)} seeds); median J relative to "
+                  f"(MAKO's: the same episodes of each of its {len(seeds)} seeds; MAKO-RLS's: the seed-0 model's); median J relative to "
                   "NMPC-oracle's under the same scenario:\n")
-            shown = [m for m in (*MAKO, *BASE) if m != "nmpc_oracle"]
+            shown = [m for m in (*MAKO, *(("mako_rls",) if rls is not None else ()), *BASE) if m != "nmpc_oracle"]
             print("| scenario | NMPC-oracle median J | " + " | ".join(method_label(m) for m in shown) + " |")
             print("|---|---|" + "---|" * len(shown))
             for scen in SCENARIOS:
@@ -352,7 +411,7 @@ def tables(a: argparse.Namespace) -> None:
                     ref = _med(_costs(brows, "nmpc_oracle", "none", sub, e))
                 cells = []
                 for m in shown:
-                    src = rows if m in MAKO else brows
+                    src = rows if m in MAKO else rls["rows"] if m == "mako_rls" and rls is not None else brows
                     v = _med(_costs(src, m, scen, sub, e))
                     cells.append(f"{v / ref:.3g}" if np.isfinite(v) else "—")
                 print(f"| {scen} | {ref:.4g} | " + " | ".join(cells) + " |")
@@ -462,7 +521,7 @@ def _drift_figure(plt: Any, system: str, drift: dict[str, Any]) -> None:
 
 def main() -> None:
     global OUT
-    ap = run_tables_parser(__doc__, "main,baselines,noise,drift", 5)
+    ap = run_tables_parser(__doc__, "main,baselines,noise,rls,drift", 5)
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--baseline-episodes", type=int, default=2)
     ap.add_argument("--doc", default=None, help="tables: write them into this page (docs/scenarios.md) between its markers")
