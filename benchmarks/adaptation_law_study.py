@@ -42,6 +42,11 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # of the hot region the lifted model extrapolates into (runaway episodes)
     "mako_rls_noq": ("mako_rls", {"q": [1.0, 1.0, 0.0] * 3}),  # the reactor before rls_q
     **{f"rls_qT{w}": ("mako_rls", {"q": [1.0, 1.0, float(w)] * 3}) for w in ("0.01", "0.1", "1", "3", "10")},
+    # the reactor's transient (its first episodes, from the fit): the input weight, the horizon,
+    # the soft terminal's weight
+    **{f"rls_r{w}": ("mako_rls", {"r": [float(w)] * 3}) for w in ("0.0001", "0.01")},
+    "rls_h24": ("mako_rls", {"horizon": 24}),
+    **{f"rls_end{w}": ("mako_rls", {"end_weight": float(w)}) for w in ("0.3", "3")},
 }
 
 
