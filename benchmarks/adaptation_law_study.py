@@ -67,7 +67,7 @@ def parse_variant(v: str) -> tuple[str, str, dict[str, Any]]:
 def scenario_of(system: str, name: str, setting: Any) -> Any:
     if name == "none":
         return None
-    from scenario_study import scenario  # this script's folder is on sys.path
+    from scenario_common import scenario  # this script's folder is on sys.path
 
     return scenario(system, name, setting)
 

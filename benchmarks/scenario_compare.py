@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from scenario_study import MAKO, SCENARIOS, _costs, _med
+from scenario_common import MAKO, SCENARIOS, _costs, _med
 
 
 def medians(folder: Path, system: str) -> dict[tuple[str, str], float]:

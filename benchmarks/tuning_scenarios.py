@@ -18,7 +18,7 @@ import argparse
 
 import mako_rs as mk
 import numpy as np
-import scenario_study as ss
+import scenario_common as ss
 from mako_rs.evaluation import EvalConfig, evaluate_many
 from study_common import paper_options
 
