@@ -7,6 +7,8 @@ cell, the error classes), docs/sweeps.md, docs/model_format.md and docs/dataset_
 the sweep and file formats.
 """
 
+import importlib
+
 from mako_rs import exceptions
 from mako_rs._collect import collect_dataset, collect_from_env, write_dataset
 from mako_rs._control import (
@@ -19,10 +21,11 @@ from mako_rs._control import (
 )
 from mako_rs._core import __version__
 from mako_rs._dataset import generate_dataset, load_dataset
-from mako_rs._loop import quadratic_cost, run_episode, run_episodes
+from mako_rs._loop import quadratic_cost, run_episode
 from mako_rs._model import KoopmanModel, pretrained, pretrained_path
 from mako_rs._plant import SYSTEMS, Plant, System, SystemInfo, simulate, system, system_info
 from mako_rs._system import SystemSpec, system_spec
+from mako_rs.evaluation import run_episodes
 from mako_rs.sweep import sweep
 from mako_rs.tuning import tune_adaptation, tune_from_replay
 
@@ -75,7 +78,5 @@ _SUBMODULES = ("baselines", "envs", "evaluation", "plotting", "report")
 
 def __getattr__(name: str) -> object:
     if name in _SUBMODULES:
-        import importlib
-
         return importlib.import_module(f"mako_rs.{name}")
     raise AttributeError(f"module 'mako_rs' has no attribute {name!r}")

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 
-from mako_rs.exceptions import InvalidParameterError, ShapeError
+from mako_rs.exceptions import InvalidParameterError, NonFiniteError, ShapeError
 
 
 def f64(a: object, what: str, ndim: int | tuple[int, ...]) -> np.ndarray:
@@ -20,6 +23,21 @@ def f64(a: object, what: str, ndim: int | tuple[int, ...]) -> np.ndarray:
     return arr
 
 
+def state_vector(value: Any, n: int, who: str) -> np.ndarray:
+    """A state returned by a user's callable: shape (n,), finite; else a clear error."""
+    try:
+        x = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ShapeError(f"{who} returned {type(value).__name__}, not a numeric array ({e})") from None
+    if x.shape != (n,):
+        x = x.reshape(-1) if x.size == n and x.ndim == 2 else x
+    if x.shape != (n,):
+        raise ShapeError(f"{who} returned shape {x.shape}, expected ({n},) (the spec's state_dim)")
+    if not np.all(np.isfinite(x)):
+        raise NonFiniteError(f"{who} returned a non-finite state {x}")
+    return x
+
+
 def seed_arg(seed: object, what: str = "seed") -> int:
     """A seed: an integer in [0, 2**64)."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -32,8 +50,6 @@ def seed_arg(seed: object, what: str = "seed") -> int:
 def ensure_writable_dir(folder: object) -> None:
     """Create `folder` if needed and prove it writable with a probe file; OSError (with the
     path) otherwise. Called before long work, so that nothing is lost at the end."""
-    from pathlib import Path
-
     d = Path(folder)  # type: ignore[arg-type]
     d.mkdir(parents=True, exist_ok=True)
     probe = d / ".mako-write-test"

@@ -30,6 +30,7 @@ import glob
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -115,8 +116,6 @@ def _stat(path: Path) -> os.stat_result | None:
 
 
 def _read_pid(fd: int) -> str:
-    import time
-
     for _ in range(20):  # the holder writes its PID right after taking the lock
         text = os.pread(fd, 32, 0).decode(errors="replace").strip()
         if text:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs import _core
-from mako_rs._arrays import f64, seed_arg
+from mako_rs._arrays import f64, seed_arg, state_vector
 from mako_rs._dataset import dataset_lock, finish_dataset, writable_npz
 from mako_rs._plant import reset_caller
 from mako_rs._progress import progress_bar
@@ -52,21 +52,6 @@ def _task_params(task_params: Any) -> np.ndarray:
     if not np.all(np.isfinite(tp)):
         raise NonFiniteError(f"task_params: task {int(np.flatnonzero(~np.isfinite(tp).all(1))[0])} is not finite")
     return tp
-
-
-def state_vector(value: Any, n: int, who: str) -> np.ndarray:
-    """A state returned by a user's callable: shape (n,), finite; else a clear error."""
-    try:
-        x = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ShapeError(f"{who} returned {type(value).__name__}, not a numeric array ({e})") from None
-    if x.shape != (n,):
-        x = x.reshape(-1) if x.size == n and x.ndim == 2 else x
-    if x.shape != (n,):
-        raise ShapeError(f"{who} returned shape {x.shape}, expected ({n},) (the spec's state_dim)")
-    if not np.all(np.isfinite(x)):
-        raise NonFiniteError(f"{who} returned a non-finite state {x}")
-    return x
 
 
 def collect_dataset(

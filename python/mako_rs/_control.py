@@ -10,7 +10,7 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64
 from mako_rs._diagnose import warn_outside_data
-from mako_rs._model import KoopmanModel
+from mako_rs._model import KoopmanModel, tuned_options
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.exceptions import ConfigError, ShapeError
 
@@ -35,8 +35,6 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     """
     valid = controller_options()
     if model is not None and adaptation in ("nominal", "robust"):  # a tuning is of the paper's laws
-        from mako_rs.tuning import tuned_options
-
         options = {**tuned_options(model), **options}
     unknown = sorted(set(options) - set(valid))
     if unknown:

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._model import check_data_range
+
 PINNED_FRACTION = 0.8
 COLLAPSE_FACTOR = 100.0
 _ADVICE_ADAPTIVE = ("try `mako tune MODEL` / mk.tune_adaptation (chooses alpha, input_weight, terminal in closed loop), "
@@ -138,8 +140,6 @@ def data_range_problems(model: Any, spec: Any) -> list[str]:
     ``model`` was trained on (its ``data_range`` metadata; none: nothing to say). A margin
     of 1 % of the data's span on each side is allowed. A ``data_range`` of the wrong form or
     length is a ModelFormatError naming the field (:func:`mako_rs._model.check_data_range`)."""
-    from mako_rs._model import check_data_range
-
     rng = check_data_range(model)
     if rng is None:
         return []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -13,7 +14,15 @@ import numpy as np
 
 from mako_rs import _core
 from mako_rs._arrays import f64
-from mako_rs.exceptions import ConfigError, MakoIOError, UnknownSystemError
+from mako_rs._plant import SYSTEMS
+from mako_rs._system import SystemSpec
+from mako_rs.exceptions import (
+    ConfigError,
+    InvalidParameterError,
+    MakoIOError,
+    ModelFormatError,
+    UnknownSystemError,
+)
 
 KINDS = ("mako", "desko")
 # Metadata entries whose values are JSON (docs/model_format.md).
@@ -70,8 +79,6 @@ class KoopmanModel:
     @cached_property
     def spec(self) -> Any:
         """The :class:`~mako_rs.SystemSpec` the file carries (``spec`` metadata), or None."""
-        from mako_rs._system import SystemSpec
-
         text = self._inner.spec
         return None if text is None else SystemSpec.from_json(text)
 
@@ -123,8 +130,6 @@ class KoopmanModel:
     def predict(self, task: int, xbar0: Any, ubar: Any) -> np.ndarray:
         """Normalized predictions x̂_1..x̂_T of task ``task`` from x̄_0 under ū (T, m)."""
         if isinstance(task, bool) or not isinstance(task, (int, np.integer)) or not 0 <= int(task) < self.num_tasks:
-            from mako_rs.exceptions import InvalidParameterError
-
             raise InvalidParameterError(f"task must be an integer in [0, {self.num_tasks}), got {task!r}")
         return self._inner.predict(int(task), f64(xbar0, "xbar0", 1), f64(ubar, "ubar", 2))
 
@@ -138,8 +143,6 @@ def check_data_range(model: Any) -> dict[str, np.ndarray] | None:
     the file has none: a JSON object whose ``x_min``, ``x_max`` hold n finite numbers and
     ``u_min``, ``u_max`` m. Anything else is a ModelFormatError naming the file and the
     field (checked when the file is loaded, and again where the range is used)."""
-    from mako_rs.exceptions import ModelFormatError
-
     rng = (getattr(model, "metadata", None) or {}).get("data_range")  # decoded JSON, else the text
     if rng is None:
         return None
@@ -161,6 +164,32 @@ def check_data_range(model: Any) -> dict[str, np.ndarray] | None:
     return out
 
 
+# The tuning record a model file may carry (docs/model_format.md, ``adaptation_tuning``):
+# written by mako_rs.tuning, read here, where the model file's metadata is read, so that the
+# controller takes a model's tuned defaults without importing the tuning (which re-exports
+# these names).
+METADATA_KEY = "adaptation_tuning"
+# The options a tuning may set (controller option names).
+TUNED_OPTIONS = ("alpha", "input_weight", "terminal")
+
+
+def tuned_options(model: KoopmanModel) -> dict[str, Any]:
+    """The controller options a tuning recorded in ``model`` (empty for an untuned file)."""
+    rec = tuning_record(model)
+    if not rec:
+        return {}
+    chosen = rec.get("chosen", {})
+    return {k: chosen[k] for k in TUNED_OPTIONS if k in chosen}
+
+
+def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
+    """The whole tuning record of a model file (chosen values, rule, score table), or None."""
+    rec = model.metadata.get(METADATA_KEY)  # decoded by KoopmanModel.metadata
+    if rec is not None and not isinstance(rec, dict):
+        raise ConfigError(f"{model.path}: metadata {METADATA_KEY} is not a JSON object")
+    return rec
+
+
 def pretrained_path(system: str, kind: str = "mako") -> Path:
     """The file of a model shipped inside the package (``kind``: "mako" or "desko").
 
@@ -171,8 +200,6 @@ def pretrained_path(system: str, kind: str = "mako") -> Path:
         print(mk.pretrained_path("grn", "desko").name)  # grn_desko.safetensors
         ```
     """
-    from mako_rs._plant import SYSTEMS
-
     if system not in SYSTEMS:
         raise UnknownSystemError(f"unknown system {system!r}; valid systems are {', '.join(SYSTEMS)}")
     if kind not in KINDS:
@@ -200,8 +227,6 @@ def pretrained(system: str, kind: str = "mako") -> KoopmanModel:
 def read_model_file(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]:
     """A model file's safetensors header (a dict, ``__metadata__`` included) and its tensor
     bytes, for the writers that rewrite a file (:func:`write_model_file`)."""
-    import struct
-
     p = Path(path)
     try:
         data = p.read_bytes()

@@ -14,7 +14,7 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "run") -> Any
     if not enabled:
         return _NullBar()
     try:
-        from tqdm import tqdm
+        from tqdm import tqdm  # lazy: tqdm is optional (no bar without it)
 
         return tqdm(total=total, desc=desc, unit=unit)
     except ImportError:

@@ -20,6 +20,7 @@ from mako_rs import _core
 from mako_rs._control import controller_config, resolve_spec
 from mako_rs._dataset import check_task_indices, load_dataset
 from mako_rs._model import KoopmanModel
+from mako_rs._progress import progress_bar
 from mako_rs.exceptions import ConfigError, DatasetError, ShapeError
 
 SPLITS = {"train": 0, "val": 1, "test": 2}
@@ -126,8 +127,6 @@ def replay_table(model: Any, dataset: str | os.PathLike[str] | dict[str, Any],
     defaults = controller_config(resolve_spec(mdl, None), "robust").to_dict()
     rows_in = [_candidate(c, defaults) for c in candidates]
     episodes, tasks = split_episodes(data, split, mdl.n, mdl.m, max_steps_per_task)
-
-    from mako_rs._progress import progress_bar
 
     bar = progress_bar(len(rows_in), f"{mdl.system} replay", progress, unit="candidate")
     rows = []

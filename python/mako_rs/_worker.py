@@ -1,5 +1,9 @@
 """Worker processes for the evaluation runs of built-in Python baselines.
 
+The worker knows nothing of the evaluation (docs/architecture.md: it sits with the generic
+helpers): a request names the function to run, a module-level function that pickles by
+reference (``module.name``), so unpickling it in the worker imports its module there.
+
 A Python policy holds the GIL for its whole step (an NMPC step is milliseconds of IPOPT, and
 IPOPT with MUMPS is not thread-safe anyway), so threads cannot run two such runs at once. The
 evaluation harness (:func:`mako_rs.evaluation.evaluate_many`) therefore sends every run of a
@@ -14,7 +18,9 @@ Here a worker is ``python -c`` on the parent's interpreter and import path; it i
 nothing of the user's.
 
 Protocol (stdin → stdout of the worker, length-prefixed pickles): a request
-``(key, cfg, method, setting_index)`` → ``("ok", episodes)`` or ``("error", exception)``;
+``(function, args)`` → ``("ok", function(cache, *args))`` or ``("error", exception)``, where
+``cache`` is a dict the worker keeps per function between requests (the evaluation's: its
+prepared plans, :func:`mako_rs.evaluation.harness._run_in_worker`);
 end of input stops the worker. The worker's file descriptor 1 goes to stderr, so that
 nothing a C library prints can break the protocol. It ignores SIGINT: the parent stops it.
 """
@@ -29,6 +35,8 @@ import struct
 import subprocess
 import sys
 import threading
+import warnings
+from collections.abc import Callable
 from typing import IO, Any
 
 _HEADER = struct.Struct("<Q")
@@ -51,20 +59,17 @@ def _write(f: IO[bytes], obj: Any) -> None:
 
 def main() -> None:
     """The worker's loop (``python -c "from mako_rs._worker import main; main()"``)."""
-    import warnings
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.simplefilter("ignore")  # the parent has warned once already
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
     sys.stdout = sys.stderr
     inp = sys.stdin.buffer
-    from mako_rs.evaluation import _run_in_worker
-
-    plans: dict[Any, Any] = {}
-    while (req := _read(inp)) is not None:
+    caches: dict[Any, dict[Any, Any]] = {}
+    while (req := _read(inp)) is not None:  # unpickling the function imports its module
+        fn, args = req
         try:
-            res: tuple[str, Any] = ("ok", _run_in_worker(plans, *req))
+            res: tuple[str, Any] = ("ok", fn(caches.setdefault(fn, {}), *args))
         except BaseException as e:  # noqa: BLE001 - every failure goes back to the parent
             try:
                 pickle.dumps(e)
@@ -75,7 +80,8 @@ def main() -> None:
 
 
 class WorkerProcess:
-    """One worker process, started on first use; ``run(request, cancel)`` waits for the
+    """One worker process, started on first use; ``run(fn, args, cancel)`` runs
+    ``fn(cache, *args)`` there (``fn`` a module-level function) and waits for the
     answer, polling ``cancel`` (a ``_core.CancelToken``): a cancel kills the worker and
     raises KeyboardInterrupt, as a cancelled in-thread run does."""
 
@@ -91,13 +97,13 @@ class WorkerProcess:
         return subprocess.Popen([sys.executable, "-c", "from mako_rs._worker import main; main()"],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
 
-    def run(self, request: tuple[Any, ...], cancel: Any = None) -> Any:
+    def run(self, fn: Callable[..., Any], args: tuple[Any, ...], cancel: Any = None) -> Any:
         if self.proc is None or self.proc.poll() is not None:
             self.proc = self._start()
         proc = self.proc
         assert proc.stdin is not None and proc.stdout is not None
         try:
-            _write(proc.stdin, request)
+            _write(proc.stdin, (fn, args))
         except BrokenPipeError:
             raise RuntimeError(f"evaluation worker process exited (status {proc.wait()})") from None
         while not select.select([proc.stdout], [], [], self.POLL_S)[0]:
@@ -138,13 +144,13 @@ class WorkerPool:
         self._all: list[WorkerProcess] = []
         self._lock = threading.Lock()
 
-    def run(self, request: tuple[Any, ...], cancel: Any = None) -> Any:
+    def run(self, fn: Callable[..., Any], args: tuple[Any, ...], cancel: Any = None) -> Any:
         w = getattr(self._local, "worker", None)
         if w is None:
             w = self._local.worker = WorkerProcess()
             with self._lock:
                 self._all.append(w)
-        return w.run(request, cancel)
+        return w.run(fn, args, cancel)
 
     def close(self, kill: bool = False) -> None:
         with self._lock:

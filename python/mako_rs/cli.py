@@ -1,9 +1,14 @@
-"""The `mako` command: eval (the main job), demo, dataset, train, tune, simulate, sweep."""
+"""The `mako` command: eval (the main job), demo, dataset, train, tune, simulate, sweep (the
+argument parser: mako_rs._cli_args).
+
+A little over 400 lines on purpose: one short function per command and the helpers they
+share (the output checks, the summary), which read best together."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import json
 import os
 import sys
@@ -14,70 +19,53 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs import lifted
 from mako_rs._arrays import ensure_writable_dir
-from mako_rs._plant import SYSTEMS
-from mako_rs.exceptions import MakoError
-
-DEMO_SYSTEM = "cartpole"
-
-
-def _settings(text: str | None) -> tuple[tuple[float, ...], ...] | None:
-    """"0.1,0.5;0.15,0.75" -> ((0.1, 0.5), (0.15, 0.75)); an argparse type (bad text is a
-    usage error, exit 2, one line). The count per setting is the system's (checked by
-    :func:`_check_settings` once the system is known)."""
-    if not text:
-        return None
-    out = []
-    for part in text.split(";"):
-        try:
-            vals = [float(v) for v in part.replace(" ", "").split(",") if v]
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"bad setting {part!r}: expected numbers 'p0,p1,...', settings separated by ';'") from None
-        if not vals or not all(np.isfinite(vals)):
-            raise argparse.ArgumentTypeError(f"bad setting {part!r}: expected finite numbers 'p0,p1,...'")
-        out.append(tuple(vals))
-    if len({len(s) for s in out}) > 1:
-        raise argparse.ArgumentTypeError(f"settings of different lengths {[len(s) for s in out]}: every setting "
-                                         "gives every parameter")
-    return tuple(out)
+from mako_rs._atomic import atomic_file, output_lock
+from mako_rs._cli_args import DEMO_SYSTEM, build_parser
+from mako_rs._dataset import generate_dataset
+from mako_rs._model import KoopmanModel
+from mako_rs._plant import (
+    SYSTEMS,
+    Plant,
+    System,
+    load_reference,
+    resolve_system,
+    split_reference,
+    system_info,
+)
+from mako_rs.evaluation import (
+    EvalConfig,
+    EvaluationInterrupted,
+    check_settings,
+    evaluate_many,
+    finite_stat,
+    load_config_file,
+    method_label,
+    method_summary,
+    summarize,
+)
+from mako_rs.exceptions import ConfigError, MakoError
+from mako_rs.report import write_results
+from mako_rs.sweep import SweepInterrupted, sweep
+from mako_rs.tuning import (
+    TuningInterrupted,
+    format_table,
+    plain_options,
+    tune_adaptation,
+    tune_from_replay,
+    tuning_record,
+    write_tuning,
+)
 
 
 def _check_settings(system: Any, settings: Any) -> None:
     """--settings against the system's parameter count, before any work."""
-    from mako_rs._plant import resolve_system
-    from mako_rs.evaluation import check_settings
-
     if settings:
         try:
             check_settings(resolve_system(system), settings)
         except MakoError as e:
             raise MakoError(f"--settings: {e}") from None
-
-
-def _int_at_least(lo: int):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
-        return v
-
-    parse.__name__ = f"integer >= {lo}"
-    return parse
-
-
-_POSITIVE = _int_at_least(1)
-_NONNEG = _int_at_least(0)
-
-
-def _existing_file(text: str) -> Path:
-    p = Path(text)
-    if not p.is_file():
-        raise argparse.ArgumentTypeError(f"{text}: no such file")
-    return p
 
 
 def _prepare_out(out: Path, force: bool) -> None:
@@ -99,6 +87,7 @@ def _plots_available(wanted: bool) -> bool:
     if not wanted:
         return False
     try:
+        # lazy: matplotlib is optional (the plot extra)
         import matplotlib  # noqa: F401
     except ImportError:
         print("mako: matplotlib is not installed: writing tables without figures "
@@ -108,8 +97,6 @@ def _plots_available(wanted: bool) -> bool:
 
 
 def _eval_config(system: str, args: argparse.Namespace) -> Any:
-    from mako_rs.evaluation import EvalConfig, load_config_file
-
     opts: dict[str, Any] = {}
     if args.config:
         try:
@@ -157,11 +144,7 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from mako_rs._atomic import output_lock
-
     if args.config and not args.system and not args.plant:  # the system the config names
-        from mako_rs.evaluation import load_config_file
-
         named = load_config_file(args.config).get("system")
         if isinstance(named, str):
             args.system, args.plant = (named, None) if named in SYSTEMS or named == "all" else (None, named)
@@ -193,9 +176,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _run_eval(args: argparse.Namespace, cfgs: list[Any], out_root: Path, per_system: bool) -> int:
-    from mako_rs.evaluation import EvaluationInterrupted, evaluate_many
-    from mako_rs.report import write_results
-
     plots = _plots_available(not args.no_plots)
     interrupted = None
     with warnings.catch_warnings():
@@ -225,8 +205,6 @@ def _run_eval(args: argparse.Namespace, cfgs: list[Any], out_root: Path, per_sys
 def _print_summary(ev: dict[str, Any]) -> None:
     """Per method: cumulative cost over the episodes that ended finite (and how many did
     not), settings regulated, collapsed episodes, step time."""
-    from mako_rs.evaluation import finite_stat, method_label, method_summary, summarize
-
     rows = summarize(ev)
     for m in ev["results"]:
         rs = [r for r in rows if r["method"] == m]
@@ -247,12 +225,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    from mako_rs._dataset import generate_dataset
-
     nominal = None
     if args.nominal:
-        from mako_rs._plant import system_info
-
         nominal = [list(system_info(args.system).nominal_params)]
     d = generate_dataset(args.system, args.out, num_tasks=args.tasks, train_windows=args.train_windows,
                          val_windows=args.val_windows, test_windows=args.test_windows, seed=args.seed,
@@ -266,6 +240,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
     try:
+        # lazy: mako-train (torch) is a separate, optional package
         from mako_train.cli import main as train_main
     except ImportError:
         print("mako: error: training needs the training package mako-train (PyTorch), which is not part "
@@ -275,10 +250,8 @@ def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from mako_rs._plant import Plant
-
     try:
-        import matplotlib
+        import matplotlib  # lazy: matplotlib is optional
     except ImportError:
         raise MakoError("mako simulate draws a figure and needs matplotlib: pip install 'mako-rs[plot]'") from None
     p = Plant(args.system, noise=not args.no_noise, seed=args.seed)
@@ -287,7 +260,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     U = rng.uniform(p.u_low, p.u_high, size=(args.steps, p.m))
     X = p.simulate(x0, U)
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is optional
 
     fig, axes = plt.subplots(p.n, 1, figsize=(7, 1.3 * p.n + 0.5), sharex=True)
     for i, ax in enumerate(np.atleast_1d(axes)):
@@ -301,8 +274,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from mako_rs.sweep import SweepInterrupted, sweep
-
     try:
         res = sweep(args.spec, out=args.out, backend=args.backend, address=args.address, workers=args.workers,
                     retries=args.retries, progress=not args.no_progress, plots=_plots_available(not args.no_plots))
@@ -329,10 +300,6 @@ def load_plant(text: str) -> dict[str, Any]:
     ``RESETS`` (a list of ``reset(theta, rng)``, one per start protocol), else
     ``reset_rest``/``reset_near``, else ``reset``, and
     optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold)."""
-    import inspect
-
-    from mako_rs._plant import System, load_reference, split_reference
-
     obj: Any = load_reference(text, "--plant")
     has_spec = lambda o: getattr(o, "SPEC", None) is not None or getattr(o, "spec", None) is not None
     if inspect.ismodule(obj) and not has_spec(obj) and isinstance(getattr(obj, "SYSTEM", None), System):
@@ -353,10 +320,6 @@ def load_plant(text: str) -> dict[str, Any]:
 
 def cmd_lift(args: argparse.Namespace) -> int:
     """mako lift MODEL [--data D] [--ridge R] [--out O]: the rls law's lifted model (mako_rs.lifted)."""
-    from mako_rs import lifted
-    from mako_rs._model import KoopmanModel
-    from mako_rs.exceptions import ConfigError
-
     model = KoopmanModel.load(args.model)
     info: dict[str, Any] = {}
     if args.data:
@@ -379,8 +342,6 @@ def cmd_lift(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from mako_rs._atomic import output_lock
-
     if args.table and Path(args.table).is_dir():
         raise MakoError(f"--table {args.table}: is a directory (give the markdown file to write)")
     with contextlib.ExitStack() as locks:
@@ -394,18 +355,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _run_tune(args: argparse.Namespace) -> int:
-    from mako_rs._atomic import atomic_file
-    from mako_rs._model import KoopmanModel
-    from mako_rs.tuning import (
-        TuningInterrupted,
-        format_table,
-        plain_options,
-        tune_adaptation,
-        tune_from_replay,
-        tuning_record,
-        write_tuning,
-    )
-
     model = KoopmanModel.load(args.model)
     if args.clear:
         if args.no_write or args.plant or args.replay:
@@ -446,122 +395,6 @@ def _run_tune(args: argparse.Namespace) -> int:
         with atomic_file(args.table, suffix=Path(args.table).suffix) as tmp:  # whole or absent
             tmp.write_text(table + "\n")
     return 0
-
-
-class _Parser(argparse.ArgumentParser):
-    """No abbreviated options (``--episode`` is not ``--episodes``), and a usage error as one
-    line plus a pointer to ``--help`` (not the whole usage block); exit 2. The subcommands'
-    parsers are of this class too (argparse builds them with the parent's class)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs["allow_abbrev"] = False
-        super().__init__(*args, **kwargs)
-        self.subcommands: dict[str, Any] = {}  # name -> its parser (build_parser)
-
-    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
-        """An unknown option is reported by the subcommand that was given it."""
-        ns, extra = self.parse_known_args(args, namespace)
-        if extra:
-            self.subcommands.get(getattr(ns, "cmd", None) or "", self).error(
-                f"unrecognized arguments: {' '.join(extra)}")
-        return ns
-
-    def error(self, message: str) -> Any:
-        self.exit(2, f"{self.prog}: error: {message}\n(see '{self.prog} --help')\n")
-
-
-def _eval_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko, mako_rls (the rls law; needs a lifted model: mako lift), a baseline (nmpc_oracle, nmpc_nominal, nmpc_adaptive, nmpc_oracle_h64, edmdc_rls) or a policy (default: the four MAKO-model methods; with --plant, desko only when --desko-model is given)")
-    p.add_argument("--settings", type=_settings,
-                   help='parameter settings "p0,p1;p0,p1;...", one value per parameter (default: 9-point grid + nominal)')
-    p.add_argument("--episodes", type=_POSITIVE, help="episodes per setting (default 10)")
-    p.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: the system's episode length)")
-    p.add_argument("--seed", type=_NONNEG)
-    p.add_argument("--threads", type=_POSITIVE, help="parallel runs (default: all cores)")
-    p.add_argument("--config", type=_existing_file,
-                   help="a .toml or .json file of evaluation options, or a recorded run's config.json")
-    p.add_argument("--force", action="store_true", help="overwrite results already in --out")
-    p.add_argument("--mako-model", help="MAKO model file, or several comma-separated (one per seed; default: the "
-                   "shipped one); {system} in a path is replaced by the system's name")
-    p.add_argument("--desko-model", help="DeSKO-style model file(s), as --mako-model")
-    p.add_argument("--out", default="results", help="output directory (default results/)")
-    p.add_argument("--out-per-system", action="store_true", help="write into OUT/SYSTEM even for one system")
-    p.add_argument("--no-noise", action="store_true", help="switch off process noise")
-    p.add_argument("--solver", choices=("active_set", "clarabel"),
-                   help="QP solver of every method (default active_set, Clarabel as its fallback)")
-    p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="mako", description="meta-adaptive Koopman MPC")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    ap.subcommands = sub.choices
-    pe = sub.add_parser("eval", help="closed-loop evaluation against baselines (SPEC §7)")
-    pe.add_argument("system", nargs="?", help=f"{', '.join(SYSTEMS)} or all (or --plant)")
-    pe.add_argument("--plant", metavar="REF",
-                    help="a user's plant instead of a shipped system: 'module:object' or 'file.py:object' "
-                         "(a mako_rs.System), or a plant file with SPEC, step, reset (give --mako-model)")
-    _eval_args(pe)
-    pd = sub.add_parser("demo", help=f"the main job on the shipped models (default system {DEMO_SYSTEM})")
-    pd.add_argument("--system", default=DEMO_SYSTEM)
-    _eval_args(pd)
-    pg = sub.add_parser("dataset", help="generate a meta-training dataset (.npz)")
-    pg.add_argument("system", choices=SYSTEMS)
-    pg.add_argument("--out", required=True)
-    pg.add_argument("--tasks", type=_POSITIVE)
-    pg.add_argument("--train-windows", type=_POSITIVE, default=50_000)
-    pg.add_argument("--val-windows", type=_POSITIVE, default=5_000)
-    pg.add_argument("--test-windows", type=_POSITIVE, default=5_000)
-    pg.add_argument("--seed", type=_NONNEG, default=0)
-    pg.add_argument("--nominal", action="store_true", help="one task at the nominal parameters (DeSKO data)")
-    pg.add_argument("--no-noise", action="store_true")
-    sub.add_parser("train", help="train a model (delegates to mako-train; see mako train --help)",
-                   add_help=False)
-    pw = sub.add_parser("sweep", help="a grid of evaluations from SPEC.toml, locally or on Ray (docs/sweeps.md)")
-    pw.add_argument("spec", type=_existing_file, help="the sweep specification (.toml or .json)")
-    pw.add_argument("--out", default="results/sweep", help="output directory; a rerun finishes what is missing")
-    pw.add_argument("--backend", choices=("local", "ray"), default="local")
-    pw.add_argument("--address", help="Ray cluster to join (e.g. auto or ray://host:10001); default: a local Ray")
-    pw.add_argument("--workers", type=_POSITIVE, help="cells at a time (local) or CPUs of a local Ray "
-                    "(default: all cores)")
-    pw.add_argument("--retries", type=_NONNEG, help="resubmissions of a cell lost with its worker (default 2)")
-    pw.add_argument("--no-plots", action="store_true")
-    pw.add_argument("--no-progress", action="store_true")
-    pt = sub.add_parser("tune", help="choose a model's adaptation options in closed loop (README: When adaptation hurts)")
-    pt.add_argument("model", type=_existing_file, help="the MAKO model file (.safetensors); the choice is recorded in it")
-    pt.add_argument("--system", help="a shipped plant (default: the model's)")
-    pt.add_argument("--plant", help="a user's plant: path/to/plant.py or package.module[:object] with SPEC, step, "
-                    "RESETS or reset (and optionally cost, done, REGULATED); a done(x) there ends each tuning "
-                    "episode (docs/reference/tuning.md: not the data-collection stop of the plant-family examples)")
-    pt.add_argument("--replay", type=_existing_file, help="no simulator: score by the replayed prediction error on "
-                    "this dataset's test episodes (weaker than closed loop)")
-    pt.add_argument("--settings", type=_settings,
-                    help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
-    pt.add_argument("--episodes", type=_POSITIVE, default=2, help="episodes per setting and start protocol")
-    pt.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: shipped episode length; 200)")
-    pt.add_argument("--law", choices=("robust", "nominal"), default="robust")
-    pt.add_argument("--seed", type=_NONNEG, default=1, help="of the episodes (default 1: held out from eval's 0)")
-    pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
-    pt.add_argument("--clear", action="store_true", help="remove the file's recorded tuning (the spec's defaults "
-                    "apply again) and tune nothing")
-    pt.add_argument("--table", help="also write the score table (markdown) to this file")
-    pt.add_argument("--no-progress", action="store_true")
-    pl = sub.add_parser("lift", help="fit the rls law's lifted model [x̄; ψ(x̄); 1] into a MAKO model file")
-    pl.add_argument("model", type=_existing_file, help="the MAKO model file (.safetensors); the lifted model is added to it")
-    pl.add_argument("--data", type=_existing_file, help="a dataset of the model's system (.npz, docs/dataset_format.md); "
-                    "default for a shipped system: SPEC §2's tasks, 5000 training windows per task, seed 0")
-    pl.add_argument("--ridge", type=float, help="the fit's ridge (default: picked on the validation split)")
-    pl.add_argument("--center", choices=("mean", "zero"), default="mean",
-                    help="the fit's ridge pulls toward the meta-model's mean operators (default) or 0")
-    pl.add_argument("--out", help="write a copy here instead of changing MODEL")
-    ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
-    ps.add_argument("system", choices=SYSTEMS)
-    ps.add_argument("--steps", type=_POSITIVE, default=200)
-    ps.add_argument("--seed", type=_NONNEG, default=0)
-    ps.add_argument("--no-noise", action="store_true")
-    ps.add_argument("--out", default="trajectory.png")
-    return ap
 
 
 def _one_line_warning(message: Any, category: type[Warning], filename: str, lineno: int, file: Any = None,

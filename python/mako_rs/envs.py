@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mako_rs._plant import Plant, system_info
+from mako_rs.exceptions import ConfigError
 
 ENV_IDS = {
     "cartpole": "mako/Cartpole-v0",
@@ -63,8 +64,6 @@ class MakoEnv(gym.Env):  # type: ignore[misc]
         options = options or {}
         unknown = set(options) - {"params", "x0"}
         if unknown:
-            from mako_rs.exceptions import ConfigError
-
             raise ConfigError(f"unknown reset option(s) {sorted(unknown)}; valid: ['params', 'x0']")
         if "params" in options:
             self._plant.set_params(options["params"])

@@ -38,7 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._dataset import generate_dataset
 from mako_rs._model import KoopmanModel, read_model_file, write_model_file
+from mako_rs._plant import system_info
 from mako_rs.exceptions import ConfigError, MakoIOError
 
 RIDGES = (1e-8, 1e-6, 1e-4, 1e-2)
@@ -100,9 +102,6 @@ def default_dataset(system: str, train_windows: int = TRAIN_WINDOWS, num_tasks: 
     """The fit data of a shipped ``system``: ``num_tasks`` (default SPEC §2's) tasks of
     ``train_windows`` training windows, a tenth as many validation windows (at least 200),
     seed 0, generated in memory; ``plant``: the generator's plant options (masscart, ...)."""
-    from mako_rs._dataset import generate_dataset
-    from mako_rs._plant import system_info
-
     tasks = num_tasks or system_info(system).num_tasks
     return generate_dataset(system, num_tasks=tasks, seed=seed, train_windows=train_windows,
                             val_windows=max(train_windows // 10, 200), test_windows=16, progress=False, **plant)

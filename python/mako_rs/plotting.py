@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs._plant import system_info
-from mako_rs.evaluation import method_label, setting_label
+from mako_rs.evaluation import method_label, setting_label, spec_names
 
 COLORS = {"mako": "tab:blue", "mako_robust": "tab:green", "mako_frozen": "tab:gray", "desko": "tab:red"}
 _OTHER = ("tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
@@ -22,10 +22,10 @@ def color(method: str) -> str:
 
 
 def _plt() -> Any:
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is optional (the plot extra)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is optional
 
     return plt
 
@@ -100,8 +100,6 @@ def cumulative_costs(summary: list[dict[str, Any]], ev: dict[str, Any], path: st
 def inputs(ev: dict[str, Any], path: str | os.PathLike[str], setting: int | None = None) -> None:
     """Input trajectories of episode 0 at one setting (default: the last, nominal) against the box."""
     plt = _plt()
-    from mako_rs.report import spec_names
-
     spec = ev["config"].get("spec")  # a user's own system records its spec
     if spec is None:
         info = system_info(ev["config"]["system"])

@@ -7,11 +7,15 @@ import contextlib
 import csv
 import json
 import os
+import time
+import uuid
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mako_rs import plotting  # matplotlib only when a figure is drawn
+from mako_rs._atomic import output_lock, staged_folder
 from mako_rs.evaluation import (
     COLLAPSE_FACTOR,
     METHODS,
@@ -21,6 +25,7 @@ from mako_rs.evaluation import (
     method_label,
     regulation_threshold,
     setting_label,
+    spec_names,
     summarize,
 )
 from mako_rs.exceptions import ConfigError
@@ -66,17 +71,12 @@ def is_result_file(name: str) -> bool:
 
 def new_run_id() -> str:
     """A run's id, in config.json and report.md: files that belong together carry the same."""
-    import time
-    import uuid
-
     return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:8]
 
 
 def interrupted_folder(out: Path) -> Path:
     """Where an interrupted run's partial results go when ``out`` holds a finished run's:
     ``OUT.interrupted-<UTC time>`` beside it (never mixed with the earlier run's files)."""
-    import time
-
     base = out.absolute().with_name(f"{out.name}.interrupted-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
     p, k = base, 1
     while p.exists():
@@ -97,8 +97,6 @@ def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool =
     else into ``OUT.interrupted-<time>`` beside it, leaving the earlier results as they are.
     ``lock=False`` for a caller that owns the folder's name already (a sweep's private
     temporary cell folder): no lock file beside it."""
-    from mako_rs._atomic import output_lock, staged_folder
-
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a directory")
@@ -140,8 +138,6 @@ def _write_into(ev: dict[str, Any], out: Path, plots: bool, interrupted: bool) -
     np.savez_compressed(out / "trajectories.npz", **arrays)
     figures: list[tuple[str, str]] = []
     if plots:
-        from mako_rs import plotting
-
         figures = plotting.all_figures(ev, summary, out)
     (out / "report.md").write_text(_markdown(ev, summary, figures, run_id))
     return "report.md"
@@ -172,20 +168,6 @@ def _regulated_count(rs: list[dict[str, Any]]) -> str:
     return f"{sum(judged)} / {len(rs)}" if judged else "—"
 
 
-def spec_names(ev: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """The state and input names of the evaluated system: a user's from the spec the
-    evaluation recorded, a shipped system's from its spec."""
-    spec = ev["config"].get("spec")
-    if spec is None:
-        from mako_rs._system import system_spec
-
-        s = system_spec(ev["config"]["system"])
-        return list(s.state_names), list(s.input_names)
-    n, m = spec["state_dim"], spec["input_dim"]
-    return (list(spec.get("state_names") or [f"x{i}" for i in range(n)]),
-            list(spec.get("input_names") or [f"u{i}" for i in range(m)]))
-
-
 def _names_line(ev: dict[str, Any]) -> str:
     states, inputs = spec_names(ev)
     return (f"States: {', '.join(f'`{s}`' for s in states)}; inputs: {', '.join(f'`{u}`' for u in inputs)}; "
@@ -193,7 +175,7 @@ def _names_line(ev: dict[str, Any]) -> str:
 
 
 def _legend(cfg: dict[str, Any], thr: float | None) -> list[str]:
-    """What every column of the tables above means (evaluation.py, docs/glossary.md)."""
+    """What every column of the tables above means (mako_rs.evaluation.metrics, docs/glossary.md)."""
     judged = (f"below the regulation threshold {thr:g}" if thr is not None
               else "below the regulation threshold (none given for this system: not judged)")
     nominal = (" **(nominal)** marks the nominal parameters, evaluated after the 9-point grid (they may repeat a "

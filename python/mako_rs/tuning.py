@@ -30,14 +30,32 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs._diagnose import user_stacklevel
-from mako_rs._model import KoopmanModel, read_model_file, write_model_file
+from mako_rs._control import resolve_spec
+from mako_rs._diagnose import CollapseWarning, user_stacklevel
+from mako_rs._model import (  # the tuning record's names live with the model file; re-exported here
+    METADATA_KEY,
+    TUNED_OPTIONS,
+    KoopmanModel,
+    read_model_file,
+    tuned_options,  # noqa: F401
+    tuning_record,  # noqa: F401
+    write_model_file,
+)
+from mako_rs._plant import SYSTEMS
+from mako_rs._progress import progress_bar
+from mako_rs._replay import replay_table
 from mako_rs._system import SystemSpec
+from mako_rs.evaluation import (
+    METHODS,
+    EvalConfig,
+    EvaluationInterrupted,
+    OutOfTrainingRangeWarning,
+    collapsed,
+    evaluate_many,
+    run_episodes,
+)
 from mako_rs.exceptions import ConfigError
 
-METADATA_KEY = "adaptation_tuning"
-# The options a tuning may set (controller option names).
-TUNED_OPTIONS = ("alpha", "input_weight", "terminal")
 DEFAULT_ALPHAS = (1.1, 1.5, 1.9, 1.98, 1.995)
 DEFAULT_INPUT_WEIGHTS = (1.0, 0.3)
 # A candidate may be at most this much worse than frozen at any setting and stay eligible
@@ -59,23 +77,6 @@ class TuningInterrupted(KeyboardInterrupt):
         super().__init__(f"interrupted: {max(len(finished) - 1, 0)} of {total - 1} candidates scored")
         self.finished, self.total = finished, total
         self.table: list[dict[str, Any]] = []
-
-
-def tuned_options(model: KoopmanModel) -> dict[str, Any]:
-    """The controller options a tuning recorded in ``model`` (empty for an untuned file)."""
-    rec = tuning_record(model)
-    if not rec:
-        return {}
-    chosen = rec.get("chosen", {})
-    return {k: chosen[k] for k in TUNED_OPTIONS if k in chosen}
-
-
-def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
-    """The whole tuning record of a model file (chosen values, rule, score table), or None."""
-    rec = model.metadata.get(METADATA_KEY)  # decoded by KoopmanModel.metadata
-    if rec is not None and not isinstance(rec, dict):
-        raise ConfigError(f"{model.path}: metadata {METADATA_KEY} is not a JSON object")
-    return rec
 
 
 def candidate_grid(spec: SystemSpec, alphas: Sequence[float] = DEFAULT_ALPHAS,
@@ -139,8 +140,6 @@ def _score(cands: list[dict[str, Any]], costs: list[list[float]], collapses: lis
 
 def _method(law: str, options: dict[str, Any]) -> str:
     """The harness method of a candidate (its options) or of the frozen reference ({})."""
-    from mako_rs.evaluation import METHODS
-
     if not options:
         return "mako_frozen"
     return next(name for name, (kind, lw) in METHODS.items() if kind == "mako" and lw == law)
@@ -148,8 +147,6 @@ def _method(law: str, options: dict[str, Any]) -> str:
 
 def _medians_shipped(model: KoopmanModel, system: str, settings: list[tuple[float, ...]], opts: list[dict[str, Any]],
                      law: str, episodes: int, steps: int | None, seed: int, progress: bool) -> list[tuple[list[float], int]]:
-    from mako_rs.evaluation import EvalConfig, EvaluationInterrupted, collapsed, evaluate_many
-
     cfgs = [EvalConfig(system=system, methods=(_method(law, o),), settings=tuple(settings), episodes=episodes,
                        steps=steps, seed=seed, method_options={_method(law, o): o} if o else {})
             for o in opts]
@@ -169,10 +166,6 @@ def _medians_shipped(model: KoopmanModel, system: str, settings: list[tuple[floa
 def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., Any], resets: list[Callable[..., Any]],
                     settings: list[tuple[float, ...]], opts: list[dict[str, Any]], law: str, episodes: int, steps: int,
                     cost: Any, done: Any, seed: int, threshold: float | None, progress: bool) -> list[tuple[list[float], int]]:
-    from mako_rs._loop import run_episodes
-    from mako_rs._progress import progress_bar
-    from mako_rs.evaluation import collapsed
-
     bar = progress_bar(len(opts), f"{spec.name} tuning", progress, unit="candidate")
     out: list[tuple[list[float], int]] = []
     try:
@@ -228,8 +221,6 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
         raise ConfigError(f"tune_adaptation needs a KoopmanModel, got {model!r}")
     if law not in ("robust", "nominal"):
         raise ConfigError(f"law must be 'robust' or 'nominal', got {law!r}")
-    from mako_rs._control import resolve_spec
-    from mako_rs._plant import SYSTEMS
 
     spec = resolve_spec(model, system)
     shipped = step is None and spec.name in SYSTEMS
@@ -244,8 +235,6 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     t0 = time.perf_counter()
     opts: list[dict[str, Any]] = [{}] + [dict(c) for c in cands]  # {} = the frozen reference
     resets = list(reset) if isinstance(reset, (list, tuple)) else [reset]
-    from mako_rs._diagnose import CollapseWarning
-    from mako_rs.evaluation import OutOfTrainingRangeWarning
 
     with warnings.catch_warnings():
         # Candidates that collapse are what the score table reports; one warning per bad
@@ -305,9 +294,6 @@ def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict
         print(record["chosen"])
         ```
     """
-    from mako_rs._control import resolve_spec
-    from mako_rs._replay import replay_table
-
     spec = resolve_spec(model, None)
     cands = candidates if candidates is not None else [
         {"alpha": c["alpha"], "input_weight": c["input_weight"]} for c in candidate_grid(spec, terminals=[spec.terminal])]

@@ -12,6 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs import _plant
+from mako_rs._control import controller_config
+from mako_rs._model import KoopmanModel, pretrained
+
 PLANTS = ("cartpole", "grn", "reactor_separator")
 
 
@@ -75,10 +79,7 @@ def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | Non
     ``cfg.method_options[method]`` less the baseline's ``own`` option names) and the
     normalization of the MAKO model (``cfg.models["mako"]``'s first file, else the shipped
     one)."""
-    import mako_rs as mk
-    from mako_rs._model import KoopmanModel
-
-    sys_ = mk.system(system) if isinstance(system, str) else system
+    sys_ = _plant.system(system) if isinstance(system, str) else system
     name = sys_.shipped or sys_.name
     if name not in PLANTS:
         who = method or "the NMPC baselines"
@@ -88,12 +89,12 @@ def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | Non
     if method is not None:
         given = (getattr(cfg, "method_options", None) or {}).get(method, {})
         opts.update({k: v for k, v in given.items() if k not in own})
-    resolved = mk.controller_config(sys_.spec, "none", **opts).to_dict()
+    resolved = controller_config(sys_.spec, "none", **opts).to_dict()
     files = (getattr(cfg, "models", None) or {}).get("mako")
     if files:
         model = KoopmanModel.load(files if isinstance(files, str) else files[0])
     else:
-        model = mk.pretrained(name)
+        model = pretrained(name)
     spec = sys_.spec
     return Problem(
         system=name,

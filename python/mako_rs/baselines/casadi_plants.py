@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from mako_rs.baselines._problem import PLANTS
 
@@ -149,8 +150,6 @@ def step(name: str, clip: bool = True, masscart: float = 1.4) -> ca.Function:
 
 def simulate(name: str, x0: Any, us: Any, theta: Any, masscart: float = 1.4) -> Any:
     """States (T+1, n) from ``x0`` under the inputs ``us`` (T, m), numerically (numpy)."""
-    import numpy as np
-
     f = step(name, masscart=masscart)
     xs = [np.asarray(x0, dtype=float)]
     for u in np.asarray(us, dtype=float).reshape(-1, DIMS[name][1]):

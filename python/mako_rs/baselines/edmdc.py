@@ -76,7 +76,12 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs import _plant
+from mako_rs._control import solve_mpc
+from mako_rs._model import KoopmanModel, pretrained
+from mako_rs._plant import system_info
 from mako_rs.baselines._problem import Problem, problem
+from mako_rs.exceptions import MakoError
 from mako_rs.lifted import RIDGES, TRAIN_WINDOWS, default_dataset, features, ridge_fit
 
 METHOD = "edmdc_rls"
@@ -139,9 +144,6 @@ def _options(cfg: Any) -> dict[str, Any]:
 
 def fitted(pb: Problem, cfg: Any = None) -> Fit:
     """The offline fit for ``pb`` under ``cfg``'s options, cached per process."""
-    import mako_rs as mk
-    from mako_rs._plant import system_info
-
     opts = _options(cfg)
     prior_samples = float(opts.get("prior_samples", PRIOR_SAMPLES))
     if not prior_samples > 0:
@@ -159,10 +161,9 @@ def fitted(pb: Problem, cfg: Any = None) -> Fit:
     lifter: Any = lift
     if dictionary == "mako":  # [x̄; ψ(x̄); 1], ψ the MAKO model's encoder (mako_rs.lifted)
         files = (getattr(cfg, "models", None) or {}).get("mako")
-        from mako_rs._model import KoopmanModel
 
         mpath = (files if isinstance(files, str) else files[0]) if files else None
-        mako_model = KoopmanModel.load(mpath) if mpath else mk.pretrained(pb.system)
+        mako_model = KoopmanModel.load(mpath) if mpath else pretrained(pb.system)
         lifter = functools.partial(features, mako_model)
         dictionary = f"mako:{mako_model.path}"
     prior_ridge = opts.get("prior_ridge")
@@ -247,9 +248,6 @@ class EdmdcRlsPolicy:
         return True
 
     def step(self, x: Any) -> np.ndarray:
-        import mako_rs as mk
-        from mako_rs.exceptions import MakoError
-
         pb = self.pb
         g = self.fit.lift(pb.xbar(x))
         if self.last is not None:
@@ -257,7 +255,7 @@ class EdmdcRlsPolicy:
         plan = None
         if np.all(np.isfinite(g)):
             try:
-                U, report = mk.solve_mpc(self.A, self.B, self.fit.C, g, self.rbar, pb.q, pb.r, self.lo, self.hi,
+                U, report = solve_mpc(self.A, self.B, self.fit.C, g, self.rbar, pb.q, pb.r, self.lo, self.hi,
                                          u_prev=self.ubar_prev, horizon=pb.horizon, terminal="soft",
                                          end_weight=pb.end_weight, penalize_first_move=pb.first_move)
                 if report["problem"] != "fallback" and np.all(np.isfinite(U)):
@@ -279,9 +277,7 @@ class EdmdcRlsPolicy:
 def edmdc_rls(system: Any, cfg: Any = None) -> Any:
     """BASELINES entry: EDMDc (degree-2 monomials) fitted on the multi-task data, RLS with
     forgetting online, MAKO's condensed MPC with the soft terminal cost."""
-    import mako_rs as mk
-
-    sys_ = mk.system(system) if isinstance(system, str) else system
+    sys_ = _plant.system(system) if isinstance(system, str) else system
     pb = problem(sys_, cfg, method=METHOD, own=OWN_OPTIONS)
     model = fitted(pb, cfg)
     forgetting = float(_options(cfg).get("forgetting", FORGETTING))

@@ -81,6 +81,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mako_rs import _plant
+from mako_rs._plant import system_info
 from mako_rs.baselines import casadi_plants as cp
 from mako_rs.baselines import nmpc
 from mako_rs.baselines._problem import scenario_items
@@ -118,8 +120,6 @@ def has_cold_start(scenario: Any) -> bool:
 
 def theta_box(system: str) -> tuple[np.ndarray, np.ndarray]:
     """The box Θ̂ is kept in: the training range ± BOX_MARGIN·width, positive."""
-    from mako_rs._plant import system_info
-
     info = system_info(system)
     lo, hi = np.asarray(info.train_low, dtype=float), np.asarray(info.train_high, dtype=float)
     w = hi - lo
@@ -143,8 +143,6 @@ class AugmentedEkf:
     def __init__(self, system: str, x_std: Any, theta0: Any, q_x: Any = None, r: Any = None,
                  theta_walk: float = THETA_WALK, theta_p0: float = THETA_P0, masscart: float = 1.4,
                  iterations: int = ITERATIONS) -> None:
-        from mako_rs._plant import system_info
-
         n, m, p = cp.DIMS[system]
         self.system, self.n, self.p = system, n, p
         info = system_info(system)
@@ -278,9 +276,7 @@ class AdaptiveNmpcPolicy(nmpc.NmpcPolicy):
 def nmpc_adaptive(system: Any, cfg: Any = None) -> Any:
     """BASELINES entry: MAKO's MPC problem on the true plant equations with Θ estimated
     online by an augmented-state EKF, starting from the nominal Θ."""
-    import mako_rs as mk
-
-    sys_ = mk.system(system) if isinstance(system, str) else system
+    sys_ = _plant.system(system) if isinstance(system, str) else system
     solver = nmpc.Solver(nmpc.problem(sys_, cfg, method="nmpc_adaptive", own=nmpc.NMPC_OWN))
     pb = solver.pb
     theta0 = nmpc.cp_nominal(pb.system)

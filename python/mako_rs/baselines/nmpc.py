@@ -42,14 +42,18 @@ import subprocess
 import sys
 import tempfile
 import threading
+import warnings
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from mako_rs import _plant
+from mako_rs._plant import system_info
 from mako_rs.baselines import casadi_plants as cp
 from mako_rs.baselines._problem import Problem, problem, scenario_items
+from mako_rs.evaluation import _episode_len
 
 _IPOPT_LOCK = threading.Lock()
 NMPC_OWN = ("compile",)  # method options of the NMPC baselines that are not controller options
@@ -74,8 +78,6 @@ def compiled_nlpsol(nlp: Any, name: str, opts: dict[str, Any], what: str = "") -
     arithmetic is compiled instead of interpreted (the reactor's NMPC step: ~3× faster,
     benchmarks/nmpc_compare.py). Without a working compiler: the interpreted ``nlp``, and
     one warning."""
-    import warnings
-
     cc = os.environ.get("CC") or "cc"
     opt = os.environ.get("MAKO_NMPC_OPT") or "-O1"  # -O0 compiles a large NLP several times faster
     if shutil.which(cc) is None:
@@ -283,15 +285,11 @@ class NmpcPolicy:
 
 def _factory(system: Any, cfg: Any, method: str, nominal: bool, cost: str = "mako",
              horizon: int | None = None) -> Any:
-    import mako_rs as mk
-
-    sys_ = mk.system(system) if isinstance(system, str) else system
+    sys_ = _plant.system(system) if isinstance(system, str) else system
     solver = Solver(problem(sys_, cfg, cost=cost, horizon=horizon, method=method, own=NMPC_OWN))
     nominal_theta = cp_nominal(solver.pb.system)
     schedule = None
     if not nominal:
-        from mako_rs.evaluation import _episode_len
-
         steps = getattr(cfg, "steps", None) or _episode_len(solver.pb.system)
         schedule = theta_schedule(getattr(cfg, "scenario", None), steps)
 
@@ -303,8 +301,6 @@ def _factory(system: Any, cfg: Any, method: str, nominal: bool, cost: str = "mak
 
 
 def cp_nominal(name: str) -> np.ndarray:
-    from mako_rs._plant import system_info
-
     return np.asarray(system_info(name).nominal_params, dtype=float)
 
 

@@ -18,8 +18,22 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mako_rs._arrays import ensure_writable_dir
+from mako_rs._atomic import atomic_file, output_lock
+from mako_rs._core import __version__
+from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs.exceptions import MakoError
-from mako_rs.sweep.backends import BACKENDS, Outcome, Progress, SweepInterrupted, run_local, run_ray
+from mako_rs.sweep import train
+from mako_rs.sweep.backends import (
+    BACKENDS,
+    Outcome,
+    Progress,
+    SweepInterrupted,
+    import_ray,
+    init_ray,
+    run_local,
+    run_ray,
+)
 from mako_rs.sweep.identity import Cell, check, engine_fingerprint, make_cell, resolve, sha256_file
 from mako_rs.sweep.run import weight
 from mako_rs.sweep.spec import SweepSpec, SweepSpecError, expand, load, parse
@@ -77,8 +91,6 @@ def plan(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str]) -> tuple[Swe
     """The checked sweep: its cells (ids from the model files' bytes; cells whose models are
     still to be trained get their ids after training) and the training runs it needs.
     Everything a SPEC.toml can get wrong is raised here, before any work."""
-    from mako_rs._model import KoopmanModel, pretrained_path
-
     spec = _spec(spec)
     values_list = expand(spec)
     jobs = _train_jobs(spec, values_list)
@@ -130,16 +142,11 @@ def sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: str | 
 
 def _sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: Path, backend: str, address: str | None,
            workers: int | None, retries: int | None, progress: bool, plots: bool) -> dict[str, Any]:
-    from mako_rs._arrays import ensure_writable_dir
-    from mako_rs.sweep import train
-
     if backend not in BACKENDS:
         raise MakoError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     if address and backend != "ray":
         raise MakoError("--address joins a Ray cluster: it needs --backend ray")
     if backend == "ray":
-        from mako_rs.sweep.backends import import_ray
-
         import_ray()  # fail now, not after training
     spec, cells, jobs = plan(spec)
     if out.exists() and not out.is_dir():
@@ -150,8 +157,6 @@ def _sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: Path,
     started_ray = False
     try:
         if backend == "ray":
-            from mako_rs.sweep.backends import init_ray
-
             started_ray = init_ray(address, workers)
         if jobs:
             train.check_data(jobs)
@@ -178,21 +183,16 @@ def _sweep(spec: SweepSpec | dict[str, Any] | str | os.PathLike[str], out: Path,
         return _finish(out, spec, cells, todo, outcome, backend, t0, plots)
     finally:
         if started_ray:
-            import ray
+            import ray  # lazy: ray is optional (the ray backend)
 
             ray.shutdown()
 
 
 def _model_cache() -> Any:
-    from mako_rs._model import KoopmanModel
-
     return functools.cache(KoopmanModel.load)
 
 
 def _write_spec(out: Path, spec: SweepSpec, cells: list[Cell]) -> None:
-    from mako_rs import __version__
-    from mako_rs._atomic import atomic_file
-
     data = {"format": "mako-sweep", "version": 1, "mako_rs": __version__, "engine": engine_fingerprint(),
             "spec": spec.to_dict(),
             "cells": [{"id": c.id, "name": c.name, "values": c.values, "config": c.config,
@@ -222,8 +222,6 @@ def report_lock(out: Path) -> Any:
     """The lock of a sweep's shared files (``sweep_spec.json``, the report, its tables and
     ``failed.json``): several sweeps may fill one OUT's cells at once, so a second writer
     waits for the first (a short write) instead of failing."""
-    from mako_rs._atomic import output_lock
-
     return output_lock(out / "report", "sweep report", wait=True)
 
 
@@ -233,7 +231,7 @@ def _finish(out: Path, spec: SweepSpec, cells: list[Cell], todo: list[Cell], out
     cells on disk: a cell that is there (written by this run, an earlier one or another
     sweep filling the same OUT) is never listed as not run; a missing one is listed with
     this run's error for it, else as "not run (interrupted)"."""
-    from mako_rs._atomic import atomic_file
+    # lazy: `import mako_rs` leaves mako_rs.report unloaded (mk.report on first use)
     from mako_rs.sweep import report
 
     finished = set(outcome.finished)

@@ -13,6 +13,7 @@ Ray is imported only when chosen (the `ray` extra: pip install 'mako-rs[ray]')."
 from __future__ import annotations
 
 import os
+import socket
 import time
 import traceback
 from collections.abc import Callable
@@ -20,6 +21,8 @@ from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from typing import Any
 
+from mako_rs import _core
+from mako_rs._model import KoopmanModel
 from mako_rs._threads import DaemonPool, settle
 from mako_rs.exceptions import MakoError
 from mako_rs.sweep.identity import Cell, engine_fingerprint
@@ -69,8 +72,6 @@ class _Driver:
 def run_local(cells: list[Cell], store: CellStore, model: Callable[[str], Any], bar: Any,
               workers: int | None = None) -> Outcome:
     """Cells on this machine: `workers` at a time (default: all cores), one thread each."""
-    from mako_rs import _core
-
     drv = _Driver(store, bar, "local")
     workers = max(1, min(workers or os.cpu_count() or 1, len(cells) or 1))
     pool = DaemonPool(workers)  # a cell blocked in a user's callback does not hold Ctrl-C
@@ -125,10 +126,6 @@ def _ray_cell(config: dict[str, Any], paths: list[str], shas: list[str],
     """The Ray task: models from the bytes Ray hands over (one object per file, fetched to
     this node once), cached per worker by content. Returns the evaluation, where it ran and
     the worker's engine fingerprint (a worker with another build must not fill the cell)."""
-    import socket
-
-    from mako_rs._model import KoopmanModel
-
     by_path = {}
     for path, sha, blob in zip(paths, shas, blobs):
         if sha not in _WORKER_MODELS:
@@ -140,7 +137,7 @@ def _ray_cell(config: dict[str, Any], paths: list[str], shas: list[str],
 
 def import_ray() -> Any:
     try:
-        import ray
+        import ray  # lazy: ray is optional (the ray backend)
     except ImportError:
         raise MakoError("the ray backend needs Ray: pip install 'mako-rs[ray]' (or pip install ray)") from None
     return ray
@@ -167,7 +164,7 @@ def run_ray(cells: list[Cell], store: CellStore, bar: Any, address: str | None =
     ``retries`` more times); an error raised by the cell itself is not retried (it would
     fail the same way) and the cell is listed as failed."""
     ray = import_ray()
-    from ray.exceptions import RayTaskError, TaskCancelledError
+    from ray.exceptions import RayTaskError, TaskCancelledError  # lazy: ray is optional
 
     started = init_ray(address, num_cpus)
     drv = _Driver(store, bar, "ray")
@@ -239,7 +236,7 @@ class Progress:
         self.t0, self.episodes, self.bar = time.perf_counter(), 0, None
         if enabled:
             try:
-                from tqdm import tqdm
+                from tqdm import tqdm  # lazy: tqdm is optional
 
                 self.bar = tqdm(total=total, initial=done, desc=desc, unit="cell", smoothing=0.1)
             except ImportError:

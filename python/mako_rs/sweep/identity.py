@@ -15,13 +15,24 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.util
 import json
 import os
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
-from mako_rs._plant import resolve_system
+from mako_rs import _core
+from mako_rs._control import Controller
+from mako_rs._model import pretrained_path
+from mako_rs._plant import resolve_system, split_reference
+from mako_rs.evaluation import (
+    DEFAULT_METHODS,
+    METHODS,
+    OutOfTrainingRangeWarning,
+    config_from_dict,
+    validate,
+)
 from mako_rs.exceptions import MakoError, MakoIOError
 from mako_rs.sweep.spec import (
     DEFAULT_MODELS,
@@ -69,18 +80,12 @@ def engine_fingerprint() -> dict[str, str]:
     """What computes a cell's episodes, as part of its id: the extension's version, the
     SHA-256 of the extension file this process loaded (computed once) and the kernel path
     the core chose (``_core.kernel_path()``; ``MAKO_NO_SIMD=1`` selects the portable one)."""
-    from mako_rs import _core
-
     return {"version": _core.__version__, "build": sha256_file(_core.__file__), "kernel": _core.kernel_path()}
 
 
 def plant_fingerprint(ref: str) -> str:
     """The SHA-256 of the source file a plant reference ("module:object", "file.py:object")
     loads, so that a changed plant does not serve stale cells."""
-    import importlib.util
-
-    from mako_rs._plant import split_reference
-
     where = split_reference(ref)[0]
     if where.endswith(".py"):
         return sha256_file(where)
@@ -90,8 +95,6 @@ def plant_fingerprint(ref: str) -> str:
 
 
 def _model_path(spec: SweepSpec, kind: str, system: str, values: dict[str, Any]) -> str | list[str]:
-    from mako_rs._model import pretrained_path
-
     if f"models.{kind}" in values:
         return values[f"models.{kind}"]
     if kind in spec.eval.get("models", {}):
@@ -105,8 +108,6 @@ def _model_path(spec: SweepSpec, kind: str, system: str, values: dict[str, Any])
 
 def resolve(spec: SweepSpec, values: dict[str, Any]) -> dict[str, Any]:
     """The EvalConfig fields (plain data) of the cell with these swept values."""
-    from mako_rs.evaluation import DEFAULT_METHODS, METHODS
-
     ev = dict(spec.eval)
     system = values.get("system", ev.get("system"))
     if system is None:
@@ -156,9 +157,6 @@ def make_cell(spec: SweepSpec, values: dict[str, Any], sha_of: Any) -> Cell:
 def check(cells: list[Cell], models: Any) -> None:
     """Every cell's EvalConfig and controller options, before any work: an unknown or bad
     value is a SweepSpecError naming the cell. ``models(path)`` gives the loaded model."""
-    from mako_rs._control import Controller
-    from mako_rs.evaluation import METHODS, OutOfTrainingRangeWarning, config_from_dict, validate
-
     tried: set[str] = set()
     reported: set[str] = set()
     for c in cells:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._atomic import atomic_file
 from mako_rs.evaluation import finite_stat
 from mako_rs.report import write_csv
 from mako_rs.sweep.identity import Cell
@@ -109,10 +110,10 @@ def marginals(rows: list[dict[str, Any]], option: str) -> dict[tuple[str, str], 
 
 
 def figure(rows: list[dict[str, Any]], option: str, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is optional (the plot extra)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is optional
 
     m = marginals(rows, option)
     systems = sorted({s for s, _ in m})
@@ -178,8 +179,6 @@ def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str]
     """The tables, the figures and ``report.md`` (last) from the cells on disk (those not in
     ``failed``: the caller's one look at the disk), each file replaced whole (call with the
     sweep's report lock held)."""
-    from mako_rs._atomic import atomic_file
-
     rows = table([c for c in cells if c.id not in failed], out)  # the finished cells the caller found
     if rows:  # write_csv replaces each file whole
         write_csv(out / "sweep.csv", rows)
@@ -188,6 +187,7 @@ def write_report(out: Path, name: str, cells: list[Cell], failed: dict[str, str]
     figures: list[tuple[str, str]] = []
     if plots:
         try:
+            # lazy: matplotlib is optional (the plot extra)
             import matplotlib  # noqa: F401
         except ImportError:  # the tables still say everything; pip install 'mako-rs[plot]'
             plots = False

@@ -7,14 +7,14 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
+from mako_rs._plant import resolve_system, system_info
+from mako_rs.evaluation import config_from_dict, evaluate_many
 from mako_rs.sweep.identity import Cell
 
 
 def weight(cell: Cell, model: Any) -> float:
     """Relative cost of a cell (to start the longest first): steps × episodes × settings ×
     methods × models × h²."""
-    from mako_rs._plant import resolve_system, system_info
-
     cfg = cell.config
     system = resolve_system(cfg["system"])
     default_settings = len(system.settings) if system.settings is not None else 1
@@ -31,8 +31,6 @@ def run_cell(config: dict[str, Any], loaded: dict[str, list[Any]], threads: int 
     KoopmanModel per path). ``cancel``: a ``_core.CancelToken`` shared by the sweep's
     in-flight cells; cancelling it stops this cell within one control step
     (``EvaluationInterrupted``: the cell is then not finished and nothing of it is kept)."""
-    from mako_rs.evaluation import config_from_dict, evaluate_many
-
     cfg = config_from_dict(config)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # out-of-range settings were reported up front

@@ -33,7 +33,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mako_rs.exceptions import ConfigError, MakoIOError
+from mako_rs._control import controller_options
+from mako_rs._plant import SYSTEMS, resolve_system
+from mako_rs.evaluation import EvalConfig, parse_config_text
+from mako_rs.exceptions import ConfigError, MakoError, MakoIOError
 
 # Dimensions that are not EvalConfig or controller fields.
 SPECIAL_KEYS = ("system", "method", "train_seed", "setting")
@@ -75,14 +78,10 @@ class SweepSpec:
 
 
 def _eval_fields() -> dict[str, dataclasses.Field]:
-    from mako_rs.evaluation import EvalConfig
-
     return {f.name: f for f in dataclasses.fields(EvalConfig)}
 
 
 def controller_keys() -> tuple[str, ...]:
-    from mako_rs._control import controller_options
-
     return controller_options()
 
 
@@ -113,8 +112,6 @@ def _as_list(key: str, v: Any, where: str) -> list[Any]:
 
 def parse(d: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> SweepSpec:
     """A SweepSpec from the plain data of a SPEC.toml (or a dict)."""
-    from mako_rs._plant import SYSTEMS
-
     if not isinstance(d, dict):
         raise SweepSpecError("a sweep specification is a table")
     unknown = sorted(set(d) - set(TOP_KEYS))
@@ -186,7 +183,6 @@ def load(path: str | os.PathLike[str]) -> SweepSpec:
         text = p.read_text()
     except OSError as e:
         raise MakoIOError(f"{p}: cannot read the sweep specification ({e.strerror or e})") from None
-    from mako_rs.evaluation import parse_config_text
 
     try:
         d = parse_config_text(text, p.suffix)
@@ -211,9 +207,6 @@ def _number_ok(k: str, v: Any) -> None:
 def expand(spec: SweepSpec) -> list[dict[str, Any]]:
     """The swept values of every cell: the grid's product (per-system lists where given),
     then each point over the grid dimensions it does not fix; duplicates dropped."""
-    from mako_rs._plant import SYSTEMS, resolve_system
-    from mako_rs.exceptions import MakoError
-
     dims = list(spec.grid)
     for p in spec.points:
         for k in p:

@@ -78,6 +78,7 @@ class CellStore:
 
     def write(self, cell: Cell, ev: dict[str, Any], info: dict[str, Any]) -> bool:
         """Write a finished cell; False (and nothing written) when it is already there."""
+        # lazy: `import mako_rs` leaves mako_rs.report unloaded (mk.report on first use)
         from mako_rs.report import write_results
 
         final = self.folder(cell)

@@ -109,7 +109,7 @@ def resources(train: TrainSpec, cluster: dict[str, float]) -> tuple[int, float]:
 
 def run_ray(jobs: list[TrainJob], train: TrainSpec, progress: bool) -> None:
     """Training runs as Ray tasks (Ray already initialized by the caller)."""
-    import ray
+    import ray  # lazy: ray is optional (the ray backend)
 
     cpus, gpus = resources(train, ray.cluster_resources())
     task = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=2)(_ray_train)
