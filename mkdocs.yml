@@ -81,6 +81,7 @@ nav:
       - Model format: model_format.md
       - Dataset format: dataset_format.md
       - Code layout: layout.md
+      - Architecture: architecture.md
   - API reference:
       - reference/index.md
       - Plants and systems: reference/plants.md
