@@ -12,7 +12,7 @@ DOCS_STAMP := $(VENV)/.docs-stamp
 TORCH_INDEX ?=
 TORCH_PIN := $(shell sed -n 's/^ *"\(torch==[^"]*\)".*/\1/p' training/pyproject.toml)
 
-.PHONY: own-system setup build demo docs test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
+.PHONY: own-system setup build demo docs test test-fast test-rust test-python lint-rust lint-python test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
 
 # The engine's runtime only (what `make demo` needs): maturin to build it, its dependencies
 # and the plot extra. No torch.
@@ -73,18 +73,20 @@ lint-rust:
 	cargo fmt --all --check
 	cargo clippy -p mako-core -p mako-py --all-targets --quiet -- -D warnings
 
-# The whole suite: Rust format/lints, the docs (strict), unit/integration/property tests, then
-# pytest on the installed package.
-test: lint-rust docs test-rust test-python test-wheel
+# Python lints: ruff, pinned in requirements-dev.txt, with the rules of pyproject.toml's [tool.ruff].
+lint-python: $(STAMP)
+	$(VENV)/bin/ruff check python training tests benchmarks
+
+# The whole suite: Rust format/lints, Python lints, the docs (strict), unit/integration/property
+# tests, then pytest on the installed package.
+test: lint-rust lint-python docs test-rust test-python test-wheel
 
 bench: build
 	cargo run -p mako-core --release --example bench_mpc
 	$(PY) benchmarks/bench_step.py
 
-lint:
+lint: lint-python
 	cargo clippy -p mako-core -p mako-py -- -D warnings
-	$(PIP) install -q ruff
-	$(VENV)/bin/ruff check python training tests benchmarks
 
 clean:
 	rm -rf $(VENV) target site
