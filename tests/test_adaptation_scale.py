@@ -2,16 +2,13 @@
 equivalent model for prediction and MPC) changes the adaptation — and is the same as the
 law with input weight κ = 1/s on the original model."""
 
-import sys
-from pathlib import Path
-
 import mako_rs as mk
 import numpy as np
+from helpers import load_script
 from mako_rs import _core
 from mako_rs.evaluation import initial_states
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from scale_study import rescaled
+rescaled = load_script("benchmarks/scale_study.py").rescaled
 
 
 def _episode(model, system, adaptation="robust", **opts):

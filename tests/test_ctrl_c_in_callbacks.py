@@ -9,7 +9,6 @@ on the stop only tells a stop from a hang (the stop itself takes well under a se
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -18,15 +17,15 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import child_env
+from test_runner import SPEC, toy_model
 
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
-TESTS = Path(__file__).parent
+ENV = child_env(PYTHONUNBUFFERED="1")  # the plants import tests/test_runner.py
 
 # A plant of tests/test_runner.py whose step blocks at the second setting (a < 0.8) once the
 # first setting's run has finished all its steps.
-PLANT = textwrap.dedent(f"""
-    import sys, threading, time
-    sys.path.insert(0, {str(TESTS)!r})
+PLANT = textwrap.dedent("""
+    import threading, time
     import numpy as np
     import mako_rs as mk
     from test_runner import SPEC, reset, step
@@ -77,17 +76,15 @@ def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str, fl
 
 def test_ctrl_c_stops_run_episodes_on_several_threads_with_the_finished_runs(tmp_path):
     (tmp_path / "blocking_plant.py").write_text(PLANT)
-    (tmp_path / "run.py").write_text(textwrap.dedent(f"""
+    (tmp_path / "run.py").write_text(textwrap.dedent("""
         import sys
-        sys.path.insert(0, {str(TESTS)!r})
-        import numpy as np
         import mako_rs as mk
         from mako_rs.evaluation import EvaluationInterrupted
         from blocking_plant import PLANT
         from test_runner import Proportional
 
         try:
-            mk.run_episodes(PLANT, methods=(), policies={{"p": Proportional}}, episodes=2, steps=5, threads=2,
+            mk.run_episodes(PLANT, methods=(), policies={"p": Proportional}, episodes=2, steps=5, threads=2,
                             progress=False)
         except EvaluationInterrupted as e:
             eps = e.partial[0]["results"]["p"]
@@ -103,9 +100,6 @@ def test_ctrl_c_stops_run_episodes_on_several_threads_with_the_finished_runs(tmp
 
 @pytest.mark.parametrize("threads", ["1", "2"])
 def test_ctrl_c_stops_mako_eval_with_a_python_plant(tmp_path, threads):
-    sys.path.insert(0, str(TESTS))
-    from test_runner import toy_model
-
     (tmp_path / "blocking_plant.py").write_text(PLANT)
     model = toy_model(tmp_path)
     out = tmp_path / "R"
@@ -121,14 +115,10 @@ def test_ctrl_c_stops_mako_eval_with_a_python_plant(tmp_path, threads):
 
 
 def test_ctrl_c_stops_mako_tune_with_the_candidates_scored_so_far(tmp_path):
-    sys.path.insert(0, str(TESTS))
-    from test_runner import SPEC, toy_model
-
     # one setting, one episode of 10 steps per candidate: the step blocks in the third
     # candidate (after MAKO-frozen's and the first candidate's episodes)
-    (tmp_path / "counting_plant.py").write_text(textwrap.dedent(f"""
-        import sys, time
-        sys.path.insert(0, {str(TESTS)!r})
+    (tmp_path / "counting_plant.py").write_text(textwrap.dedent("""
+        import time
         from test_runner import SPEC, reset, step as _step
 
         calls = [0]

@@ -3,6 +3,10 @@ from the index, headings by topic, and one numbers page (docs/numbers.md) that e
 figure comes from: the page is what benchmarks/numbers_page.py computes from the committed
 records now, and a figure a page links to it (``[1.16×](numbers.md#key)``) is the figure there.
 
+The test suite's own files follow a rule checked here: no test edits the import path (the
+shared helpers in tests/helpers import a script by its file and give a child process its
+PYTHONPATH).
+
 These read the repository's files only (no build of the engine; numpy for the script)."""
 
 from __future__ import annotations
@@ -116,3 +120,17 @@ def test_headings_name_topics_not_issues():
     bad = [f"{page}: {line}" for page, body in _pages().items() for line in body.splitlines()
            if line.startswith("#") and (re.search(r"\bissue\s+\d+", line, re.IGNORECASE) or "{'" in line)]
     assert not bad, "headings that name an issue or print a Python value:\n" + "\n".join(bad)
+
+
+TEST_DIRS = [ROOT / "tests", ROOT / "training" / "tests"]
+# an edit of the import path: a call of its insert, append, extend or remove, or an assignment
+SYS_PATH_EDIT = re.compile(r"\bsys\.path\s*(\.\s*(insert|append|extend|remove)\b|\[[^\]]*\]\s*=(?!=)|\+?=(?!=))")
+
+
+def test_no_test_edits_sys_path():
+    """pytest puts tests/ on the path for the test files; a script of benchmarks/ or examples/
+    is loaded by helpers.load_script, a child process gets helpers.child_env()."""
+    bad = [f"{p.relative_to(ROOT)}:{i}: {line.strip()}" for d in TEST_DIRS for p in sorted(d.rglob("*.py"))
+           for i, line in enumerate(p.read_text().splitlines(), 1) if SYS_PATH_EDIT.search(line)]
+    assert not bad, "sys.path edited in the tests (use tests/helpers):\n" + "\n".join(bad)
+

@@ -10,20 +10,15 @@ from pathlib import Path
 import mako_rs as mk
 import numpy as np
 import pytest
+from helpers import load_script
 from model_factory import write_model
-
-FAMILY = Path(__file__).resolve().parent.parent / "examples" / "plant_family"
 
 
 @pytest.fixture()
-def family(monkeypatch):
-    monkeypatch.syspath_prepend(str(FAMILY))
-    for name in ("seeds", "compare", "table", "common"):
-        sys.modules.pop(name, None)
-    import relabel
-    import seeds
-
-    return seeds, relabel
+def family():
+    for name in ("seeds", "compare", "table", "common", "relabel"):
+        sys.modules.pop(name, None)  # the family's own modules, not another folder's
+    return load_script("examples/plant_family/seeds.py"), load_script("examples/plant_family/relabel.py")
 
 
 def _eval(folder: Path, plant: str, protocol: str, ratios: list[float], robust_collapsed: list[int]) -> None:

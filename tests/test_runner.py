@@ -8,12 +8,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
 import pytest
+from helpers import child_env
 from mako_rs import _core
 from mako_rs._plant import resolve_system
 from mako_rs.evaluation import EvalConfig, evaluate, method_summary, summarize
@@ -194,11 +194,7 @@ def test_system_objects_and_references(tmp_path):
                            methods=("mako_frozen",), settings=[(0.1, 0.5)], episodes=1, steps=10,
                            progress=False)["config"]["system"] == "cartpole"
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from test_runner import TOY as SYSTEM
-    """))
+    plant.write_text("from test_runner import TOY as SYSTEM\n")
     sysr = resolve_system(f"{plant}")
     assert sysr.name == "scalar_toy" and sysr.ref == str(plant)
     with pytest.raises(ConfigError, match="no attribute"):
@@ -212,16 +208,12 @@ def test_system_objects_and_references(tmp_path):
 def test_mako_eval_plant_writes_the_files_of_a_shipped_system(tmp_path):
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from test_runner import TOY
-    """))
+    plant.write_text("from test_runner import TOY\n")
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", f"{plant}:TOY", "--mako-model", str(model),
            "--methods", "mako_robust,mako_frozen", "--episodes", "2", "--steps", "30", "--out", str(out),
            "--no-plots", "--no-progress"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 0, r.stderr
     shipped = tmp_path / "shipped"
     r2 = subprocess.run([sys.executable, "-m", "mako_rs", "eval", "cartpole", "--mako-model",
@@ -236,7 +228,7 @@ def test_mako_eval_plant_writes_the_files_of_a_shipped_system(tmp_path):
     again = tmp_path / "again"
     r3 = subprocess.run([sys.executable, "-m", "mako_rs", "eval", "--config", str(out / "config.json"),
                          "--mako-model", str(model), "--out", str(again), "--no-plots", "--no-progress"],
-                        capture_output=True, text=True, timeout=300, check=False)
+                        capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r3.returncode == 0, r3.stderr
     assert (again / "episodes.csv").read_text() != ""
     a = [line.split(",")[6] for line in (out / "episodes.csv").read_text().splitlines()]
@@ -260,11 +252,7 @@ def test_a_user_plant_runs_through_a_sweep_with_the_files_of_a_shipped_one(tmp_p
 
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from test_runner import TOY
-    """))
+    plant.write_text("from test_runner import TOY\n")
     user = {"name": "user", "eval": {"system": f"{plant}:TOY", "methods": ["mako_robust"], "episodes": 1,
                                      "steps": 30, "models": {"mako": str(model)}},
             "grid": {"setting": [[0.9, 0.4], [0.75, 0.8]], "alpha": [1.5, 1.9]}}
@@ -289,13 +277,13 @@ def test_mako_eval_plant_without_methods_runs_the_mako_methods(tmp_path):
     # README's command, without --methods, failed on the missing desko model)
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(f"import sys\nsys.path.insert(0, {str(Path(__file__).parent)!r})\nfrom test_runner import TOY\n")
+    plant.write_text("from test_runner import TOY\n")
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", f"{plant}:TOY", "--mako-model", str(model),
            "--episodes", "1", "--steps", "20", "--out", str(out), "--no-plots", "--no-progress"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 0, r.stderr
     assert json.loads((out / "config.json").read_text())["config"]["methods"] == ["mako", "mako_robust", "mako_frozen"]
     no_steps = [*cmd[:8], "--episodes", "1", "--out", str(tmp_path / "r2"), "--no-progress"]
-    r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False)
+    r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 2 and "--steps N" in r.stderr  # no episode length: says how to give it

@@ -1,14 +1,11 @@
 """A short soak per system (benchmarks/soak.py runs the 1e5-step version): every input
 finite and in the box over several episodes at random settings, and no memory growth."""
 
-import sys
-from pathlib import Path
-
 import mako_rs as mk
 import pytest
+from helpers import load_script
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from soak import soak
+soak = load_script("benchmarks/soak.py").soak
 
 
 @pytest.mark.parametrize("system", mk.SYSTEMS)

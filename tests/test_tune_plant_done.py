@@ -11,8 +11,6 @@ from pathlib import Path
 from mako_rs.cli import main
 from test_runner import toy_model
 
-TESTS = Path(__file__).parent
-
 
 def plant_file(tmp_path: Path, with_done: bool) -> tuple[Path, Path]:
     """The toy plant of tests/test_runner.py, counting its steps in a file; with ``done``
@@ -20,8 +18,6 @@ def plant_file(tmp_path: Path, with_done: bool) -> tuple[Path, Path]:
     log = tmp_path / f"steps_{with_done}.log"
     plant = tmp_path / f"toy_plant_{with_done}.py"
     plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(TESTS)!r})
         from test_runner import SPEC, reset, step as _step
 
         def step(x, u, theta, rng):
