@@ -1,10 +1,11 @@
 """The first Ctrl-C (SIGINT) while a user's Python callback blocks stops every loop at once
-and keeps what had finished: run_episodes on several threads, `mako eval --plant` (one
-thread or several), `mako tune --plant` (the candidates scored so far). Single-thread
-run_episodes and collect_dataset: tests/test_faults_remaining.py, tests/test_interrupt.py.
+and keeps what had finished: run_episodes on several threads or one, `mako eval --plant` (one
+thread or several), `mako tune --plant` (the candidates scored so far). collect_dataset and
+the long Rust calls: tests/test_interrupt.py.
 
-Each signal goes to its own process. The blocking step would take 60 s; the bound of 20 s
-on the stop only tells a stop from a hang (the stop itself takes well under a second)."""
+Each signal goes to its own process, once its plant has said that it blocks. The blocking
+step would take 60 s; the timeout of 30 s on the exit only tells a stop from a hang (the stop
+itself takes well under a second, shown with pytest -s, not asserted)."""
 
 from __future__ import annotations
 
@@ -49,9 +50,8 @@ PLANT = textwrap.dedent("""
     """)
 
 
-def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str, float]:
-    """Start ``cmd``, send SIGINT once its plant blocks; (status, stdout, stderr, seconds
-    from the signal to the exit)."""
+def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str]:
+    """Start ``cmd``, send SIGINT once its plant blocks; (status, stdout, stderr)."""
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=cwd)
     try:
         lines = []
@@ -64,10 +64,10 @@ def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str, fl
         time.sleep(0.3)  # the finished run is handed back meanwhile
         t0 = time.monotonic()
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=20)
+        out, err = p.communicate(timeout=30)  # the blocked step alone would take 60 s
         print(f"{cmd[-1] if cmd[-1].endswith('.py') else cmd[3]}: exit {p.returncode} "
               f"{time.monotonic() - t0:.2f} s after SIGINT")
-        return p.returncode, "".join(lines) + out, err, time.monotonic() - t0
+        return p.returncode, "".join(lines) + out, err
     finally:
         if p.poll() is None:
             p.kill()
@@ -92,9 +92,8 @@ def test_ctrl_c_stops_run_episodes_on_several_threads_with_the_finished_runs(tmp
             sys.exit(130)
         print("not interrupted", flush=True)
         """))
-    rc, out, err, took = interrupt_when_blocked([sys.executable, "run.py"], tmp_path)
+    rc, out, err = interrupt_when_blocked([sys.executable, "run.py"], tmp_path)
     assert rc == 130, err
-    assert took < 20, took
     assert out.strip().splitlines()[-1] == "interrupted 1 2 0", out  # the first setting's 2 episodes kept
 
 
@@ -106,9 +105,8 @@ def test_ctrl_c_stops_mako_eval_with_a_python_plant(tmp_path, threads):
     cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", "blocking_plant.py:PLANT", "--mako-model", str(model),
            "--methods", "mako_frozen", "--episodes", "2", "--steps", "5", "--threads", threads, "--out", str(out),
            "--no-plots", "--no-progress"]
-    rc, _out, err, took = interrupt_when_blocked(cmd, tmp_path)
+    rc, _out, err = interrupt_when_blocked(cmd, tmp_path)
     assert rc == 130, err
-    assert took < 20, took
     assert "interrupted: 1 of 2 runs finished" in err and "Traceback" not in err, err
     episodes = json.loads((out / "episodes.json").read_text())  # the finished run's episodes, written
     assert [(e["setting"], e["episode"]) for e in episodes] == [(0, 0), (0, 1)]
@@ -135,11 +133,60 @@ def test_ctrl_c_stops_mako_tune_with_the_candidates_scored_so_far(tmp_path):
     table = tmp_path / "table.md"
     cmd = [sys.executable, "-m", "mako_rs", "tune", str(model), "--plant", "counting_plant.py", "--settings",
            "0.9,0.4", "--episodes", "1", "--steps", "10", "--no-progress", "--table", str(table)]
-    rc, out, err, took = interrupt_when_blocked(cmd, tmp_path)
+    rc, out, err = interrupt_when_blocked(cmd, tmp_path)
     assert rc == 130, err
-    assert took < 20, took
     assert "Traceback" not in err and "interrupted: 1 of " in err and "candidates scored" in err, err
     rows = [ln for ln in out.splitlines() if ln.startswith("| ") and "alpha" not in ln]
     assert len(rows) == 1, out  # the one candidate that finished, scored against MAKO-frozen
     assert model.read_bytes() == before and not table.exists()  # nothing recorded or written
     assert SPEC.name == "scalar_toy"
+
+
+BLOCKING = """
+import sys, time
+import numpy as np
+import mako_rs as mk
+from mako_rs.evaluation import EvaluationInterrupted
+
+spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0, x_ref=0.5, q=1.0, r=0.01,
+                     param_names=["a"])
+
+def step(x, u, theta, rng):
+    if theta[0] > 0.5:  # the second setting blocks (60 s) once the first has finished
+        print("blocking", flush=True)
+        time.sleep(60)
+    return x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0)))
+
+class P:
+    def step(self, x):
+        return np.array([0.5])
+
+system = mk.System(spec, step, lambda theta, rng: np.array([0.3]), settings=[[0.4], [0.6]],
+                   cost=lambda x, u: float((x[0] - 0.5) ** 2))
+try:
+    mk.run_episodes(system, methods=(), policies={"p": lambda theta: P()}, episodes=2, steps=5, progress=False)
+except EvaluationInterrupted as e:
+    eps = e.partial[0]["results"]["p"]
+    print("interrupted", e.done, len(eps[0]), len(eps[1]), flush=True)
+    sys.exit(130)
+print("not interrupted", flush=True)
+"""
+
+
+def test_ctrl_c_in_a_blocking_python_plant_step_stops_run_episodes_with_the_finished_runs(tmp_path):
+    script = tmp_path / "blocking.py"
+    script.write_text(BLOCKING)
+    p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=ENV)
+    try:
+        assert p.stdout is not None
+        assert p.stdout.readline().strip() == "blocking"
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)  # the blocking step alone would take 60 s
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    # the first setting's run (2 episodes) is kept; the blocked one has none
+    assert out.strip().splitlines()[-1] == "interrupted 1 2 0", out
