@@ -64,3 +64,26 @@ def test_a_missing_model_file_is_an_io_error_exit_1(tmp_path):
     assert r.returncode == 1, r.stderr
     assert "Traceback" not in r.stderr and "/nonexistent.safetensors" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize("args", [["eval", "grn", "--episode", "1"], ["tune", "m.safetensors", "--epis", "1"],
+                                  ["sweep", "s.toml", "--work", "2"], ["dataset", "grn", "--out", "x.npz", "--ou", "y"]])
+def test_abbreviated_options_are_refused(args, tmp_path):
+    """Each would otherwise be taken as --episodes, --episodes, --workers, --out."""
+    for f in ("m.safetensors", "s.toml"):
+        (tmp_path / f).write_text("")
+    r = run(args, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert f"mako {args[0]}: error: unrecognized arguments: {' '.join(args[-2:])}" in r.stderr, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors", "s.toml"]  # nothing ran
+
+
+@pytest.mark.parametrize("args", [["eval", "grn", "--settings", "abc"], ["eval", "grn", "--episodes", "0"],
+                                  ["nosuch"], [], ["simulate", "grn", "--steps", "x"]])
+def test_a_usage_error_is_one_line_and_a_pointer_to_help(args, tmp_path):
+    r = run(args, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 2 and ": error: " in lines[0] and "usage:" not in r.stderr, r.stderr
+    prog = "mako" if len(args) < 2 else f"mako {args[0]}"
+    assert lines[1] == f"(see '{prog} --help')"

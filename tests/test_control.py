@@ -1,5 +1,6 @@
 """Controller, the pure kernels and the parallel closed loop, on a linearized cartpole model
-(an exact-width Koopman model written without the training package)."""
+(an exact-width Koopman model written without the training package); noisy episodes of the
+shipped models identical across runs and thread counts."""
 
 import mako_rs as mk
 import numpy as np
@@ -151,3 +152,27 @@ def test_early_termination(lin_model):
     res = _run(lin_model, cfg, [(np.array([0.1, 0.5]), x0, 1, 250, 0)], noise=False)
     ep = res[0][0]
     assert ep["terminated"] and ep["costs"][-1] == 100.0 and len(ep["costs"]) < 250
+
+
+@pytest.mark.parametrize("system", ["grn", "reactor_separator"])
+def test_noisy_episodes_identical_across_runs_and_thread_counts(system):
+    from mako_rs import _core
+    from mako_rs.evaluation import initial_states
+
+    model = mk.pretrained(system)
+    cfg = mk.controller_config(system, "robust")
+    info = mk.system_info(system)
+    jobs = [(np.asarray(p, float), initial_states(system, 2, 1), 2, 60, i) for i, p in enumerate(info.eval_grid[:4])]
+
+    def run(jobs, threads, seed=7):
+        return _core.run_batch(system, (model._inner, cfg), jobs, seed=seed, noise=True, threads=threads)[0]
+
+    runs = [run(jobs, t) for t in (1, 2, 2)]
+    for other in runs[1:]:
+        for ja, jb in zip(runs[0], other):
+            for a, b in zip(ja, jb):
+                np.testing.assert_array_equal(a["states"], b["states"])
+                np.testing.assert_array_equal(a["inputs"], b["inputs"])
+    # and the noise is really on: two seeds differ
+    other_seed = run(jobs[:1], 1, seed=99)
+    assert not np.array_equal(other_seed[0][0]["states"], runs[0][0][0]["states"])

@@ -3,9 +3,9 @@ from the index, headings by topic, and one numbers page (docs/numbers.md) that e
 figure comes from: the page is what benchmarks/numbers_page.py computes from the committed
 records now, and a figure a page links to it (``[1.16×](numbers.md#key)``) is the figure there.
 
-The test suite's own files follow a rule checked here: no test edits the import path (the
+The test suite's own files follow two rules checked here: no test edits the import path (the
 shared helpers in tests/helpers import a script by its file and give a child process its
-PYTHONPATH).
+PYTHONPATH), and a test file is named by what it proves, not by the review that asked for it.
 
 These read the repository's files only (no build of the engine; numpy for the script)."""
 
@@ -134,3 +134,8 @@ def test_no_test_edits_sys_path():
            for i, line in enumerate(p.read_text().splitlines(), 1) if SYS_PATH_EDIT.search(line)]
     assert not bad, "sys.path edited in the tests (use tests/helpers):\n" + "\n".join(bad)
 
+
+def test_test_files_are_named_by_behaviour():
+    rounds = re.compile(r"newcomer|hardening|remaining|issue_?\d|round_?\d|review|misc|fixes")
+    bad = [p.name for d in TEST_DIRS for p in sorted(d.glob("test_*.py")) if rounds.search(p.stem)]
+    assert not bad, f"test files named after a review round or an issue, not a behaviour: {bad}"

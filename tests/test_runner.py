@@ -1,7 +1,8 @@
 """One closed loop for any plant and any controller (issue 17): a user's System accepted
 where a shipped system's name is, Python policies beside the MAKO methods on Rust and
 Python plants with the same records, a failing episode that does not lose the batch, and
-errors of user callbacks raised as they are."""
+errors of user callbacks raised as they are (a policy's non-finite input ends its episode as
+diverged; a plant's non-numbers are a ShapeError)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 from helpers import child_env
 from mako_rs import _core
+from mako_rs._diagnose import CollapseWarning
 from mako_rs._plant import resolve_system
 from mako_rs.evaluation import EvalConfig, evaluate, method_summary, summarize
 from mako_rs.exceptions import ConfigError, ShapeError
@@ -287,3 +289,37 @@ def test_mako_eval_plant_without_methods_runs_the_mako_methods(tmp_path):
     no_steps = [*cmd[:8], "--episodes", "1", "--out", str(tmp_path / "r2"), "--no-progress"]
     r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 2 and "--steps N" in r.stderr  # no episode length: says how to give it
+
+
+def tank(step=None) -> mk.System:
+    spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0,
+                         x_ref=0.5, q=1.0, r=0.01, param_names=["a"])
+    step = step or (lambda x, u, theta, rng: x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0))))
+    return mk.System(spec, step, lambda theta, rng: np.array([0.3]), settings=[[0.4]],
+                     cost=lambda x, u: float((x[0] - 0.5) ** 2))
+
+
+class Const:
+    def __init__(self, value):
+        self.value = value
+
+    def step(self, x):
+        return np.array([self.value])
+
+
+@pytest.mark.parametrize("value", [np.inf, np.nan])
+def test_a_policy_returning_a_non_finite_input_ends_its_episode_as_diverged(value):
+    with pytest.warns(CollapseWarning, match="diverged"):
+        ev = mk.run_episodes("cartpole", settings=[[0.15, 0.75]], methods=(),
+                             policies={"mine": lambda theta: Const(value)}, episodes=1, steps=20, progress=False)
+    (ep,) = ev["results"]["mine"][0]
+    assert ep["diverged"]
+    assert len(ep["inputs"]) == 0 and ep["total_cost"] == 0.0  # nothing recorded, nothing clipped
+    assert "policy step(x) input" in ep["error"]
+
+
+def test_a_user_plant_returning_non_numbers_is_a_shape_error():
+    sys_ = tank(lambda x, u, theta, rng: ["a", "b"])
+    with pytest.raises(ShapeError, match=r"step\(x, u, theta, rng\) at step 0 returned list, not a numeric array"):
+        mk.run_episodes(sys_, methods=(), policies={"p": lambda theta: Const(0.5)}, episodes=1, steps=5,
+                        progress=False)

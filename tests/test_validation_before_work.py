@@ -10,11 +10,21 @@ field and the expected form (exit 2 on the command line, nothing written).
   not have is refused when it is read or replayed (a tuning was chosen from task 99 of a
   two-task file).
 - A model whose `data_range` metadata has the wrong length is a ModelFormatError naming the
-  field, when the file is loaded (it was an IndexError while building a Controller)."""
+  field, when the file is loaded (it was an IndexError while building a Controller).
+- A setting with the wrong number of parameters names the count and the parameters (a
+  user's System without names: the length of its training range), in Python and on the
+  command line.
+- A run too large for memory is refused before work (`mako eval`, `run_episodes`), and a
+  sweep's or an evaluation's scenario is checked against the system in the one validation."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 from types import SimpleNamespace
 
 import mako_rs as mk
@@ -22,7 +32,12 @@ import numpy as np
 import pytest
 from mako_rs.cli import main
 from mako_rs.evaluation import EvalConfig, config_from_dict
-from mako_rs.exceptions import ConfigError, DatasetError, InvalidParameterError, ModelFormatError
+from mako_rs.exceptions import (
+    ConfigError,
+    DatasetError,
+    InvalidParameterError,
+    ModelFormatError,
+)
 from model_factory import write_model
 
 # field value -> (error class, words of the one-line message)
@@ -219,3 +234,116 @@ def test_mako_eval_with_a_bad_data_range_model_is_one_line_exit_2(tmp_path, caps
                  "--steps", "5", "--out", str(tmp_path / "o"), "--no-progress", "--no-plots"]) == 2
     err = capsys.readouterr().err.strip()
     assert "data_range.x_min must be a list of 1 finite number(s)" in err and "\n" not in err
+
+
+# ------------------------------------------------------------------ settings of the wrong length
+
+
+def test_a_setting_with_too_few_parameters_names_the_count():
+    with pytest.raises(ConfigError, match=r"grn setting needs 2 parameter\(s\) \(K, b1\), got 1"):
+        mk.run_episodes("grn", settings=[(3.0,)], methods=("mako_frozen",), episodes=1, steps=5, progress=False)
+    # a user's System without param_names: the count comes from its training range
+    spec = mk.SystemSpec("toy", 1, 1, [-1.0], [1.0], [0.0], [1.0], [0.1])
+    toy = mk.System(spec, lambda x, u, th, rng: 0.9 * x + 0.1 * u, lambda th, rng: np.ones(1),
+                    train_low=[0.5, 0.5], train_high=[1.5, 1.5])
+    with pytest.raises(ConfigError, match=r"toy setting needs 2 parameter\(s\) \(the length of its training "
+                                          r"range\), got 1: \[1\]"):
+        mk.run_episodes(toy, settings=[(1.0,)], methods=(), policies={"zero": lambda th: Zero()}, episodes=1,
+                        steps=5, progress=False)
+
+
+class Zero:
+    def step(self, x):
+        return np.zeros(1)
+
+
+ONE = mk.SystemSpec("one_param", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[1.0], q=[1.0], r=0.01,
+                    terminal="soft", param_names=["a"])
+
+
+def test_the_cli_takes_settings_of_a_one_parameter_plant_and_names_a_wrong_count(tmp_path):
+    meta = {"task_params": json.dumps([[0.9]]), "spec": ONE.to_json(), "system": ONE.name}
+    model = write_model(tmp_path / "one.safetensors", ONE.name, [(np.eye(1), np.zeros(1))], np.array([[[0.9]]]),
+                        np.array([[[0.4]]]), np.ones((1, 1, 1)), np.zeros(1), np.ones(1), np.zeros(1), np.ones(1),
+                        metadata=meta)
+    (tmp_path / "one_plant.py").write_text(
+        "import mako_rs as mk\nimport numpy as np\n"
+        "from test_validation_before_work import ONE as SPEC\n"
+        "PLANT = mk.System(SPEC, lambda x, u, th, rng: th[0] * x + 0.4 * np.clip(u, -1, 1), "
+        "lambda th, rng: np.zeros(1), settings=[(0.9,)])\n")
+    base = ["eval", "--plant", f"{tmp_path / 'one_plant.py'}:PLANT", "--mako-model", str(model), "--methods",
+            "mako_frozen", "--episodes", "1", "--steps", "5", "--no-plots", "--no-progress"]
+    env_cwd = str(Path(__file__).parent)
+    r = _cli([*base, "--settings", "0.9;0.8", "--out", str(tmp_path / "a")], cwd=env_cwd)
+    assert r.returncode == 0, r.stderr
+    r = _cli([*base, "--settings", "0.9,0.4", "--out", str(tmp_path / "b")], cwd=env_cwd)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("mako: error: --settings: a one_param setting needs 1 parameter(s) (a), got 2: "
+                                "[0.9, 0.4]")
+    assert not (tmp_path / "b").exists()
+
+
+# ------------------------------------------------------------------ too large, or a bad scenario
+
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def _cli(args, cwd=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "mako_rs", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=timeout, check=False, env=ENV)
+
+
+def test_an_eval_too_large_for_memory_is_refused_before_work(tmp_path):
+    out = tmp_path / "o"
+    p = subprocess.run([sys.executable, "-m", "mako_rs", "eval", "cartpole", "--steps", "100000000000",
+                        "--out", str(out)], check=False, capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 2, p.stderr
+    line = p.stderr.strip().splitlines()[-1]
+    assert "100000000000 steps" in line and "GiB of memory" in line and "GiB are available" in line, line
+    assert "memory allocation" not in p.stderr and not out.exists()
+    # the same check for run_episodes (EvalConfig validation), before any episode
+    with pytest.raises(ConfigError, match="GiB of memory"):
+        mk.run_episodes("cartpole", settings=[[0.15, 0.75]], methods=("mako_frozen",), episodes=1,
+                        steps=10 ** 11, progress=False)
+
+
+def test_a_sweep_scenario_of_the_wrong_length_is_refused_before_work(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text(textwrap.dedent("""\
+        name = "bad_scenario"
+        [eval]
+        methods = ["mako_robust"]
+        episodes = 1
+        steps = 20
+        [eval.scenario]
+        name = "param_step"
+        to = [1.0]
+        at = 0.5
+        [grid]
+        system = ["grn"]
+        alpha = [1.1]
+        """))
+    out = tmp_path / "o"
+    p = subprocess.run([sys.executable, "-m", "mako_rs", "sweep", str(spec), "--out", str(out)],
+                       check=False, capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 2, p.stderr
+    assert "scenario param_step: `to` has 1 values, the plant (grn) has 2 parameters (K, b1)" in p.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("scenario, message", [
+    ({"name": "param_step", "to": [1.0, 2.0, 3.0], "at": 0.5}, "`to` has 3 values"),
+    ({"name": "param_step", "to": [1.0, 2.0]}, "needs `at`"),
+    ({"name": "param_step", "to": [1.0, 2.0], "at": 2.0}, "must lie in [0, 1]"),
+    ({"name": "input_disturbance", "offset": [0.1, 0.2]}, "`offset` has 2 values"),
+    ({"name": "measurement_noise", "sigma": -1.0}, "must be >= 0"),
+    ({"name": "param_jump"}, "unknown scenario"),
+    ({"name": "cold_start", "at": 0.1}, "unknown key `at`"),
+])
+def test_scenario_fields_are_checked_in_the_one_validation(scenario, message):
+    from mako_rs.evaluation import EvalConfig, validate
+
+    with pytest.raises(ConfigError) as e:
+        validate(EvalConfig(system="grn", methods=["mako_robust"], scenario=scenario))
+    assert message in str(e.value)

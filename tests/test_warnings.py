@@ -1,28 +1,19 @@
-"""Issue 20, a newcomer's first hour: the Python API as careful as the command line (paths
-as str or Path, no silent overwrite, plain warnings, the parameter count named), reports
-that explain themselves, and command-line usage errors on one line."""
+"""Warnings a user can act on, each one plain line with plain numbers: a setting outside the
+training range (on the command line one `mako: warning:` line), a spec that leaves the
+model's data, a tuning that kept the least harmful options, a plant that returned a
+non-finite state (blamed on the plant, with no advice meant for MAKO); each points at the
+caller's line, not the package's."""
 
 from __future__ import annotations
 
-import re
 import subprocess
 import sys
 import warnings
-from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
 import pytest
 from mako_rs.evaluation import OutOfTrainingRangeWarning
-from mako_rs.exceptions import ConfigError, MakoError
-from mako_rs.report import write_results
-
-
-@pytest.fixture(scope="module")
-def small_ev():
-    """A quick shipped evaluation: grn, one method, one setting, one short episode."""
-    return mk.run_episodes("grn", settings=[(3.0, 4.0)], methods=("mako_frozen",), episodes=1, steps=5,
-                           progress=False)
 
 
 def cli(args, cwd=None):
@@ -30,97 +21,8 @@ def cli(args, cwd=None):
                           timeout=300, check=False)
 
 
-# ------------------------------------------------------------------ 1. the Python API
-
-
-def test_write_results_takes_a_str_and_refuses_to_overwrite_without_force(small_ev, tmp_path):
-    out = str(tmp_path / "results" / "x")
-    report = write_results(small_ev, out, plots=False)
-    assert report.is_file() and report.parent == tmp_path / "results" / "x"
-    before = report.read_text()
-    with pytest.raises(MakoError, match=r"already holds results.*force=True") as e:
-        write_results(small_ev, out, plots=False)
-    assert "\n" not in str(e.value)
-    report.write_text("edited")
-    again = write_results(small_ev, tmp_path / "results" / "x", plots=False, force=True).read_text()
-    no_id = lambda text: [ln for ln in text.splitlines() if not ln.startswith("Run id")]  # one per run
-    assert no_id(again) == no_id(before) and again != before
-
-
-def test_figures_take_a_str_folder(small_ev, tmp_path):
-    pytest.importorskip("matplotlib")
-    from mako_rs import plotting
-    from mako_rs.evaluation import summarize
-
-    figs = plotting.all_figures(small_ev, summarize(small_ev), str(tmp_path))
-    assert figs and all((tmp_path / f).stat().st_size > 0 for _, f in figs)
-
-
-def test_a_setting_with_too_few_parameters_names_the_count():
-    with pytest.raises(ConfigError, match=r"grn setting needs 2 parameter\(s\) \(K, b1\), got 1"):
-        mk.run_episodes("grn", settings=[(3.0,)], methods=("mako_frozen",), episodes=1, steps=5, progress=False)
-    # a user's System without param_names: the count comes from its training range
-    spec = mk.SystemSpec("toy", 1, 1, [-1.0], [1.0], [0.0], [1.0], [0.1])
-    toy = mk.System(spec, lambda x, u, th, rng: 0.9 * x + 0.1 * u, lambda th, rng: np.ones(1),
-                    train_low=[0.5, 0.5], train_high=[1.5, 1.5])
-    with pytest.raises(ConfigError, match=r"toy setting needs 2 parameter\(s\) \(the length of its training "
-                                          r"range\), got 1: \[1\]"):
-        mk.run_episodes(toy, settings=[(1.0,)], methods=(), policies={"zero": lambda th: Zero()}, episodes=1,
-                        steps=5, progress=False)
-
-
-class Zero:
-    def step(self, x):
-        return np.zeros(1)
-
-
-def test_the_out_of_range_warning_uses_plain_numbers():
-    with warnings.catch_warnings(record=True) as w:
-        warnings.simplefilter("always")
-        mk.run_episodes("grn", settings=[(np.float64(10.0), 0.01)], methods=("mako_frozen",), episodes=1, steps=5,
-                        progress=False)
-    msgs = [str(x.message) for x in w if issubclass(x.category, OutOfTrainingRangeWarning)]
-    assert msgs == ["grn setting K=10, b1=0.01 lies outside the training range K in [2, 8], b1 in [3, 7]"]
-
-
-def test_the_cli_prints_a_warning_as_one_plain_line(tmp_path):
-    r = cli(["eval", "grn", "--settings", "10,0.01", "--methods", "mako_frozen", "--episodes", "1", "--steps", "5",
-             "--no-plots", "--no-progress", "--out", str(tmp_path / "o")])
-    assert r.returncode == 0, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if "training range" in ln]
-    want = "mako: warning: grn setting K=10, b1=0.01 lies outside the training range K in [2, 8], b1 in [3, 7]"
-    assert lines == [want], r.stderr
-    assert "np.float64" not in r.stderr and "validate(" not in r.stderr
-
-
-# ------------------------------------------------------------------ 3. the command line
-
-
-@pytest.mark.parametrize("args", [["eval", "grn", "--episode", "1"], ["tune", "m.safetensors", "--epis", "1"],
-                                  ["sweep", "s.toml", "--work", "2"], ["dataset", "grn", "--out", "x.npz", "--ou", "y"]])
-def test_abbreviated_options_are_refused(args, tmp_path):
-    """Each would otherwise be taken as --episodes, --episodes, --workers, --out."""
-    for f in ("m.safetensors", "s.toml"):
-        (tmp_path / f).write_text("")
-    r = cli(args, cwd=tmp_path)
-    assert r.returncode == 2, r.stderr
-    assert f"mako {args[0]}: error: unrecognized arguments: {' '.join(args[-2:])}" in r.stderr, r.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors", "s.toml"]  # nothing ran
-
-
-@pytest.mark.parametrize("args", [["eval", "grn", "--settings", "abc"], ["eval", "grn", "--episodes", "0"],
-                                  ["nosuch"], [], ["simulate", "grn", "--steps", "x"]])
-def test_a_usage_error_is_one_line_and_a_pointer_to_help(args, tmp_path):
-    r = cli(args, cwd=tmp_path)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 2 and ": error: " in lines[0] and "usage:" not in r.stderr, r.stderr
-    prog = "mako" if len(args) < 2 else f"mako {args[0]}"
-    assert lines[1] == f"(see '{prog} --help')"
-
-
-# ------------------------------------------------------------------ 2. reports that explain themselves
-
+# a user's plant that blows up (the second episode's start, or a > 1): its own warnings and
+# the reports of tests/test_reports.py
 SPEC = mk.SystemSpec("tank", 1, 1, [-1.0], [1.0], [0.0], [1.0], [0.1], state_names=["h"], input_names=["V"],
                      param_names=["a"])
 
@@ -152,71 +54,23 @@ def tank_ev():
                            episodes=3, steps=20, progress=False)
 
 
-def test_means_are_over_finite_episodes_and_no_numpy_warning_reaches_the_terminal(tmp_path, capsys):
-    pytest.importorskip("matplotlib")
-    from mako_rs.cli import _print_summary
-    from mako_rs.evaluation import method_summary, summarize
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        ev = tank_ev()
-        ev["results"]["p"][0][2]["total_cost"] = float("inf")  # a cost that overflowed, states finite
-        rows = summarize(ev)
-        report = write_results(ev, tmp_path / "r").read_text()
-        _print_summary(ev)
-    ok, bad = rows
-    finite = ev["results"]["p"][0][0]["total_cost"]
-    assert ok["diverged"] == 2 and ok["cost_mean"] == finite and ok["cost_std"] == 0.0
-    assert bad["diverged"] == 3 and np.isnan(bad["cost_mean"])
-    assert method_summary(ev, "p")["mean_cost"] == finite and method_summary(ev, "p")["diverged"] == 5
-    out = capsys.readouterr().out
-    assert not re.search(r"\b(inf|nan)\b", out) and "(diverged 5)" in out
-    assert not re.search(r"\b(inf|nan)\b", report)
-    assert "(diverged 2)" in report and "(diverged 3)" in report
-    assert "on 1 thread." in report
+def test_the_out_of_range_warning_uses_plain_numbers():
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        mk.run_episodes("grn", settings=[(np.float64(10.0), 0.01)], methods=("mako_frozen",), episodes=1, steps=5,
+                        progress=False)
+    msgs = [str(x.message) for x in w if issubclass(x.category, OutOfTrainingRangeWarning)]
+    assert msgs == ["grn setting K=10, b1=0.01 lies outside the training range K in [2, 8], b1 in [3, 7]"]
 
 
-def test_input_and_state_names_of_the_spec_in_report_and_figure(tmp_path, monkeypatch):
-    pytest.importorskip("matplotlib")
-    from mako_rs import plotting
-
-    ev = tank_ev()
-    report = write_results(ev, tmp_path / "r", plots=False).read_text()
-    assert "States: `h`; inputs: `V`; parameters: `a`." in report
-    figs = []
-    monkeypatch.setattr(plotting, "_save", lambda plt, fig, path: figs.append(fig))
-    plotting.inputs(ev, tmp_path / "inputs.png", setting=0)
-    assert [ax.get_ylabel() for ax in figs[0].axes] == ["V"]
-    # a shipped system: its spec's names
-    figs.clear()
-    plotting.inputs(shipped_default_ev(), tmp_path / "inputs2.png")
-    assert [ax.get_ylabel() for ax in figs[0].axes] == list(mk.system_spec("grn").input_names)
-
-
-_SHIPPED: dict = {}
-
-
-def shipped_default_ev():
-    if not _SHIPPED:
-        _SHIPPED["ev"] = mk.run_episodes("grn", methods=("mako_frozen",), episodes=1, steps=5, progress=False)
-    return _SHIPPED["ev"]
-
-
-def test_the_nominal_row_is_labelled_and_a_legend_defines_every_column(tmp_path):
-    ev = shipped_default_ev()
-    text = write_results(ev, tmp_path / "r", plots=False).read_text()
-    nominal = ", ".join(f"{n}={v:g}" for n, v in zip(ev["param_names"], mk.system_info("grn").nominal_params))
-    rows = [ln for ln in text.splitlines() if ln.startswith("| K=")]
-    assert len(rows) == 3 * len(ev["settings"])  # three tables, one row per setting
-    assert [r for r in rows if "(nominal)" in r] == [r for r in rows if r.startswith(f"| {nominal} (nominal) |")]
-    assert len([r for r in rows if "(nominal)" in r]) == 3
-    legend = text[text.index("### Columns"):text.index("## Models")]
-    for term in ("setting", "(nominal)", "cumulative cost", "diverged", "term.", "tail stage cost", "regulated",
-                 "collapsed", "hard / soft / fallback steps", "Clarabel fallbacks", "guard fallbacks", "step time"):
-        assert f"**{term}**" in legend, term
-    # a user's settings are not labelled nominal
-    text2 = write_results(tank_ev(), tmp_path / "u", plots=False).read_text()
-    assert "(nominal)" not in text2
+def test_the_cli_prints_a_warning_as_one_plain_line(tmp_path):
+    r = cli(["eval", "grn", "--settings", "10,0.01", "--methods", "mako_frozen", "--episodes", "1", "--steps", "5",
+             "--no-plots", "--no-progress", "--out", str(tmp_path / "o")])
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if "training range" in ln]
+    want = "mako: warning: grn setting K=10, b1=0.01 lies outside the training range K in [2, 8], b1 in [3, 7]"
+    assert lines == [want], r.stderr
+    assert "np.float64" not in r.stderr and "validate(" not in r.stderr
 
 
 def test_the_tuning_warning_names_the_kept_options_plainly():
@@ -239,36 +93,6 @@ def test_replay_tuning_does_not_advise_against_adaptation_it_has_not_seen_in_clo
     text = str(w[0].message)
     assert "every task" in text and "replayed prediction error, not control" in text and "closed loop" in text
     assert "consider adaptation='none'" not in text
-
-
-ONE = mk.SystemSpec("one_param", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.0, x_ref=[1.0], q=[1.0], r=0.01,
-                    terminal="soft", param_names=["a"])
-
-
-def test_the_cli_takes_settings_of_a_one_parameter_plant_and_names_a_wrong_count(tmp_path):
-    import json
-
-    from model_factory import write_model
-
-    meta = {"task_params": json.dumps([[0.9]]), "spec": ONE.to_json(), "system": ONE.name}
-    model = write_model(tmp_path / "one.safetensors", ONE.name, [(np.eye(1), np.zeros(1))], np.array([[[0.9]]]),
-                        np.array([[[0.4]]]), np.ones((1, 1, 1)), np.zeros(1), np.ones(1), np.zeros(1), np.ones(1),
-                        metadata=meta)
-    (tmp_path / "one_plant.py").write_text(
-        "import mako_rs as mk\nimport numpy as np\n"
-        "from test_newcomer import ONE as SPEC\n"
-        "PLANT = mk.System(SPEC, lambda x, u, th, rng: th[0] * x + 0.4 * np.clip(u, -1, 1), "
-        "lambda th, rng: np.zeros(1), settings=[(0.9,)])\n")
-    base = ["eval", "--plant", f"{tmp_path / 'one_plant.py'}:PLANT", "--mako-model", str(model), "--methods",
-            "mako_frozen", "--episodes", "1", "--steps", "5", "--no-plots", "--no-progress"]
-    env_cwd = str(Path(__file__).parent)
-    r = cli([*base, "--settings", "0.9;0.8", "--out", str(tmp_path / "a")], cwd=env_cwd)
-    assert r.returncode == 0, r.stderr
-    r = cli([*base, "--settings", "0.9,0.4", "--out", str(tmp_path / "b")], cwd=env_cwd)
-    assert r.returncode == 2
-    assert r.stderr.strip() == ("mako: error: --settings: a one_param setting needs 1 parameter(s) (a), got 2: "
-                                "[0.9, 0.4]")
-    assert not (tmp_path / "b").exists()
 
 
 def test_a_user_policy_that_loses_control_gets_no_advice_meant_for_mako():
@@ -311,22 +135,6 @@ def test_a_plant_that_returns_nan_is_blamed_not_the_model(tmp_path):
                        "of the plant's simulation, not mako_frozen losing control")
     assert msgs[0].startswith("scalar_toy: mako_frozen lost control in 2 of 2 episodes at setting 0 (a=0.7, b=0.3)")
     assert _ADVICE_FIXED in msgs[0] and len(msgs) == 2
-
-
-def test_sweep_tables_are_over_the_episodes_that_ended_finite():
-    from mako_rs.sweep.report import cell_rows, marginals
-
-    def row(cost, diverged=False):
-        return {"cell": "c", "system": "grn", "method": "mako", "alpha": 0.1, "total_cost": cost, "final_cost": 1.0,
-                "diverged": diverged, "collapsed": diverged, "regulated": not diverged}
-
-    rows = [row(1.0), row(3.0), row(float("inf")), row(0.5, diverged=True)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        (c,) = cell_rows(rows)
-        ((_, m),) = marginals(rows, "alpha")[("grn", "mako")]
-    assert (c["median_cost"], c["mean_cost"], c["diverged"], c["episodes"]) == (2.0, 2.0, 2, 4)
-    assert m["median"] == 2.0 and m["episodes"] == 4
 
 
 def test_warnings_point_at_the_callers_line_not_the_packages():
@@ -398,28 +206,3 @@ def test_run_episodes_warns_for_a_setting_outside_the_models_training_tasks(tmp_
         warnings.simplefilter("error", OutOfTrainingRangeWarning)
         mk.run_episodes(system, model, settings=[(0.8, 0.5)], methods=("mako_frozen",), episodes=1, steps=5,
                         progress=False)
-
-
-def test_mako_demo_runs(tmp_path):
-    """The README's first command runs `mako demo` (the main job on the shipped models)."""
-    r = subprocess.run([sys.executable, "-m", "mako_rs", "demo", "--episodes", "1", "--steps", "5", "--out",
-                        str(tmp_path / "demo"), "--no-plots", "--no-progress"], capture_output=True, text=True,
-                       timeout=300, check=False)
-    assert r.returncode == 0, r.stderr
-    assert (tmp_path / "demo" / "report.md").is_file()
-
-
-def test_submodules_are_attributes_of_the_package():
-    # the README's mako_rs.report.write_results / mako_rs.evaluation.summarize after a plain
-    # `import mako_rs as mk` (a fresh interpreter: nothing imported them before)
-    import subprocess
-    import sys
-
-    code = ("import mako_rs as mk, sys; assert 'mako_rs.report' not in sys.modules; "
-            "print(mk.report.write_results.__name__, mk.evaluation.summarize.__name__)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["write_results", "summarize"]
-    with pytest.raises(AttributeError, match="no attribute 'reprot'"):
-        import mako_rs as mk
-
-        mk.reprot  # noqa: B018
