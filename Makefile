@@ -64,6 +64,11 @@ test-python: build
 	$(PY) -m pytest tests training/tests -p no:cacheprovider; rc=$$?; [ $$rc -eq 5 ] && rc=0; exit $$rc
 	cd /tmp && $(abspath $(PY)) -m mypy.stubtest mako_rs._core
 
+# The everyday check while working: pytest without the tests marked slow (under 2 min on 2
+# cores). `make test` runs everything, as CI does. Exit 5 (nothing collected) is no failure.
+test-fast: build
+	$(PY) -m pytest tests training/tests -m "not slow" -p no:cacheprovider; rc=$$?; [ $$rc -eq 5 ] && rc=0; exit $$rc
+
 # The wheel in a fresh venv without torch, from outside the repository.
 test-wheel: build
 	PY=$(abspath $(PY)) bash .ci/test-wheel.sh

@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 from mako_rs._atomic import output_lock
 
+pytestmark = pytest.mark.slow  # every test kills, interrupts or races `mako` processes (make test-fast leaves them out)
+
 MAKO = [sys.executable, "-m", "mako_rs"]
 KILLS = 24  # per command: half at uniform moments of a run, half while it writes
 RESULT_FILES = {"config.json", "episodes.csv", "episodes.json", "summary.csv", "trajectories.npz", "report.md"}

@@ -15,6 +15,8 @@ from mako_rs.baselines import estimation as es
 from mako_rs.baselines import nmpc
 from mako_rs.evaluation import BASELINES, EvalConfig, evaluate, method_summary
 
+pytestmark = pytest.mark.slow  # CasADi NMPC episodes (make test-fast leaves them out)
+
 SYSTEMS = cp.PLANTS
 
 

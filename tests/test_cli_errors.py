@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow  # one `mako` process per case (make test-fast leaves them out)
+
 BAD = [
     (["eval", "grn", "--settings", "abc"], 2, "--settings"),
     (["eval", "grn", "--settings", "1,2,3"], 2, "--settings"),

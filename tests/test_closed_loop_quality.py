@@ -13,6 +13,7 @@ SETTINGS = {"grn": ((3.0, 3.0), (7.0, 7.0), (3.0, 7.0)),
             "reactor_separator": ((300.0, 400.0), (400.0, 200.0), (400.0, 300.0))}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("system", sorted(SETTINGS))
 def test_robust_beats_frozen_on_the_median_episode(system):
     cfg = EvalConfig(system=system, methods=("mako_robust", "mako_frozen"), settings=SETTINGS[system],

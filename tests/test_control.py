@@ -154,6 +154,7 @@ def test_early_termination(lin_model):
     assert ep["terminated"] and ep["costs"][-1] == 100.0 and len(ep["costs"]) < 250
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("system", ["grn", "reactor_separator"])
 def test_noisy_episodes_identical_across_runs_and_thread_counts(system):
     from mako_rs import _core

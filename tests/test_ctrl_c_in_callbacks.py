@@ -21,6 +21,8 @@ import pytest
 from helpers import child_env
 from test_runner import SPEC, toy_model
 
+pytestmark = pytest.mark.slow  # SIGINT to child processes (make test-fast leaves them out)
+
 ENV = child_env(PYTHONUNBUFFERED="1")  # the plants import tests/test_runner.py
 
 # A plant of tests/test_runner.py whose step blocks at the second setting (a < 0.8) once the

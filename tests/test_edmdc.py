@@ -27,6 +27,7 @@ def _policy(name: str, setting: object, cfg: EvalConfig | None = None) -> edmdc.
     return edmdc.edmdc_rls(name, cfg or _cfg(name))(setting)
 
 
+@pytest.mark.slow
 def test_registered_and_imports_without_casadi() -> None:
     assert BASELINES["edmdc_rls"] == "mako_rs.baselines.edmdc:edmdc_rls"
     assert METHOD_LABELS["edmdc_rls"] == "EDMDc-RLS"
@@ -36,6 +37,7 @@ def test_registered_and_imports_without_casadi() -> None:
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PLANTS)
 def test_fit_structure(name: str) -> None:
     pol = _policy(name, mk.Plant(name).info.nominal_params)
@@ -153,6 +155,7 @@ def test_dataset_file_option(tmp_path: object) -> None:
 
 # 20 steps are too short for the reactor to settle: the collapse diagnosis is about full
 # episodes, not this smoke run
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::mako_rs._diagnose.CollapseWarning")
 @pytest.mark.parametrize("name", PLANTS)
 def test_controls_a_short_episode(name: str) -> None:

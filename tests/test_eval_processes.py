@@ -13,6 +13,8 @@ pytest.importorskip("casadi", reason="casadi is not installed (pip install 'mako
 from mako_rs import _core, _worker
 from mako_rs.evaluation import EvalConfig, EvaluationInterrupted, evaluate, evaluate_many
 
+pytestmark = pytest.mark.slow  # worker processes (make test-fast leaves them out)
+
 SETTINGS = ((0.05, 0.3), (0.15, 0.7))
 
 

@@ -40,6 +40,7 @@ def _cfg(lin_path, **kw):
     return EvalConfig(**base)
 
 
+@pytest.mark.slow
 def test_evaluate_and_report(lin_path, lin_desko, tmp_path):
     ev = evaluate(_cfg(lin_path), progress=False)
     # the same initial states for every method

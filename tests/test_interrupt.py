@@ -20,6 +20,8 @@ import mako_rs as mk
 import pytest
 from mako_rs import exceptions as ex
 
+pytestmark = pytest.mark.slow  # SIGINT to `mako` processes and long Rust calls (make test-fast leaves them out)
+
 # The child says when it is inside the Rust function (a profile hook sees the call of the
 # built-in; a thread waits until the hook has returned to the caller, which then is in the call,
 # the GIL released) and whether the KeyboardInterrupt came out of that call, not from Python

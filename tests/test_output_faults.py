@@ -29,6 +29,8 @@ from mako_rs.sweep.report import comparable
 from mako_rs.sweep.store import CellStore
 from test_atomic_outputs import MAKO, kill_at, run, timed, visible
 
+pytestmark = pytest.mark.slow  # killed or concurrent `mako` and trainer processes (make test-fast leaves them out)
+
 SWEEP_KILLS = 20
 ALPHAS = [1.1, 1.5, 1.9, 1.98]
 SWEEP_FILES = {"cells", "report.md", "sweep.csv", "sweep_cells.csv", "sweep_spec.json", "failed.json"}

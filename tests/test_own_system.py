@@ -180,6 +180,7 @@ def test_model_file_spec_is_checked(tmp_path):
 # ------------------------------------------------------------------ collect_dataset
 
 
+@pytest.mark.slow
 def test_collect_dataset_counts_and_determinism(tt, tmp_path):
     d = small_collect(tt, tmp_path / "a.npz")
     loaded = mk.load_dataset(tmp_path / "a.npz")
@@ -386,6 +387,7 @@ def test_explicit_splits_need_a_training_episode_per_task(tt):
 # ------------------------------------------------------------------ end to end
 
 
+@pytest.mark.slow
 def test_collect_train_control(tt, tmp_path):
     """A custom spec through collection → training (tiny) → control, as in the example."""
     cli = pytest.importorskip("mako_train.cli")

@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a `mako demo` and a fresh interpreter (make test-fast leaves them out)
+
 
 def test_mako_demo_runs(tmp_path):
     """The README's first command runs `mako demo` (the main job on the shipped models)."""

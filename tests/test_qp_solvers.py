@@ -22,6 +22,7 @@ def _run(system, **options):
     return eps
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("system", mk.SYSTEMS)
 @pytest.mark.parametrize("solver", ["active_set", "clarabel"])
 def test_shortcut_never_changes_the_applied_problem(system, solver):
@@ -41,6 +42,7 @@ def test_shortcut_never_changes_the_applied_problem(system, solver):
     assert certified > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("system", mk.SYSTEMS)
 def test_active_set_matches_clarabel_on_closed_loop_problems(system):
     """Replay states of a closed loop: at every step both solvers get the same QP (same

@@ -225,6 +225,7 @@ def test_the_command_line_says_a_bad_reference_in_one_line_exit_2(pkg, tmp_path,
     assert err.startswith(f"mako: error: --plant {ref!r}: ") and words in err and "\n" not in err, err
 
 
+@pytest.mark.slow
 def test_mako_tune_plant_typo_is_one_line_from_the_installed_command(pkg, tmp_path):
     """The issue's case, as a user runs it: the console script (whose sys.path lacks the
     current folder, which the command adds) from the folder that holds the package."""

@@ -38,6 +38,7 @@ def test_write_results_takes_a_str_and_refuses_to_overwrite_without_force(small_
     assert no_id(again) == no_id(before) and again != before
 
 
+@pytest.mark.slow
 def test_figures_take_a_str_folder(small_ev, tmp_path):
     pytest.importorskip("matplotlib")
     from mako_rs import plotting
@@ -47,6 +48,7 @@ def test_figures_take_a_str_folder(small_ev, tmp_path):
     assert figs and all((tmp_path / f).stat().st_size > 0 for _, f in figs)
 
 
+@pytest.mark.slow
 def test_means_are_over_finite_episodes_and_no_numpy_warning_reaches_the_terminal(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     from mako_rs.cli import _print_summary

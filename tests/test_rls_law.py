@@ -35,6 +35,7 @@ def _tensors(path: Path) -> dict[str, bytes]:
     return {k: data[8 + hlen + v["data_offsets"][0]:8 + hlen + v["data_offsets"][1]] for k, v in header.items()}
 
 
+@pytest.mark.slow
 def test_write_keeps_every_other_tensor_and_reads_back(grn_lifted: tuple[Path, lifted.RidgeFit]) -> None:
     path, fit = grn_lifted
     old, new = _tensors(Path(mk.pretrained_path("grn", "mako"))), _tensors(path)
@@ -147,6 +148,7 @@ def test_rls_options_are_validated(grn_lifted: tuple[Path, lifted.RidgeFit]) -> 
             mk.Controller(model, "grn", adaptation="rls", **opts)
 
 
+@pytest.mark.slow
 def test_mako_lift_cli(tmp_path: Path) -> None:
     from mako_rs.cli import main
 
@@ -187,6 +189,7 @@ def test_shipped_models_carry_their_data_range() -> None:
         mk.Controller(mk.pretrained("cartpole"), far)
 
 
+@pytest.mark.slow
 def test_measurement_noise_on_a_shipped_system_needs_no_model_argument() -> None:
     """Baselines alone under measurement noise (σ relative to the MAKO model's x_std) take the
     shipped model's scales (issue 28: it asked for models={'mako': path})."""

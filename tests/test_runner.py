@@ -207,6 +207,7 @@ def test_system_objects_and_references(tmp_path):
         mk.System("not a spec", step)
 
 
+@pytest.mark.slow
 def test_mako_eval_plant_writes_the_files_of_a_shipped_system(tmp_path):
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
@@ -274,6 +275,7 @@ def test_a_user_plant_runs_through_a_sweep_with_the_files_of_a_shipped_one(tmp_p
     assert run_sweep(user, tmp_path / "u", workers=1, progress=False, plots=False)["ran"] == 4
 
 
+@pytest.mark.slow
 def test_mako_eval_plant_without_methods_runs_the_mako_methods(tmp_path):
     # a user's plant has no DeSKO-style model: the default methods are the MAKO ones (the
     # README's command, without --methods, failed on the missing desko model)

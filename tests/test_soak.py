@@ -5,6 +5,8 @@ import mako_rs as mk
 import pytest
 from helpers import load_script
 
+pytestmark = pytest.mark.slow  # soak runs (make test-fast leaves them out)
+
 soak = load_script("benchmarks/soak.py").soak
 
 

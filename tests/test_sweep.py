@@ -39,6 +39,7 @@ def small(**changes) -> dict:
     return d
 
 
+@pytest.mark.slow
 def test_sweep_writes_every_cell_once_and_a_rerun_skips_them(tmp_path):
     out = tmp_path / "s"
     res = run_sweep(small(), out, workers=2, progress=False, plots=False)
@@ -100,6 +101,7 @@ def test_a_bad_spec_is_refused_before_any_work(tmp_path, change, message):
     assert isinstance(e.value, MakoError) and not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_bad_toml_and_unknown_key_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[grid]\nalpha = [1.1,\n")
@@ -111,6 +113,7 @@ def test_cli_bad_toml_and_unknown_key_exit_2(tmp_path):
         assert p.returncode == 2 and msg in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     d = small(grid={"system": ["grn"], "alpha": [1.1, 1.9]}, points=[])
     run_sweep(d, tmp_path / "one", workers=1, progress=False, plots=False)
@@ -126,6 +129,7 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     assert [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in episode_rows(ev)] == a[name][:-1]
 
 
+@pytest.mark.slow
 def test_a_damaged_cell_is_detected_and_run_again(tmp_path):
     d = small(grid={"system": ["grn"], "alpha": [1.1]}, points=[])
     out = tmp_path / "s"
@@ -155,6 +159,7 @@ def test_a_damaged_cell_is_detected_and_run_again(tmp_path):
     assert episodes_of(out) == good
 
 
+@pytest.mark.slow
 def test_a_failing_cell_is_listed_and_retried_by_a_rerun(tmp_path, monkeypatch):
     from mako_rs.sweep import backends
 
@@ -179,6 +184,7 @@ def test_a_failing_cell_is_listed_and_retried_by_a_rerun(tmp_path, monkeypatch):
     assert len(episodes_of(out)) == 3
 
 
+@pytest.mark.slow
 def test_an_engine_change_is_a_new_cell_and_runs_again(tmp_path, monkeypatch):
     import hashlib
 
@@ -206,6 +212,7 @@ def test_an_engine_change_is_a_new_cell_and_runs_again(tmp_path, monkeypatch):
     assert run_sweep(d, out, progress=False, plots=False)["ran"] == 0
 
 
+@pytest.mark.slow
 def test_the_kernel_path_in_the_fingerprint_is_the_one_the_core_uses():
     code = "from mako_rs.sweep import engine_fingerprint; print(engine_fingerprint()['kernel'])"
     env = {**os.environ, "MAKO_NO_SIMD": "1"}
@@ -263,6 +270,7 @@ def stub_spec(tmp_path: Path) -> dict:
     }
 
 
+@pytest.mark.slow
 def test_training_seeds_are_trained_once_then_evaluated(tmp_path):
     d = stub_spec(tmp_path)
     res = run_sweep(d, tmp_path / "s", progress=False, plots=False)
@@ -282,6 +290,7 @@ def test_a_failing_training_run_stops_the_sweep_with_its_message(tmp_path):
         run_sweep(d, tmp_path / "s", progress=False, plots=False)
 
 
+@pytest.mark.slow
 def test_a_real_tiny_training_run_through_the_sweep(tmp_path):
     pytest.importorskip("mako_train", reason="the training package (./training) is not installed")
     d = stub_spec(tmp_path)

@@ -21,6 +21,8 @@ from mako_rs.sweep import sweep as run_sweep
 from mako_rs.sweep.report import comparable as episodes_of
 from test_sweep import small, stub_spec
 
+pytestmark = pytest.mark.slow  # a local Ray cluster (make test-fast leaves them out)
+
 
 @pytest.fixture(scope="module")
 def local_ray():

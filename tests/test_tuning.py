@@ -236,6 +236,7 @@ def toy_plant_file(tmp_path):
     return plant
 
 
+@pytest.mark.slow
 def test_mako_tune_command_line(tmp_path, capsys):
     from mako_rs.cli import main
 

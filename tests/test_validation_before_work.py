@@ -261,6 +261,7 @@ ONE = mk.SystemSpec("one_param", state_dim=1, input_dim=1, u_low=-1.0, u_high=1.
                     terminal="soft", param_names=["a"])
 
 
+@pytest.mark.slow
 def test_the_cli_takes_settings_of_a_one_parameter_plant_and_names_a_wrong_count(tmp_path):
     meta = {"task_params": json.dumps([[0.9]]), "spec": ONE.to_json(), "system": ONE.name}
     model = write_model(tmp_path / "one.safetensors", ONE.name, [(np.eye(1), np.zeros(1))], np.array([[[0.9]]]),
@@ -294,6 +295,7 @@ def _cli(args, cwd=None, timeout=300):
                           timeout=timeout, check=False, env=ENV)
 
 
+@pytest.mark.slow
 def test_an_eval_too_large_for_memory_is_refused_before_work(tmp_path):
     out = tmp_path / "o"
     p = subprocess.run([sys.executable, "-m", "mako_rs", "eval", "cartpole", "--steps", "100000000000",
@@ -308,6 +310,7 @@ def test_an_eval_too_large_for_memory_is_refused_before_work(tmp_path):
                         steps=10 ** 11, progress=False)
 
 
+@pytest.mark.slow
 def test_a_sweep_scenario_of_the_wrong_length_is_refused_before_work(tmp_path):
     spec = tmp_path / "s.toml"
     spec.write_text(textwrap.dedent("""\

@@ -63,6 +63,7 @@ def test_the_out_of_range_warning_uses_plain_numbers():
     assert msgs == ["grn setting K=10, b1=0.01 lies outside the training range K in [2, 8], b1 in [3, 7]"]
 
 
+@pytest.mark.slow
 def test_the_cli_prints_a_warning_as_one_plain_line(tmp_path):
     r = cli(["eval", "grn", "--settings", "10,0.01", "--methods", "mako_frozen", "--episodes", "1", "--steps", "5",
              "--no-plots", "--no-progress", "--out", str(tmp_path / "o")])

@@ -133,6 +133,7 @@ def test_bad_version_2_files_name_the_path(tmp_path: Path, toy_npz: Path) -> Non
 # ------------------------------------------------------------------ CLI and export
 
 
+@pytest.mark.slow
 def test_cli_trains_a_custom_system_from_its_dataset_alone(
     tmp_path: Path, toy_npz: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -91,6 +91,7 @@ def test_desko_fast_loss_and_gradients_match_reference(dtype: torch.dtype) -> No
     _assert_same(ref, new, dtype)
 
 
+@pytest.mark.slow
 def test_linear_rollout_backward_passes_gradcheck() -> None:
     gen = torch.Generator().manual_seed(6)
     G, b, T, h = 2, 3, 5, 4
@@ -126,6 +127,7 @@ def test_a_broken_fast_backward_is_caught_and_is_the_default() -> None:
     torch.testing.assert_close(default_a, new[2]["A"], rtol=0, atol=0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["mako", "desko"])
 def test_training_fast_matches_reference_training(linear_npz: Path, kind: str) -> None:
     """A whole tiny run: the fast step (fast loss, fused Adam) and the reference step give

@@ -117,6 +117,7 @@ def test_config_overrides() -> None:
 # ------------------------------------------------------------------ training
 
 
+@pytest.mark.slow
 def test_tiny_training_loss_decreases(linear_npz: Path) -> None:
     ds = MakoDataset.load(linear_npz)
     res = mt.train(tiny(epochs=6), ds)
@@ -127,6 +128,7 @@ def test_tiny_training_loss_decreases(linear_npz: Path) -> None:
     assert all(math.isfinite(v) for v in h["val_pred"] + h["test_pred"])
 
 
+@pytest.mark.slow
 def test_linear_system_is_fit_well(linear_npz: Path) -> None:
     """A linear plant is Koopman-exact: a few hundred steps reach a small error."""
     ds = MakoDataset.load(linear_npz)
@@ -145,6 +147,7 @@ def test_linear_system_is_fit_well(linear_npz: Path) -> None:
     assert res.metrics["best_val_pred"] < 0.05 * res.metrics["initial_val_pred"]
 
 
+@pytest.mark.slow
 def test_best_validation_checkpoint_is_kept(
     linear_npz: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -172,6 +175,7 @@ def test_best_validation_checkpoint_is_kept(
     assert torch.equal(res.final_state["A"], snaps[4]["A"])
 
 
+@pytest.mark.slow
 def test_seed_reproduces_weights(linear_npz: Path) -> None:
     ds = MakoDataset.load(linear_npz)
     a = mt.train(tiny(seed=3), ds).model.state_dict()
@@ -181,6 +185,7 @@ def test_seed_reproduces_weights(linear_npz: Path) -> None:
     assert not torch.equal(a["A"], c["A"])
 
 
+@pytest.mark.slow
 def test_desko_trains_on_a_single_task(tmp_path: Path) -> None:
     p = make_linear_dataset(tmp_path / "nominal.npz", num_tasks=1, episodes=(8, 2, 2), seed=5)
     ds = MakoDataset.load(p)
@@ -208,6 +213,7 @@ def test_system_mismatch_is_an_error(linear_npz: Path) -> None:
 # ------------------------------------------------------------------ export
 
 
+@pytest.mark.slow
 def test_export_follows_model_format(tmp_path: Path, linear_npz: Path) -> None:
     ds = MakoDataset.load(linear_npz)
     res = mt.train(tiny(seed=7), ds)
@@ -284,6 +290,7 @@ def test_export_refuses_non_finite_weights(tmp_path: Path, linear_npz: Path) -> 
         save_model(res, tmp_path / "bad.safetensors")
 
 
+@pytest.mark.slow
 def test_cli_writes_the_three_files(
     tmp_path: Path, linear_npz: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -18,6 +18,7 @@ from safetensors import safe_open
 mk = pytest.importorskip("mako_rs")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("system", ["cartpole", "grn", "reactor_separator"])
 def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str) -> None:
     path = tmp_path / f"{system}.npz"
