@@ -12,7 +12,7 @@ DOCS_STAMP := $(VENV)/.docs-stamp
 TORCH_INDEX ?=
 TORCH_PIN := $(shell sed -n 's/^ *"\(torch==[^"]*\)".*/\1/p' training/pyproject.toml)
 
-.PHONY: own-system setup build demo docs test test-rust test-python lint-rust test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
+.PHONY: own-system setup build demo docs test test-fast test-rust test-python lint-rust lint-python test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
 
 # The engine's runtime only (what `make demo` needs): maturin to build it, its dependencies
 # and the plot extra. No torch.
@@ -64,6 +64,11 @@ test-python: build
 	$(PY) -m pytest tests training/tests -p no:cacheprovider; rc=$$?; [ $$rc -eq 5 ] && rc=0; exit $$rc
 	cd /tmp && $(abspath $(PY)) -m mypy.stubtest mako_rs._core
 
+# The everyday check while working: pytest without the tests marked slow (under 2 min on 2
+# cores). `make test` runs everything, as CI does. Exit 5 (nothing collected) is no failure.
+test-fast: build
+	$(PY) -m pytest tests training/tests -m "not slow" -p no:cacheprovider; rc=$$?; [ $$rc -eq 5 ] && rc=0; exit $$rc
+
 # The wheel in a fresh venv without torch, from outside the repository.
 test-wheel: build
 	PY=$(abspath $(PY)) bash .ci/test-wheel.sh
@@ -73,18 +78,20 @@ lint-rust:
 	cargo fmt --all --check
 	cargo clippy -p mako-core -p mako-py --all-targets --quiet -- -D warnings
 
-# The whole suite: Rust format/lints, the docs (strict), unit/integration/property tests, then
-# pytest on the installed package.
-test: lint-rust docs test-rust test-python test-wheel
+# Python lints: ruff, pinned in requirements-dev.txt, with the rules of pyproject.toml's [tool.ruff].
+lint-python: $(STAMP)
+	$(VENV)/bin/ruff check python training tests benchmarks
+
+# The whole suite: Rust format/lints, Python lints, the docs (strict), unit/integration/property
+# tests, then pytest on the installed package.
+test: lint-rust lint-python docs test-rust test-python test-wheel
 
 bench: build
 	cargo run -p mako-core --release --example bench_mpc
 	$(PY) benchmarks/bench_step.py
 
-lint:
+lint: lint-python
 	cargo clippy -p mako-core -p mako-py -- -D warnings
-	$(PIP) install -q ruff
-	$(VENV)/bin/ruff check python training tests benchmarks
 
 clean:
 	rm -rf $(VENV) target site

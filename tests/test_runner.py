@@ -1,20 +1,22 @@
 """One closed loop for any plant and any controller (issue 17): a user's System accepted
 where a shipped system's name is, Python policies beside the MAKO methods on Rust and
 Python plants with the same records, a failing episode that does not lose the batch, and
-errors of user callbacks raised as they are."""
+errors of user callbacks raised as they are (a policy's non-finite input ends its episode as
+diverged; a plant's non-numbers are a ShapeError)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
 import pytest
+from helpers import child_env
 from mako_rs import _core
+from mako_rs._diagnose import CollapseWarning
 from mako_rs._plant import resolve_system
 from mako_rs.evaluation import EvalConfig, evaluate, method_summary, summarize
 from mako_rs.exceptions import ConfigError, ShapeError
@@ -194,11 +196,7 @@ def test_system_objects_and_references(tmp_path):
                            methods=("mako_frozen",), settings=[(0.1, 0.5)], episodes=1, steps=10,
                            progress=False)["config"]["system"] == "cartpole"
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from test_runner import TOY as SYSTEM
-    """))
+    plant.write_text("from test_runner import TOY as SYSTEM\n")
     sysr = resolve_system(f"{plant}")
     assert sysr.name == "scalar_toy" and sysr.ref == str(plant)
     with pytest.raises(ConfigError, match="no attribute"):
@@ -209,19 +207,16 @@ def test_system_objects_and_references(tmp_path):
         mk.System("not a spec", step)
 
 
+@pytest.mark.slow
 def test_mako_eval_plant_writes_the_files_of_a_shipped_system(tmp_path):
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from test_runner import TOY
-    """))
+    plant.write_text("from test_runner import TOY\n")
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", f"{plant}:TOY", "--mako-model", str(model),
            "--methods", "mako_robust,mako_frozen", "--episodes", "2", "--steps", "30", "--out", str(out),
            "--no-plots", "--no-progress"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 0, r.stderr
     shipped = tmp_path / "shipped"
     r2 = subprocess.run([sys.executable, "-m", "mako_rs", "eval", "cartpole", "--mako-model",
@@ -236,7 +231,7 @@ def test_mako_eval_plant_writes_the_files_of_a_shipped_system(tmp_path):
     again = tmp_path / "again"
     r3 = subprocess.run([sys.executable, "-m", "mako_rs", "eval", "--config", str(out / "config.json"),
                          "--mako-model", str(model), "--out", str(again), "--no-plots", "--no-progress"],
-                        capture_output=True, text=True, timeout=300, check=False)
+                        capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r3.returncode == 0, r3.stderr
     assert (again / "episodes.csv").read_text() != ""
     a = [line.split(",")[6] for line in (out / "episodes.csv").read_text().splitlines()]
@@ -260,11 +255,7 @@ def test_a_user_plant_runs_through_a_sweep_with_the_files_of_a_shipped_one(tmp_p
 
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(textwrap.dedent(f"""
-        import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from test_runner import TOY
-    """))
+    plant.write_text("from test_runner import TOY\n")
     user = {"name": "user", "eval": {"system": f"{plant}:TOY", "methods": ["mako_robust"], "episodes": 1,
                                      "steps": 30, "models": {"mako": str(model)}},
             "grid": {"setting": [[0.9, 0.4], [0.75, 0.8]], "alpha": [1.5, 1.9]}}
@@ -284,18 +275,53 @@ def test_a_user_plant_runs_through_a_sweep_with_the_files_of_a_shipped_one(tmp_p
     assert run_sweep(user, tmp_path / "u", workers=1, progress=False, plots=False)["ran"] == 4
 
 
+@pytest.mark.slow
 def test_mako_eval_plant_without_methods_runs_the_mako_methods(tmp_path):
     # a user's plant has no DeSKO-style model: the default methods are the MAKO ones (the
     # README's command, without --methods, failed on the missing desko model)
     model = toy_model(tmp_path)
     plant = tmp_path / "toy_plant.py"
-    plant.write_text(f"import sys\nsys.path.insert(0, {str(Path(__file__).parent)!r})\nfrom test_runner import TOY\n")
+    plant.write_text("from test_runner import TOY\n")
     out = tmp_path / "res"
     cmd = [sys.executable, "-m", "mako_rs", "eval", "--plant", f"{plant}:TOY", "--mako-model", str(model),
            "--episodes", "1", "--steps", "20", "--out", str(out), "--no-plots", "--no-progress"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 0, r.stderr
     assert json.loads((out / "config.json").read_text())["config"]["methods"] == ["mako", "mako_robust", "mako_frozen"]
     no_steps = [*cmd[:8], "--episodes", "1", "--out", str(tmp_path / "r2"), "--no-progress"]
-    r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False)
+    r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 2 and "--steps N" in r.stderr  # no episode length: says how to give it
+
+
+def tank(step=None) -> mk.System:
+    spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0,
+                         x_ref=0.5, q=1.0, r=0.01, param_names=["a"])
+    step = step or (lambda x, u, theta, rng: x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0))))
+    return mk.System(spec, step, lambda theta, rng: np.array([0.3]), settings=[[0.4]],
+                     cost=lambda x, u: float((x[0] - 0.5) ** 2))
+
+
+class Const:
+    def __init__(self, value):
+        self.value = value
+
+    def step(self, x):
+        return np.array([self.value])
+
+
+@pytest.mark.parametrize("value", [np.inf, np.nan])
+def test_a_policy_returning_a_non_finite_input_ends_its_episode_as_diverged(value):
+    with pytest.warns(CollapseWarning, match="diverged"):
+        ev = mk.run_episodes("cartpole", settings=[[0.15, 0.75]], methods=(),
+                             policies={"mine": lambda theta: Const(value)}, episodes=1, steps=20, progress=False)
+    (ep,) = ev["results"]["mine"][0]
+    assert ep["diverged"]
+    assert len(ep["inputs"]) == 0 and ep["total_cost"] == 0.0  # nothing recorded, nothing clipped
+    assert "policy step(x) input" in ep["error"]
+
+
+def test_a_user_plant_returning_non_numbers_is_a_shape_error():
+    sys_ = tank(lambda x, u, theta, rng: ["a", "b"])
+    with pytest.raises(ShapeError, match=r"step\(x, u, theta, rng\) at step 0 returned list, not a numeric array"):
+        mk.run_episodes(sys_, methods=(), policies={"p": lambda theta: Const(0.5)}, episodes=1, steps=5,
+                        progress=False)
