@@ -63,6 +63,58 @@ pub enum Law {
     },
 }
 
+/// Which adaptation law the controller runs (`crate::control`; re-exported there): one
+/// of [`Law`]'s, or `Rls` on the lifted model (`crate::rls`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Adaptation {
+    None,
+    Nominal,
+    Robust,
+    /// Recursive least squares on the state-inclusive lifted model (`crate::rls`); needs a
+    /// model file with `lifted.*` operators.
+    Rls,
+}
+
+impl Adaptation {
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "none" | "frozen" => Ok(Adaptation::None),
+            "nominal" => Ok(Adaptation::Nominal),
+            "robust" => Ok(Adaptation::Robust),
+            "rls" => Ok(Adaptation::Rls),
+            _ => Err(MakoError::InvalidConfig {
+                what: "adaptation".into(),
+                reason: format!("unknown law {s:?}; valid: none, nominal, robust, rls"),
+            }),
+        }
+    }
+
+    /// The canonical name (`from_name` reads it back).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Adaptation::None => "none",
+            Adaptation::Nominal => "nominal",
+            Adaptation::Robust => "robust",
+            Adaptation::Rls => "rls",
+        }
+    }
+
+    /// The law of `adapt` this choice runs (the noise sets matter only for `Robust`); `Rls`
+    /// is not one of them (it runs on the lifted model, `crate::rls`) and is refused.
+    pub fn law(self, set: NoiseSet, eps_w: f64, eps_v: f64) -> Result<Law> {
+        match self {
+            Adaptation::None => Ok(Law::None),
+            Adaptation::Nominal => Ok(Law::Nominal),
+            Adaptation::Robust => Ok(Law::Robust { set, eps_w, eps_v }),
+            Adaptation::Rls => Err(MakoError::InvalidConfig {
+                what: "adaptation".into(),
+                reason: "the rls law runs on a model's lifted operators inside a Controller; this kernel takes nominal, robust or none"
+                    .into(),
+            }),
+        }
+    }
+}
+
 /// Adaptation settings: the law, the step-size margin α and the degeneracy floor.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AdaptConfig {

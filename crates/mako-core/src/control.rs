@@ -9,7 +9,8 @@ use std::time::Instant;
 
 use serde_json::{Map, Value};
 
-use crate::adapt::{AdaptInfo, Adapter, Law, NoiseSet};
+pub use crate::adapt::Adaptation;
+use crate::adapt::{AdaptInfo, Adapter};
 use crate::error::{check_vec, MakoError, Result};
 use crate::model::{EncoderScratch, KoopmanModel};
 use crate::mpc::{Mpc, MpcInfo};
@@ -54,57 +55,6 @@ impl Estimator {
         match self {
             Estimator::Lms(a) => a.set_operators(a0, b0, c0).expect("mean operators have the adapter's shapes"),
             Estimator::Rls(r) => r.restart(), // back to its own starting (fitted) operators
-        }
-    }
-}
-
-/// Which adaptation law the controller runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Adaptation {
-    None,
-    Nominal,
-    Robust,
-    /// Recursive least squares on the state-inclusive lifted model (`crate::rls`); needs a
-    /// model file with `lifted.*` operators.
-    Rls,
-}
-
-impl Adaptation {
-    pub fn from_name(s: &str) -> Result<Self> {
-        match s {
-            "none" | "frozen" => Ok(Adaptation::None),
-            "nominal" => Ok(Adaptation::Nominal),
-            "robust" => Ok(Adaptation::Robust),
-            "rls" => Ok(Adaptation::Rls),
-            _ => Err(MakoError::InvalidConfig {
-                what: "adaptation".into(),
-                reason: format!("unknown law {s:?}; valid: none, nominal, robust, rls"),
-            }),
-        }
-    }
-
-    /// The canonical name (`from_name` reads it back).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Adaptation::None => "none",
-            Adaptation::Nominal => "nominal",
-            Adaptation::Robust => "robust",
-            Adaptation::Rls => "rls",
-        }
-    }
-
-    /// The law of `adapt` this choice runs (the noise sets matter only for `Robust`); `Rls`
-    /// is not one of them (it runs on the lifted model, `crate::rls`) and is refused.
-    pub fn law(self, set: NoiseSet, eps_w: f64, eps_v: f64) -> Result<Law> {
-        match self {
-            Adaptation::None => Ok(Law::None),
-            Adaptation::Nominal => Ok(Law::Nominal),
-            Adaptation::Robust => Ok(Law::Robust { set, eps_w, eps_v }),
-            Adaptation::Rls => Err(MakoError::InvalidConfig {
-                what: "adaptation".into(),
-                reason: "the rls law runs on a model's lifted operators inside a Controller; this kernel takes nominal, robust or none"
-                    .into(),
-            }),
         }
     }
 }

@@ -3,6 +3,19 @@
 //! closed loop, and the replay of the adaptation law along logged data (`replay`). See
 //! `docs/spec.md` (the repository copy of the specification) for the equations each module
 //! implements.
+//!
+//! The layers, bottom up; a module uses only modules of its own layer or below, and the
+//! module graph has no cycle (`tests/module_graph.rs` checks both):
+//!
+//! 1. `error`, `rng`, `linalg`: errors, the seeded RNG, the dense kernels;
+//! 2. `plant`, `scenario`, `dataset`: the plants, their disturbance scenarios, the
+//!    meta-training data;
+//! 3. `adapt`, `rls`, `mpc`: the adaptation laws and the condensed MPC (each knows nothing
+//!    of the controller's options);
+//! 4. `options`, `system`, `model`: the one table of controller options, a plant as the
+//!    controller sees it, the Koopman model (with the spec it carries);
+//! 5. `guard`, `control`: the safeguard against harmful updates, the controller;
+//! 6. `replay`, `closed_loop`: the adaptation law along logged data, closed-loop runs.
 // Unsafe code is denied everywhere but in the one SIMD kernel (`linalg::simd`),
 // which allows it locally with the bounds it relies on asserted by its safe caller.
 #![deny(unsafe_code)]

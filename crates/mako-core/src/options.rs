@@ -3,8 +3,10 @@
 //! the solver and guard settings. [`ControllerOptions`] has ONE `Default` (a user's own
 //! plant; the shipped plants override some values in `System::control_spec`), is embedded
 //! in [`SystemSpec`](crate::SystemSpec) and in
-//! [`ControllerConfig`](crate::control::ControllerConfig), and is the only source of
-//! [`MpcConfig`] and [`AdaptConfig`] values.
+//! [`ControllerConfig`](crate::control::ControllerConfig), and is what the controller builds
+//! its [`MpcConfig`] and [`AdaptConfig`] from. The MPC's defaults live in the MPC layer
+//! ([`MpcConfig::DEFAULT`]); the table below takes them from there, so there is still one
+//! set of them.
 //!
 //! The field names ARE the JSON keys (the spec JSON inside model files and datasets, the
 //! `controllers` of a recorded `config.json`, sweep TOML files, the Python keyword
@@ -14,8 +16,7 @@
 
 use serde_json::{json, Map, Value};
 
-use crate::adapt::{AdaptConfig, NoiseSet};
-use crate::control::Adaptation;
+use crate::adapt::{AdaptConfig, Adaptation, NoiseSet};
 use crate::error::{MakoError, Result};
 use crate::mpc::{MpcConfig, QpSolver, TerminalComponents, TerminalMode};
 use crate::rls::RlsConfig;
@@ -145,28 +146,28 @@ options! {
     q: Vec<f64> = Vec::new(),
     r: Vec<f64> = Vec::new(),
     /// H, the MPC horizon (16 in SPEC).
-    horizon: usize = 16,
+    horizon: usize = MpcConfig::DEFAULT.horizon,
     /// Which problems a step tries. A user's plant: soft (docs/spec.md §5); the shipped
     /// plants keep the paper's hard-then-soft (`System::control_spec`).
-    terminal: TerminalMode = TerminalMode::SoftOnly,
+    terminal: TerminalMode = MpcConfig::DEFAULT.terminal,
     /// Which components of Ĉĝ_H = r̄ the hard problem imposes: `all` (paper) or `weighted`.
-    terminal_components: TerminalComponents = TerminalComponents::All,
+    terminal_components: TerminalComponents = MpcConfig::DEFAULT.terminal_components,
     /// e_w of the soft problem's terminal cost (SPEC: 1 / 10 / 1).
-    end_weight: f64 = 1.0,
+    end_weight: f64 = MpcConfig::DEFAULT.end_weight,
     /// Also penalize ‖ū_0 − ū_prev‖²_R (on: SPEC §5's deviation from the paper).
-    penalize_first_move: bool = true,
+    penalize_first_move: bool = MpcConfig::DEFAULT.penalize_first_move,
     /// Clarabel iteration limit per solve.
-    max_iter: u32 = 200,
+    max_iter: u32 = MpcConfig::DEFAULT.max_iter,
     /// Keep the adapted operators across `reset` (as the published evaluation did).
     carry_over: bool = true,
     /// The QP solver: `active_set` (Clarabel as its fallback) or `clarabel`.
-    solver: QpSolver = QpSolver::ActiveSet,
+    solver: QpSolver = MpcConfig::DEFAULT.solver,
     /// Iteration cap of the active-set solver (each iteration is one Cholesky); past it
     /// the problem goes to Clarabel.
-    as_max_iter: u32 = 50,
+    as_max_iter: u32 = MpcConfig::DEFAULT.as_max_iter,
     /// Skip the hard problem when the infeasibility certificate of an earlier step still
     /// proves it infeasible on the new data (exact: it never changes which problem is used).
-    infeasibility_shortcut: bool = true,
+    infeasibility_shortcut: bool = MpcConfig::DEFAULT.infeasibility_shortcut,
     /// κ of the adaptation law (`AdaptConfig::input_weight`; 1 = the paper's law).
     input_weight: f64 = 1.0,
     /// The guard against harmful updates (`control::Guard`); acts only for adaptive laws.
@@ -184,9 +185,9 @@ options! {
     /// constant Σ‖f_t − r̄‖²_Q, so a relative gap is relative to a number that can be much
     /// larger than the cost itself; Clarabel's 1e-8 then leaves plans accurate to only ~1e-4
     /// on ill-conditioned problems. 1e-10 costs about one more iteration.
-    tol_gap: f64 = 1e-10,
+    tol_gap: f64 = MpcConfig::DEFAULT.tol_gap,
     /// Clarabel's primal/dual feasibility tolerance.
-    tol_feas: f64 = 1e-8,
+    tol_feas: f64 = MpcConfig::DEFAULT.tol_feas,
     /// λ ∈ (0, 1] of the `rls` law (`crate::rls`): a memory of about 1/(1 − λ) samples.
     forgetting: f64 = 0.995,
     /// n_0 > 0 of the `rls` law: the offline fit's prior counts as this many samples. 100,

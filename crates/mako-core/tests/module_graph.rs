@@ -1,10 +1,22 @@
-//! The crate's module graph has no cycle (docs/spec.md's layers: `options` below `adapt`'s
-//! users, `adapt` and `mpc` below `control`, ...). Reads `src/**/*.rs`, takes every
-//! module-level dependency of a file (`use crate::a::…`, `crate::a::…` paths, `super::…`
-//! resolved, a directory module's `use child::…` / `pub use child::…`), and checks two
-//! graphs: the top-level modules (submodules folded into their top module) and, inside each
-//! directory module in `SUBMODULE_GRAPHS`, its files (`mod.rs` as the directory's node).
-//! Comments and `#[cfg(test)]` modules are skipped: a test may use anything.
+//! The crate's module graph has no cycle, and every top-level module uses only modules of
+//! its own layer or below. The layers, bottom up (the same list is in `src/lib.rs`):
+//!
+//! 1. `error`, `rng`, `linalg`: errors, the seeded RNG, the dense kernels;
+//! 2. `plant`, `scenario`, `dataset`: the plants, their disturbance scenarios, the
+//!    meta-training data;
+//! 3. `adapt`, `rls`, `mpc`: the adaptation laws and the condensed MPC (each knows nothing
+//!    of the controller's options);
+//! 4. `options`, `system`, `model`: the one table of controller options, a plant as the
+//!    controller sees it, the Koopman model (with the spec it carries);
+//! 5. `guard`, `control`: the safeguard against harmful updates, the controller;
+//! 6. `replay`, `closed_loop`: the adaptation law along logged data, closed-loop runs.
+//!
+//! Reads `src/**/*.rs`, takes every module-level dependency of a file (`use crate::a::…`,
+//! `crate::a::…` paths, `super::…` resolved, a directory module's `use child::…` /
+//! `pub use child::…`), and checks two graphs: the top-level modules (submodules folded into
+//! their top module) and, inside each directory module in `SUBMODULE_GRAPHS`, its files
+//! (`mod.rs` as the directory's node). Comments and `#[cfg(test)]` modules are skipped: a
+//! test may use anything.
 //!
 //! `model/` is not in the list: `format.rs` is the loader half of `KoopmanModel` (an `impl`
 //! of the parent's type split over two files), one concept, not two layers.
@@ -14,15 +26,15 @@ use std::path::{Path, PathBuf};
 
 const SUBMODULE_GRAPHS: [&str; 2] = ["mpc", "plant"];
 
-/// Edges of today's known cycles, ignored until the refactor of issue 29 removes them (this
-/// list must end empty): `options` uses `control::Adaptation`, `mpc::config` builds an
-/// `MpcConfig` through `ControllerOptions`, and two `mpc` files import through `mpc/mod.rs`.
-const KNOWN_CYCLE_EDGES: &[(&str, &str)] =
-    &[("options", "control"), ("mpc", "options"), ("mpc::clarabel_qp", "mpc"), ("mpc::status", "mpc")];
-
-fn allowed(from: &str, to: &str) -> bool {
-    KNOWN_CYCLE_EDGES.contains(&(from, to))
-}
+/// The layers of the top-level modules, bottom up (module docs).
+const LAYERS: &[&[&str]] = &[
+    &["error", "rng", "linalg"],
+    &["plant", "scenario", "dataset"],
+    &["adapt", "rls", "mpc"],
+    &["options", "system", "model"],
+    &["guard", "control"],
+    &["replay", "closed_loop"],
+];
 
 /// A module's path from `src`: `control`, `mpc`, `mpc::config`.
 fn module_of(src: &Path, file: &Path) -> Vec<String> {
@@ -255,10 +267,32 @@ fn top_level_modules_form_a_dag() {
     let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for (from, to) in dependencies() {
         let entry = graph.entry(from[0].clone()).or_default();
-        entry.extend(to.iter().map(|t| t[0].clone()).filter(|t| *t != from[0] && !allowed(&from[0], t)));
+        entry.extend(to.iter().map(|t| t[0].clone()).filter(|t| *t != from[0]));
     }
     assert!(graph.contains_key("control") && graph.contains_key("options"), "the scan found the modules");
     assert_acyclic("top-level modules", &graph);
+}
+
+#[test]
+fn top_level_modules_use_only_their_layer_and_below() {
+    let layer = |m: &str| LAYERS.iter().position(|l| l.contains(&m));
+    let mut bad = Vec::new();
+    for (from, to) in dependencies() {
+        let Some(lf) = layer(&from[0]) else {
+            bad.push(format!("{} is in no layer", from[0]));
+            continue;
+        };
+        for t in to.iter().map(|t| &t[0]).filter(|t| **t != from[0]) {
+            match layer(t) {
+                Some(lt) if lt <= lf => {}
+                Some(lt) => bad.push(format!("{} (layer {}) uses {t} (layer {})", from[0], lf + 1, lt + 1)),
+                None => bad.push(format!("{t} is in no layer")),
+            }
+        }
+    }
+    bad.sort();
+    bad.dedup();
+    assert!(bad.is_empty(), "layer order broken:\n  {}", bad.join("\n  "));
 }
 
 #[test]
@@ -266,9 +300,8 @@ fn submodules_form_a_dag() {
     for dir in SUBMODULE_GRAPHS {
         let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
         for (from, to) in dependencies().into_iter().filter(|(f, _)| f[0] == dir) {
-            let me = from.join("::");
-            let inside = to.into_iter().filter(|t| t[0] == dir).map(|t| t.join("::")).filter(|t| !allowed(&me, t)).collect();
-            graph.insert(me, inside);
+            let inside = to.into_iter().filter(|t| t[0] == dir).map(|t| t.join("::")).collect();
+            graph.insert(from.join("::"), inside);
         }
         assert!(graph.len() > 1, "{dir} has submodules");
         assert_acyclic(&format!("modules of {dir}"), &graph);

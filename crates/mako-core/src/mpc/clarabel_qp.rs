@@ -7,7 +7,8 @@ use std::time::Instant;
 use clarabel::algebra::*;
 use clarabel::solver::*;
 
-use super::{MpcConfig, QpStatus};
+use super::config::MpcConfig;
+use super::status::QpStatus;
 
 /// One persistent Clarabel problem with its own value buffers (CSC order).
 pub(crate) struct Qp {

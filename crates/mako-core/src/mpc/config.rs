@@ -1,10 +1,11 @@
 //! The names and settings of the condensed MPC (SPEC §5): which problems a step tries
 //! ([`TerminalMode`]), which terminal components the hard problem imposes
-//! ([`TerminalComponents`]), which QP solver runs ([`QpSolver`]), and [`MpcConfig`], whose
-//! values come from the one table of controller options (`crate::options`).
+//! ([`TerminalComponents`]), which QP solver runs ([`QpSolver`]), and [`MpcConfig`] with its
+//! defaults ([`MpcConfig::DEFAULT`]). The MPC knows nothing of the controller options: the
+//! options layer (`crate::options`) takes its MPC defaults from here and builds an
+//! `MpcConfig` (`ControllerOptions::mpc_config`).
 
 use crate::error::{check_finite, check_len, MakoError, Result};
-use crate::options::ControllerOptions;
 
 /// Which problems a step tries.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -97,9 +98,10 @@ impl QpSolver {
     }
 }
 
-/// The MPC's settings, everything in normalized coordinates. Build it from the controller
-/// options (`ControllerOptions::mpc_config`), which hold the one set of defaults; the
-/// fields mean what the options of the same name mean (`crate::options`).
+/// The MPC's settings, everything in normalized coordinates. The controller builds it from
+/// its options (`ControllerOptions::mpc_config`, whose MPC defaults are
+/// [`MpcConfig::DEFAULT`]'s); the fields mean what the options of the same name mean
+/// (`crate::options`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct MpcConfig {
     /// H (16 in SPEC).
@@ -130,12 +132,32 @@ pub struct MpcConfig {
 }
 
 impl MpcConfig {
-    /// The default options (`ControllerOptions::default()`: H = 16, the soft terminal
-    /// problem on all components, e_w = 1, the first move penalized, the active-set solver)
-    /// for the given weights and box. Before the options had one home, this constructor had
-    /// its own defaults: hard-then-soft and no first-move penalty.
+    /// The one set of MPC defaults (the controller options' defaults of the same names are
+    /// these): H = 16, the soft terminal problem on all components, e_w = 1, the first move
+    /// penalized, the active-set solver. Empty weights and box: a configuration sets them.
+    pub const DEFAULT: MpcConfig = MpcConfig {
+        horizon: 16,
+        q: Vec::new(),
+        r: Vec::new(),
+        u_low: Vec::new(),
+        u_high: Vec::new(),
+        terminal: TerminalMode::SoftOnly,
+        terminal_components: TerminalComponents::All,
+        end_weight: 1.0,
+        penalize_first_move: true,
+        max_iter: 200,
+        solver: QpSolver::ActiveSet,
+        as_max_iter: 50,
+        infeasibility_shortcut: true,
+        tol_gap: 1e-10,
+        tol_feas: 1e-8,
+    };
+
+    /// The defaults ([`Self::DEFAULT`], those of `ControllerOptions::default()`) for the
+    /// given weights and box. Before the options had one home, this constructor had its own
+    /// defaults: hard-then-soft and no first-move penalty.
     pub fn new(q: Vec<f64>, r: Vec<f64>, u_low: Vec<f64>, u_high: Vec<f64>) -> Self {
-        ControllerOptions { q, r, ..ControllerOptions::default() }.mpc_config(u_low, u_high)
+        MpcConfig { q, r, u_low, u_high, ..Self::DEFAULT }
     }
 
     pub fn validate(&self, n: usize, m: usize) -> Result<()> {

@@ -4,7 +4,7 @@
 
 use clarabel::solver::SolverStatus;
 
-use super::QpSolver;
+use super::config::QpSolver;
 
 /// Which problem produced the applied plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
