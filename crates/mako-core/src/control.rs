@@ -12,6 +12,7 @@ use serde_json::{Map, Value};
 pub use crate::adapt::Adaptation;
 use crate::adapt::{AdaptInfo, Adapter};
 use crate::error::{check_vec, MakoError, Result};
+use crate::guard::{self, Guard};
 use crate::model::{EncoderScratch, KoopmanModel};
 use crate::mpc::{Mpc, MpcInfo};
 use crate::options::{unknown_option, ControllerOptions};
@@ -124,117 +125,8 @@ impl ControllerConfig {
             Adaptation::Rls => self.options.rls_config().map(|_| ())?,
             a => self.options.adapt_config(a).map(|_| ())?,
         }
-        self.validate_guard()?;
+        guard::validate_options(&self.options)?;
         self.options.mpc_config(spec.u_low.clone(), spec.u_high.clone()).validate(spec.n, spec.m)
-    }
-
-    fn validate_guard(&self) -> Result<()> {
-        let o = &self.options;
-        let bad = |name: &str, value: f64, reason: &str| MakoError::InvalidParameter { name: name.into(), value, reason: reason.into() };
-        if !(o.guard_margin.is_finite() && o.guard_margin >= 0.0) {
-            return Err(bad("guard_margin", o.guard_margin, "must be finite and >= 0"));
-        }
-        if !(o.guard_window.is_finite() && o.guard_window >= 1.0) {
-            return Err(bad("guard_window", o.guard_window, "must be finite and >= 1 (steps)"));
-        }
-        Ok(())
-    }
-}
-
-/// The guard against harmful updates. The adaptation law decreases the distance to *a*
-/// model consistent with each sample; nothing stops a sequence of samples (saturated inputs,
-/// a sensor glitch, a regime the encoder cannot represent) from dragging the operators to a
-/// model that predicts worse than the meta-model's means. The guard keeps the frozen mean
-/// model beside the adapted one and compares the two on the measured data, before each
-/// update, with the a priori one-step output error on the Q-weighted components
-///   e = Σ_i w_i (x̄_k,i − x̂_k,i)²,   x̂_k = Ĉ(Â g_{k−1} + B̂ ū_{k−1})   (w = q, or 1 if q = 0),
-/// averaged exponentially (time constant `guard_window`). When the adapted average exceeds
-/// (1 + margin) × the frozen one, the operators fall back to the means and the averages
-/// restart. The frozen prediction uses C₀A₀ (n×h) and C₀B₀ (n×m), formed once, so a step
-/// costs two n×h products: a few µs, no allocation.
-#[derive(Clone, Debug)]
-struct Guard {
-    enabled: bool,
-    margin: f64,
-    beta: f64,
-    warmup: u32,
-    floor: f64,
-    w: Vec<f64>,
-    ca0: Vec<f64>,
-    cb0: Vec<f64>,
-    pred: Vec<f64>,
-    e_adapted: f64,
-    e_frozen: f64,
-    steps: u32,
-}
-
-impl Guard {
-    fn new(cfg: &ControllerConfig, (h, m, n): (usize, usize, usize), a0: &[f64], b0: &[f64], c0: &[f64]) -> Self {
-        let mut ca0 = vec![0.0; n * h];
-        let mut cb0 = vec![0.0; n * m];
-        for i in 0..n {
-            for k in 0..h {
-                let cik = c0[i * h + k];
-                if cik != 0.0 {
-                    ca0[i * h..(i + 1) * h].iter_mut().zip(&a0[k * h..(k + 1) * h]).for_each(|(o, a)| *o += cik * a);
-                    cb0[i * m..(i + 1) * m].iter_mut().zip(&b0[k * m..(k + 1) * m]).for_each(|(o, b)| *o += cik * b);
-                }
-            }
-        }
-        let o = &cfg.options;
-        let w = if o.q.iter().any(|&q| q > 0.0) { o.q.clone() } else { vec![1.0; n] };
-        Guard {
-            enabled: o.guard && cfg.adaptation != Adaptation::None,
-            margin: o.guard_margin,
-            beta: 1.0 - 1.0 / o.guard_window,
-            warmup: (o.guard_window / 2.0).ceil() as u32,
-            floor: 1e-12 * w.iter().sum::<f64>(),
-            w,
-            ca0,
-            cb0,
-            pred: vec![0.0; n],
-            e_adapted: 0.0,
-            e_frozen: 0.0,
-            steps: 0,
-        }
-    }
-
-    fn restart(&mut self) {
-        self.e_adapted = 0.0;
-        self.e_frozen = 0.0;
-        self.steps = 0;
-    }
-
-    /// Fold in one step's errors; true when the adapted model must fall back to the means.
-    fn observe(&mut self, prior_adapted: &[f64], g_prev: &[f64], u_prev: &[f64], xbar: &[f64]) -> bool {
-        let (n, h, m) = (self.w.len(), g_prev.len(), u_prev.len());
-        crate::linalg::matvec(&self.ca0, n, h, g_prev, &mut self.pred);
-        let (mut ea, mut ef) = (0.0, 0.0);
-        for i in 0..n {
-            let pf = self.pred[i] + self.cb0[i * m..(i + 1) * m].iter().zip(u_prev).map(|(b, u)| b * u).sum::<f64>();
-            ef += self.w[i] * (xbar[i] - pf).powi(2);
-            ea += self.w[i] * prior_adapted[i].powi(2);
-        }
-        if !ea.is_finite() {
-            return true; // the adapted model no longer predicts a finite output
-        }
-        if !ef.is_finite() {
-            return false;
-        }
-        let (b, first) = (self.beta, self.steps == 0);
-        self.e_adapted = if first { ea } else { b * self.e_adapted + (1.0 - b) * ea };
-        self.e_frozen = if first { ef } else { b * self.e_frozen + (1.0 - b) * ef };
-        self.steps += 1;
-        // The floor keeps rounding noise (an exact frozen model: e_frozen = 0) from acting.
-        self.steps >= self.warmup && self.e_adapted > (1.0 + self.margin) * self.e_frozen + self.floor
-    }
-
-    fn ratio(&self) -> f64 {
-        if self.e_frozen > 0.0 {
-            self.e_adapted / self.e_frozen
-        } else {
-            f64::NAN
-        }
     }
 }
 
@@ -325,8 +217,8 @@ impl Controller {
             let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.options.adapt_config(cfg.adaptation)?)?;
             (h, a0, b0, c0, Estimator::Lms(adapter))
         };
-        cfg.validate_guard()?;
-        let guard = Guard::new(&cfg, (hz, m, n), &a0, &b0, &c0);
+        guard::validate_options(&cfg.options)?;
+        let guard = Guard::new(&cfg.options, cfg.adaptation != Adaptation::None, (hz, m, n), &a0, &b0, &c0);
         let mut mpc = Mpc::new(n, m, hz, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();
@@ -424,7 +316,7 @@ impl Controller {
             adapt = self.adapter.update(&self.g_prev, &self.ubar_prev, &self.g, &self.xbar)?;
             adapted = adapt.updated_psi || adapt.updated_c;
             self.model_dirty |= adapted;
-            if self.guard.enabled && self.guard.observe(self.adapter.prior_error(), &self.g_prev, &self.ubar_prev, &self.xbar) {
+            if self.guard.enabled() && self.guard.observe(self.adapter.prior_error(), &self.g_prev, &self.ubar_prev, &self.xbar) {
                 self.adapter.restart(&self.a0, &self.b0, &self.c0);
                 self.guard.restart();
                 self.model_dirty = true;
@@ -457,7 +349,7 @@ impl Controller {
             adapted,
             adapt,
             guard_reset,
-            guard_ratio: if self.guard.enabled { self.guard.ratio() } else { f64::NAN },
+            guard_ratio: if self.guard.enabled() { self.guard.ratio() } else { f64::NAN },
             t_encode: secs(t0, t1),
             t_adapt: secs(t1, t2),
             t_build: secs(t2, t3) + info.build_time,

@@ -25,6 +25,7 @@ pub mod closed_loop;
 pub mod control;
 pub mod dataset;
 pub mod error;
+mod guard;
 pub mod linalg;
 pub mod model;
 pub mod mpc;

@@ -170,7 +170,7 @@ options! {
     infeasibility_shortcut: bool = MpcConfig::DEFAULT.infeasibility_shortcut,
     /// κ of the adaptation law (`AdaptConfig::input_weight`; 1 = the paper's law).
     input_weight: f64 = 1.0,
-    /// The guard against harmful updates (`control::Guard`); acts only for adaptive laws.
+    /// The guard against harmful updates (`guard::Guard`); acts only for adaptive laws.
     guard: bool = true,
     /// The guard falls back to the mean operators when the adapted model's averaged a
     /// priori one-step error exceeds (1 + margin) × the frozen model's.
