@@ -26,6 +26,7 @@
 //! allocates nothing.
 
 use crate::linalg;
+
 /// What one active-set solve ended with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AsStatus {
@@ -130,9 +131,8 @@ impl ActiveSet {
     /// Solve the QP. `p`: full symmetric nu×nu row-major; `eq`: (E row-major n_eq×nu, d).
     /// Returns the status and the number of iterations (factorizations).
     pub fn solve(&mut self, p: &[f64], q: &[f64], lo: &[f64], hi: &[f64], eq: Option<(&[f64], &[f64])>, max_iter: u32) -> (AsStatus, u32) {
-        let nu = self.nu;
         let n_eq = if eq.is_some() { self.n_eq } else { 0 };
-        debug_assert_eq!(p.len(), nu * nu);
+        debug_assert_eq!(p.len(), self.nu * self.nu);
         if !self.has_warm {
             self.state.iter_mut().for_each(|s| *s = FREE);
         }
@@ -140,132 +140,186 @@ impl ActiveSet {
         let mut status = AsStatus::MaxIterations;
         while iters < max_iter {
             iters += 1;
-            // Active variables at their bounds; the free index list.
-            self.free.clear();
-            for i in 0..nu {
-                match self.state[i] {
-                    LOW => self.x[i] = lo[i],
-                    HIGH => self.x[i] = hi[i],
-                    _ => self.free.push(i),
-                }
-            }
-            let nf = self.free.len();
-            if nf < n_eq {
-                status = AsStatus::Factorization;
+            if let Err(failed) = self.newton_point(p, q, lo, hi, eq, n_eq) {
+                status = failed;
                 break;
             }
-            // rhs_F = −(q_F + P_FA x_A); P_FF into l.
-            for (a, &i) in self.free.iter().enumerate() {
-                let row = &p[i * nu..(i + 1) * nu];
-                let mut s = q[i];
-                for j in 0..nu {
-                    if self.state[j] != FREE {
-                        s += row[j] * self.x[j];
-                    }
-                }
-                self.rhs[a] = -s;
-                for (b, &j) in self.free[..=a].iter().enumerate() {
-                    self.l[a * nu + b] = row[j];
-                }
-            }
-            if !linalg::cholesky_in_place(&mut self.l, nf, nu) {
-                status = AsStatus::Factorization;
-                break;
-            }
-            self.z[..nf].copy_from_slice(&self.rhs[..nf]);
-            linalg::forward(&self.l, nf, nu, &mut self.z[..nf]);
-            if let Some((e, d)) = eq {
-                // W = L⁻¹E_Fᵀ, d' = d − E_A x_A, S = WᵀW, ν = S⁻¹(Wᵀz − d'), y = z − Wν.
-                for r in 0..n_eq {
-                    let erow = &e[r * nu..(r + 1) * nu];
-                    let mut s = d[r];
-                    for j in 0..nu {
-                        if self.state[j] != FREE {
-                            s -= erow[j] * self.x[j];
-                        }
-                    }
-                    self.d_eff[r] = s;
-                    let col = &mut self.w[r * nu..r * nu + nf];
-                    for (a, &i) in self.free.iter().enumerate() {
-                        col[a] = erow[i];
-                    }
-                    linalg::forward(&self.l, nf, nu, col);
-                }
-                for r in 0..n_eq {
-                    for c in 0..=r {
-                        let (wr, wc) = (&self.w[r * nu..r * nu + nf], &self.w[c * nu..c * nu + nf]);
-                        self.s[r * n_eq + c] = wr.iter().zip(wc).map(|(a, b)| a * b).sum();
-                    }
-                    let wr = &self.w[r * nu..r * nu + nf];
-                    self.nu_mult[r] = wr.iter().zip(&self.z[..nf]).map(|(a, b)| a * b).sum::<f64>() - self.d_eff[r];
-                }
-                if !linalg::cholesky_in_place(&mut self.s, n_eq, n_eq) {
-                    status = AsStatus::Factorization;
-                    break;
-                }
-                linalg::forward(&self.s, n_eq, n_eq, &mut self.nu_mult);
-                linalg::backward(&self.s, n_eq, n_eq, &mut self.nu_mult);
-                for r in 0..n_eq {
-                    let nr = self.nu_mult[r];
-                    let wr = &self.w[r * nu..r * nu + nf];
-                    for a in 0..nf {
-                        self.z[a] -= wr[a] * nr;
-                    }
-                }
-            }
-            linalg::backward(&self.l, nf, nu, &mut self.z[..nf]);
-            for (a, &i) in self.free.iter().enumerate() {
-                self.x[i] = self.z[a];
-            }
-            // ∇L = P x + q + Eᵀν.
-            for i in 0..nu {
-                let row = &p[i * nu..(i + 1) * nu];
-                self.grad[i] = q[i] + row.iter().zip(&self.x).map(|(a, b)| a * b).sum::<f64>();
-            }
-            if let Some((e, _)) = eq {
-                for r in 0..n_eq {
-                    let nr = self.nu_mult[r];
-                    for (g, &ev) in self.grad.iter_mut().zip(&e[r * nu..(r + 1) * nu]) {
-                        *g += ev * nr;
-                    }
-                }
-            }
-            // New guess from the projected Newton point v = x − ∇L/P_ii.
-            let mut changed = false;
-            for i in 0..nu {
-                let tol = TAU * (1.0 + (hi[i] - lo[i]).abs());
-                let v = self.x[i] - self.grad[i] / p[i * nu + i];
-                let ns = match self.state[i] {
-                    HIGH if v < lo[i] - tol => LOW,
-                    HIGH if v >= hi[i] - tol => HIGH,
-                    LOW if v > hi[i] + tol => HIGH,
-                    LOW if v <= lo[i] + tol => LOW,
-                    _ if v > hi[i] + tol && self.x[i] > hi[i] + tol => HIGH,
-                    _ if v < lo[i] - tol && self.x[i] < lo[i] - tol => LOW,
-                    _ => FREE,
-                };
-                changed |= ns != self.state[i];
-                self.next_state[i] = ns;
-            }
-            std::mem::swap(&mut self.state, &mut self.next_state);
-            if !changed {
+            self.gradient(p, q, eq, n_eq);
+            if !self.next_guess(p, lo, hi) {
                 status = AsStatus::Solved;
                 break;
             }
         }
-        if status == AsStatus::Solved {
-            let res = self.kkt_residual(p, q, lo, hi, eq);
-            self.last_residual = res;
-            if res.is_nan() || res > KKT_TOL {
-                // A repeated active set whose point does not satisfy the KKT conditions
-                // (rounding in an ill-conditioned factorization, non-finite values).
-                status = AsStatus::Inaccurate;
-            }
-        } else {
-            self.last_residual = f64::NAN;
-        }
+        let status = self.check_solution(status, p, q, lo, hi, eq);
         self.has_warm = status == AsStatus::Solved;
         (status, iters)
+    }
+
+    /// One Newton point for the current guess: the active variables at their bounds, the
+    /// free ones from the equality-constrained problem on them (into `x`, with the
+    /// multipliers ν of the equality rows in `nu_mult`). `Err(Factorization)` when there are
+    /// fewer free variables than equality rows or a factorization fails.
+    fn newton_point(
+        &mut self,
+        p: &[f64],
+        q: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        eq: Option<(&[f64], &[f64])>,
+        n_eq: usize,
+    ) -> Result<(), AsStatus> {
+        self.fix_active(lo, hi);
+        let (nu, nf) = (self.nu, self.free.len());
+        if nf < n_eq {
+            return Err(AsStatus::Factorization);
+        }
+        self.reduced_system(p, q);
+        if !linalg::cholesky_in_place(&mut self.l, nf, nu) {
+            return Err(AsStatus::Factorization);
+        }
+        self.z[..nf].copy_from_slice(&self.rhs[..nf]);
+        linalg::forward(&self.l, nf, nu, &mut self.z[..nf]);
+        if let Some((e, d)) = eq {
+            if !self.eliminate_equalities(e, d, n_eq) {
+                return Err(AsStatus::Factorization);
+            }
+        }
+        linalg::backward(&self.l, nf, nu, &mut self.z[..nf]);
+        for (a, &i) in self.free.iter().enumerate() {
+            self.x[i] = self.z[a];
+        }
+        Ok(())
+    }
+
+    /// Active variables at their bounds; the free index list.
+    fn fix_active(&mut self, lo: &[f64], hi: &[f64]) {
+        self.free.clear();
+        for i in 0..self.nu {
+            match self.state[i] {
+                LOW => self.x[i] = lo[i],
+                HIGH => self.x[i] = hi[i],
+                _ => self.free.push(i),
+            }
+        }
+    }
+
+    /// rhs_F = −(q_F + P_FA x_A); P_FF into l.
+    fn reduced_system(&mut self, p: &[f64], q: &[f64]) {
+        let nu = self.nu;
+        for (a, &i) in self.free.iter().enumerate() {
+            let row = &p[i * nu..(i + 1) * nu];
+            let mut s = q[i];
+            for j in 0..nu {
+                if self.state[j] != FREE {
+                    s += row[j] * self.x[j];
+                }
+            }
+            self.rhs[a] = -s;
+            for (b, &j) in self.free[..=a].iter().enumerate() {
+                self.l[a * nu + b] = row[j];
+            }
+        }
+    }
+
+    /// The equality rows by their Schur complement, z = L⁻¹rhs_F given: W = L⁻¹E_Fᵀ,
+    /// d' = d − E_A x_A, S = WᵀW, ν = S⁻¹(Wᵀz − d'), z ← z − Wν. False if S is not definite.
+    fn eliminate_equalities(&mut self, e: &[f64], d: &[f64], n_eq: usize) -> bool {
+        let (nu, nf) = (self.nu, self.free.len());
+        for r in 0..n_eq {
+            let erow = &e[r * nu..(r + 1) * nu];
+            let mut s = d[r];
+            for j in 0..nu {
+                if self.state[j] != FREE {
+                    s -= erow[j] * self.x[j];
+                }
+            }
+            self.d_eff[r] = s;
+            let col = &mut self.w[r * nu..r * nu + nf];
+            for (a, &i) in self.free.iter().enumerate() {
+                col[a] = erow[i];
+            }
+            linalg::forward(&self.l, nf, nu, col);
+        }
+        for r in 0..n_eq {
+            for c in 0..=r {
+                let (wr, wc) = (&self.w[r * nu..r * nu + nf], &self.w[c * nu..c * nu + nf]);
+                self.s[r * n_eq + c] = wr.iter().zip(wc).map(|(a, b)| a * b).sum();
+            }
+            let wr = &self.w[r * nu..r * nu + nf];
+            self.nu_mult[r] = wr.iter().zip(&self.z[..nf]).map(|(a, b)| a * b).sum::<f64>() - self.d_eff[r];
+        }
+        if !linalg::cholesky_in_place(&mut self.s, n_eq, n_eq) {
+            return false;
+        }
+        linalg::forward(&self.s, n_eq, n_eq, &mut self.nu_mult);
+        linalg::backward(&self.s, n_eq, n_eq, &mut self.nu_mult);
+        for r in 0..n_eq {
+            let nr = self.nu_mult[r];
+            let wr = &self.w[r * nu..r * nu + nf];
+            for a in 0..nf {
+                self.z[a] -= wr[a] * nr;
+            }
+        }
+        true
+    }
+
+    /// ∇L = P x + q + Eᵀν into `grad`.
+    fn gradient(&mut self, p: &[f64], q: &[f64], eq: Option<(&[f64], &[f64])>, n_eq: usize) {
+        let nu = self.nu;
+        for i in 0..nu {
+            let row = &p[i * nu..(i + 1) * nu];
+            self.grad[i] = q[i] + row.iter().zip(&self.x).map(|(a, b)| a * b).sum::<f64>();
+        }
+        if let Some((e, _)) = eq {
+            for r in 0..n_eq {
+                let nr = self.nu_mult[r];
+                for (g, &ev) in self.grad.iter_mut().zip(&e[r * nu..(r + 1) * nu]) {
+                    *g += ev * nr;
+                }
+            }
+        }
+    }
+
+    /// New guess from the projected Newton point v = x − ∇L/P_ii (it becomes `state`);
+    /// true if any variable changed its bound state.
+    fn next_guess(&mut self, p: &[f64], lo: &[f64], hi: &[f64]) -> bool {
+        let nu = self.nu;
+        let mut changed = false;
+        for i in 0..nu {
+            let tol = TAU * (1.0 + (hi[i] - lo[i]).abs());
+            let v = self.x[i] - self.grad[i] / p[i * nu + i];
+            let ns = match self.state[i] {
+                HIGH if v < lo[i] - tol => LOW,
+                HIGH if v >= hi[i] - tol => HIGH,
+                LOW if v > hi[i] + tol => HIGH,
+                LOW if v <= lo[i] + tol => LOW,
+                _ if v > hi[i] + tol && self.x[i] > hi[i] + tol => HIGH,
+                _ if v < lo[i] - tol && self.x[i] < lo[i] - tol => LOW,
+                _ => FREE,
+            };
+            changed |= ns != self.state[i];
+            self.next_state[i] = ns;
+        }
+        std::mem::swap(&mut self.state, &mut self.next_state);
+        changed
+    }
+
+    /// A repeated active set is `Solved` only if its point passes the KKT check
+    /// (`kkt_residual` within `KKT_TOL`), else `Inaccurate`; records `last_residual`.
+    fn check_solution(&mut self, status: AsStatus, p: &[f64], q: &[f64], lo: &[f64], hi: &[f64], eq: Option<(&[f64], &[f64])>) -> AsStatus {
+        if status != AsStatus::Solved {
+            self.last_residual = f64::NAN;
+            return status;
+        }
+        let res = self.kkt_residual(p, q, lo, hi, eq);
+        self.last_residual = res;
+        if res.is_nan() || res > KKT_TOL {
+            // A repeated active set whose point does not satisfy the KKT conditions
+            // (rounding in an ill-conditioned factorization, non-finite values).
+            AsStatus::Inaccurate
+        } else {
+            AsStatus::Solved
+        }
     }
 
     /// The relative KKT residual of the current point (x, ν, and the bound states), the
