@@ -68,8 +68,18 @@ fn condense_once(
     let (mut ph, mut pt) = (vec![0.0; nu * nu], vec![0.0; nu * nu]);
     c.bench_function(id, |bch| {
         bch.iter(|| {
-            condense::markov_and_free((h, m, n, hz), &a, &b, &cm, Some((&g0, &r, &mut err[..])), &mut w0, &mut w1, &mut y, &mut markov);
-            condense::hessians((m, n, hz), &markov, &q, &rw, true, &mut ph, &mut pt);
+            condense::markov_and_free(
+                condense::Dims { n, m, h, horizon: hz },
+                &a,
+                &b,
+                &cm,
+                Some((&g0, &r, &mut err[..])),
+                &mut w0,
+                &mut w1,
+                &mut y,
+                &mut markov,
+            );
+            condense::hessians(condense::Dims { n, m, h, horizon: hz }, &markov, &q, &rw, true, &mut ph, &mut pt);
             black_box(&ph);
         })
     });

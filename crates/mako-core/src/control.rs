@@ -11,6 +11,7 @@ use serde_json::{Map, Value};
 
 pub use crate::adapt::Adaptation;
 use crate::adapt::{AdaptInfo, Adapter};
+use crate::dims::Dims;
 use crate::error::{check_vec, MakoError, Result};
 use crate::guard::{self, Guard};
 use crate::model::{EncoderScratch, KoopmanModel};
@@ -218,7 +219,8 @@ impl Controller {
             (h, a0, b0, c0, Estimator::Lms(adapter))
         };
         guard::validate_options(&cfg.options)?;
-        let guard = Guard::new(&cfg.options, cfg.adaptation != Adaptation::None, (hz, m, n), &a0, &b0, &c0);
+        let guard =
+            Guard::new(&cfg.options, cfg.adaptation != Adaptation::None, Dims { n, m, h: hz, horizon: cfg.options.horizon }, &a0, &b0, &c0);
         let mut mpc = Mpc::new(n, m, hz, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();

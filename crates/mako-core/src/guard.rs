@@ -2,6 +2,7 @@
 //! the controller options): it compares the adapted and the frozen mean model on the
 //! measured data and tells the controller when to fall back to the means.
 
+use crate::dims::Dims;
 use crate::error::{MakoError, Result};
 use crate::options::ControllerOptions;
 
@@ -48,7 +49,8 @@ pub(crate) struct Guard {
 impl Guard {
     /// The guard of a controller with these options (`adaptive`: its law adapts; a frozen
     /// model needs no guard) for the mean operators Â₀ (h×h), B̂₀ (h×m), Ĉ₀ (n×h).
-    pub(crate) fn new(o: &ControllerOptions, adaptive: bool, (h, m, n): (usize, usize, usize), a0: &[f64], b0: &[f64], c0: &[f64]) -> Self {
+    pub(crate) fn new(o: &ControllerOptions, adaptive: bool, dims: Dims, a0: &[f64], b0: &[f64], c0: &[f64]) -> Self {
+        let Dims { n, m, h, .. } = dims;
         let mut ca0 = vec![0.0; n * h];
         let mut cb0 = vec![0.0; n * m];
         for i in 0..n {

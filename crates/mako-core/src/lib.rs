@@ -7,7 +7,8 @@
 //! The layers, bottom up; a module uses only modules of its own layer or below, and the
 //! module graph has no cycle (`tests/module_graph.rs` checks both):
 //!
-//! 1. `error`, `rng`, `linalg`: errors, the seeded RNG, the dense kernels;
+//! 1. `error`, `rng`, `linalg`, `dims`: errors, the seeded RNG, the dense kernels, the named
+//!    problem dimensions;
 //! 2. `plant`, `scenario`, `dataset`: the plants, their disturbance scenarios, the
 //!    meta-training data;
 //! 3. `adapt`, `rls`, `mpc`: the adaptation laws and the condensed MPC (each knows nothing
@@ -24,6 +25,7 @@ pub mod adapt;
 pub mod closed_loop;
 pub mod control;
 pub mod dataset;
+pub mod dims;
 pub mod error;
 mod guard;
 pub mod linalg;
@@ -37,6 +39,7 @@ pub mod rng;
 pub mod scenario;
 pub mod system;
 
+pub use dims::Dims;
 pub use error::{Cancel, MakoError, Result};
 pub use model::KoopmanModel;
 pub use options::ControllerOptions;

@@ -1,7 +1,8 @@
 //! The crate's module graph has no cycle, and every top-level module uses only modules of
 //! its own layer or below. The layers, bottom up (the same list is in `src/lib.rs`):
 //!
-//! 1. `error`, `rng`, `linalg`: errors, the seeded RNG, the dense kernels;
+//! 1. `error`, `rng`, `linalg`, `dims`: errors, the seeded RNG, the dense kernels, the named
+//!    problem dimensions;
 //! 2. `plant`, `scenario`, `dataset`: the plants, their disturbance scenarios, the
 //!    meta-training data;
 //! 3. `adapt`, `rls`, `mpc`: the adaptation laws and the condensed MPC (each knows nothing
@@ -28,7 +29,7 @@ const SUBMODULE_GRAPHS: [&str; 2] = ["mpc", "plant"];
 
 /// The layers of the top-level modules, bottom up (module docs).
 const LAYERS: &[&[&str]] = &[
-    &["error", "rng", "linalg"],
+    &["error", "rng", "linalg", "dims"],
     &["plant", "scenario", "dataset"],
     &["adapt", "rls", "mpc"],
     &["options", "system", "model"],

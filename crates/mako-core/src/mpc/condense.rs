@@ -15,13 +15,15 @@
 //! solve), and the Markov blocks by propagating the m columns of B̂ (H·h²·m per model),
 //! instead of the H·n·h² of forming Ĉ Â^t; n > m + 1 on every system.
 
+pub use crate::dims::Dims;
+
 /// Markov blocks M_k = Ĉ Â^k B̂ for k = 0..H−1 into `markov` (H·n·m, block k row-major n×m)
 /// and, with `g0`, the free-response errors e_t = ĈÂ^tĝ_0 − r̄ (t = 1..H) into `err`, from
 /// one pass over Â per step of the horizon for all m + 1 vectors (`propagate`). `w0`, `w1`
 /// are scratch of length h·(m+1); the vectors are stored one after another (B̂'s columns,
 /// then ĝ) so that every product is a contiguous dot product.
 pub fn markov_and_free(
-    (h, m, n, horizon): (usize, usize, usize, usize),
+    dims: Dims,
     a: &[f64],
     b: &[f64],
     c: &[f64],
@@ -31,6 +33,7 @@ pub fn markov_and_free(
     y: &mut [f64],
     markov: &mut [f64],
 ) {
+    let Dims { n, m, h, horizon } = dims;
     for j in 0..m {
         for l in 0..h {
             w0[j * h + l] = b[l * m + j];
@@ -80,16 +83,8 @@ pub fn markov_and_free(
 }
 
 /// Markov blocks alone (see `markov_and_free`).
-pub fn markov_blocks(
-    dims: (usize, usize, usize, usize),
-    a: &[f64],
-    b: &[f64],
-    c: &[f64],
-    w0: &mut [f64],
-    w1: &mut [f64],
-    markov: &mut [f64],
-) {
-    let (_, m, n, _) = dims;
+pub fn markov_blocks(dims: Dims, a: &[f64], b: &[f64], c: &[f64], w0: &mut [f64], w1: &mut [f64], markov: &mut [f64]) {
+    let Dims { n, m, .. } = dims;
     let mut y = vec![0.0; n * (m + 1)]; // allocates: tests and one-off use only
     markov_and_free(dims, a, b, c, None, w0, w1, &mut y, markov)
 }
@@ -101,15 +96,8 @@ pub fn markov_blocks(
 /// and the terminal block is T_d(H−1−j). Walking j down from H−1 for each lag, the hard
 /// block is the running sum of the T_d(k) already seen — each T_d(k) is formed once
 /// (O(H²·n·m²) instead of O(H³·n·m²)), added in the same order as the direct sum.
-pub fn hessians(
-    (m, n, horizon): (usize, usize, usize),
-    markov: &[f64],
-    q: &[f64],
-    r: &[f64],
-    first_move: bool,
-    p_hard: &mut [f64],
-    p_term: &mut [f64],
-) {
+pub fn hessians(dims: Dims, markov: &[f64], q: &[f64], r: &[f64], first_move: bool, p_hard: &mut [f64], p_term: &mut [f64]) {
+    let Dims { n, m, horizon, .. } = dims;
     let nu = m * horizon;
     let blk = |k: usize| &markov[k * n * m..(k + 1) * n * m];
     // (M_aᵀ Q M_b)[p][s]
@@ -150,16 +138,8 @@ pub fn hessians(
 
 /// Free-response errors e_t = Ĉ Â^t ĝ_0 − r̄ for t = 1..H into `err` (row t−1, n each).
 #[allow(clippy::too_many_arguments)]
-pub fn free_errors(
-    (h, n, horizon): (usize, usize, usize),
-    a: &[f64],
-    c: &[f64],
-    g0: &[f64],
-    r: &[f64],
-    g_cur: &mut [f64],
-    g_next: &mut [f64],
-    err: &mut [f64],
-) {
+pub fn free_errors(dims: Dims, a: &[f64], c: &[f64], g0: &[f64], r: &[f64], g_cur: &mut [f64], g_next: &mut [f64], err: &mut [f64]) {
+    let Dims { n, h, horizon, .. } = dims;
     g_cur.copy_from_slice(g0);
     let (mut cur, mut next) = (g_cur, g_next);
     for t in 1..=horizon {
@@ -175,7 +155,7 @@ pub fn free_errors(
 /// `q_term` = 2 S_HᵀQe_H.
 #[allow(clippy::too_many_arguments)]
 pub fn gradients(
-    (m, n, horizon): (usize, usize, usize),
+    dims: Dims,
     markov: &[f64],
     q: &[f64],
     r: &[f64],
@@ -184,6 +164,7 @@ pub fn gradients(
     q_hard: &mut [f64],
     q_term: &mut [f64],
 ) {
+    let Dims { n, m, horizon, .. } = dims;
     let blk = |k: usize| &markov[k * n * m..(k + 1) * n * m];
     // (M_kᵀ Q e)[p]
     let mqe = |k: usize, t: usize, p: usize| -> f64 {
@@ -238,10 +219,10 @@ mod tests {
         let (mut mk1, mut mk2) = (vec![0.0; hz * n * m], vec![0.0; hz * n * m]);
         let (mut e1, mut e2) = (vec![0.0; hz * n], vec![0.0; hz * n]);
         let mut y = vec![0.0; n * (m + 1)];
-        markov_and_free((h, m, n, hz), &a, &b, &c, Some((&g0, &r, &mut e1)), &mut w0, &mut w1, &mut y, &mut mk1);
-        markov_blocks((h, m, n, hz), &a, &b, &c, &mut w0, &mut w1, &mut mk2);
+        markov_and_free(Dims { n, m, h, horizon: hz }, &a, &b, &c, Some((&g0, &r, &mut e1)), &mut w0, &mut w1, &mut y, &mut mk1);
+        markov_blocks(Dims { n, m, h, horizon: hz }, &a, &b, &c, &mut w0, &mut w1, &mut mk2);
         let (mut gc, mut gn) = (vec![0.0; h], vec![0.0; h]);
-        free_errors((h, n, hz), &a, &c, &g0, &r, &mut gc, &mut gn, &mut e2);
+        free_errors(Dims { n, m, h, horizon: hz }, &a, &c, &g0, &r, &mut gc, &mut gn, &mut e2);
         assert_eq!(mk1, mk2);
         for (a, b) in e1.iter().zip(&e2) {
             assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
@@ -253,7 +234,7 @@ mod tests {
         // h = 2, m = 1, n = 1: A = [[0, 1], [0, 0]] (shift), B = [0; 1], C = [1, 0].
         let (a, b, c) = ([0.0, 1.0, 0.0, 0.0], [0.0, 1.0], [1.0, 0.0]);
         let (mut w0, mut w1, mut mk) = ([0.0; 4], [0.0; 4], [0.0; 3]);
-        markov_blocks((2, 1, 1, 3), &a, &b, &c, &mut w0, &mut w1, &mut mk);
+        markov_blocks(Dims { n: 1, m: 1, h: 2, horizon: 3 }, &a, &b, &c, &mut w0, &mut w1, &mut mk);
         assert_eq!(mk, [0.0, 1.0, 0.0]); // CB = 0, CAB = 1, CA²B = 0
     }
 }

@@ -45,6 +45,7 @@ use clarabel_qp::Qp;
 pub use config::{MpcConfig, QpSolver, TerminalComponents, TerminalMode, MAX_HORIZON};
 pub use status::{MpcInfo, Problem, QpStatus};
 
+pub use crate::dims::Dims;
 use crate::error::{check_finite, check_len, MakoError, Result};
 
 /// A condensed MPC controller: dimensions and weights fixed at construction, the model
@@ -163,9 +164,9 @@ impl Mpc {
     pub fn config(&self) -> &MpcConfig {
         &self.cfg
     }
-    /// (n, m, h, H)
-    pub fn dims(&self) -> (usize, usize, usize, usize) {
-        (self.n, self.m, self.h, self.cfg.horizon)
+    /// n, m, h and H.
+    pub fn dims(&self) -> Dims {
+        Dims { n: self.n, m: self.m, h: self.h, horizon: self.cfg.horizon }
     }
     /// Number of terminal-equality rows of the hard problem.
     pub fn terminal_rows(&self) -> usize {
@@ -215,7 +216,7 @@ impl Mpc {
     fn finish_model(&mut self) {
         let (n, m, hz, nu) = (self.n, self.m, self.cfg.horizon, self.nu);
         condense::hessians(
-            (m, n, hz),
+            self.dims(),
             &self.markov,
             &self.cfg.q,
             &self.cfg.r,
@@ -301,6 +302,7 @@ impl Mpc {
     /// the hold fallback). Errors only for wrong lengths, non-finite arguments or a missing
     /// model — never for a solver outcome.
     pub fn solve(&mut self, g0: &[f64], r: &[f64], u_prev: &[f64], out_u: &mut [f64]) -> Result<MpcInfo> {
+        let dims = self.dims();
         let (n, m, h, hz, nu) = (self.n, self.m, self.h, self.cfg.horizon, self.nu);
         for (what, v, len) in [("g0", g0, h), ("r", r, n), ("u_prev", u_prev, m), ("out_u", &*out_u, nu)] {
             check_len(what, v, len)?;
@@ -315,23 +317,13 @@ impl Mpc {
         if self.model_pending {
             // A new model: Markov blocks and the free response in one pass over Â per step.
             let free = Some((g0, r, &mut self.err[..]));
-            condense::markov_and_free(
-                (h, m, n, hz),
-                &self.a,
-                &self.b,
-                &self.c,
-                free,
-                &mut self.w0,
-                &mut self.w1,
-                &mut self.y_c,
-                &mut self.markov,
-            );
+            condense::markov_and_free(dims, &self.a, &self.b, &self.c, free, &mut self.w0, &mut self.w1, &mut self.y_c, &mut self.markov);
             self.finish_model();
         } else {
-            condense::free_errors((h, n, hz), &self.a, &self.c, g0, r, &mut self.g_cur, &mut self.g_next, &mut self.err);
+            condense::free_errors(dims, &self.a, &self.c, g0, r, &mut self.g_cur, &mut self.g_next, &mut self.err);
         }
         let up = self.cfg.penalize_first_move.then_some(u_prev);
-        condense::gradients((m, n, hz), &self.markov, &self.cfg.q, &self.cfg.r, &self.err, up, &mut self.hard.q, &mut self.q_term);
+        condense::gradients(dims, &self.markov, &self.cfg.q, &self.cfg.r, &self.err, up, &mut self.hard.q, &mut self.q_term);
         let ew = self.cfg.end_weight;
         for i in 0..nu {
             self.soft.q[i] = self.hard.q[i] + ew * self.q_term[i];
