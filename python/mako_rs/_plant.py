@@ -228,6 +228,10 @@ class System:
     - ``train_low``, ``train_high``: the parameter range the models were trained on, if
       known (settings outside it are warned about).
 
+    A System is immutable: built once, it can be handed to any tool without being changed
+    by it. Setting an attribute raises AttributeError; :meth:`replace` (or
+    :meth:`with_threshold`) gives a modified copy.
+
     :func:`system` gives a shipped plant in the same form (simulated by the Rust plants).
 
     Examples:
@@ -246,8 +250,13 @@ class System:
 
         tank = mk.System(spec, step, reset, settings=[[0.4], [0.6]])
         print(tank.name, tank.n, tank.m)
+        strict = tank.with_threshold(0.001)  # a copy; tank itself is unchanged
+        print(tank.regulation_threshold, strict.regulation_threshold)  # None 0.001
         ```
     """
+
+    _FIELDS = ("spec", "step", "reset", "done", "cost", "settings", "regulation_threshold",
+               "train_low", "train_high", "shipped", "ref")
 
     def __init__(self, spec: Any, step: Callable[..., Any], reset: Callable[..., Any] | None = None,
                  done: Callable[[np.ndarray], bool] | None = None,
@@ -260,17 +269,44 @@ class System:
                 raise ConfigError(f"System {name} must be callable, got {type(fn).__name__}")
         if step is None:
             raise ConfigError("System needs step(x, u, theta, rng)")
-        self.spec = spec
-        self.step = step
-        self.reset = None if reset is None else reset_caller(reset)
-        self.done = done
-        self.cost = cost
-        self.settings = None if settings is None else settings_array(settings, "settings")
-        self.regulation_threshold = None if regulation_threshold is None else float(regulation_threshold)
-        self.train_low = None if train_low is None else f64(np.atleast_1d(train_low), "train_low", 1)
-        self.train_high = None if train_high is None else f64(np.atleast_1d(train_high), "train_high", 1)
-        self.shipped: str | None = None  # the Rust plant of that name runs it
-        self.ref: str | None = None  # "module:object" when loaded by reference
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        set_("spec", spec)
+        set_("step", step)
+        set_("reset", None if reset is None else reset_caller(reset))
+        set_("done", done)
+        set_("cost", cost)
+        set_("settings", None if settings is None else _read_only(settings_array(settings, "settings")))
+        set_("regulation_threshold", None if regulation_threshold is None else float(regulation_threshold))
+        set_("train_low", None if train_low is None else _read_only(f64(np.atleast_1d(train_low), "train_low", 1)))
+        set_("train_high", None if train_high is None else _read_only(f64(np.atleast_1d(train_high), "train_high", 1)))
+        set_("shipped", None)  # str: the Rust plant of that name runs it
+        set_("ref", None)  # "module:object" when loaded by reference
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"System is immutable: cannot set {name!r}; "
+                             f"use system.replace({name}=...) for a modified copy")
+
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError(f"System is immutable: cannot delete {name!r}")
+
+    def replace(self, **changes: Any) -> System:
+        """A copy with the given fields changed (checked as the constructor checks them):
+        ``spec``, ``step``, ``reset``, ``done``, ``cost``, ``settings``,
+        ``regulation_threshold``, ``train_low``, ``train_high``; ``shipped``, ``ref``."""
+        unknown = sorted(set(changes) - set(self._FIELDS))
+        if unknown:
+            raise ConfigError(f"System.replace: unknown field(s) {', '.join(unknown)}; "
+                              f"the fields are {', '.join(self._FIELDS)}")
+        kw = {k: changes.get(k, getattr(self, k)) for k in self._FIELDS}
+        shipped, ref = kw.pop("shipped"), kw.pop("ref")
+        new = type(self)(kw.pop("spec"), kw.pop("step"), **kw)
+        object.__setattr__(new, "shipped", shipped)
+        object.__setattr__(new, "ref", ref)
+        return new
+
+    def with_threshold(self, regulation_threshold: float | None) -> System:
+        """A copy with another ``regulation_threshold`` (None: not reported)."""
+        return self.replace(regulation_threshold=regulation_threshold)
 
     name = property(lambda self: self.spec.name)
     n = property(lambda self: self.spec.state_dim)
@@ -289,6 +325,12 @@ class System:
 
     def __repr__(self) -> str:
         return f"System({self.name!r}{', shipped' if self.shipped else ''})"
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)  # an own copy, so the caller's array stays writable
+    a.setflags(write=False)
+    return a
 
 
 def settings_array(value: Any, what: str) -> np.ndarray:
@@ -338,7 +380,7 @@ def system(name: str) -> System:
                cost=lambda x, u: plant(info.nominal_params).stage_cost(x),
                settings=np.vstack([info.eval_grid, info.nominal_params]),
                regulation_threshold=REGULATION_THRESHOLD[name], train_low=info.train_low, train_high=info.train_high)
-    s.shipped = name
+    object.__setattr__(s, "shipped", name)
     return s
 
 
@@ -363,8 +405,7 @@ def resolve_system(obj: Any) -> System:
         target = target()
     if not isinstance(target, System):
         target = _system_from_module(target, obj)
-    target.ref = obj
-    return target
+    return target.replace(ref=obj)  # a copy: the user's System object stays as it was
 
 
 def _system_from_module(obj: Any, ref: str) -> System:

@@ -224,8 +224,8 @@ def run_episodes(system: Any, models: Any = None, step: Callable[..., Any] | Non
         system = resolve_system(system)
         if any(v is not None for v in (reset, cost, done)):
             raise ConfigError("reset, cost and done belong to the System (mk.System(spec, step, reset, done, cost))")
-        if regulation_threshold is not None:
-            system.regulation_threshold = float(regulation_threshold)
+        if regulation_threshold is not None:  # a copy: the caller's System is not changed
+            system = system.with_threshold(float(regulation_threshold))
     if settings is None and system.settings is None:
         raise ConfigError(f"{system.name}: give settings (S, p) (the System has none)")
     if isinstance(models, KoopmanModel):
