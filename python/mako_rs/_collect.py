@@ -26,7 +26,7 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg, state_vector
 from mako_rs._dataset import dataset_lock, finish_dataset, writable_npz
-from mako_rs._plant import reset_caller
+from mako_rs._plant import System, reset_caller, resolve_system
 from mako_rs._progress import progress_bar
 from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
@@ -55,10 +55,10 @@ def _task_params(task_params: Any) -> np.ndarray:
 
 
 def collect_dataset(
-    spec: SystemSpec,
-    step: StepFn,
-    reset: ResetFn,
-    task_params: Any,
+    spec: SystemSpec | System | str,
+    step: StepFn | Any = None,
+    reset: ResetFn | Any = None,
+    task_params: Any = None,
     out: str | os.PathLike[str] | None = None,
     *,
     done: Callable[[np.ndarray], bool] | None = None,
@@ -71,6 +71,10 @@ def collect_dataset(
     max_attempts: int | None = None,
 ) -> dict[str, Any]:
     """Collect a multi-task dataset from a Python simulator; write it to ``out`` (.npz).
+
+    ``collect_dataset(system, task_params, out, ...)``: ``system`` a :class:`System` (its
+    ``step``, ``reset`` and ``done``), a shipped system's name or ``"module:object"``. The
+    older form ``collect_dataset(spec, step, reset, task_params, out, ...)`` gives the parts.
 
     ``step(x, u, theta, rng) -> x_next`` advances one control step from state ``x`` under
     input ``u`` at parameters ``theta`` (its noise, if any, from ``rng``);
@@ -94,12 +98,18 @@ def collect_dataset(
         def reset(theta, rng):
             return rng.uniform(0.2, 0.8, size=1)
 
-        data = mk.collect_dataset(spec, step, reset, [[0.4], [0.6]], "data/tank.npz",
+        tank = mk.System(spec, step, reset)
+        data = mk.collect_dataset(tank, [[0.4], [0.6]], "data/tank.npz",
                                   train_windows=200, val_windows=20, test_windows=20,
                                   progress=False)
         print(data["task_params"].shape)  # (2, 1)
         ```
     """
+    if not isinstance(spec, SystemSpec):  # collect_dataset(system, task_params, out, ...)
+        spec, step, reset, task_params, out, done = _system_form(spec, step, reset, task_params, out, done)
+    elif step is None or reset is None or task_params is None:
+        raise ConfigError("collect_dataset(spec, step, reset, task_params): give step(x, u, theta, rng), "
+                          "reset(theta, rng) and task_params (or collect_dataset(system, task_params))")
     spec = _check_spec(spec)
     tp = _task_params(task_params)
     seed = seed_arg(seed)
@@ -186,6 +196,32 @@ def collect_dataset(
             "steps_per_second": steps / elapsed if elapsed > 0 else None,
         }
         return finish_dataset(d, spec, config, path)
+
+
+def _system_form(system: Any, step: Any, reset: Any, task_params: Any, out: Any,
+                 done: Any) -> tuple[SystemSpec, Any, Any, Any, Any, Any]:
+    """``collect_dataset(system, task_params, out)``'s arguments in the older form's order:
+    positionally, ``task_params`` and ``out`` arrive where the older form has step and reset."""
+    if not isinstance(system, (System, str)):
+        raise ConfigError(f"collect_dataset needs a System, a shipped system's name, 'module:object' or a "
+                          f"SystemSpec with step and reset, got {type(system).__name__}")
+    if callable(step) or callable(reset):  # the older form with something else than a SystemSpec
+        if isinstance(system, System):
+            raise ConfigError("collect_dataset(system, task_params, out, ...): step and reset belong to the System")
+        _check_spec(system)
+    sys_ = resolve_system(system)
+    for name, positional, keyword in (("task_params", step, task_params), ("out", reset, out)):
+        if positional is not None and keyword is not None:
+            raise ConfigError(f"collect_dataset(system, task_params, out): {name} given twice")
+    task_params = step if step is not None else task_params
+    out = reset if reset is not None else out
+    if task_params is None:
+        raise ConfigError(f"collect_dataset({sys_.name!r}, task_params): give the tasks' parameters (N, p)")
+    if sys_.reset is None:
+        raise ConfigError(f"System {sys_.name!r} has no reset(theta, rng): collect_dataset needs one")
+    if done is not None and sys_.done is not None:
+        raise ConfigError("done belongs to the System (mk.System(spec, step, reset, done)); give it there")
+    return sys_.spec, sys_.step, sys_.reset, task_params, out, done if done is not None else sys_.done
 
 
 def _starts(xs: Sequence[np.ndarray]) -> list[int]:

@@ -255,6 +255,18 @@ class System:
         ```
     """
 
+    spec: SystemSpec
+    step: Callable[..., Any]
+    reset: Callable[..., Any] | None
+    done: Callable[[np.ndarray], bool] | None
+    cost: Callable[[np.ndarray, np.ndarray], float] | None
+    settings: np.ndarray | None
+    regulation_threshold: float | None
+    train_low: np.ndarray | None
+    train_high: np.ndarray | None
+    shipped: str | None  # the Rust plant of that name runs it
+    ref: str | None  # "module:object" when loaded by reference
+
     _FIELDS = ("spec", "step", "reset", "done", "cost", "settings", "regulation_threshold",
                "train_low", "train_high", "shipped", "ref")
 

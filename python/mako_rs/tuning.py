@@ -41,7 +41,7 @@ from mako_rs._model import (  # the tuning record's names live with the model fi
     tuning_record,  # noqa: F401
     write_model_file,
 )
-from mako_rs._plant import SYSTEMS
+from mako_rs._plant import SYSTEMS, System, resolve_system
 from mako_rs._progress import progress_bar
 from mako_rs._replay import replay_table
 from mako_rs._system import SystemSpec
@@ -163,18 +163,19 @@ def _medians_shipped(model: KoopmanModel, system: str, settings: list[tuple[floa
     return [medians(ev) for ev in evs]
 
 
-def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., Any], resets: list[Callable[..., Any]],
+def _medians_python(model: KoopmanModel, system: System, resets: list[Callable[..., Any]],
                     settings: list[tuple[float, ...]], opts: list[dict[str, Any]], law: str, episodes: int, steps: int,
-                    cost: Any, done: Any, seed: int, threshold: float | None, progress: bool) -> list[tuple[list[float], int]]:
+                    seed: int, progress: bool) -> list[tuple[list[float], int]]:
+    spec, threshold = system.spec, system.regulation_threshold
+    protocols = [system if r is system.reset else system.replace(reset=r) for r in resets]
     bar = progress_bar(len(opts), f"{spec.name} tuning", progress, unit="candidate")
     out: list[tuple[list[float], int]] = []
     try:
         for o in opts:
             meds, col = [], 0
-            for reset in resets:
-                ev = run_episodes(model, spec, step, settings, reset=reset, methods=(_method(law, o),),
-                                  episodes=episodes, steps=steps, cost=cost, done=done, seed=seed, controller=o or None,
-                                  regulation_threshold=threshold, progress=False)
+            for plant in protocols:
+                ev = run_episodes(plant, model, settings=settings, methods=(_method(law, o),), episodes=episodes,
+                                  steps=steps, seed=seed, controller=o or None, progress=False)
                 (per,) = ev["results"].values()
                 meds += [float(np.median([e["total_cost"] for e in eps])) for eps in per]
                 col += int(sum(collapsed(spec.name, e, threshold) for eps in per for e in eps))
@@ -187,7 +188,8 @@ def _medians_python(model: KoopmanModel, spec: SystemSpec, step: Callable[..., A
     return out
 
 
-def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None, step: Callable[..., Any] | None = None,
+def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | None = None,
+                    step: Callable[..., Any] | None = None,
                     reset: Callable[..., Any] | Sequence[Callable[..., Any]] | None = None, *,
                     settings: Any = None, candidates: list[dict[str, Any]] | None = None, law: str = "robust",
                     episodes: int = 2, steps: int | None = None, cost: Any = None, done: Any = None,
@@ -196,9 +198,12 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     """Tune α, κ and the terminal mode of ``model``'s adaptive controllers in closed loop.
 
     ``system``: a shipped plant's name (simulated by the Rust plants; ``step``/``reset`` not
-    needed), or the :class:`SystemSpec` of a user's plant with its ``step(x, u, θ, rng)``
-    and ``reset(θ, rng)`` (a list of resets: several start protocols, every one scored);
-    None: the spec the model file carries, or its shipped plant. ``settings``: parameter
+    needed), a :class:`System` (or a ``"module:object"`` reference to one: its ``step``,
+    ``reset``, ``done``, ``cost`` and ``regulation_threshold``; ``reset`` may still give a
+    list of start protocols), or the :class:`SystemSpec` of a user's plant with its
+    ``step(x, u, θ, rng)`` and ``reset(θ, rng)`` (a list of resets: several start
+    protocols, every one scored); None: the spec the model file carries, or its shipped
+    plant. ``settings``: parameter
     settings (default: :func:`tuning_settings`). ``seed``: of the initial states and noise
     (default 1, so that an evaluation with its default seed 0 is held out). ``write``:
     record the choice in the model file, so that controllers of that file default to it.
@@ -222,10 +227,27 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     if law not in ("robust", "nominal"):
         raise ConfigError(f"law must be 'robust' or 'nominal', got {law!r}")
 
+    plant: System | None = None
+    if isinstance(system, str) and (":" in system or system.endswith(".py")):
+        system = resolve_system(system)  # a reference "module:object" / "file.py:object"
+    if isinstance(system, System):
+        if step is not None or cost is not None or done is not None:
+            raise ConfigError("tune_adaptation(model, system): step, cost and done belong to the System "
+                              "(mk.System(spec, step, reset, done, cost))")
+        plant = system
+        system = system.shipped or system.spec
     spec = resolve_spec(model, system)
-    shipped = step is None and spec.name in SYSTEMS
-    if not shipped and (step is None or reset is None):
-        raise ConfigError(f"{spec.name!r} is not a shipped plant: pass its step(x, u, theta, rng) and reset(theta, rng)")
+    shipped = (plant.shipped is not None and reset is None) if plant is not None else (step is None and spec.name in SYSTEMS)
+    if not shipped:
+        if plant is None:
+            if step is None or reset is None:
+                raise ConfigError(f"{spec.name!r} is not a shipped plant: pass its step(x, u, theta, rng) and "
+                                  "reset(theta, rng), or a mk.System")
+            plant = System(spec, step, reset if callable(reset) else _first(reset), done=done, cost=cost)
+        elif plant.reset is None and reset is None:
+            raise ConfigError(f"System {plant.name!r} has no reset(theta, rng): give one (System(..., reset) or reset=)")
+        if regulation_threshold is not None:
+            plant = plant.with_threshold(regulation_threshold)
     th = [tuple(map(float, np.atleast_1d(s))) for s in (settings if settings is not None else tuning_settings(model))]
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
@@ -234,7 +256,8 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
             raise ConfigError(f"candidate options {bad} cannot be tuned; valid: {', '.join(TUNED_OPTIONS)}")
     t0 = time.perf_counter()
     opts: list[dict[str, Any]] = [{}] + [dict(c) for c in cands]  # {} = the frozen reference
-    resets = list(reset) if isinstance(reset, (list, tuple)) else [reset]
+    resets = (list(reset) if isinstance(reset, (list, tuple)) else [reset] if reset is not None
+              else [plant.reset] if plant is not None else [])
 
     with warnings.catch_warnings():
         # Candidates that collapse are what the score table reports; one warning per bad
@@ -245,8 +268,8 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
             if shipped:
                 res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
             else:
-                res = _medians_python(model, spec, step, resets, th, opts, law, episodes, steps or 200, cost,  # type: ignore[arg-type]
-                                      done, seed, regulation_threshold, progress)
+                res = _medians_python(model, plant, resets, th, opts, law, episodes, steps or 200,  # type: ignore[arg-type]
+                                      seed, progress)
         except TuningInterrupted as e:
             if 0 in e.finished:
                 done_ = sorted(i for i in e.finished if i > 0)
@@ -268,6 +291,13 @@ def tune_adaptation(model: KoopmanModel, system: str | SystemSpec | None = None,
     }
     _conclude(model, record, write)
     return record
+
+
+def _first(resets: Any) -> Any:
+    """The first of a list of start protocols (the System's own reset; every one is scored)."""
+    if not isinstance(resets, (list, tuple)) or not resets:
+        raise ConfigError(f"reset must be reset(theta, rng) or a non-empty list of them, got {resets!r}")
+    return resets[0]
 
 
 def tune_from_replay(model: KoopmanModel, dataset: Any, *, candidates: list[dict[str, Any]] | None = None,
