@@ -219,3 +219,31 @@ def test_mako_eval_with_a_bad_data_range_model_is_one_line_exit_2(tmp_path, caps
                  "--steps", "5", "--out", str(tmp_path / "o"), "--no-progress", "--no-plots"]) == 2
     err = capsys.readouterr().err.strip()
     assert "data_range.x_min must be a list of 1 finite number(s)" in err and "\n" not in err
+
+
+def test_mako_eval_builds_its_config_through_config_from_dict(tmp_path, monkeypatch, capsys):
+    """One normalizer (issue 29): the CLI layers its flags onto the file's table and hands the
+    whole to config_from_dict, which checks every key and field once."""
+    from mako_rs import cli
+    from mako_rs._cli_args import build_parser
+
+    config = tmp_path / "c.toml"
+    config.write_text('system = "cartpole"\nepisodes = 3\nsettings = [[3, 4]]\nmethods = ["mako"]\n'
+                      "[controller]\nalpha = 1.5\n")
+    seen = []
+    monkeypatch.setattr(cli, "config_from_dict", lambda d: seen.append(dict(d)) or config_from_dict(d))
+    args = build_parser().parse_args(["eval", "grn", "--config", str(config), "--episodes", "2", "--solver",
+                                      "clarabel", "--methods", "mako_robust,mako_frozen"])
+    cfg = cli._eval_config("grn", args)
+    assert len(seen) == 1 and seen[0]["system"] == "grn"  # the command line's system wins
+    assert cfg == config_from_dict(seen[0])
+    assert (cfg.episodes, cfg.settings, cfg.methods) == (2, ((3.0, 4.0),), ("mako_robust", "mako_frozen"))
+    assert cfg.controller == {"alpha": 1.5, "solver": "clarabel"}
+    # an unknown key of the file: config_from_dict's error, naming the file, exit 2
+    config.write_text("episodez = 2\n")
+    out = tmp_path / "never"
+    capsys.readouterr()
+    assert cli.main(["eval", "grn", "--config", str(config), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"mako: error: --config {config}: unknown evaluation option(s) ['episodez']"), err
+    assert not out.exists()

@@ -13,7 +13,6 @@ import json
 import os
 import sys
 import warnings
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +34,9 @@ from mako_rs._plant import (
     system_info,
 )
 from mako_rs.evaluation import (
-    EvalConfig,
     EvaluationInterrupted,
     check_settings,
+    config_from_dict,
     evaluate_many,
     finite_stat,
     load_config_file,
@@ -97,6 +96,9 @@ def _plots_available(wanted: bool) -> bool:
 
 
 def _eval_config(system: str, args: argparse.Namespace) -> Any:
+    """The EvalConfig of ``mako eval``: the --config file's table, the flags layered onto it,
+    then one normalization and check (``config_from_dict``, as for a sweep cell or a
+    recorded config.json)."""
     opts: dict[str, Any] = {}
     if args.config:
         try:
@@ -106,9 +108,8 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
         if not isinstance(loaded, dict):
             raise MakoError(f"--config {args.config}: expected a table of evaluation options")
         opts.update(loaded)
-        opts.pop("system", None)
     if args.methods:
-        opts["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+        opts["methods"] = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.settings:
         opts["settings"] = args.settings
     for key in ("episodes", "steps", "seed", "threads"):
@@ -116,27 +117,23 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
             opts[key] = getattr(args, key)
     if args.no_noise:
         opts["noise"] = False
-    if args.solver:
+    if args.solver and isinstance(opts.get("controller", {}), dict):  # not a table: refused below
         opts["controller"] = {**opts.get("controller", {}), "solver": args.solver}
     models = opts.get("models", {})
-    if not isinstance(models, dict):
-        raise MakoError(f"--config {args.config}: models must be a table {{mako = \"path\", ...}}, got {models!r}")
-    models = dict(models)
-    for kind, given in (("mako", args.mako_model), ("desko", args.desko_model)):
-        if given:
-            # "{system}" in a path stands for the system being evaluated (for `eval all`).
-            paths = [p.replace("{system}", system) for p in given.split(",") if p]
-            models[kind] = paths[0] if len(paths) == 1 else paths
-    opts["models"] = models
-    if "methods" not in opts and system not in SYSTEMS and not models.get("desko"):
+    if isinstance(models, dict):  # not a table: refused below
+        models = dict(models)
+        for kind, given in (("mako", args.mako_model), ("desko", args.desko_model)):
+            if given:
+                # "{system}" in a path stands for the system being evaluated (for `eval all`).
+                paths = [p.replace("{system}", system) for p in given.split(",") if p]
+                models[kind] = paths[0] if len(paths) == 1 else paths
+        opts["models"] = models
+    if "methods" not in opts and system not in SYSTEMS and not (isinstance(models, dict) and models.get("desko")):
         # a user's plant has no shipped DeSKO-style model: the MAKO methods unless one is given
-        opts["methods"] = ("mako", "mako_robust", "mako_frozen")
-    known = {f.name for f in fields(EvalConfig)}
-    unknown = set(opts) - known
-    if unknown:
-        raise MakoError(f"unknown evaluation option(s) {sorted(unknown)}; valid: {sorted(known)}")
-    try:  # every field's type and range (EvalConfig), before any file is written
-        return EvalConfig(system=system, **opts)
+        opts["methods"] = ["mako", "mako_robust", "mako_frozen"]
+    opts["system"] = system  # the command line's (or the one the file names, see cmd_eval)
+    try:  # every key, every field's type and range, before any file is written
+        return config_from_dict(opts)
     except MakoError as e:
         if not args.config:
             raise
