@@ -15,6 +15,7 @@ field and the expected form (exit 2 on the command line, nothing written).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import mako_rs as mk
@@ -24,6 +25,8 @@ from mako_rs.cli import main
 from mako_rs.evaluation import EvalConfig, config_from_dict
 from mako_rs.exceptions import ConfigError, DatasetError, InvalidParameterError, ModelFormatError
 from model_factory import write_model
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # field value -> (error class, words of the one-line message)
 BAD_FIELDS = [
@@ -247,3 +250,31 @@ def test_mako_eval_builds_its_config_through_config_from_dict(tmp_path, monkeypa
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"mako: error: --config {config}: unknown evaluation option(s) ['episodez']"), err
     assert not out.exists()
+
+
+def test_plant_options_one_field_with_the_older_top_level_keys_still_read(tmp_path):
+    from mako_rs.evaluation import PLANT_OPTIONS, evaluate, load_config_file, validate
+
+    assert PLANT_OPTIONS == {"masscart": 1.4, "theta_threshold_deg": 20.0}  # mk.Plant's keyword options
+    cfg = config_from_dict({"system": "cartpole", "masscart": 1.0})  # the older key
+    assert cfg.plant_options == {"masscart": 1.0} and cfg.plant_kwargs() == {"masscart": 1.0, "theta_threshold_deg": 20.0}
+    assert config_from_dict({"system": "cartpole", "masscart": 1.0, "plant_options": {"masscart": 1.0}}) == cfg
+    with pytest.raises(ConfigError, match="masscart is given twice"):
+        config_from_dict({"system": "cartpole", "masscart": 1.0, "plant_options": {"masscart": 2.0}})
+    with pytest.raises(ConfigError, match=r"plant_options: unknown option\(s\) \['masspole'\]"):
+        EvalConfig(system="cartpole", plant_options={"masspole": 0.1})
+    with pytest.raises(ConfigError, match="plant_options.masscart must be a finite number"):
+        EvalConfig(system="cartpole", plant_options={"masscart": "heavy"})
+    with pytest.raises(ConfigError, match="plant_options must be a table"):
+        EvalConfig(system="cartpole", plant_options=1.0)
+    toy = mk.System(mk.system_spec("grn"), lambda x, u, th, rng: x, lambda th, rng: np.ones(6), settings=[[5.0, 5.0]])
+    with pytest.raises(ConfigError, match="user's System"):
+        validate(EvalConfig(system=toy, plant_options={"masscart": 1.0}))
+    # a recorded config.json (top-level masscart, theta_threshold_deg) still loads
+    rec = config_from_dict(load_config_file(ROOT / "docs/results/cartpole/config.json"))
+    assert rec.plant_options == {"masscart": 1.4, "theta_threshold_deg": 20.0}
+    # the option reaches the plant; the older key and the new field give the same episodes
+    run = {"system": "cartpole", "methods": ["mako_frozen"], "settings": [[0.15, 0.75]], "episodes": 1, "steps": 40}
+    costs = lambda c: [e["total_cost"] for e in evaluate(config_from_dict(c), progress=False)["results"]["mako_frozen"][0]]
+    light = costs({**run, "plant_options": {"masscart": 1.0}})
+    assert costs({**run, "masscart": 1.0}) == light != costs(run)

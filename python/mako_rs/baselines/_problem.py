@@ -15,6 +15,7 @@ import numpy as np
 from mako_rs import _plant
 from mako_rs._control import controller_config
 from mako_rs._model import KoopmanModel, pretrained
+from mako_rs.evaluation import PLANT_OPTIONS
 
 PLANTS = ("cartpole", "grn", "reactor_separator")
 
@@ -112,8 +113,15 @@ def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | Non
         u_high=np.asarray(spec.u_high, dtype=float),
         u_ref=None if spec.u_ref is None else np.asarray(spec.u_ref, dtype=float),
         cost=cost,
-        masscart=float(getattr(cfg, "masscart", 1.4)),
-        theta_threshold_deg=float(getattr(cfg, "theta_threshold_deg", 20.0)),
+        **_plant_kwargs(cfg),
         carry_over=bool(resolved["carry_over"]),
         compile=bool(given.get("compile", False)) if method is not None and "compile" in own else False,
     )
+
+
+
+def _plant_kwargs(cfg: Any) -> dict[str, float]:
+    """The shipped plant's options of an evaluation config (EvalConfig.plant_options over
+    the plant's defaults); the defaults for anything else."""
+    kwargs = getattr(cfg, "plant_kwargs", None)
+    return kwargs() if callable(kwargs) else {k: float(v) for k, v in PLANT_OPTIONS.items()}

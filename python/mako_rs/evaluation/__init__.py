@@ -15,6 +15,7 @@ from mako_rs._plant import REGULATION_THRESHOLD
 from mako_rs.evaluation.config import (
     _RECORDED_ONLY,  # noqa: F401
     _SCENARIO_KEYS,  # noqa: F401
+    PLANT_OPTIONS,
     STEP_REPORT_BYTES,
     EvalConfig,
     OutOfTrainingRangeWarning,
@@ -74,6 +75,7 @@ __all__ = [
     "DEFAULT_METHODS",
     "METHODS",
     "METHOD_LABELS",
+    "PLANT_OPTIONS",
     "REGULATION_THRESHOLD",
     "STEP_REPORT_BYTES",
     "EvalConfig",

@@ -4,6 +4,7 @@ and the checks before any work (methods, settings, scenario, memory, the trainin
 
 from __future__ import annotations
 
+import inspect
 import json
 import numbers
 import os
@@ -16,9 +17,17 @@ import numpy as np
 
 from mako_rs._arrays import seed_arg
 from mako_rs._diagnose import user_stacklevel
-from mako_rs._plant import System, resolve_system, system_info
+from mako_rs._plant import Plant, System, resolve_system, system_info
 from mako_rs.evaluation.methods import BASELINES, DEFAULT_METHODS, METHODS
 from mako_rs.exceptions import ConfigError, UnknownMethodError
+
+# The keyword options of mk.Plant (the shipped plants' own options) and their defaults:
+# what EvalConfig.plant_options may hold.
+PLANT_OPTIONS: dict[str, float] = {
+    name: p.default for name, p in inspect.signature(Plant.__init__).parameters.items()
+    if p.kind is inspect.Parameter.KEYWORD_ONLY}
+# Older configs (and recorded config.json files) gave them as top-level keys.
+_LEGACY_PLANT_KEYS = tuple(PLANT_OPTIONS)
 
 
 class OutOfTrainingRangeWarning(UserWarning):
@@ -44,8 +53,9 @@ class EvalConfig:
     models: dict[str, str | list[str]] = field(default_factory=dict)
     controller: dict[str, Any] = field(default_factory=dict)  # options for every method
     method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
-    masscart: float = 1.4
-    theta_threshold_deg: float = 20.0
+    # the shipped plant's keyword options (mk.Plant's: masscart, theta_threshold_deg, the
+    # cart-pole's); {}: the plant's defaults. A user's System takes none (its step has its own).
+    plant_options: dict[str, Any] = field(default_factory=dict)
     # extra controllers: method name -> "module:object" of a factory(theta) of policies
     # (objects with step(x) -> u and optionally reset()); callables via evaluate(policies=)
     policies: dict[str, str] = field(default_factory=dict)
@@ -76,13 +86,21 @@ class EvalConfig:
         set_("seed", seed_arg(self.seed, "seed"))
         if not isinstance(self.noise, (bool, np.bool_)):
             raise ConfigError(f"noise must be true or false, got {self.noise!r}")
-        for name in ("models", "controller", "method_options", "policies"):
+        for name in ("models", "controller", "method_options", "policies", "plant_options"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a table {{name: value, ...}}, got {getattr(self, name)!r}")
-        for name in ("masscart", "theta_threshold_deg", "regulation_threshold"):
-            v = getattr(self, name)
+        unknown = sorted(set(self.plant_options) - set(PLANT_OPTIONS))
+        if unknown:
+            raise ConfigError(f"plant_options: unknown option(s) {unknown}; the plants take {', '.join(PLANT_OPTIONS)}")
+        set_("plant_options", dict(self.plant_options))
+        checked = [(f"plant_options.{k}", v) for k, v in self.plant_options.items()]
+        for name, v in [*checked, ("regulation_threshold", self.regulation_threshold)]:
             if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v)):
                 raise ConfigError(f"{name} must be a finite number, got {v!r}")
+
+    def plant_kwargs(self) -> dict[str, float]:
+        """Every keyword option of the shipped plant: ``plant_options`` over the defaults."""
+        return {k: float(self.plant_options.get(k, d)) for k, d in PLANT_OPTIONS.items()}
 
     def resolved_system(self) -> System:
         return resolve_system(self.system)
@@ -158,6 +176,9 @@ def validate(cfg: EvalConfig, policies: dict[str, Any] | None = None) -> None:
         raise UnknownMethodError(f"unknown method(s) {', '.join(bad)}; valid methods are {', '.join(names)}")
     if not cfg.methods:
         raise ConfigError("no method selected")
+    if cfg.plant_options and not system.shipped:
+        raise ConfigError(f"plant_options {sorted(cfg.plant_options)} are the shipped plants'; {system.name} is a "
+                          "user's System (its step takes its own options)")
     settings = cfg.resolved_settings(system)  # the fields' own types and ranges: EvalConfig.__post_init__
     check_settings(system, settings)
     check_scenario(system, cfg.scenario)
@@ -313,6 +334,7 @@ def config_from_dict(d: dict[str, Any]) -> EvalConfig:
     missing key, or a bad value, is a ConfigError naming it (EvalConfig checks the values)."""
     if not isinstance(d, dict):
         raise ConfigError(f"an evaluation config is a table of EvalConfig fields, got {type(d).__name__}")
+    d = _legacy_plant_keys(d)
     known = {f.name for f in fields(EvalConfig)}
     unknown = sorted(set(d) - known)
     if unknown:
@@ -320,3 +342,20 @@ def config_from_dict(d: dict[str, Any]) -> EvalConfig:
     if "system" not in d:
         raise ConfigError("an evaluation config needs its system (a shipped system's name or 'module:object')")
     return EvalConfig(**d)
+
+
+
+def _legacy_plant_keys(d: dict[str, Any]) -> dict[str, Any]:
+    """The older top-level ``masscart`` and ``theta_threshold_deg`` (a recorded config.json
+    has them) moved into ``plant_options``; the same key in both places must agree."""
+    legacy = {k: d[k] for k in _LEGACY_PLANT_KEYS if k in d}
+    if not legacy:
+        return d
+    given = d.get("plant_options", {})
+    if not isinstance(given, dict):
+        return d  # EvalConfig refuses it, naming the field
+    clash = sorted(k for k, v in legacy.items() if k in given and given[k] != v)
+    if clash:
+        raise ConfigError(f"{clash[0]} is given twice, at the top level and in plant_options, with different values")
+    rest = {k: v for k, v in d.items() if k not in legacy}
+    return {**rest, "plant_options": {**legacy, **given}}

@@ -162,7 +162,7 @@ class _Plan:
             scaled = model if model is not None else next(iter(self.models.get("mako", [])), None)
             scale = None if scaled is None else [float(v) for v in scaled.x_std]
         (eps,), cancelled = _core.run_batch(self._plant(model), controller, [job], seed=cfg.seed, noise=cfg.noise,
-                                            masscart=cfg.masscart, theta_threshold_deg=cfg.theta_threshold_deg,
+                                            **cfg.plant_kwargs(),
                                             threads=1, cancel=cancel, scenario=scenario, scale=scale)
         if cancelled:
             raise KeyboardInterrupt

@@ -35,7 +35,7 @@ from typing import Any
 
 from mako_rs._control import controller_options
 from mako_rs._plant import SYSTEMS, resolve_system
-from mako_rs.evaluation import EvalConfig, parse_config_text
+from mako_rs.evaluation import PLANT_OPTIONS, EvalConfig, parse_config_text
 from mako_rs.exceptions import ConfigError, MakoError, MakoIOError
 
 # Dimensions that are not EvalConfig or controller fields.
@@ -92,8 +92,8 @@ def canonical_key(key: str) -> str:
 
 def check_key(key: str, where: str) -> str:
     k = canonical_key(key)
-    if k in SPECIAL_KEYS or k in controller_keys() or k.startswith("models."):
-        return k
+    if k in SPECIAL_KEYS or k in controller_keys() or k.startswith("models.") or k in PLANT_OPTIONS:
+        return k  # a plant option by its older top-level name: plant_options of the cell's config
     if k in _eval_fields() and k not in ("system", "models", "controller", "threads", "method_options"):
         return k
     valid = sorted({*SPECIAL_KEYS, *controller_keys(), "models.KIND",
@@ -122,7 +122,7 @@ def parse(d: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> SweepSpe
         raise SweepSpecError("[eval] must be a table of EvalConfig fields")
     fields = _eval_fields()
     for k in ev:
-        if k not in fields:
+        if k not in fields and k not in PLANT_OPTIONS:  # the older top-level plant options: still read
             raise SweepSpecError(f"[eval]: unknown field {k!r}; valid: {', '.join(sorted(fields))}")
     if "threads" in ev:
         raise SweepSpecError("[eval]: threads is chosen by the backend (--workers), not the spec")
