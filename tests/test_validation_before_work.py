@@ -40,6 +40,8 @@ from mako_rs.exceptions import (
 )
 from model_factory import write_model
 
+ROOT = Path(__file__).resolve().parents[1]
+
 # field value -> (error class, words of the one-line message)
 BAD_FIELDS = [
     ({"steps": 0}, ConfigError, "steps must be an integer >= 1 (leave it out for the system's episode length), got 0"),
@@ -350,3 +352,59 @@ def test_scenario_fields_are_checked_in_the_one_validation(scenario, message):
     with pytest.raises(ConfigError) as e:
         validate(EvalConfig(system="grn", methods=["mako_robust"], scenario=scenario))
     assert message in str(e.value)
+
+
+def test_mako_eval_builds_its_config_through_config_from_dict(tmp_path, monkeypatch, capsys):
+    """One normalizer (issue 29): the CLI layers its flags onto the file's table and hands the
+    whole to config_from_dict, which checks every key and field once."""
+    from mako_rs import cli
+    from mako_rs._cli_args import build_parser
+
+    config = tmp_path / "c.toml"
+    config.write_text('system = "cartpole"\nepisodes = 3\nsettings = [[3, 4]]\nmethods = ["mako"]\n'
+                      "[controller]\nalpha = 1.5\n")
+    seen = []
+    monkeypatch.setattr(cli, "config_from_dict", lambda d: seen.append(dict(d)) or config_from_dict(d))
+    args = build_parser().parse_args(["eval", "grn", "--config", str(config), "--episodes", "2", "--solver",
+                                      "clarabel", "--methods", "mako_robust,mako_frozen"])
+    cfg = cli._eval_config("grn", args)
+    assert len(seen) == 1 and seen[0]["system"] == "grn"  # the command line's system wins
+    assert cfg == config_from_dict(seen[0])
+    assert (cfg.episodes, cfg.settings, cfg.methods) == (2, ((3.0, 4.0),), ("mako_robust", "mako_frozen"))
+    assert cfg.controller == {"alpha": 1.5, "solver": "clarabel"}
+    # an unknown key of the file: config_from_dict's error, naming the file, exit 2
+    config.write_text("episodez = 2\n")
+    out = tmp_path / "never"
+    capsys.readouterr()
+    assert cli.main(["eval", "grn", "--config", str(config), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"mako: error: --config {config}: unknown evaluation option(s) ['episodez']"), err
+    assert not out.exists()
+
+
+def test_plant_options_one_field_with_the_older_top_level_keys_still_read(tmp_path):
+    from mako_rs.evaluation import PLANT_OPTIONS, evaluate, load_config_file, validate
+
+    assert PLANT_OPTIONS == {"masscart": 1.4, "theta_threshold_deg": 20.0}  # mk.Plant's keyword options
+    cfg = config_from_dict({"system": "cartpole", "masscart": 1.0})  # the older key
+    assert cfg.plant_options == {"masscart": 1.0} and cfg.plant_kwargs() == {"masscart": 1.0, "theta_threshold_deg": 20.0}
+    assert config_from_dict({"system": "cartpole", "masscart": 1.0, "plant_options": {"masscart": 1.0}}) == cfg
+    with pytest.raises(ConfigError, match="masscart is given twice"):
+        config_from_dict({"system": "cartpole", "masscart": 1.0, "plant_options": {"masscart": 2.0}})
+    with pytest.raises(ConfigError, match=r"plant_options: unknown option\(s\) \['masspole'\]"):
+        EvalConfig(system="cartpole", plant_options={"masspole": 0.1})
+    with pytest.raises(ConfigError, match="plant_options.masscart must be a finite number"):
+        EvalConfig(system="cartpole", plant_options={"masscart": "heavy"})
+    with pytest.raises(ConfigError, match="plant_options must be a table"):
+        EvalConfig(system="cartpole", plant_options=1.0)
+    toy = mk.System(mk.system_spec("grn"), lambda x, u, th, rng: x, lambda th, rng: np.ones(6), settings=[[5.0, 5.0]])
+    with pytest.raises(ConfigError, match="user's System"):
+        validate(EvalConfig(system=toy, plant_options={"masscart": 1.0}))
+    # a recorded config.json (top-level masscart, theta_threshold_deg) still loads
+    rec = config_from_dict(load_config_file(ROOT / "docs/results/cartpole/config.json"))
+    assert rec.plant_options == {"masscart": 1.4, "theta_threshold_deg": 20.0}
+    # the option reaches the plant; the older key and the new field give the same episodes
+    run = {"system": "cartpole", "methods": ["mako_frozen"], "settings": [[0.15, 0.75]], "episodes": 1, "steps": 40}
+    costs = lambda c: [e["total_cost"] for e in evaluate(config_from_dict(c), progress=False)["results"]["mako_frozen"][0]]
+    light = costs({**run, "plant_options": {"masscart": 1.0}})
+    assert costs({**run, "masscart": 1.0}) == light != costs(run)
