@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import io
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from mako_rs.evaluation import method_label
@@ -25,6 +26,17 @@ from scenario_common import (
     _seed0,
 )
 from scenario_figures import drift_figure, episodes_figure
+
+
+def _collapsed_and_rereg(rows: list[dict[str, Any]], m: str, scen: str) -> tuple[int, str]:
+    """A method's collapsed episodes under a scenario, and its table cell of the median steps
+    to re-regulate (with how many never did) after a param_step ("—" for the others)."""
+    col = sum(_entries(rows, m, scen, "collapsed"))
+    rr = [x for x in _entries(rows, m, scen, "rereg") if x is not None and np.isfinite(x)]
+    nrr = len(_entries(rows, m, scen, "rereg"))
+    rer = (f"{np.median(rr):.0f}" if rr else "—") + f" ({nrr - len(rr)} of {nrr} never)" \
+        if scen == "param_step" and nrr else "—"
+    return col, rer
 
 
 def tables(a: argparse.Namespace, records: Records) -> None:
@@ -50,14 +62,10 @@ def tables(a: argparse.Namespace, records: Records) -> None:
         for scen in SCENARIOS:
             for m in MAKO:
                 c = _costs(rows, m, scen)
-                col = sum(_entries(rows, m, scen, "collapsed"))
-                rr = [x for x in _entries(rows, m, scen, "rereg") if x is not None and np.isfinite(x)]
-                nrr = len(_entries(rows, m, scen, "rereg"))
+                col, rer = _collapsed_and_rereg(rows, m, scen)
                 better = "—" if m == "mako_frozen" else str(sum(
                     r < 1 for r in _per_setting_ratio(rows, m, "mako_frozen", scen, n)))
                 vs_frozen = "—" if m == "mako_frozen" else f"{_med(c) / _med(_costs(rows, 'mako_frozen', scen)):.3g}"
-                rer = (f"{np.median(rr):.0f}" if rr else "—") + f" ({nrr - len(rr)} of {nrr} never)" \
-                    if scen == "param_step" and nrr else "—"
                 print(f"| {scen} | {method_label(m)} | {_med(c):.4g} | {_med(c) / _med(_costs(rows, m, 'none')):.3g} | "
                       f"{vs_frozen} | {better} | {col} / {len(c)} | {rer} |")
         rls = records.load(system, "rls")
@@ -76,11 +84,7 @@ def tables(a: argparse.Namespace, records: Records) -> None:
                 rb = _med(_costs(ref0, "mako_robust", scen, first=e))
                 worse = sum(_med(_costs(rrows, "mako_rls", scen, [si]))
                             > _med(_costs(ref0, "mako_frozen", scen, [si], first=e)) for si in range(n))
-                col = sum(_entries(rrows, "mako_rls", scen, "collapsed"))
-                rr = [x for x in _entries(rrows, "mako_rls", scen, "rereg") if x is not None and np.isfinite(x)]
-                nrr = len(_entries(rrows, "mako_rls", scen, "rereg"))
-                rer = (f"{np.median(rr):.0f}" if rr else "—") + f" ({nrr - len(rr)} of {nrr} never)" \
-                    if scen == "param_step" and nrr else "—"
+                col, rer = _collapsed_and_rereg(rrows, "mako_rls", scen)
                 print(f"| {scen} | {_med(c):.4g} | {_med(c) / _med(_costs(rrows, 'mako_rls', 'none')):.3g} | "
                       f"{_med(c) / fz:.3g} | {worse} | {_med(c) / rb:.3g} | {col} / {len(c)} | {rer} |")
         base = records.load(system, "baselines")
