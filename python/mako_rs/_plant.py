@@ -1,5 +1,9 @@
 """Plants of SPEC §1 (simulated in Rust), helpers on system facts, and :class:`System`:
-a plant in the form every closed-loop tool accepts (a shipped one or a user's own)."""
+a plant in the form every closed-loop tool accepts (a shipped one or a user's own).
+
+A little over 400 lines on purpose: most of it is :class:`System` (its checks, its immutable
+copies, the facts of a shipped plant it carries), built on the plant facts above it; a split
+would put one layer (plants, docs/architecture.md) in two files that only each other use."""
 
 from __future__ import annotations
 
