@@ -37,8 +37,8 @@ from mako_rs._model import (  # the tuning record's names live with the model fi
     TUNED_OPTIONS,
     KoopmanModel,
     read_model_file,
-    tuned_options,  # noqa: F401
-    tuning_record,  # noqa: F401
+    tuned_options,
+    tuning_record,
     write_model_file,
 )
 from mako_rs._plant import SYSTEMS, System, resolve_system
@@ -55,6 +55,12 @@ from mako_rs.evaluation import (
     run_episodes,
 )
 from mako_rs.exceptions import ConfigError
+
+__all__ = [  # the public names, with the model file's tuning-record readers it re-exports
+    "DEFAULT_ALPHAS", "DEFAULT_INPUT_WEIGHTS", "METADATA_KEY", "TUNED_OPTIONS", "TuningInterrupted",
+    "TuningWarning", "candidate_grid", "format_table", "plain_options", "rewrite_metadata", "tune_adaptation",
+    "tune_from_replay", "tuned_options", "tuning_record", "tuning_settings", "write_tuning",
+]
 
 DEFAULT_ALPHAS = (1.1, 1.5, 1.9, 1.98, 1.995)
 DEFAULT_INPUT_WEIGHTS = (1.0, 0.3)
