@@ -53,7 +53,6 @@ from mako_rs import _plant
 from mako_rs._plant import system_info
 from mako_rs.baselines import casadi_plants as cp
 from mako_rs.baselines._problem import Problem, problem, scenario_items
-from mako_rs.evaluation import _episode_len
 
 _IPOPT_LOCK = threading.Lock()
 NMPC_OWN = ("compile",)  # method options of the NMPC baselines that are not controller options
@@ -290,7 +289,7 @@ def _factory(system: Any, cfg: Any, method: str, nominal: bool, cost: str = "mak
     nominal_theta = cp_nominal(solver.pb.system)
     schedule = None
     if not nominal:
-        steps = getattr(cfg, "steps", None) or _episode_len(solver.pb.system)
+        steps = getattr(cfg, "steps", None) or system_info(solver.pb.system).episode_len
         schedule = theta_schedule(getattr(cfg, "scenario", None), steps)
 
     def factory(theta: Any) -> NmpcPolicy:
