@@ -88,12 +88,18 @@ def test_a_sweep_killed_at_random_moments_leaves_whole_cells_and_a_whole_report(
     out = tmp_path / "S"
     spec = tmp_path / "spec.toml"
     sweep_spec(spec, ALPHAS)
-    typical = timed(sweep_args(spec, out))  # every cell to run
+    full = timed(sweep_args(spec, out))  # every cell to run
     reference = comparable(out)
     assert check_sweep(out) == (4, 4) and len(reference) == 4
+    cell_of = {load_cell(d)[0]["values"]["alpha"]: d.name for d in (out / "cells").iterdir()}
+    assert sorted(cell_of) == ALPHAS, cell_of
+    # no cell to run: start-up and the report (the faster of two: a delay sized on a slow
+    # run lets the next one finish before its kill)
+    overhead = min(timed(sweep_args(spec, out)) for _ in range(2))
+    per_cell = max(full - overhead, 0.0) / len(ALPHAS)
     rng = random.Random(2812)
     kills, outcomes = 0, {"absent": 0, "old": 0, "new": 0, "finished": 0}
-    for k in range(2 * SWEEP_KILLS):
+    for k in range(4 * SWEEP_KILLS):
         if kills >= SWEEP_KILLS:
             break
         alphas = sorted(rng.sample(ALPHAS, rng.randint(2, 4)))  # another grid: another report
@@ -104,8 +110,11 @@ def test_a_sweep_killed_at_random_moments_leaves_whole_cells_and_a_whole_report(
                     f.unlink()
                 d.rmdir()
         before = check_sweep(out)
+        # how long this run takes: the cells it has to run (a run with most cells on disk is
+        # short, and a delay sized on the full run would miss it; the machine's load varies)
+        typical = overhead + per_cell * sum(not (out / "cells" / cell_of[a]).exists() for a in alphas)
         # half at uniform moments of a run, half late in it (the cells and the report)
-        delay = rng.uniform(0, typical) if k % 2 else rng.uniform(0.6 * typical, 1.05 * typical)
+        delay = rng.uniform(0, typical) if k % 2 else rng.uniform(0.5 * typical, 0.95 * typical)
         rc = kill_at(sweep_args(spec, out), delay)
         kills += rc == -9
         now = check_sweep(out)
@@ -114,7 +123,7 @@ def test_a_sweep_killed_at_random_moments_leaves_whole_cells_and_a_whole_report(
             outcomes["finished"] += 1
         else:
             outcomes["absent" if now is None else "old" if now == before else "new"] += 1
-    print(f"typical sweep {typical:.2f} s; {kills} kills: {outcomes}")
+    print(f"sweep {full:.2f} s, start-up and report {overhead:.2f} s; {kills} kills: {outcomes}")
     assert kills >= SWEEP_KILLS, outcomes
     # the next run finishes everything, the same episodes, and removes the killed writers' leftovers
     sweep_spec(spec, ALPHAS)
