@@ -1,5 +1,6 @@
 //! One persistent Clarabel problem per MPC problem (hard, soft): the reference solver, and
-//! the fallback of the active-set solver.
+//! the last stage after the active-set solver (`stage`). It owns its packed copies of P and
+//! A and the solver; q and b (`QpVectors`) are the caller's, passed in at each `run`.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::Instant;
@@ -10,7 +11,27 @@ use clarabel::solver::*;
 use super::config::MpcConfig;
 use super::status::QpStatus;
 
-/// One persistent Clarabel problem with its own value buffers (CSC order).
+/// The vectors of one QP that change every step, in Clarabel's form and read by every stage:
+/// q (nu) and b = [d; ū_hi; −ū_lo], d = r̄ − f_H the terminal right-hand side (n_eq rows,
+/// none for the soft problem; the box part is constant).
+pub(crate) struct QpVectors {
+    pub(crate) q: Vec<f64>,
+    pub(crate) b: Vec<f64>,
+    /// Rows of d.
+    pub(crate) n_eq: usize,
+}
+
+impl QpVectors {
+    /// For `n_eq` terminal rows and the box `lo_full`, `hi_full` (nu each).
+    pub(crate) fn new(n_eq: usize, lo_full: &[f64], hi_full: &[f64]) -> Self {
+        let mut b = vec![0.0; n_eq];
+        b.extend_from_slice(hi_full);
+        b.extend(lo_full.iter().map(|v| -v));
+        QpVectors { q: vec![0.0; lo_full.len()], b, n_eq }
+    }
+}
+
+/// One persistent Clarabel problem with its own value buffers of P and A (CSC order).
 pub(crate) struct Qp {
     pub(crate) solver: Option<DefaultSolver<f64>>,
     /// P and A changed since they were last pushed.
@@ -20,24 +41,20 @@ pub(crate) struct Qp {
     pub(crate) stale: bool,
     pub(crate) p_vals: Vec<f64>,
     pub(crate) a_vals: Vec<f64>,
-    pub(crate) q: Vec<f64>,
-    pub(crate) b: Vec<f64>,
     /// Rows of the ZeroCone (0 for the soft problem).
     pub(crate) n_eq: usize,
 }
 
 impl Qp {
+    /// A problem for `nu` variables and `n_eq` terminal rows; A's box rows (the constant
+    /// I and −I) are set here, its terminal rows by `load`.
     pub(crate) fn new(nu: usize, n_eq: usize) -> Self {
-        Qp {
-            solver: None,
-            dirty: true,
-            stale: true,
-            p_vals: vec![0.0; nu * (nu + 1) / 2],
-            a_vals: vec![0.0; nu * (n_eq + 2)],
-            q: vec![0.0; nu],
-            b: vec![0.0; n_eq + 2 * nu],
-            n_eq,
+        let mut a_vals = vec![0.0; nu * (n_eq + 2)];
+        for c in 0..nu {
+            a_vals[c * (n_eq + 2) + n_eq] = 1.0;
+            a_vals[c * (n_eq + 2) + n_eq + 1] = -1.0;
         }
+        Qp { solver: None, dirty: true, stale: true, p_vals: vec![0.0; nu * (nu + 1) / 2], a_vals, n_eq }
     }
 
     /// Pack the dense P (nu×nu row-major) and the terminal rows E (n_eq×nu row-major) into
@@ -86,7 +103,7 @@ impl Qp {
         (p, a)
     }
 
-    fn build(&mut self, nu: usize, cfg: &MpcConfig) -> std::result::Result<(), ()> {
+    fn build(&mut self, nu: usize, cfg: &MpcConfig, v: &QpVectors) -> std::result::Result<(), ()> {
         let (p, a) = self.matrices(nu);
         let mut cones = Vec::with_capacity(2);
         if self.n_eq > 0 {
@@ -103,7 +120,7 @@ impl Qp {
             .tol_feas(cfg.tol_feas)
             .build()
             .map_err(|_| ())?;
-        let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings).map_err(|_| ())?;
+        let solver = DefaultSolver::new(&p, &v.q, &a, &v.b, &cones, settings).map_err(|_| ())?;
         if !solver.is_data_update_allowed() {
             return Err(());
         }
@@ -112,17 +129,20 @@ impl Qp {
         Ok(())
     }
 
-    /// Push the current data and solve. Returns (status, iterations, seconds in solve).
-    pub(crate) fn run(&mut self, nu: usize, cfg: &MpcConfig, data_finite: bool, build_s: &mut f64) -> (QpStatus, u32, f64) {
+    /// Push the current data (P and A if they changed, q and b always) and solve.
+    /// `data_finite`: P, A, q and b are all finite (otherwise nothing runs). Returns
+    /// (status, iterations, seconds in solve); the time to push and set up is added to
+    /// `build_s`.
+    pub(crate) fn run(&mut self, cfg: &MpcConfig, v: &QpVectors, data_finite: bool, build_s: &mut f64) -> (QpStatus, u32, f64) {
         let t0 = Instant::now();
-        if !(data_finite && self.q.iter().chain(&self.b).all(|v| v.is_finite())) {
+        if !data_finite {
             return (QpStatus::NonFiniteData, 0, 0.0);
         }
         if self.solver.is_none() {
             // Built on first use with real data: Clarabel equilibrates once, at setup, and
             // keeps that scaling for every later update, so a representative problem (not
             // a placeholder) should set it.
-            if self.build(nu, cfg).is_err() {
+            if self.build(v.q.len(), cfg, v).is_err() {
                 self.solver = None;
                 *build_s += t0.elapsed().as_secs_f64();
                 return (QpStatus::SetupFailed, 0, 0.0);
@@ -134,8 +154,8 @@ impl Qp {
                 ok &= solver.update_P(&self.p_vals).is_ok();
                 ok &= solver.update_A(&self.a_vals).is_ok();
             }
-            ok &= solver.update_q(&self.q).is_ok();
-            ok &= solver.update_b(&self.b).is_ok();
+            ok &= solver.update_q(&v.q).is_ok();
+            ok &= solver.update_b(&v.b).is_ok();
             if !ok {
                 self.solver = None;
                 self.dirty = true;

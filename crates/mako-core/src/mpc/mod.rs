@@ -16,11 +16,15 @@
 //! applied, clipped to the box, and reported as `Problem::Fallback`; a solver outcome is
 //! never an error.
 //!
-//! The active-set solver works on the dense problem (P, q, box, terminal rows) and is
-//! warm-started from the previous plan shifted by one stage; what it does not converge on
-//! within `as_max_iter`, or a point whose relative KKT residual exceeds its tolerance
-//! (`MpcInfo::kkt_rejections`), goes to Clarabel. The names and settings (`config`) and the solve
-//! reports (`status`) live in their own modules, re-exported here.
+//! Each problem is solved by a chain of stages behind one trait (`stage::QpStage`): with
+//! `QpSolver::ActiveSet`, the active-set solver, then (hard problem, with
+//! `infeasibility_shortcut`) the search for an infeasibility certificate, then Clarabel;
+//! with `QpSolver::Clarabel`, Clarabel alone. The active-set solver works on the dense
+//! problem (P, q, box, terminal rows) and is warm-started from the previous plan shifted by
+//! one stage; what it does not converge on within `as_max_iter`, or a point whose relative
+//! KKT residual exceeds its tolerance (`MpcInfo::kkt_rejections`), it passes on. The names
+//! and settings (`config`) and the solve reports (`status`) live in their own modules,
+//! re-exported here.
 //!
 //! Clarabel form: min ½UᵀPU + qᵀU s.t. A U + s = b. Hard: rows [S_H(terminal rows); I; −I]
 //! with cones [ZeroCone(n_eq), Nonneg(2mH)], b = [r̄ − f_H; ū_hi; −ū_lo]; soft: [I; −I] only.
@@ -35,14 +39,16 @@ mod clarabel_qp;
 #[doc(hidden)]
 pub mod condense;
 mod config;
+mod stage;
 mod status; // public for the benchmarks only (benches/kernels.rs)
 
 use std::time::Instant;
 
 pub use active_set::{ActiveSet, AsStatus};
 use certificate::{Certificate, Terminal};
-use clarabel_qp::Qp;
+use clarabel_qp::{Qp, QpVectors};
 pub use config::{MpcConfig, QpSolver, TerminalComponents, TerminalMode, MAX_HORIZON};
+use stage::{QpStage, StageInput, StageOutcome};
 pub use status::{MpcInfo, Problem, QpStatus};
 
 pub use crate::dims::Dims;
@@ -88,8 +94,10 @@ pub struct Mpc {
     g_cur: Vec<f64>,
     g_next: Vec<f64>,
     err: Vec<f64>,
-    hard: Qp,
-    soft: Qp,
+    hard: QpVectors,
+    soft: QpVectors,
+    clarabel_hard: Qp,
+    clarabel_soft: Qp,
     plan: Vec<f64>,
     has_plan: bool,
 }
@@ -112,18 +120,8 @@ impl Mpc {
             TerminalComponents::Weighted => (0..n).filter(|&i| config.q[i] > 0.0).collect(),
         };
         let ne = term_idx.len();
-        let mut hard = Qp::new(nu, ne);
-        let mut soft = Qp::new(nu, 0);
-        // Constant parts: the box rows of A and b.
-        for qp in [&mut hard, &mut soft] {
-            let ne = qp.n_eq;
-            for c in 0..nu {
-                qp.a_vals[c * (ne + 2) + ne] = 1.0;
-                qp.a_vals[c * (ne + 2) + ne + 1] = -1.0;
-                qp.b[ne + c] = config.u_high[c % m];
-                qp.b[ne + nu + c] = -config.u_low[c % m];
-            }
-        }
+        let lo_full: Vec<f64> = (0..nu).map(|i| config.u_low[i % m]).collect();
+        let hi_full: Vec<f64> = (0..nu).map(|i| config.u_high[i % m]).collect();
         Ok(Mpc {
             n,
             m,
@@ -144,8 +142,6 @@ impl Mpc {
             p_term: vec![0.0; nu * nu],
             p_soft: vec![0.0; nu * nu],
             e_term: vec![0.0; ne * nu],
-            lo_full: (0..nu).map(|i| config.u_low[i % m]).collect(),
-            hi_full: (0..nu).map(|i| config.u_high[i % m]).collect(),
             q_term: vec![0.0; nu],
             as_hard: ActiveSet::new(nu, ne),
             as_soft: ActiveSet::new(nu, 0),
@@ -153,8 +149,12 @@ impl Mpc {
             g_cur: vec![0.0; h],
             g_next: vec![0.0; h],
             err: vec![0.0; hz * n],
-            hard,
-            soft,
+            hard: QpVectors::new(ne, &lo_full, &hi_full),
+            soft: QpVectors::new(0, &lo_full, &hi_full),
+            lo_full,
+            hi_full,
+            clarabel_hard: Qp::new(nu, ne),
+            clarabel_soft: Qp::new(nu, 0),
             plan: vec![0.0; nu],
             has_plan: false,
             cfg: config,
@@ -239,62 +239,50 @@ impl Mpc {
             }
         }
         self.model_finite = self.p_hard.iter().chain(&self.p_soft).chain(&self.e_term).all(|v| v.is_finite());
-        self.hard.stale = true;
-        self.soft.stale = true;
+        self.clarabel_hard.stale = true;
+        self.clarabel_soft.stale = true;
         self.model_pending = false;
     }
 
-    /// Solve one problem with the configured solver (the active-set solver hands what it
-    /// does not converge on to Clarabel). Returns the status and the solver whose point
-    /// is valid.
-    fn attempt(&mut self, which: Problem, info: &mut MpcInfo, build_time: &mut f64) -> (QpStatus, QpSolver) {
-        let nu = self.nu;
-        if self.cfg.solver == QpSolver::ActiveSet {
-            let (qp, solver, p) = match which {
-                Problem::Hard => (&self.hard, &mut self.as_hard, &self.p_hard),
-                _ => (&self.soft, &mut self.as_soft, &self.p_soft),
-            };
-            if !(self.model_finite && qp.q.iter().chain(&qp.b).all(|v| v.is_finite())) {
-                return (QpStatus::NonFiniteData, QpSolver::ActiveSet);
+    /// Solve one problem with the configured chain of stages (`stage`): with the
+    /// active-set solver, [active set, certificate search (hard problem, with
+    /// `infeasibility_shortcut`), Clarabel]; with Clarabel, [Clarabel]. The first stage
+    /// that settles the problem decides. Returns the status and the solver whose point is
+    /// valid.
+    fn attempt(&mut self, which: Problem, info: &mut MpcInfo) -> (QpStatus, QpSolver) {
+        let hard = which == Problem::Hard;
+        let (p, v, active_set, clarabel) = if hard {
+            (&self.p_hard, &self.hard, &mut self.as_hard, &mut self.clarabel_hard)
+        } else {
+            (&self.p_soft, &self.soft, &mut self.as_soft, &mut self.clarabel_soft)
+        };
+        let input = StageInput {
+            p,
+            v,
+            e: &self.e_term[..v.n_eq * self.nu],
+            lo: &self.lo_full,
+            hi: &self.hi_full,
+            finite: self.model_finite && v.q.iter().chain(&v.b).all(|x| x.is_finite()),
+            m: self.m,
+            prev_plan: self.has_plan.then_some(&self.plan[..]),
+            cfg: &self.cfg,
+        };
+        let certificate = (hard && self.cfg.infeasibility_shortcut).then_some(&mut self.cert);
+        let chain: [Option<&mut dyn QpStage>; 3] = match self.cfg.solver {
+            QpSolver::ActiveSet => [Some(active_set), certificate.map(|c| c as &mut dyn QpStage), Some(clarabel)],
+            QpSolver::Clarabel => [Some(clarabel), None, None],
+        };
+        for (i, stage) in chain.into_iter().flatten().enumerate() {
+            if i > 0 && stage.solver() == QpSolver::Clarabel {
+                // Every stage before it passed the problem on.
+                info.clarabel_fallbacks += 1;
             }
-            let ne = qp.n_eq;
-            let eq = (ne > 0).then(|| (&self.e_term[..], &qp.b[..ne]));
-            let t = Instant::now();
-            solver.shift_warm_start(self.m);
-            let (st, it) = solver.solve(p, &qp.q, &self.lo_full, &self.hi_full, eq, self.cfg.as_max_iter);
-            info.solve_time += t.elapsed().as_secs_f64();
-            info.iterations += it;
-            if st == AsStatus::Solved && solver.x().iter().all(|v| v.is_finite()) {
-                return (QpStatus::Solved, QpSolver::ActiveSet);
+            if let StageOutcome::Settled(status) = stage.try_solve(&input, info) {
+                return (status, stage.solver());
             }
-            // A repeated active set whose point failed the KKT check: not used (counted).
-            info.kkt_rejections += (st == AsStatus::Inaccurate) as u32;
-            if which == Problem::Hard && self.cfg.infeasibility_shortcut {
-                let t = Instant::now();
-                // Start the search from the previous plan shifted by one stage.
-                let (nu, m) = (self.nu, self.m);
-                let (plan, has_plan) = (&self.plan, self.has_plan);
-                let terminal = Terminal { e: &self.e_term, d: &self.hard.b[..self.term_idx.len()], lo: &self.lo_full, hi: &self.hi_full };
-                let (proved, it) = self.cert.search(&terminal, |i| if has_plan { plan[(i + m).min(nu - m + i % m)] } else { 0.0 });
-                info.solve_time += t.elapsed().as_secs_f64();
-                info.iterations += it;
-                if proved {
-                    info.hard_certified = true;
-                    return (QpStatus::PrimalInfeasible, QpSolver::ActiveSet);
-                }
-            }
-            info.clarabel_fallbacks += 1;
         }
-        let (qp, p) = if which == Problem::Hard { (&mut self.hard, &self.p_hard) } else { (&mut self.soft, &self.p_soft) };
-        if qp.stale {
-            let t = Instant::now();
-            qp.load(nu, p, &self.e_term);
-            *build_time += t.elapsed().as_secs_f64();
-        }
-        let (st, it, secs) = qp.run(nu, &self.cfg, self.model_finite, build_time);
-        info.iterations += it;
-        info.solve_time += secs;
-        (st, QpSolver::Clarabel)
+        // Unreachable while every chain ends with Clarabel, which always settles.
+        (QpStatus::Unsolved, self.cfg.solver)
     }
 
     /// One control step: writes the plan (row-major (H, m)) into `out_u` and reports what
@@ -333,7 +321,7 @@ impl Mpc {
         for (e, &i) in self.term_idx.iter().enumerate() {
             self.hard.b[e] = -e_h[i];
         }
-        let mut build_time = t0.elapsed().as_secs_f64();
+        let build_time = t0.elapsed().as_secs_f64();
 
         let (try_hard, try_soft) = match self.cfg.terminal {
             TerminalMode::HardThenSoft => (true, true),
@@ -350,7 +338,7 @@ impl Mpc {
             clarabel_fallbacks: 0,
             kkt_rejections: 0,
             hard_certified: false,
-            build_time: 0.0,
+            build_time,
             solve_time: 0.0,
         };
         let mut used: Option<(Problem, QpSolver)> = None;
@@ -363,19 +351,19 @@ impl Mpc {
                 info.status = QpStatus::PrimalInfeasible;
                 info.hard_certified = true;
             } else {
-                let (st, solver) = self.attempt(Problem::Hard, &mut info, &mut build_time);
+                let (st, solver) = self.attempt(Problem::Hard, &mut info);
                 info.hard_status = Some(st);
                 info.status = st;
                 if st.is_solved() {
                     used = Some((Problem::Hard, solver));
-                } else if let Some(z) = self.hard.certificate().filter(|_| solver == QpSolver::Clarabel) {
+                } else if let Some(z) = self.clarabel_hard.certificate().filter(|_| solver == QpSolver::Clarabel) {
                     // Keep Clarabel's certificate for the next steps' re-check.
                     self.cert.store(z);
                 }
             }
         }
         if try_soft && used.is_none() {
-            let (st, solver) = self.attempt(Problem::Soft, &mut info, &mut build_time);
+            let (st, solver) = self.attempt(Problem::Soft, &mut info);
             info.soft_status = Some(st);
             info.status = st;
             if st.is_solved() {
@@ -388,8 +376,8 @@ impl Mpc {
                 let x = match (p, solver) {
                     (Problem::Hard, QpSolver::ActiveSet) => self.as_hard.x(),
                     (_, QpSolver::ActiveSet) => self.as_soft.x(),
-                    (Problem::Hard, QpSolver::Clarabel) => self.hard.x(),
-                    (_, QpSolver::Clarabel) => self.soft.x(),
+                    (Problem::Hard, QpSolver::Clarabel) => self.clarabel_hard.x(),
+                    (_, QpSolver::Clarabel) => self.clarabel_soft.x(),
                 };
                 // Interior points may sit a tolerance outside the box; applied inputs never do.
                 for (i, (o, &v)) in self.plan.iter_mut().zip(x).enumerate() {
@@ -413,7 +401,6 @@ impl Mpc {
         }
         self.has_plan = true;
         out_u.copy_from_slice(&self.plan);
-        info.build_time = build_time;
         Ok(info)
     }
 }
