@@ -9,8 +9,10 @@ the dataset format of docs/dataset_format.md.
 * :func:`collect_from_env` adapts a Gymnasium environment whose parameters can be set per
   episode.
 
-Windows and normalization are computed by the core (``dataset::index_episodes``), the same
-code as for the shipped plants. Everything the user passes is checked before the long work
+The episodes run in the core (``closed_loop::collect_episode``, the episode loop of the
+shipped plants' data, driving the Python plant as the closed loop does); windows and
+normalization are computed by the core too (``dataset::index_episodes``), the same code as
+for the shipped plants. Everything the user passes is checked before the long work
 starts, and the file is written atomically: an error or Ctrl-C leaves no file behind.
 """
 
@@ -26,6 +28,7 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64, seed_arg, state_vector
 from mako_rs._dataset import dataset_lock, finish_dataset, writable_npz
+from mako_rs._loop import PlantCallbacks
 from mako_rs._plant import System, reset_caller, resolve_system
 from mako_rs._progress import progress_bar
 from mako_rs._system import SystemSpec
@@ -135,6 +138,7 @@ def collect_dataset(
         x = state_vector(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
         state_vector(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
 
+        plant, stop = PlantCallbacks(System(spec, step, reset, done), None), done is not None
         targets = (int(train_windows), int(val_windows), int(test_windows))
         limit = max_attempts or 1000 + 10 * sum(targets)
         xs_all: list[np.ndarray] = []
@@ -159,23 +163,16 @@ def collect_dataset(
                                 f"task {task}: {attempts - 1} episodes and still short of windows; episodes keep "
                                 f"ending (done) before {WINDOW} states")
                         who = f"task {task} episode {len(ep_task)}"
-                        x = state_vector(reset(theta.copy(), plant_rng), n, f"reset(theta, rng) ({who})")
                         U = input_rng.uniform(lo, hi, size=(episode_len, m))
-                        X = np.empty((episode_len + 1, n))
-                        X[0] = x
-                        length = 1
-                        for k in range(episode_len):
-                            x = state_vector(step(x, U[k].copy(), theta.copy(), plant_rng), n,
-                                       f"step(x, u, theta, rng) ({who}, step {k})")
-                            X[length] = x
-                            length += 1
-                            if done is not None and done(x):
-                                break
+                        # reset, then the steps under U until done(x): in the core (the
+                        # plant's generator passed to both, every state checked)
+                        X = _core.collect_episode(plant, theta, U, plant_rng, who, state_vector, stop)
+                        length = len(X)
                         steps += length - 1
                         if length < WINDOW:
                             continue
                         take = min(length - WINDOW + 1, target - have)
-                        xs_all.append(X[:length])
+                        xs_all.append(X)
                         us_all.append(np.vstack([U[: length - 1], np.zeros((1, m))]))
                         ep_task.append(task)
                         ep_split.append(split)

@@ -6,6 +6,8 @@
 //!   DeSKO-style model under the same controller, a Python policy through the bindings).
 //! - [`run_episode`]: one episode; [`run_batch`]: many jobs (one job = one parameter setting:
 //!   a fresh plant and policy, its episodes in order, the policy's state carried over).
+//! - [`collect_episode`]: one episode of a plant under given inputs, the data collection of
+//!   a plant the crate does not ship (the same loop as the shipped plants' data).
 //!
 //! Seeds are derived in one place ([`EpisodeSeed`]), so results do not depend on the
 //! thread count or the schedule. A step error inside one episode marks that episode
@@ -20,6 +22,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::control::{Controller, ControllerConfig, StepReport};
+use crate::dataset;
 use crate::error::{check_vec, Cancel, MakoError, Result};
 use crate::model::KoopmanModel;
 use crate::plant::{self, PlantConfig, System};
@@ -296,6 +299,48 @@ pub fn run_episode_in(
         }
     }
     Ok(ep)
+}
+
+/// One episode of data collection from `plant` at `theta` (SPEC §2 for a plant the crate
+/// does not ship: a user's simulator through the bindings): the initial state from the
+/// plant, then the inputs `inputs` ((T, m) row-major) in order, until they run out or, with
+/// `stop`, the plant ends the episode at a reached state ([`Plant::terminated`]). The loop
+/// is the shipped plants' ([`crate::dataset::episode`]). Returns the states, (T'+1, n)
+/// row-major with T' ≤ T. An error of the plant ends it and is returned; `cancel` is
+/// checked before every step.
+pub fn collect_episode(
+    plant: &mut dyn Plant,
+    theta: &[f64],
+    seed: &EpisodeSeed,
+    inputs: &[f64],
+    stop: bool,
+    cancel: &Cancel,
+) -> Result<Vec<f64>> {
+    let (n, m) = (plant.n(), plant.m());
+    if m == 0 || inputs.len() % m != 0 {
+        return Err(MakoError::Shape { what: "inputs".into(), expected: format!("(T, {m})"), got: format!("{} values", inputs.len()) });
+    }
+    let steps = inputs.len() / m;
+    let mut x0 = vec![0.0; n];
+    plant.initial_state(theta, seed, &mut x0)?;
+    plant.begin_episode(seed)?;
+    let mut xs = Vec::with_capacity((steps + 1) * n);
+    let mut us = Vec::with_capacity(steps * m);
+    let input = |k: usize, u: &mut [f64]| {
+        u.copy_from_slice(&inputs[k * m..(k + 1) * m]);
+        Ok(())
+    };
+    let step = |_k: usize, x: &[f64], u: &[f64], xn: &mut [f64]| {
+        cancel.check()?;
+        plant.step(x, u, theta, xn)?;
+        if stop {
+            plant.terminated(xn)
+        } else {
+            Ok(false)
+        }
+    };
+    dataset::episode(&x0, m, steps, input, step, &mut xs, &mut us)?;
+    Ok(xs)
 }
 
 /// One parameter setting: a fresh plant and policy, `episodes` episodes in order.

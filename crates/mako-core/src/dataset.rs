@@ -95,8 +95,6 @@ fn collect_task(
     let targets = [cfg.train_windows, cfg.val_windows, cfg.test_windows];
     let mut out = TaskData { x: Vec::new(), u: Vec::new(), episodes: Vec::new(), windows: Default::default() };
     let mut xk = vec![0.0; n];
-    let mut xn = vec![0.0; n];
-    let mut uk = vec![0.0; m];
     let max_attempts = 1000 + 100 * targets.iter().sum::<usize>();
     let mut attempts = 0;
     for (split, &target) in targets.iter().enumerate() {
@@ -111,21 +109,17 @@ fn collect_task(
             cancel.check()?;
             let start = out.x.len() / n;
             system.sample_initial_state(&mut rng, &mut xk);
-            out.x.extend_from_slice(&xk);
-            let mut len = 1;
-            for _ in 0..spec.episode_len {
-                for i in 0..m {
-                    uk[i] = rng.uniform_range(spec.u_low[i], spec.u_high[i]);
+            let input = |_k: usize, u: &mut [f64]| {
+                for (i, ui) in u.iter_mut().enumerate() {
+                    *ui = rng.uniform_range(spec.u_low[i], spec.u_high[i]);
                 }
-                plant.step_into(&xk, &uk, &mut xn);
-                out.u.extend_from_slice(&uk);
-                out.x.extend_from_slice(&xn);
-                len += 1;
-                std::mem::swap(&mut xk, &mut xn);
-                if plant.data_stop(&xk) || xk.iter().any(|v| !v.is_finite()) {
-                    break;
-                }
-            }
+                Ok(())
+            };
+            let step = |_k: usize, x: &[f64], u: &[f64], xn: &mut [f64]| {
+                plant.step_into(x, u, xn);
+                Ok(plant.data_stop(xn) || xn.iter().any(|v| !v.is_finite()))
+            };
+            let len = episode(&xk, m, spec.episode_len, input, step, &mut out.x, &mut out.u)?;
             out.u.extend(std::iter::repeat_n(0.0, m));
             if len < WINDOW || out.x[start * n..].iter().any(|v| !v.is_finite()) {
                 out.x.truncate(start * n);
@@ -140,6 +134,41 @@ fn collect_task(
         }
     }
     Ok(out)
+}
+
+/// One episode of data collection (SPEC §2), the loop of the shipped plants' data and of a
+/// user's plant (`closed_loop::collect_episode`): from `x0`, at most `steps` steps; at step
+/// k, `input(k, u)` gives the input, then `step(k, x, u, x_next)` the reached state and
+/// whether the episode ends there. Appends the states (x0 and every reached state) to `xs`
+/// and the inputs applied to `us` (one row fewer than the states); returns the number of
+/// states. An error of either callback ends the episode and is returned (what was appended
+/// stays; the caller truncates).
+pub fn episode(
+    x0: &[f64],
+    m: usize,
+    steps: usize,
+    mut input: impl FnMut(usize, &mut [f64]) -> Result<()>,
+    mut step: impl FnMut(usize, &[f64], &[f64], &mut [f64]) -> Result<bool>,
+    xs: &mut Vec<f64>,
+    us: &mut Vec<f64>,
+) -> Result<usize> {
+    let mut x = x0.to_vec();
+    let mut xn = vec![0.0; x0.len()];
+    let mut u = vec![0.0; m];
+    xs.extend_from_slice(x0);
+    let mut len = 1;
+    for k in 0..steps {
+        input(k, &mut u)?;
+        let end = step(k, &x, &u, &mut xn)?;
+        us.extend_from_slice(&u);
+        xs.extend_from_slice(&xn);
+        len += 1;
+        std::mem::swap(&mut x, &mut xn);
+        if end {
+            break;
+        }
+    }
+    Ok(len)
 }
 
 /// Per-dimension mean and std over all elements of the windows (each state counted once

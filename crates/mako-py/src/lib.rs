@@ -9,6 +9,7 @@ mod errors;
 mod interrupt;
 mod model;
 mod plant;
+mod python_plant;
 mod replay;
 mod runner;
 
@@ -28,6 +29,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     replay::register(m)?;
     interrupt::register(m)?;
     runner::register(m)?;
+    python_plant::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     // One home per constant: Python reads these from the core instead of restating them.
     m.add("SYSTEMS", mako_core::System::ALL.iter().map(|s| s.name()).collect::<Vec<_>>())?;

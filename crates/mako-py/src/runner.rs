@@ -16,146 +16,14 @@ use pyo3::types::PyDict;
 
 use crate::control::{report_dict_into, PyController, PyControllerConfig};
 use crate::convert::{mat, out1, out2, vec1};
-use crate::errors::{PyMakoError, ShapeError};
+use crate::errors::PyMakoError;
 use crate::interrupt::{interruptible_with, PyCancelToken};
 use crate::model::PyKoopmanModel;
-use mako_core::closed_loop::{run_batch, run_batch_local, BatchOutcome, Episode, EpisodeSeed, Job, Parts, Plant, Policy, ShippedPlant};
+use crate::python_plant::{check_signals, read_vec, stash_err, PythonPlant, Stash};
+use mako_core::closed_loop::{run_batch, run_batch_local, BatchOutcome, Episode, Job, Parts, Plant, Policy, ShippedPlant};
 use mako_core::control::{Controller, StepReport};
 use mako_core::scenario::Scenarios;
 use mako_core::{Cancel, MakoError, PlantConfig, System};
-
-/// The first Python error of a batch: the adapters stash it and end the batch.
-type Stash = RefCell<Option<PyErr>>;
-
-fn stash_err(stash: &Stash, e: PyErr) -> MakoError {
-    let mut s = stash.borrow_mut();
-    if s.is_none() {
-        *s = Some(e);
-    }
-    MakoError::Interrupted
-}
-
-fn shape_err(stash: &Stash, msg: String) -> MakoError {
-    stash_err(stash, ShapeError::new_err(msg))
-}
-
-/// A vector returned by Python: a float64 array fast, else through numpy.asarray.
-fn read_vec(py: Python<'_>, v: &Bound<'_, PyAny>, out: &mut [f64], what: &str, stash: &Stash) -> mako_core::Result<()> {
-    if let Ok(a) = v.extract::<PyReadonlyArray1<'_, f64>>() {
-        let a = a.as_array();
-        if a.len() != out.len() {
-            return Err(shape_err(stash, format!("{what} returned shape ({},), expected ({},)", a.len(), out.len())));
-        }
-        out.iter_mut().zip(a.iter()).for_each(|(o, x)| *o = *x);
-        return Ok(());
-    }
-    if out.len() == 1 {
-        if let Ok(x) = v.extract::<f64>() {
-            out[0] = x;
-            return Ok(());
-        }
-    }
-    let arr = (|| -> PyResult<Vec<f64>> {
-        let np = py.import("numpy")?;
-        // not numbers (e.g. ["a", "b"]): the ShapeError collect_dataset gives for the same
-        let a = np.call_method1("asarray", (v, "float64")).map_err(|e| {
-            let kind = v.get_type().name().map(|n| n.to_string()).unwrap_or_default();
-            ShapeError::new_err(format!("{what} returned {kind}, not a numeric array ({})", e.value(py)))
-        })?;
-        let shape: Vec<usize> = a.getattr("shape")?.extract()?;
-        if shape.len() > 1 && shape.iter().filter(|&&d| d != 1).count() > 1 {
-            return Err(ShapeError::new_err(format!("{what} returned shape {shape:?}, expected ({},)", out.len())));
-        }
-        a.call_method0("ravel")?.extract()
-    })()
-    .map_err(|e| stash_err(stash, e))?;
-    if arr.len() != out.len() {
-        return Err(shape_err(stash, format!("{what} returned {} values, expected ({},)", arr.len(), out.len())));
-    }
-    out.copy_from_slice(&arr);
-    Ok(())
-}
-
-fn check_signals(py: Python<'_>, stash: &Stash) -> mako_core::Result<()> {
-    py.check_signals().map_err(|e| stash_err(stash, e))
-}
-
-/// A plant written in Python: an object with `n`, `m` and the methods `step(x, u, theta,
-/// rng)`, `reset(theta, rng)`, `done(x)` and `cost(x, u)` (mako_rs.System builds it).
-/// Episode e of setting s gets `numpy.random.default_rng([seed, s, e, 1])` as its noise
-/// generator and `default_rng([seed, e])` for its initial state.
-struct PyPlant<'py, 's> {
-    py: Python<'py>,
-    obj: Bound<'py, PyAny>,
-    default_rng: Bound<'py, PyAny>,
-    rng: Option<Bound<'py, PyAny>>,
-    n: usize,
-    m: usize,
-    k: usize,
-    stash: &'s Stash,
-}
-
-impl<'py, 's> PyPlant<'py, 's> {
-    fn new(obj: Bound<'py, PyAny>, stash: &'s Stash) -> PyResult<Self> {
-        let py = obj.py();
-        let (n, m) = (obj.getattr("n")?.extract()?, obj.getattr("m")?.extract()?);
-        let default_rng = py.import("numpy.random")?.getattr("default_rng")?;
-        Ok(PyPlant { py, obj, default_rng, rng: None, n, m, k: 0, stash })
-    }
-
-    fn array(&self, v: &[f64]) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(self.py, v)
-    }
-
-    fn call(&self, name: &str, args: impl pyo3::call::PyCallArgs<'py>) -> mako_core::Result<Bound<'py, PyAny>> {
-        self.obj.call_method1(name, args).map_err(|e| stash_err(self.stash, e))
-    }
-}
-
-impl Plant for PyPlant<'_, '_> {
-    fn n(&self) -> usize {
-        self.n
-    }
-    fn m(&self) -> usize {
-        self.m
-    }
-    fn initial_state(&mut self, theta: &[f64], seed: &EpisodeSeed, out: &mut [f64]) -> mako_core::Result<()> {
-        let rng = self.default_rng.call1((vec![seed.eval_seed, seed.episode],)).map_err(|e| stash_err(self.stash, e))?;
-        let x0 = self.call("reset", (self.array(theta), rng))?;
-        read_vec(self.py, &x0, out, "reset(theta, rng)", self.stash)?;
-        if let Some(i) = out.iter().position(|v| !v.is_finite()) {
-            return Err(shape_err(self.stash, format!("reset(theta, rng) returned a non-finite state (component {i})")));
-        }
-        Ok(())
-    }
-    fn begin_episode(&mut self, seed: &EpisodeSeed) -> mako_core::Result<()> {
-        let rng = self.default_rng.call1((vec![seed.eval_seed, seed.setting, seed.episode, 1],));
-        self.rng = Some(rng.map_err(|e| stash_err(self.stash, e))?);
-        self.k = 0;
-        Ok(())
-    }
-    fn step(&mut self, x: &[f64], u: &[f64], theta: &[f64], out: &mut [f64]) -> mako_core::Result<()> {
-        check_signals(self.py, self.stash)?;
-        let rng = self.rng.clone().expect("begin_episode runs before the first step");
-        let xn = self.call("step", (self.array(x), self.array(u), self.array(theta), rng))?;
-        let what = format!("step(x, u, theta, rng) at step {}", self.k);
-        self.k += 1;
-        read_vec(self.py, &xn, out, &what, self.stash)
-    }
-    fn terminated(&mut self, x: &[f64]) -> mako_core::Result<bool> {
-        self.call("done", (self.array(x),))?.is_truthy().map_err(|e| stash_err(self.stash, e))
-    }
-    fn stage_cost(&mut self, x: &[f64], u: &[f64], _terminating: bool) -> mako_core::Result<f64> {
-        let c: f64 = self.call("cost", (self.array(x), self.array(u)))?.extract().map_err(|e| stash_err(self.stash, e))?;
-        if !c.is_finite() {
-            return Err(shape_err(
-                self.stash,
-                format!("cost(x, u) returned {c} at step {}: a stage cost must be a finite number", self.k - 1),
-            ));
-        }
-        Ok(c)
-    }
-}
 
 /// A policy written in Python: `factory(theta)` gives, per setting, an object with
 /// `step(x) -> u` and optionally `reset()`.
@@ -247,7 +115,7 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
 /// the batch was cancelled — then the lists hold the episodes that finished).
 ///
 /// `plant`: a shipped plant's name (with `noise`, `masscart`, `theta_threshold_deg`) or a
-/// Python plant object (see `PyPlant`). `controller`: `(KoopmanModel, ControllerConfig)` or a
+/// Python plant object (see `python_plant::PythonPlant`). `controller`: `(KoopmanModel, ControllerConfig)` or a
 /// Python `factory(theta)` of policies. `jobs`: (params (p,), x0s (E, n) or None, episodes,
 /// steps, setting index). `seed`: the evaluation seed (every stream is derived from it, the
 /// setting index and the episode index). `scenario`: JSON of a scenario table or a list of
@@ -348,7 +216,7 @@ fn run_batch_py<'py>(
             let make = |job: &Job| -> mako_core::Result<Parts<'_>> {
                 let p: Box<dyn Plant + '_> = match shipped {
                     Some(system) => Box::new(ShippedPlant::new(system, &job.params, plant_cfg.clone())?),
-                    None => Box::new(PyPlant::new(plant.clone(), &stash).map_err(|e| stash_err(&stash, e))?),
+                    None => Box::new(PythonPlant::new(plant.clone(), &stash).map_err(|e| stash_err(&stash, e))?),
                 };
                 let c: Box<dyn Policy + '_> = match ctrl {
                     Ctrl::Mako(model, cfg) => Box::new(Controller::new(model.clone(), cfg.spec.clone(), cfg.inner.clone())?),
