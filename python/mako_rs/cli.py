@@ -22,6 +22,7 @@ from mako_rs import lifted
 from mako_rs._arrays import ensure_writable_dir
 from mako_rs._atomic import atomic_file, output_lock
 from mako_rs._cli_args import DEMO_SYSTEM, build_parser
+from mako_rs._control import resolve_spec
 from mako_rs._dataset import generate_dataset
 from mako_rs._model import KoopmanModel
 from mako_rs._plant import (
@@ -289,14 +290,18 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def load_plant(text: str) -> dict[str, Any]:
+def load_plant(text: str, model: KoopmanModel) -> tuple[System, list[Any]]:
     """A user's plant from ``path/to/plant.py`` or ``package.module``, optionally ``:object``
     (an object with the same attributes, a mako_rs.System, or a function returning one;
     a module without ``SPEC``: its ``SYSTEM``), resolved by the one reference loader
     (:func:`mako_rs._plant.load_reference`): ``SPEC`` (a SystemSpec), ``step(x, u, theta, rng)``,
     ``RESETS`` (a list of ``reset(theta, rng)``, one per start protocol), else
     ``reset_rest``/``reset_near``, else ``reset``, and
-    optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold)."""
+    optionally ``cost(x, u)``, ``done(x)`` and ``REGULATED`` (the regulation threshold).
+
+    Returns the plant as a :class:`System` for ``model`` (``SPEC`` may also name a shipped
+    plant's spec; its ``reset`` the first start protocol) and the start protocols (every one
+    is scored)."""
     obj: Any = load_reference(text, "--plant")
     has_spec = lambda o: getattr(o, "SPEC", None) is not None or getattr(o, "spec", None) is not None
     if inspect.ismodule(obj) and not has_spec(obj) and isinstance(getattr(obj, "SYSTEM", None), System):
@@ -304,15 +309,19 @@ def load_plant(text: str) -> dict[str, Any]:
     elif split_reference(text)[1] and callable(obj) and not inspect.ismodule(obj) and not has_spec(obj):
         obj = obj()  # a function returning the plant
     get = lambda *names: next((getattr(obj, n) for n in names if hasattr(obj, n)), None)
-    plant = {"spec": get("SPEC", "spec"), "step": get("step"), "resets": get("RESETS", "resets"),
-             "cost": get("cost"), "done": get("done"), "threshold": get("REGULATED", "regulation_threshold")}
-    if plant["resets"] is None:  # start protocols reset_rest / reset_near, else the one reset
+    spec, step, resets = get("SPEC", "spec"), get("step"), get("RESETS", "resets")
+    if resets is None:  # start protocols reset_rest / reset_near, else the one reset
         protocols = [getattr(obj, f"reset_{p}") for p in ("rest", "near") if hasattr(obj, f"reset_{p}")]
-        plant["resets"] = protocols or ([get("reset")] if get("reset") is not None else None)
-    missing = [k for k in ("spec", "step", "resets") if plant[k] is None]
+        resets = protocols or ([get("reset")] if get("reset") is not None else None)
+    missing = [k for k, v in (("spec", spec), ("step", step), ("resets", resets)) if v is None]
     if missing:
         raise MakoError(f"--plant {text}: needs SPEC, step and RESETS or reset; missing {', '.join(missing)}")
-    return plant
+    resets = list(resets)
+    if not resets:  # the message of tune_adaptation(reset=[])
+        raise ConfigError(f"reset must be reset(theta, rng) or a non-empty list of them, got {resets!r}")
+    system = System(resolve_spec(model, spec), step, resets[0], done=get("done"), cost=get("cost"),
+                    regulation_threshold=get("REGULATED", "regulation_threshold"))
+    return system, resets
 
 
 def cmd_lift(args: argparse.Namespace) -> int:
@@ -367,10 +376,9 @@ def _run_tune(args: argparse.Namespace) -> int:
         if args.replay:
             rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
         elif args.plant:
-            pl = load_plant(args.plant)
-            rec = tune_adaptation(model, pl["spec"], pl["step"], list(pl["resets"]), settings=settings, law=args.law,
-                                  episodes=args.episodes, steps=args.steps, cost=pl["cost"], done=pl["done"],
-                                  regulation_threshold=pl["threshold"], seed=args.seed, write=not args.no_write,
+            plant, resets = load_plant(args.plant, model)
+            rec = tune_adaptation(model, plant, reset=resets, settings=settings, law=args.law, episodes=args.episodes,
+                                  steps=args.steps, seed=args.seed, write=not args.no_write,
                                   progress=not args.no_progress)
         else:
             rec = tune_adaptation(model, args.system, settings=settings, law=args.law, episodes=args.episodes,
