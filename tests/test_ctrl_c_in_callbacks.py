@@ -1,11 +1,13 @@
 """The first Ctrl-C (SIGINT) while a user's Python callback blocks stops every loop at once
 and keeps what had finished: run_episodes on several threads or one, `mako eval --plant` (one
-thread or several), `mako tune --plant` (the candidates scored so far). collect_dataset and
-the long Rust calls: tests/test_interrupt.py.
+thread or several), `mako tune --plant` (the candidates scored so far), collect_dataset (in a
+blocking step and between fast ones; nothing written). The long Rust calls:
+tests/test_interrupt.py.
 
-Each signal goes to its own process, once its plant has said that it blocks. The blocking
-step would take 60 s; the timeout of 30 s on the exit only tells a stop from a hang (the stop
-itself takes well under a second, shown with pytest -s, not asserted)."""
+Each signal goes to its own process once its plant has said that it blocks, and the plant
+says so only when what must be kept has been handed back (a condition, not a pause). The
+blocking step would take 60 s; the timeout of 30 s on the exit only tells a stop from a hang
+(the stop itself takes well under a second, shown with pytest -s, not asserted)."""
 
 from __future__ import annotations
 
@@ -25,35 +27,42 @@ pytestmark = pytest.mark.slow  # SIGINT to child processes (make test-fast leave
 
 ENV = child_env(PYTHONUNBUFFERED="1")  # the plants import tests/test_runner.py
 
-# A plant of tests/test_runner.py whose step blocks at the second setting (a < 0.8) once the
-# first setting's run has finished all its steps.
+# A plant of tests/test_runner.py: the first setting (a > 0.8) runs through; the step of every
+# other setting blocks once the first setting's run has been handed back. That is known when
+# the thread that ran it steps another run (on one thread: the next run; on a pool of
+# threads: that thread has set the run's result and taken the next one from the queue),
+# which is why there is a third setting: with two threads, one blocks in the second setting
+# while the other hands the first back and takes the third.
 PLANT = textwrap.dedent("""
     import threading, time
     import numpy as np
     import mako_rs as mk
     from test_runner import SPEC, reset, step
 
-    first_done = threading.Event()
-    calls = [0]
+    ran_first = set()
+    handed_back = threading.Event()
+    said = threading.Lock()  # one "blocking" line: two threads' prints would interleave
 
     def blocking_step(x, u, theta, rng):
+        me = threading.current_thread()
         if theta[0] > 0.8:
-            calls[0] += 1
-            if calls[0] == 2 * 5:  # episodes x steps of the first setting
-                first_done.set()
-        else:
-            first_done.wait(60)
+            ran_first.add(me)
+            return step(x, u, theta, rng)
+        if me in ran_first:
+            handed_back.set()
+        handed_back.wait(60)
+        if said.acquire(blocking=False):
             print("blocking", flush=True)
-            time.sleep(60)
+        time.sleep(60)
         return step(x, u, theta, rng)
 
-    PLANT = mk.System(SPEC, blocking_step, reset, settings=[(0.9, 0.4), (0.75, 0.8)],
+    PLANT = mk.System(SPEC, blocking_step, reset, settings=[(0.9, 0.4), (0.75, 0.8), (0.7, 0.6)],
                       cost=lambda x, u: float((x[0] - 1.0) ** 2))
     """)
 
 
-def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str]:
-    """Start ``cmd``, send SIGINT once its plant blocks; (status, stdout, stderr)."""
+def interrupt_when_blocked(cmd: list[str], cwd: Path, marker: str = "blocking") -> tuple[int, str, str]:
+    """Start ``cmd``, send SIGINT once its plant prints ``marker``; (status, stdout, stderr)."""
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=cwd)
     try:
         lines = []
@@ -61,13 +70,12 @@ def interrupt_when_blocked(cmd: list[str], cwd: Path) -> tuple[int, str, str]:
             line = p.stdout.readline()
             assert line, f"exited before blocking: {p.wait()} {p.stderr.read()}"
             lines.append(line)
-            if line.strip() == "blocking":
+            if line.strip() == marker:
                 break
-        time.sleep(0.3)  # the finished run is handed back meanwhile
         t0 = time.monotonic()
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=30)  # the blocked step alone would take 60 s
-        print(f"{cmd[-1] if cmd[-1].endswith('.py') else cmd[3]}: exit {p.returncode} "
+        print(f"{' '.join(Path(c).name for c in cmd[1:4])}: exit {p.returncode} "
               f"{time.monotonic() - t0:.2f} s after SIGINT")
         return p.returncode, "".join(lines) + out, err
     finally:
@@ -109,7 +117,7 @@ def test_ctrl_c_stops_mako_eval_with_a_python_plant(tmp_path, threads):
            "--no-plots", "--no-progress"]
     rc, _out, err = interrupt_when_blocked(cmd, tmp_path)
     assert rc == 130, err
-    assert "interrupted: 1 of 2 runs finished" in err and "Traceback" not in err, err
+    assert "interrupted: 1 of 3 runs finished" in err and "Traceback" not in err, err
     episodes = json.loads((out / "episodes.json").read_text())  # the finished run's episodes, written
     assert [(e["setting"], e["episode"]) for e in episodes] == [(0, 0), (0, 1)]
 
@@ -192,3 +200,42 @@ def test_ctrl_c_in_a_blocking_python_plant_step_stops_run_episodes_with_the_fini
     assert p.returncode == 130, err
     # the first setting's run (2 episodes) is kept; the blocked one has none
     assert out.strip().splitlines()[-1] == "interrupted 1 2 0", out
+
+
+COLLECT = """
+import sys, time
+from pathlib import Path
+import numpy as np
+import mako_rs as mk
+
+spec = mk.SystemSpec("tank", state_dim=1, input_dim=1, u_low=0.0, u_high=1.0, x_ref=0.5, q=1.0, r=0.01,
+                     param_names=["a"])
+calls = [0]
+
+def step(x, u, theta, rng):
+    calls[0] += 1
+    if calls[0] == 500:  # well inside the collection (the probe is call 1)
+        print(sys.argv[1], flush=True)
+        if sys.argv[1] == "blocking":
+            time.sleep(60)
+    return x + 0.1 * (u - theta[0] * np.sqrt(np.maximum(x, 0.0)))
+
+out = Path("tank.npz")
+try:
+    mk.collect_dataset(mk.System(spec, step, lambda theta, rng: rng.uniform(0.2, 0.8, size=1)), [[0.4], [0.6]], out,
+                       train_windows=10**7, val_windows=0, test_windows=0, progress=False)
+except KeyboardInterrupt:
+    print("interrupted", calls[0] < 10**6, out.exists(), sorted(p.name for p in Path(".").iterdir()), flush=True)
+    sys.exit(130)
+print("not interrupted", flush=True)
+"""
+
+
+@pytest.mark.parametrize("marker", ["blocking", "stepping"])
+def test_ctrl_c_stops_collect_dataset_and_writes_nothing(tmp_path, marker):
+    # "blocking": the signal arrives in a step that sleeps; "stepping": between fast steps,
+    # while the core runs the episode
+    (tmp_path / "collect.py").write_text(COLLECT)
+    rc, out, err = interrupt_when_blocked([sys.executable, "collect.py", marker], tmp_path, marker)
+    assert rc == 130, err
+    assert out.strip().splitlines()[-1] == "interrupted True False ['collect.py']", out
