@@ -26,6 +26,7 @@ __all__ = [
     "UnknownSystemError",
     "__version__",
     "adapt",
+    "collect_episode",
     "controller_option_defaults",
     "derive_seed",
     "generate_dataset",
@@ -194,6 +195,8 @@ def run_batch(plant: Any, controller: Any, jobs: list[tuple[_F64, _F64 | None, i
               threads: int | None = None,
               cancel: CancelToken | None = None, scenario: str | None = None,
               scale: list[float] | None = None) -> tuple[list[list[dict[str, Any]]], bool]: ...
+def collect_episode(plant: Any, theta: _F64, inputs: _F64, rng: Any, who: str, check: Any,
+                    stop: bool = False) -> _F64: ...
 def replay_prediction_error(model: KoopmanModel, episodes: list[tuple[_F64, _F64]], tasks: list[int],
                             law: str, alpha: float, input_weight: float, noise_set: str, eps_w: float,
                             eps_v: float, horizon: int = ..., stride: int = 1, carry_over: bool = True,
