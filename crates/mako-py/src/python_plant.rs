@@ -5,7 +5,7 @@
 
 use std::cell::RefCell;
 
-use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
 use crate::convert::out2;
@@ -96,6 +96,9 @@ struct Collecting<'py> {
     rng: Bound<'py, PyAny>,
     check: Bound<'py, PyAny>,
     who: String,
+    /// The last state as `check` gives it (the object itself for an exact float64 vector):
+    /// what the next `step` and `done` get as `x`, as a Python loop would pass it.
+    last: Option<Bound<'py, PyAny>>,
 }
 
 impl<'py, 's> PythonPlant<'py, 's> {
@@ -116,7 +119,7 @@ impl<'py, 's> PythonPlant<'py, 's> {
         who: String,
     ) -> PyResult<Self> {
         let (n, m) = (obj.getattr("n")?.extract()?, obj.getattr("m")?.extract()?);
-        let collect = Some(Collecting { rng, check, who });
+        let collect = Some(Collecting { rng, check, who, last: None });
         Ok(PythonPlant { py: obj.py(), obj, default_rng: None, rng: None, n, m, k: 0, stash, collect })
     }
 
@@ -124,7 +127,11 @@ impl<'py, 's> PythonPlant<'py, 's> {
         PyArray1::from_slice(self.py, v)
     }
 
-    fn call(&self, name: &str, args: impl pyo3::call::PyCallArgs<'py>) -> mako_core::Result<Bound<'py, PyAny>> {
+    fn call<N: pyo3::IntoPyObject<'py, Target = pyo3::types::PyString>>(
+        &self,
+        name: N,
+        args: impl pyo3::call::PyCallArgs<'py>,
+    ) -> mako_core::Result<Bound<'py, PyAny>> {
         self.obj.call_method1(name, args).map_err(|e| stash_err(self.stash, e))
     }
 
@@ -133,19 +140,33 @@ impl<'py, 's> PythonPlant<'py, 's> {
     fn read_state(
         &self,
         c: &Collecting<'py>,
-        v: &Bound<'py, PyAny>,
+        v: Bound<'py, PyAny>,
         out: &mut [f64],
         what: impl FnOnce() -> String,
-    ) -> mako_core::Result<()> {
-        if let Ok(a) = v.extract::<PyReadonlyArray1<'_, f64>>() {
-            let a = a.as_array();
-            if a.len() == out.len() && a.iter().all(|x| x.is_finite()) {
-                out.iter_mut().zip(a.iter()).for_each(|(o, x)| *o = *x);
-                return Ok(());
+    ) -> mako_core::Result<Bound<'py, PyAny>> {
+        // an exact ndarray, contiguous float64 of length n, finite: `check` would return it
+        // as it is (copied here without the borrow bookkeeping of a readonly view)
+        if v.is_exact_instance_of::<PyArray1<f64>>() {
+            if let Ok(x) =
+                v.cast::<PyArray1<f64>>().map_err(PyErr::from).and_then(|a| a.to_vec().map_err(|e| ShapeError::new_err(e.to_string())))
+            {
+                if x.len() == out.len() && x.iter().all(|x| x.is_finite()) {
+                    out.copy_from_slice(&x);
+                    return Ok(v);
+                }
             }
         }
         let checked = c.check.call1((v, self.n, what())).map_err(|e| stash_err(self.stash, e))?;
-        read_vec(self.py, &checked, out, "check", self.stash)
+        read_vec(self.py, &checked, out, "check", self.stash)?;
+        Ok(checked)
+    }
+
+    /// `x` as the collection's callbacks get it: the last state's object, else a new array.
+    fn state_arg(&self, x: &[f64]) -> Bound<'py, PyAny> {
+        match self.collect.as_ref().and_then(|c| c.last.clone()) {
+            Some(o) => o,
+            None => self.array(x).into_any(),
+        }
     }
 }
 
@@ -158,8 +179,10 @@ impl Plant for PythonPlant<'_, '_> {
     }
     fn initial_state(&mut self, theta: &[f64], seed: &EpisodeSeed, out: &mut [f64]) -> mako_core::Result<()> {
         if let Some(c) = &self.collect {
-            let x0 = self.call("reset", (self.array(theta), c.rng.clone()))?;
-            return self.read_state(c, &x0, out, || format!("reset(theta, rng) ({})", c.who));
+            let x0 = self.call(pyo3::intern!(self.py, "reset"), (self.array(theta), c.rng.clone()))?;
+            let last = self.read_state(c, x0, out, || format!("reset(theta, rng) ({})", c.who))?;
+            self.collect.as_mut().expect("collecting").last = Some(last);
+            return Ok(());
         }
         let default_rng = self.default_rng.as_ref().expect("a closed-loop plant has default_rng");
         let rng = default_rng.call1((vec![seed.eval_seed, seed.episode],)).map_err(|e| stash_err(self.stash, e))?;
@@ -184,17 +207,19 @@ impl Plant for PythonPlant<'_, '_> {
     fn step(&mut self, x: &[f64], u: &[f64], theta: &[f64], out: &mut [f64]) -> mako_core::Result<()> {
         check_signals(self.py, self.stash)?;
         let rng = self.rng.clone().expect("begin_episode runs before the first step");
-        let xn = self.call("step", (self.array(x), self.array(u), self.array(theta), rng))?;
+        let xn = self.call(pyo3::intern!(self.py, "step"), (self.state_arg(x), self.array(u), self.array(theta), rng))?;
         let k = self.k;
         self.k += 1;
         if let Some(c) = &self.collect {
-            return self.read_state(c, &xn, out, || format!("step(x, u, theta, rng) ({}, step {k})", c.who));
+            let last = self.read_state(c, xn, out, || format!("step(x, u, theta, rng) ({}, step {k})", c.who))?;
+            self.collect.as_mut().expect("collecting").last = Some(last);
+            return Ok(());
         }
         let what = format!("step(x, u, theta, rng) at step {k}");
         read_vec(self.py, &xn, out, &what, self.stash)
     }
     fn terminated(&mut self, x: &[f64]) -> mako_core::Result<bool> {
-        self.call("done", (self.array(x),))?.is_truthy().map_err(|e| stash_err(self.stash, e))
+        self.call(pyo3::intern!(self.py, "done"), (self.state_arg(x),))?.is_truthy().map_err(|e| stash_err(self.stash, e))
     }
     fn stage_cost(&mut self, x: &[f64], u: &[f64], _terminating: bool) -> mako_core::Result<f64> {
         let c: f64 = self.call("cost", (self.array(x), self.array(u)))?.extract().map_err(|e| stash_err(self.stash, e))?;
