@@ -237,3 +237,29 @@ fn a_cancelled_batch_keeps_the_episodes_that_finished() {
     assert!(out.episodes[2].is_empty(), "the third setting never started");
     assert!(out.episodes.iter().flatten().all(|ep| ep.steps() == 10 && !ep.diverged));
 }
+
+#[test]
+fn collect_episode_runs_the_given_inputs_and_stops_where_the_plant_ends() {
+    use mako_core::closed_loop::{collect_episode, ShippedPlant};
+    let seed = EpisodeSeed { eval_seed: 3, setting: 0, episode: 1 };
+    let params = [0.15, 0.75];
+    let cfg = PlantConfig { noise: false, ..PlantConfig::default() };
+    let mut rng = Rng::new(7);
+    let inputs: Vec<f64> = (0..200).map(|_| rng.uniform_range(-10.0, 10.0)).collect();
+    // without the stop: every input applied, the states those of the plant's own simulation
+    let mut plant = ShippedPlant::new(System::Cartpole, &params, cfg.clone()).unwrap();
+    let xs = collect_episode(&mut plant, &params, &seed, &inputs, false, &Cancel::new()).unwrap();
+    assert_eq!(xs.len(), 201 * 4);
+    let mut sim = Plant::new(System::Cartpole, Some(&params), cfg.clone()).unwrap();
+    assert_eq!(sim.simulate(&xs[..4], &inputs).unwrap(), xs);
+    // with it: the episode ends at the first state where the cart-pole terminates
+    let mut plant = ShippedPlant::new(System::Cartpole, &params, cfg.clone()).unwrap();
+    let stopped = collect_episode(&mut plant, &params, &seed, &inputs, true, &Cancel::new()).unwrap();
+    let end = (1..=200).find(|&k| sim.terminated(&xs[k * 4..(k + 1) * 4])).expect("random pushes topple the pole");
+    assert_eq!(stopped, xs[..(end + 1) * 4]);
+    // a cancel stops it before the first step
+    let cancel = Cancel::new();
+    cancel.cancel();
+    let mut plant = ShippedPlant::new(System::Cartpole, &params, cfg).unwrap();
+    assert!(matches!(collect_episode(&mut plant, &params, &seed, &inputs, false, &cancel), Err(MakoError::Interrupted)));
+}
