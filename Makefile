@@ -154,11 +154,13 @@ sweep-study: build
 	$(PY) benchmarks/sweep_study.py results/sweeps/eps_alpha --docs docs/sweeps
 
 # Extra training seeds for the multi-seed evaluation of docs/results.md (not shipped):
-# runs/seed$S/{system}_{kind}.safetensors, same datasets and preset as the shipped models.
+# runs/seed$S/{system}_{kind}.safetensors, same datasets and preset as the shipped models; the
+# MAKO files lifted (`mako lift`) as the shipped ones are, so that `mako_rls` runs on them.
 SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
 	  $(TUNE_OF_S); \
 	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune $$tune || exit 1; \
+	  $(VENV)/bin/mako lift runs/seed$$S/$${s}_mako.safetensors || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
 	done; done
