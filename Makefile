@@ -123,11 +123,12 @@ models: build
 
 # The study of docs/results.md: every system, all methods, 10 episodes per setting, the five
 # training seeds (runs/seed0 = the shipped models, `make seeds` the others), default solver.
+# MAKO-RLS (the rls law) runs too: it needs the lifted files that `make models seeds` write.
 STUDY_SEEDS ?= 0 1 2 3 4
 comma := ,
 study: build
 	mkdir -p runs/seed0 && cp python/mako_rs/models/*_mako.* python/mako_rs/models/*_desko.* runs/seed0/
-	$(VENV)/bin/mako eval all --episodes 10 --force --out docs/results \
+	$(VENV)/bin/mako eval all --episodes 10 --force --out docs/results --methods mako,mako_robust,mako_frozen,desko,mako_rls \
 	  --mako-model $(subst $(eval) ,$(comma),$(foreach S,$(STUDY_SEEDS),runs/seed$(S)/{system}_mako.safetensors)) \
 	  --desko-model $(subst $(eval) ,$(comma),$(foreach S,$(STUDY_SEEDS),runs/seed$(S)/{system}_desko.safetensors))
 
