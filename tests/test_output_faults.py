@@ -132,6 +132,7 @@ def test_a_sweep_killed_at_random_moments_leaves_whole_cells_and_a_whole_report(
     assert check_sweep(out) == (4, 4) and not (out / "failed.json").exists()
     assert comparable(out) == reference
     assert not [p.name for p in (out / "cells").iterdir() if p.name.startswith(".tmp-")]
+    assert not [p.name for p in out.iterdir() if ".tmp" in p.name]  # the report's files' too
 
 
 def test_two_sweeps_on_one_out_both_finish_and_the_report_lists_every_cell(tmp_path):

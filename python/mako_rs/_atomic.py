@@ -227,6 +227,14 @@ def staged_folder(target: str | os.PathLike[str], own: Callable[[str], bool] = l
         raise
 
 
+def discard_leftovers(target: str | os.PathLike[str]) -> None:
+    """Remove the temporary files of :func:`atomic_file` that a killed writer of ``target``
+    left beside it (call with :func:`output_lock` held: a live writer's file goes too)."""
+    target = Path(target).absolute()
+    for left in target.parent.glob(f".{glob.escape(target.name)}.tmp-*"):
+        left.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_file(target: str | os.PathLike[str], suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path unique to this process in ``target``'s folder (hidden, ending
@@ -234,8 +242,7 @@ def atomic_file(target: str | os.PathLike[str], suffix: str = "") -> Iterator[Pa
     exception it is removed. Temporary files a killed writer left are removed first (call
     with :func:`output_lock` held)."""
     target = Path(target).absolute()
-    for left in target.parent.glob(f".{glob.escape(target.name)}.tmp-*"):
-        left.unlink(missing_ok=True)
+    discard_leftovers(target)
     fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.tmp-", suffix=suffix)
     os.close(fd)
     tmp = Path(name)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs import plotting  # matplotlib only when a figure is drawn
-from mako_rs._atomic import output_lock, staged_folder
+from mako_rs._atomic import atomic_file, discard_leftovers, output_lock, staged_folder
 from mako_rs.evaluation import (
     COLLAPSE_FACTOR,
     METHODS,
@@ -43,19 +43,20 @@ def _json_default(o: Any) -> Any:
 
 def write_csv(path: str | os.PathLike[str], rows: list[dict[str, Any]]) -> None:
     """Rows as CSV, the columns in order of first appearance (a row may lack some); written
-    next to the target and renamed, so a file is whole or absent. No rows: no file."""
-    if not rows:
-        return
+    to a hidden temporary file beside the target and renamed (mako_rs._atomic.atomic_file),
+    so a file is whole or absent and a killed writer leaves no visible leftover (the next
+    writer removes it). No rows: no file. Call with the folder's lock held."""
     path = Path(path)
+    if not rows:
+        discard_leftovers(path)
+        return
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as f:
+    with atomic_file(path, suffix=".csv") as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, restval="")
         w.writeheader()
         w.writerows(rows)
-    tmp.replace(path)
 
 
 # The entries an evaluation writes into its folder: on a rerun these are replaced as a whole;

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from mako_rs._arrays import ensure_writable_dir
-from mako_rs._atomic import atomic_file, output_lock
+from mako_rs._atomic import atomic_file, discard_leftovers, output_lock
 from mako_rs._core import __version__
 from mako_rs._model import KoopmanModel, pretrained_path
 from mako_rs.exceptions import MakoError
@@ -253,6 +253,7 @@ def _finish(out: Path, spec: SweepSpec, cells: list[Cell], todo: list[Cell], out
                                            for cid, err in unfinished.items()], indent=1, default=str))
         else:
             path.unlink(missing_ok=True)
+            discard_leftovers(path)
         rep = report.write_report(out, spec.name, cells, unfinished, stats, plots)
     return {"out": out, "report": rep, "cells": len(cells), "ran": len(finished), "skipped": stats["skipped"],
             "failed": failed, "unfinished": unfinished, "lost": outcome.lost, "attempts": dict(outcome.attempts),
