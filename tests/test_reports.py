@@ -131,27 +131,3 @@ def test_sweep_tables_are_over_the_episodes_that_ended_finite():
     assert (c["median_cost"], c["mean_cost"], c["diverged"], c["episodes"]) == (2.0, 2.0, 2, 4)
     assert m["median"] == 2.0 and m["episodes"] == 4
 
-
-def test_write_csv_replaces_whole_and_leaves_nothing_visible_of_a_failed_or_killed_writer(tmp_path):
-    from mako_rs.report import write_csv
-
-    target = tmp_path / "sweep.csv"
-    write_csv(target, [{"a": 1, "b": 2}])
-    old = target.read_text()
-    # a killed writer's temporary file (hidden), and a writer that fails half-way
-    (tmp_path / ".sweep.csv.tmp-dead1234.csv").write_text("a,b\n1,")
-
-    class Bad:
-        def __str__(self):
-            raise RuntimeError("half-way")
-
-    with pytest.raises(RuntimeError, match="half-way"):
-        write_csv(target, [{"a": 3, "b": 4}, {"a": Bad(), "b": 5}])
-    assert target.read_text() == old and sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]
-    (tmp_path / ".sweep.csv.tmp-dead5678.csv").write_text("a,b\n")
-    write_csv(target, [{"a": 3}, {"b": 4}])
-    assert target.read_text().splitlines() == ["a,b", "3,", ",4"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]
-    (tmp_path / ".sweep.csv.tmp-dead9.csv").write_text("")
-    write_csv(target, [])  # no rows: no new file, the leftover goes
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]

@@ -247,8 +247,10 @@ def atomic_file(target: str | os.PathLike[str], suffix: str = "") -> Iterator[Pa
     os.close(fd)
     tmp = Path(name)
     try:
-        os.chmod(tmp, 0o666 & _umask_mode())
         yield tmp
+        # the mode a new file gets (mkstemp's is 0600, and a writer may make its own file,
+        # as safetensors' save_file does): set after writing
+        os.chmod(tmp, 0o666 & _umask_mode())
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)

@@ -27,6 +27,9 @@ except ImportError:  # mako-train alone
         tmp = Path(name)
         try:
             yield tmp
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # a new file's mode, not mkstemp's 0600
             os.replace(tmp, target)
         finally:
             tmp.unlink(missing_ok=True)
