@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import mako_train as mt
@@ -221,6 +222,10 @@ def test_export_follows_model_format(tmp_path: Path, linear_npz: Path) -> None:
     assert paths["model"].name == "cartpole_mako.safetensors"
     assert paths["record"].exists() and paths["curves"].exists()
     assert paths["curves"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    umask = os.umask(0)
+    os.umask(umask)
+    # the mode open() gives a new file (safetensors' writer made the model file 0600)
+    assert {k: oct(p.stat().st_mode & 0o777) for k, p in paths.items()} == dict.fromkeys(paths, oct(0o666 & ~umask))
 
     n, m, h, N = 4, 1, 16, 3
     widths = [4, 32, 32, 16]
