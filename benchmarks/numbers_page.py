@@ -115,6 +115,7 @@ def computed() -> list[dict[str, str]]:
     src_s = "results.md#tables"
     costs = {s: study_costs(s) for s in SYSTEMS}
     for key, m, label in (("study-mako-robust", "mako_robust", "MAKO-Robust"),
+                          ("study-mako-rls", "mako_rls", "MAKO-RLS (the least-squares law, an option)"),
                           ("study-mako-frozen", "mako_frozen", "MAKO-frozen (no adaptation)"),
                           ("study-desko", "desko", "DeSKO-style")):
         add(key, "study", f"{label}: median cumulative cost over the 5-seed study's episodes (10 settings × 10 "
