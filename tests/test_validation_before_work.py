@@ -400,8 +400,13 @@ def test_plant_options_one_field_with_the_older_top_level_keys_still_read(tmp_pa
     toy = mk.System(mk.system_spec("grn"), lambda x, u, th, rng: x, lambda th, rng: np.ones(6), settings=[[5.0, 5.0]])
     with pytest.raises(ConfigError, match="user's System"):
         validate(EvalConfig(system=toy, plant_options={"masscart": 1.0}))
-    # a recorded config.json (top-level masscart, theta_threshold_deg) still loads
-    rec = config_from_dict(load_config_file(ROOT / "docs/results/cartpole/config.json"))
+    # a config.json recorded before plant_options (top-level masscart, theta_threshold_deg)
+    # still loads: the committed study's, rewritten in the older form
+    older = json.loads((ROOT / "docs/results/cartpole/config.json").read_text())
+    del older["config"]["plant_options"]
+    older["config"].update(masscart=1.4, theta_threshold_deg=20.0)
+    (tmp_path / "older.json").write_text(json.dumps(older))
+    rec = config_from_dict(load_config_file(tmp_path / "older.json"))
     assert rec.plant_options == {"masscart": 1.4, "theta_threshold_deg": 20.0}
     # the option reaches the plant; the older key and the new field give the same episodes
     run = {"system": "cartpole", "methods": ["mako_frozen"], "settings": [[0.15, 0.75]], "episodes": 1, "steps": 40}
