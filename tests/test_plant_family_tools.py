@@ -62,3 +62,20 @@ def test_relabel_keeps_the_tensors_and_changes_the_spec(tmp_path, family):
     assert tuple(a.spec.q) == (1.0,)
     for x, y in zip(a.task_operators(), b.task_operators()):
         np.testing.assert_array_equal(x, y)
+
+
+def test_table_reads_any_adaptive_method_and_the_files_from_before_methods(family):
+    for name in ("table", "common"):
+        sys.modules.pop(name, None)
+    table = load_script("examples/plant_family/table.py")
+    row = {"cost_median": 2.0, "collapsed": 0, "regulated_episodes": 5, "episodes": 5}
+    new = {"plant": "thermal", "protocol": "rest", "param_names": ["a"], "settings": [
+        {"params": [1.0], "where": "inside", "ratio": 0.5, "ratios": {"mako_robust": 0.5, "mako_rls": 2.0},
+         "methods": {"mako_robust": {**row, "cost_median": 1.0}, "mako_rls": {**row, "cost_median": 4.0},
+                     "mako_frozen": row}}]}
+    old = {**new, "settings": [{k: v for k, v in new["settings"][0].items() if k != "ratios"}]}
+    assert "| thermal | rest | 0.5 | 0.5 | 0/0 |" in table.table([new])  # MAKO-Robust unless told
+    assert "| thermal | rest | 2 | 2 | 0/0 |" in table.table([new], "mako_rls")
+    assert "| thermal | rest | 0.5 | 0.5 | 0/0 |" in table.table([old])  # a file written before --methods
+    with pytest.raises(SystemExit, match="no mako in this run"):
+        table.table([new], "mako")

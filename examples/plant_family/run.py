@@ -28,7 +28,8 @@ from mako_rs.evaluation import summarize
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import PLANTS, PROTOCOLS, check_reachable, load_plant, reset_for, where
 
-METHODS = ("mako_robust", "mako", "mako_frozen")
+METHODS = ("mako_robust", "mako", "mako_frozen")  # the default --methods
+CHOICES = (*METHODS, "mako_rls")
 ROW_KEYS = ("cost_median", "cost_mean", "cost_std", "final_cost_median", "regulated", "regulated_episodes",
             "collapsed", "diverged", "episodes", "fallbacks", "steps_mean")
 
@@ -82,6 +83,18 @@ def prepare(plant: ModuleType, folder: Path, args: argparse.Namespace) -> tuple[
     return mk.KoopmanModel.load(path), timing
 
 
+def lifted(plant: ModuleType, model: mk.KoopmanModel, folder: Path) -> mk.KoopmanModel:
+    """The model with the rls law's lifted model (`mako lift` on the plant's own dataset),
+    added once to the file."""
+    if model.lifted_operators() is not None:
+        return model
+    data = folder / f"{plant.SPEC.name}.npz"
+    if not data.exists():
+        raise SystemExit(f"[{plant.SPEC.name}] mako_rls needs {data} to lift the model (delete the folder to retrain)")
+    subprocess.run([sys.executable, "-m", "mako_rs", "lift", str(model.path), "--data", str(data)], check=True)
+    return mk.KoopmanModel.load(model.path)
+
+
 def tuned(plant: ModuleType, model: mk.KoopmanModel, folder: Path, retune: bool) -> mk.KoopmanModel:
     """A copy of the model with its adaptation options tuned in closed loop (mk.tune_adaptation:
     both start protocols, at the training tasks, seed 1, held out from the evaluation's 0; like
@@ -108,22 +121,25 @@ def tuned(plant: ModuleType, model: mk.KoopmanModel, folder: Path, retune: bool)
 
 def evaluate(plant: ModuleType, model: mk.KoopmanModel, protocol: str, args: argparse.Namespace,
              opts: dict[str, Any]) -> dict[str, Any]:
-    """All methods at the plant's settings from one start protocol, summarized."""
+    """The methods at the plant's settings from one start protocol, summarized; ``ratio`` is
+    MAKO-Robust / MAKO-frozen of the medians, ``ratios`` every adaptive method's."""
+    methods = tuple(args.methods)
     steps = args.steps or plant.STEPS
     t0 = time.perf_counter()
     ev = mk.run_episodes(model, plant.SPEC, plant.step, plant.SETTINGS, reset=reset_for(plant, protocol),
-                         methods=METHODS, episodes=args.episodes, steps=steps, cost=plant.cost, seed=args.seed,
+                         methods=methods, episodes=args.episodes, steps=steps, cost=plant.cost, seed=args.seed,
                          controller=opts, regulation_threshold=plant.REGULATED, progress=False)
     seconds = time.perf_counter() - t0
     rows = {(r["method"], r["setting"]): r for r in summarize(ev)}
     settings = []
     for si, th in enumerate(plant.SETTINGS):
-        per = {m: {k: rows[(m, si)][k] for k in ROW_KEYS} for m in METHODS}
-        for m in METHODS:
+        per = {m: {k: rows[(m, si)][k] for k in ROW_KEYS} for m in methods}
+        for m in methods:
             per[m]["episode_costs"] = [e["total_cost"] for e in ev["results"][m][si]]
         frozen = per["mako_frozen"]["cost_median"]
+        ratios = {m: per[m]["cost_median"] / frozen if frozen > 0 else None for m in methods if m != "mako_frozen"}
         settings.append({"params": list(th), "where": where(th, plant.NOMINAL, plant.TRAIN_RANGE),
-                         "methods": per, "ratio": per["mako_robust"]["cost_median"] / frozen if frozen > 0 else None})
+                         "methods": per, "ratio": ratios.get("mako_robust"), "ratios": ratios})
     return {"plant": plant.SPEC.name, "protocol": protocol, "label": args.label, "controller": opts,
             "resolved_controller": ev["config"]["controllers"], "episodes": args.episodes, "steps": steps,
             "seed": args.seed, "regulation_threshold": plant.REGULATED, "param_names": list(plant.SPEC.param_names),
@@ -131,14 +147,20 @@ def evaluate(plant: ModuleType, model: mk.KoopmanModel, protocol: str, args: arg
 
 
 def show(res: dict[str, Any]) -> None:
-    print(f"  {res['protocol']:<5} {'setting':<18}{'robust':>11}{'mako':>11}{'frozen':>11}  ratio  collapsed r/n/f  regulated r/n/f")
+    methods = list(res["settings"][0]["methods"])
+    short = {"mako_robust": "robust", "mako": "mako", "mako_frozen": "frozen", "mako_rls": "rls"}
+    names = [short.get(m, m) for m in methods]
+    adaptive = [m for m in methods if m != "mako_frozen"]
+    print(f"  {res['protocol']:<5} {'setting':<18}" + "".join(f"{n:>11}" for n in names)
+          + "  " + " ".join(f"{short.get(m, m)}/frozen" for m in adaptive)
+          + f"  collapsed {'/'.join(names)}  regulated {'/'.join(names)}")
     for s in res["settings"]:
         m = s["methods"]
-        costs = "".join(f"{m[k]['cost_median']:>11.3g}" for k in METHODS)
-        ratio = "  -  " if s["ratio"] is None else f"{s['ratio']:5.2f}"
-        coll = "/".join(str(m[k]["collapsed"]) for k in METHODS)
-        reg = "/".join(str(m[k]["regulated_episodes"]) for k in METHODS)
-        print(f"        {str(tuple(s['params'])) + ' ' + s['where'][:3]:<18}{costs}  {ratio}  {coll:<15}  {reg}")
+        costs = "".join(f"{m[k]['cost_median']:>11.3g}" for k in methods)
+        ratios = " ".join("  -  " if s["ratios"][k] is None else f"{s['ratios'][k]:5.2f}" for k in adaptive)
+        coll = "/".join(str(m[k]["collapsed"]) for k in methods)
+        reg = "/".join(str(m[k]["regulated_episodes"]) for k in methods)
+        print(f"        {str(tuple(s['params'])) + ' ' + s['where'][:3]:<18}{costs}  {ratios}  {coll:<15}  {reg}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,7 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", type=int, default=8)
     p.add_argument("--train-windows", type=int, default=5000, help="per task")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=CHOICES,
+                   help="mako_frozen among them (the ratios' reference); mako_rls lifts the model first (mako lift)")
     args = p.parse_args(argv)
+    if "mako_frozen" not in args.methods:
+        p.error("--methods: mako_frozen is the ratios' reference, give it too")
     opts = controller_options(args.controller)
     for name in args.plants:
         plant = load_plant(name)
@@ -169,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         model, timing = prepare(plant, folder, args)
         if args.tune or args.retune:
             model = tuned(plant, model, folder, args.retune)
+        if "mako_rls" in args.methods:
+            model = lifted(plant, model, folder)
         for protocol in args.protocols:
             res = evaluate(plant, model, protocol, args, opts)
             res["timing"] = {**timing, "eval_s": res["eval_s"]}
