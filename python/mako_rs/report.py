@@ -67,6 +67,11 @@ RESULT_FILES = frozenset({"config.json", "episodes.csv", "episodes.json", "summa
 
 
 def is_result_file(name: str) -> bool:
+    """A result file, or a temporary one of its writer (``NAME.tmp``, or atomic_file's hidden
+    ``.NAME.tmp-XXXX``): a killed writer's leftover is replaced with the results, never kept
+    as the user's own entry."""
+    if name.startswith(".") and ".tmp-" in name:
+        return name[1:name.index(".tmp-")] in RESULT_FILES
     return name in RESULT_FILES or name.endswith(".tmp")
 
 
