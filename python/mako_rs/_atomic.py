@@ -227,11 +227,21 @@ def staged_folder(target: str | os.PathLike[str], own: Callable[[str], bool] = l
         raise
 
 
+_TMP_MARK = ".tmp-"  # atomic_file's temporary of TARGET is .TARGET.tmp-XXXX[suffix]
+
+
+def atomic_target_of(name: str) -> str | None:
+    """The target's name when ``name`` is a temporary file of :func:`atomic_file`, else None."""
+    if name.startswith(".") and _TMP_MARK in name:
+        return name[1:name.rindex(_TMP_MARK)]
+    return None
+
+
 def discard_leftovers(target: str | os.PathLike[str]) -> None:
     """Remove the temporary files of :func:`atomic_file` that a killed writer of ``target``
     left beside it (call with :func:`output_lock` held: a live writer's file goes too)."""
     target = Path(target).absolute()
-    for left in target.parent.glob(f".{glob.escape(target.name)}.tmp-*"):
+    for left in target.parent.glob(f".{glob.escape(target.name)}{_TMP_MARK}*"):
         left.unlink(missing_ok=True)
 
 
@@ -243,7 +253,7 @@ def atomic_file(target: str | os.PathLike[str], suffix: str = "") -> Iterator[Pa
     with :func:`output_lock` held)."""
     target = Path(target).absolute()
     discard_leftovers(target)
-    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.tmp-", suffix=suffix)
+    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}{_TMP_MARK}", suffix=suffix)
     os.close(fd)
     tmp = Path(name)
     try:

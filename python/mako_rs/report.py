@@ -15,7 +15,13 @@ from typing import Any
 import numpy as np
 
 from mako_rs import plotting  # matplotlib only when a figure is drawn
-from mako_rs._atomic import atomic_file, discard_leftovers, output_lock, staged_folder
+from mako_rs._atomic import (
+    atomic_file,
+    atomic_target_of,
+    discard_leftovers,
+    output_lock,
+    staged_folder,
+)
 from mako_rs.evaluation import (
     COLLAPSE_FACTOR,
     METHODS,
@@ -70,9 +76,7 @@ def is_result_file(name: str) -> bool:
     """A result file, or a temporary one of its writer (``NAME.tmp``, or atomic_file's hidden
     ``.NAME.tmp-XXXX``): a killed writer's leftover is replaced with the results, never kept
     as the user's own entry."""
-    if name.startswith(".") and ".tmp-" in name:
-        return name[1:name.index(".tmp-")] in RESULT_FILES
-    return name in RESULT_FILES or name.endswith(".tmp")
+    return (atomic_target_of(name) or name) in RESULT_FILES or name.endswith(".tmp")
 
 
 def new_run_id() -> str:
