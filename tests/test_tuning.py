@@ -45,11 +45,11 @@ def test_untuned_model_keeps_todays_defaults(tmp_path):
     model = _scalar_model(tmp_path)
     assert tuning.tuning_record(model) is None and tuning.tuned_options(model) == {}
     spec_default = mk.controller_config(SPEC, "robust").to_dict()
-    assert mk.Controller(model, SPEC).config_dict() == spec_default
+    assert mk.Controller(model, SPEC, "robust").config_dict() == spec_default
     # the shipped cartpole and reactor are untuned (docs/results.md): the paper's alpha
     for system in ("cartpole", "reactor_separator"):
         assert tuning.tuning_record(mk.pretrained(system)) is None
-        assert mk.Controller(mk.pretrained(system), system).config_dict()["alpha"] == mk.system_spec(system).alpha
+        assert mk.Controller(mk.pretrained(system), system, "robust").config_dict()["alpha"] == mk.system_spec(system).alpha
 
 
 def test_shipped_tuned_files_drive_the_controller_and_strip_back(tmp_path):
@@ -59,13 +59,13 @@ def test_shipped_tuned_files_drive_the_controller_and_strip_back(tmp_path):
     shipped = mk.pretrained(system)
     rec = tuning.tuning_record(shipped)
     assert rec is not None and rec["method"] == "closed_loop" and rec["eligible"]
-    cfg = mk.Controller(shipped, system).config_dict()
+    cfg = mk.Controller(shipped, system, "robust").config_dict()
     assert {k: cfg[k] for k in rec["chosen"]} == rec["chosen"]
     copy = tmp_path / f"{system}_mako.safetensors"
     copy.write_bytes(Path(shipped.path).read_bytes())
     tuning.write_tuning(copy, None)
     spec = mk.system_spec(system)
-    plain = mk.Controller(mk.KoopmanModel.load(copy), system).config_dict()
+    plain = mk.Controller(mk.KoopmanModel.load(copy), system, "robust").config_dict()
     assert (plain["alpha"], plain["input_weight"], plain["terminal"]) == (spec.alpha, spec.input_weight,
                                                                           spec.terminal)
 
@@ -96,7 +96,7 @@ def test_bad_tuning_inputs(tmp_path):
     with pytest.raises(ConfigError, match="step"):
         tuning.tune_adaptation(model, SPEC)  # a user's plant needs its simulator
     with pytest.raises(ConfigError, match="cannot be tuned"):
-        tuning.tune_adaptation(model, SPEC, _step, _reset, candidates=[{"eps_w": 1.0}])
+        tuning.tune_adaptation(model, SPEC, _step, _reset, candidates=[{"eps_w": 1.0}], law="robust")
     with pytest.raises(ConfigError, match="law"):
         tuning.tune_adaptation(model, SPEC, _step, _reset, law="frozen")
     bad = tmp_path / "bad.safetensors"
@@ -108,12 +108,12 @@ def test_bad_tuning_inputs(tmp_path):
 def test_tuner_picks_a_step_that_adapts_on_an_exact_system(tmp_path):
     model = _scalar_model(tmp_path)
     cands = [{"alpha": a, "input_weight": 1.0, "terminal": "soft"} for a in (1.999, 1.0)]
-    rec = tuning.tune_adaptation(model, SPEC, _step, _reset, candidates=cands, episodes=2, steps=60,
+    rec = tuning.tune_adaptation(model, SPEC, _step, _reset, candidates=cands, episodes=2, steps=60, law="robust",
                                  progress=False)
     assert rec["chosen"]["alpha"] == 1.0, tuning.format_table(rec)
     assert rec["eligible"] and rec["ratio_gmean"] < 0.9
     # recorded in the file: a new controller of that file adapts with α = 1
-    assert mk.Controller(mk.KoopmanModel.load(model.path), SPEC).config_dict()["alpha"] == 1.0
+    assert mk.Controller(mk.KoopmanModel.load(model.path), SPEC, "robust").config_dict()["alpha"] == 1.0
     assert "chosen" in tuning.format_table(rec)
 
 
@@ -218,7 +218,7 @@ def test_tuner_prefers_the_small_step_where_large_steps_predict_better_but_contr
         cost[a] = np.median([e["total_cost"] for e in eps])
     assert one_step[1.0] < 0.5 * one_step[1.999] and cost[1.0] > 1.3 * cost[1.999], (one_step, cost)
     cands = [{"alpha": a, "input_weight": 1.0, "terminal": "soft"} for a in (1.0, 1.999)]
-    rec = tuning.tune_adaptation(model, spec, step, reset, settings=settings, candidates=cands, episodes=3, steps=150,
+    rec = tuning.tune_adaptation(model, spec, step, reset, settings=settings, candidates=cands, episodes=3, steps=150, law="robust",
                                  write=False, progress=False)
     assert rec["chosen"]["alpha"] == 1.999, tuning.format_table(rec)
 

@@ -152,9 +152,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "this dataset's test episodes (weaker than closed loop)")
     pt.add_argument("--settings", type=_settings,
                     help='parameter settings "p0,p1;p0,p1" (default: training tasks and midpoints)')
-    pt.add_argument("--episodes", type=_POSITIVE, default=2, help="episodes per setting and start protocol")
+    pt.add_argument("--episodes", type=_POSITIVE, help="episodes per setting, scenario and start protocol (default 3 "
+                    "with --law auto, else 2)")
     pt.add_argument("--steps", type=_POSITIVE, help="steps per episode (default: shipped episode length; 200)")
-    pt.add_argument("--law", choices=("robust", "nominal"), default="robust")
+    pt.add_argument("--law", choices=("auto", "robust", "nominal"), default="auto",
+                    help="auto (default): choose the law itself (none, robust, rls) and its options, scored clean, "
+                    "under measurement noise and after a parameter step: the recommended controller (mako_auto); "
+                    "robust / nominal: the paper's law's alpha, kappa and terminal mode only")
     pt.add_argument("--seed", type=_NONNEG, default=1, help="of the episodes (default 1: held out from eval's 0)")
     pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
     pt.add_argument("--clear", action="store_true", help="remove the file's recorded tuning (the spec's defaults "

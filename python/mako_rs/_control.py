@@ -10,11 +10,48 @@ import numpy as np
 from mako_rs import _core
 from mako_rs._arrays import f64
 from mako_rs._diagnose import warn_outside_data
-from mako_rs._model import KoopmanModel, tuned_options
+from mako_rs._model import KoopmanModel, check_data_range, controller_choice, tuned_options
 from mako_rs._system import SystemSpec, system_spec
 from mako_rs.exceptions import ConfigError, ShapeError
 
-ADAPTATIONS = ("nominal", "robust", "none", "rls")
+ADAPTATIONS = ("nominal", "robust", "none", "rls", "auto")
+# The recommended controller: the law (and options) chosen for the model in closed loop
+# (mako_rs._choice, `mako tune`), recorded in its file; without a record, DEFAULT_CHOICE.
+AUTO = "auto"
+
+
+def default_choice(model: KoopmanModel) -> dict[str, Any]:
+    """The recommended controller of a model file that records no choice: the least-squares
+    law on the lifted model where the file has one, else the paper's robust law, both with
+    the carry-over checkpoint (docs/adaptation.md, "The recommended controller", has the
+    measurements behind it)."""
+    law = "rls" if model.lifted_operators() is not None else "robust"
+    return {"adaptation": law, "checkpoint": True}
+
+
+def resolve_adaptation(model: KoopmanModel | None, adaptation: str) -> tuple[str, dict[str, Any]]:
+    """The law and the options ``adaptation`` stands for: ``"auto"`` is the model file's
+    recorded choice (:func:`mako_rs.tuning.tune_adaptation`), else :func:`default_choice`;
+    any other name is itself, with no options."""
+    if adaptation != AUTO:
+        return adaptation, {}
+    if model is None:
+        raise ConfigError("adaptation='auto' is chosen per model: give the model (controller_config(system, 'auto', model))")
+    rec = controller_choice(model)
+    chosen = dict(rec["chosen"]) if rec is not None else default_choice(model)
+    return str(chosen.pop("adaptation")), chosen
+
+
+def fitted_region(model: KoopmanModel | None, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with the checkpoint's fitted region (``region_low``/``region_high``) taken
+    from the model file's ``data_range`` where the checkpoint is on and no region is given."""
+    if not options.get("checkpoint") or model is None or options.get("region_low") is not None \
+            or options.get("region_high") is not None:
+        return options
+    rng = check_data_range(model)
+    if rng is None:
+        return options
+    return {**options, "region_low": [float(v) for v in rng["x_min"]], "region_high": [float(v) for v in rng["x_max"]]}
 
 
 def controller_config(system: str | SystemSpec, adaptation: str = "robust", model: KoopmanModel | None = None,
@@ -34,8 +71,13 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
         ```
     """
     valid = controller_options()
+    if not isinstance(adaptation, str):
+        raise ConfigError(f"adaptation must be a name ({', '.join(ADAPTATIONS)}), got {adaptation!r}")
+    law, chosen = resolve_adaptation(model, adaptation)
     if model is not None and adaptation in ("nominal", "robust"):  # a tuning is of the paper's laws
         options = {**tuned_options(model), **options}
+    options = fitted_region(model, {**chosen, **options})
+    adaptation = law
     unknown = sorted(set(options) - set(valid))
     if unknown:
         raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(valid)}")
@@ -91,8 +133,11 @@ class Controller:
 
     ``spec``: the plant (a :class:`SystemSpec`, or a shipped plant's name); ``None`` takes
     the spec the model file carries, or the shipped plant the model was trained on. Input
-    bounds and the set point come from the spec. ``adaptation``: "nominal", "robust"
-    (default) or "none" (MAKO-frozen); ``options`` override the spec's controller defaults.
+    bounds and the set point come from the spec. ``adaptation``: ``"auto"`` (default: the
+    recommended controller, the law and options recorded in the model file by ``mako tune``,
+    else :func:`default_choice`), or one law by name: "nominal" (MAKO), "robust"
+    (MAKO-Robust), "rls" (MAKO-RLS) or "none" (MAKO-frozen); ``options`` override the spec's
+    controller defaults and the file's choice.
     ``Controller(model, spec, **ctrl.config_dict())`` rebuilds ``ctrl``: the dict's
     ``system`` is accepted when it names the spec's plant.
 
@@ -111,7 +156,7 @@ class Controller:
     """
 
     def __init__(self, model: KoopmanModel, spec: str | SystemSpec | None = None,
-                 adaptation: str = "robust", **options: Any) -> None:
+                 adaptation: str = AUTO, **options: Any) -> None:
         if not isinstance(model, KoopmanModel):
             raise ConfigError(f"Controller needs a KoopmanModel (mk.pretrained or KoopmanModel.load), got {model!r}")
         self.model = model

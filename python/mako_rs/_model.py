@@ -27,7 +27,7 @@ from mako_rs.exceptions import (
 KINDS = ("mako", "desko")
 # Metadata entries whose values are JSON (docs/model_format.md).
 _JSON_METADATA = ("config", "metrics", "history", "task_params", "encoder_widths", "spec", "param_names",
-                  "adaptation_tuning", "data_range")
+                  "adaptation_tuning", "data_range", "controller_choice")
 
 
 class KoopmanModel:
@@ -187,6 +187,29 @@ def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
     rec = model.metadata.get(METADATA_KEY)  # decoded by KoopmanModel.metadata
     if rec is not None and not isinstance(rec, dict):
         raise ConfigError(f"{model.path}: metadata {METADATA_KEY} is not a JSON object")
+    return rec
+
+
+# The recommended controller's choice (``adaptation="auto"``, method ``mako_auto``): the law
+# and its options that mako_rs._choice picked in closed loop, with its score table. Beside the
+# paper's-law tuning above, which the methods MAKO and MAKO-Robust keep using unchanged.
+CHOICE_KEY = "controller_choice"
+# The options a choice may set, besides ``adaptation`` (controller option names).
+CHOICE_OPTIONS = (*TUNED_OPTIONS, "prior_samples", "forgetting", "checkpoint", "region_margin")
+CHOICE_LAWS = ("none", "robust", "nominal", "rls")
+
+
+def controller_choice(model: KoopmanModel) -> dict[str, Any] | None:
+    """The whole choice record of a model file (``chosen``: the law under ``adaptation`` and
+    its options; the rule and the score table), or None when nothing was chosen."""
+    rec = model.metadata.get(CHOICE_KEY)
+    if rec is None:
+        return None
+    chosen = rec.get("chosen") if isinstance(rec, dict) else None
+    if not isinstance(chosen, dict) or chosen.get("adaptation") not in CHOICE_LAWS or \
+            sorted(set(chosen) - {"adaptation", *CHOICE_OPTIONS}):
+        raise ConfigError(f"{model.path}: metadata {CHOICE_KEY} must be a JSON object whose 'chosen' names an "
+                          f"adaptation ({', '.join(CHOICE_LAWS)}) and options among {', '.join(CHOICE_OPTIONS)}")
     return rec
 
 

@@ -16,7 +16,8 @@ from mako_rs import _core
 from mako_rs.exceptions import ConfigError, InvalidParameterError, NonFiniteError, ShapeError
 
 _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
-            "r": "input_dim", "u_ref": "input_dim", "rls_q": "state_dim"}
+            "r": "input_dim", "u_ref": "input_dim", "rls_q": "state_dim", "region_low": "state_dim",
+            "region_high": "state_dim"}
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,11 @@ class SystemSpec:
     covariance_reset: float | None = None
     leakage: float | None = None
     rls_q: Any = None
+    # the carry-over checkpoint and the fitted region (crates/mako-core/src/guard.rs)
+    checkpoint: bool | None = None
+    region_low: Any = None
+    region_high: Any = None
+    region_margin: float | None = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -97,8 +103,9 @@ class SystemSpec:
             raw[key] = int(v)
         if not isinstance(raw["name"], str):
             raise ConfigError(f"SystemSpec name must be a str, got {raw['name']!r}")
-        if raw["rls_q"] is not None and np.size(raw["rls_q"]) == 0:
-            raw["rls_q"] = None  # empty: the rls law's MPC uses q
+        for key in ("rls_q", "region_low", "region_high"):
+            if raw[key] is not None and np.size(raw[key]) == 0:
+                raw[key] = None  # empty: the rls law's MPC uses q; no fitted region
         for key, dim_key in _VECTORS.items():
             if raw[key] is not None:
                 raw[key] = _vector(raw[key], key, raw[dim_key])
@@ -109,7 +116,7 @@ class SystemSpec:
                 raw[key] = [str(s) for s in raw[key]]
         for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
                     "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge", "covariance_reset",
-                    "leakage"):
+                    "leakage", "region_margin"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])

@@ -50,6 +50,7 @@ from mako_rs.report import write_results
 from mako_rs.sweep import SweepInterrupted, sweep
 from mako_rs.tuning import (
     TuningInterrupted,
+    format_choice_table,
     format_table,
     plain_options,
     tune_adaptation,
@@ -390,10 +391,15 @@ def _run_tune(args: argparse.Namespace) -> int:
         print(f"mako: {e}; nothing recorded in {args.model}" + (f" nor written to {args.table}" if args.table else ""),
               file=sys.stderr)
         return 130
-    table = format_table(rec)
+    auto = rec.get("version") == 2
+    table = format_choice_table(rec) if auto else format_table(rec)
     print(table)
+    for what in rec.get("not_judged", []):
+        print(f"mako: not judged: {what}", file=sys.stderr)
+    score = (f"score (geometric mean over {', '.join(rec['scenarios'])}) {rec['score']:.3f}" if auto
+             else f"geometric-mean ratio to MAKO-frozen {rec['ratio_gmean']:.3f}")
     print(f"\nchosen {plain_options(rec['chosen'])} ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): "
-          f"geometric-mean ratio to MAKO-frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
+          f"{score}, worst {rec['ratio_max']:.3f}"
           + ("" if rec["eligible"] else " -- NO candidate was as good as frozen everywhere")
           + ("" if args.no_write else f"; recorded in {args.model}"))
     if args.table:

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._choice import SCENARIOS, choice_candidates, choose_controller, format_choice_table, write_choice
 from mako_rs._control import resolve_spec
 from mako_rs._diagnose import CollapseWarning, user_stacklevel
 from mako_rs._model import (  # the tuning record's names live with the model file; re-exported here
@@ -57,7 +58,7 @@ from mako_rs.evaluation import (
 from mako_rs.exceptions import ConfigError
 
 __all__ = [  # the public names, with the model file's tuning-record readers it re-exports
-    "DEFAULT_ALPHAS", "DEFAULT_INPUT_WEIGHTS", "METADATA_KEY", "TUNED_OPTIONS", "TuningInterrupted",
+    "DEFAULT_ALPHAS", "DEFAULT_INPUT_WEIGHTS", "format_choice_table", "write_choice", "METADATA_KEY", "TUNED_OPTIONS", "TuningInterrupted",
     "TuningWarning", "candidate_grid", "format_table", "plain_options", "rewrite_metadata", "tune_adaptation",
     "tune_from_replay", "tuned_options", "tuning_record", "tuning_settings", "write_tuning",
 ]
@@ -197,11 +198,17 @@ def _medians_python(model: KoopmanModel, system: System, resets: list[Callable[.
 def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | None = None,
                     step: Callable[..., Any] | None = None,
                     reset: Callable[..., Any] | Sequence[Callable[..., Any]] | None = None, *,
-                    settings: Any = None, candidates: list[dict[str, Any]] | None = None, law: str = "robust",
-                    episodes: int = 2, steps: int | None = None, cost: Any = None, done: Any = None,
+                    settings: Any = None, candidates: list[dict[str, Any]] | None = None, law: str = "auto",
+                    episodes: int | None = None, steps: int | None = None, cost: Any = None, done: Any = None,
                     regulation_threshold: float | None = None, seed: int = 1, tolerance: float = TOLERANCE,
-                    write: bool = True, progress: bool = True) -> dict[str, Any]:
-    """Tune α, κ and the terminal mode of ``model``'s adaptive controllers in closed loop.
+                    write: bool = True, progress: bool = True, laws: Sequence[str] = ("none", "robust", "rls"),
+                    scenarios: Sequence[str] = SCENARIOS) -> dict[str, Any]:
+    """Choose ``model``'s controller in closed loop: with ``law="auto"`` (default) the law
+    itself among ``laws`` and its options (:mod:`mako_rs._choice`: every candidate scored
+    against MAKO-frozen under ``scenarios``, clean, measurement noise and a parameter step;
+    the choice is what ``Controller(model)`` and the method ``mako_auto`` run); with
+    ``law="robust"`` or ``"nominal"`` the paper's law's α, κ and terminal mode only (the
+    tuning the methods MAKO and MAKO-Robust use).
 
     ``system``: a shipped plant's name (simulated by the Rust plants; ``step``/``reset`` not
     needed), a :class:`System` (or a ``"module:object"`` reference to one: its ``step``,
@@ -214,8 +221,12 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
     (default 1, so that an evaluation with its default seed 0 is held out). ``write``:
     record the choice in the model file, so that controllers of that file default to it.
 
-    Returns the record: ``chosen`` options, ``eligible`` (False when adaptation was worse
-    than frozen somewhere for every candidate), the rule and the score table.
+    Returns the record: ``chosen`` options (with ``law="auto"`` the law under
+    ``adaptation``), ``eligible`` (False when adaptation was worse than frozen somewhere for
+    every candidate), the rule and the score table. ``episodes`` per setting, scenario and
+    start protocol: default 3 with ``law="auto"`` (carried over, so a bad episode's effect on
+    the next is scored), else 2. ``candidates`` with ``law="auto"``: dicts with
+    ``adaptation`` and options among :data:`mako_rs._model.CHOICE_OPTIONS`.
 
     Examples:
         ```python
@@ -230,8 +241,10 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
     """
     if not isinstance(model, KoopmanModel):
         raise ConfigError(f"tune_adaptation needs a KoopmanModel, got {model!r}")
-    if law not in ("robust", "nominal"):
-        raise ConfigError(f"law must be 'robust' or 'nominal', got {law!r}")
+    if law not in ("auto", "robust", "nominal"):
+        raise ConfigError(f"law must be 'auto', 'robust' or 'nominal', got {law!r}")
+    if episodes is None:
+        episodes = 3 if law == "auto" else 2
 
     plant: System | None = None
     if isinstance(system, str) and (":" in system or system.endswith(".py")):
@@ -255,6 +268,9 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
         if regulation_threshold is not None:
             plant = plant.with_threshold(regulation_threshold)
     th = [tuple(map(float, np.atleast_1d(s))) for s in (settings if settings is not None else tuning_settings(model))]
+    if law == "auto":
+        return _choose(model, spec, plant, shipped, reset, th, candidates, laws, scenarios, episodes, steps, seed,
+                       tolerance, write, progress)
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
         bad = sorted(set(c) - set(TUNED_OPTIONS))
@@ -296,6 +312,38 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
         "seconds": time.perf_counter() - t0,
     }
     _conclude(model, record, write)
+    return record
+
+
+def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped: bool, reset: Any,
+            settings: list[tuple[float, ...]], candidates: list[dict[str, Any]] | None, laws: Sequence[str],
+            scenarios: Sequence[str], episodes: int, steps: int | None, seed: int, tolerance: float, write: bool,
+            progress: bool) -> dict[str, Any]:
+    """tune_adaptation(law="auto"): the law and its options (mako_rs._choice), recorded."""
+    if candidates is not None:
+        not_judged: list[str] = []
+        if any("adaptation" not in c for c in candidates):
+            raise ConfigError("law='auto' chooses the law too: give each candidate its 'adaptation' "
+                              "({'adaptation': 'robust', 'alpha': 1.5}, ...), or tune the paper's law alone "
+                              "with law='robust'")
+    else:
+        candidates, not_judged = choice_candidates(spec, model, laws)
+    resets = (list(reset) if isinstance(reset, (list, tuple)) else [reset] if reset is not None
+              else [plant.reset] if plant is not None else [])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CollapseWarning)
+        warnings.simplefilter("ignore", OutOfTrainingRangeWarning)
+        try:
+            record = choose_controller(model, spec.name if shipped else plant, settings,  # type: ignore[arg-type]
+                                       None if shipped else resets, candidates=candidates, not_judged=not_judged,
+                                       scenarios=scenarios, episodes=episodes,
+                                       steps=steps if shipped else (steps or 200), seed=seed, tolerance=tolerance,
+                                       threshold=None if shipped else plant.regulation_threshold,  # type: ignore[union-attr]
+                                       progress=progress)
+        except KeyboardInterrupt:
+            raise TuningInterrupted({}, len(candidates) + 1) from None
+    if write:
+        write_choice(model.path, record)
     return record
 
 

@@ -13,7 +13,7 @@ pub use crate::adapt::Adaptation;
 use crate::adapt::{AdaptInfo, Adapter};
 use crate::dims::Dims;
 use crate::error::{check_vec, MakoError, Result};
-use crate::guard::{self, Guard};
+use crate::guard::{self, EpisodeGuard, Guard};
 use crate::model::{EncoderScratch, KoopmanModel};
 use crate::mpc::{Mpc, MpcInfo};
 use crate::options::{unknown_option, ControllerOptions};
@@ -127,6 +127,7 @@ impl ControllerConfig {
             a => self.options.adapt_config(a).map(|_| ())?,
         }
         guard::validate_options(&self.options)?;
+        guard::validate_region(&self.options, spec.n)?;
         self.options.mpc_config(spec.u_low.clone(), spec.u_high.clone()).validate(spec.n, spec.m)
     }
 }
@@ -143,6 +144,9 @@ pub struct StepReport {
     /// The guard's averaged error ratio adapted / frozen after this step (NaN when off or
     /// before any evidence).
     pub guard_ratio: f64,
+    /// The measured state lay outside the fitted region (`region_low`/`region_high`): the
+    /// law did not learn from this step.
+    pub outside_region: bool,
     pub t_encode: f64,
     pub t_adapt: f64,
     pub t_build: f64,
@@ -159,6 +163,9 @@ pub struct Controller {
     lifted: bool,
     mpc: Mpc,
     guard: Guard,
+    episode: EpisodeGuard,
+    /// The operators (and RLS covariance) of the last good episode (`checkpoint` on).
+    saved: Option<Box<Estimator>>,
     scratch: EncoderScratch,
     a0: Vec<f64>,
     b0: Vec<f64>,
@@ -176,6 +183,8 @@ pub struct Controller {
     ubar_ref: Option<Vec<f64>>,
     plan: Vec<f64>,
     has_prev: bool,
+    /// The previous step's state lay in the fitted region.
+    prev_inside: bool,
     model_dirty: bool,
     last: Option<StepReport>,
 }
@@ -219,6 +228,9 @@ impl Controller {
             (h, a0, b0, c0, Estimator::Lms(adapter))
         };
         guard::validate_options(&cfg.options)?;
+        guard::validate_region(&cfg.options, n)?;
+        let episode = EpisodeGuard::new(&cfg.options, cfg.adaptation != Adaptation::None, n);
+        let saved = episode.checkpoint().then(|| Box::new(adapter.clone()));
         let guard =
             Guard::new(&cfg.options, cfg.adaptation != Adaptation::None, Dims { n, m, h: hz, horizon: cfg.options.horizon }, &a0, &b0, &c0);
         let mut mpc = Mpc::new(n, m, hz, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
@@ -230,6 +242,8 @@ impl Controller {
             lifted,
             mpc,
             guard,
+            episode,
+            saved,
             a0,
             b0,
             c0,
@@ -245,6 +259,7 @@ impl Controller {
             ubar_ref,
             plan: vec![0.0; m * cfg.options.horizon],
             has_prev: false,
+            prev_inside: true,
             model_dirty: false,
             last: None,
             cfg,
@@ -275,7 +290,10 @@ impl Controller {
     }
 
     /// Start a new episode: forget the previous state and plan; reset the operators to the
-    /// task means unless `carry_over` is on (or `force_operators`).
+    /// task means unless `carry_over` is on (or `force_operators`). With `checkpoint` on, an
+    /// episode that was not a good one (`guard::EpisodeGuard`) hands over the operators of
+    /// the last good episode instead of its own; a good one becomes the new checkpoint.
+    /// Allocates (the checkpoint's copy), once per episode, never per step.
     pub fn reset(&mut self, force_operators: bool) {
         self.has_prev = false;
         self.last = None;
@@ -284,10 +302,29 @@ impl Controller {
         if let Some(u) = &self.ubar_ref {
             self.ubar_prev.copy_from_slice(u);
         }
+        let mut restored = false;
+        if let Some(saved) = self.saved.as_mut() {
+            if self.episode.episode_good() {
+                (**saved).clone_from(&self.adapter);
+            } else {
+                self.adapter.clone_from(&**saved);
+                self.model_dirty = true;
+                restored = true;
+            }
+        }
+        self.episode.restart(restored);
         if !self.cfg.options.carry_over || force_operators {
             self.adapter.restart(&self.a0, &self.b0, &self.c0);
+            if let Some(saved) = self.saved.as_mut() {
+                (**saved).clone_from(&self.adapter);
+            }
             self.model_dirty = true;
         }
+    }
+
+    /// How many episodes the checkpoint rolled back to the last good operators.
+    pub fn checkpoint_restores(&self) -> u64 {
+        self.episode.restores()
     }
 
     /// One control step from the measured physical state `x`; writes the physical input.
@@ -314,7 +351,11 @@ impl Controller {
         let mut adapt = AdaptInfo::default();
         let mut adapted = false;
         let mut guard_reset = false;
-        if self.has_prev && self.cfg.adaptation != Adaptation::None {
+        // A transition is learnt from only when both of its states lie in the fitted region.
+        let inside = self.episode.observe(x, &self.xbar, &self.r_bar);
+        let learn = inside && self.prev_inside;
+        self.prev_inside = inside;
+        if self.has_prev && learn && self.cfg.adaptation != Adaptation::None {
             adapt = self.adapter.update(&self.g_prev, &self.ubar_prev, &self.g, &self.xbar)?;
             adapted = adapt.updated_psi || adapt.updated_c;
             self.model_dirty |= adapted;
@@ -323,6 +364,7 @@ impl Controller {
                 self.guard.restart();
                 self.model_dirty = true;
                 guard_reset = true;
+                self.episode.note_fallback();
             }
         }
         let t2 = Instant::now();
@@ -352,6 +394,7 @@ impl Controller {
             adapt,
             guard_reset,
             guard_ratio: if self.guard.enabled() { self.guard.ratio() } else { f64::NAN },
+            outside_region: !inside,
             t_encode: secs(t0, t1),
             t_adapt: secs(t1, t2),
             t_build: secs(t2, t3) + info.build_time,
@@ -484,6 +527,48 @@ mod tests {
         let (resets, dist) = run(&mut ctrl, 2000, corrupt);
         assert!(resets >= 1, "the guard never fell back");
         assert!(dist < dist_off / 10.0, "guard on: operators {dist} from the means, off: {dist_off}");
+    }
+
+    /// The checkpoint: an episode that leaves the fitted region hands the next episode the
+    /// operators of the last good episode, and the law learns nothing outside the region.
+    #[test]
+    fn a_bad_episode_does_not_poison_the_next() {
+        let with = |checkpoint: bool| {
+            let mut ctrl = controller(false);
+            let mut cfg = ctrl.config().clone();
+            (cfg.options.checkpoint, cfg.options.region_low, cfg.options.region_high) = (checkpoint, vec![-2.0; 2], vec![2.0; 2]);
+            cfg.options.region_margin = 0.0;
+            ctrl = Controller::new(exact_model(), ctrl.spec().clone(), cfg).unwrap();
+            // episode 1: a good one, with a small sensor bias the law learns
+            run(&mut ctrl, 50, |k| k < 10);
+            ctrl.reset(false);
+            let after_good = ctrl.operators().0.to_vec();
+            // episode 2: a faulty sensor inside the region, then a state far outside it
+            run(&mut ctrl, 40, |_| true);
+            let learnt = ctrl.operators().0.to_vec();
+            let mut u = [0.0];
+            let rep = ctrl.step(&[5.0, -5.0], &mut u).unwrap();
+            assert!(rep.outside_region && !rep.adapted, "{rep:?}");
+            let rep = ctrl.step(&[5.1, -5.0], &mut u).unwrap();
+            assert!(rep.outside_region && !rep.adapted, "no learning outside the region: {rep:?}");
+            assert_eq!(ctrl.operators().0, &learnt[..]);
+            ctrl.reset(false);
+            (after_good, learnt, ctrl.operators().0.to_vec(), ctrl.checkpoint_restores())
+        };
+        let (good, learnt, next, restores) = with(true);
+        assert_ne!(good, learnt, "the faulty episode must move the operators");
+        assert_eq!(next, good, "the next episode starts from the last good operators");
+        assert_eq!(restores, 1);
+        let (_, learnt, next, restores) = with(false);
+        assert_eq!(next, learnt, "without the checkpoint everything carries over");
+        assert_eq!(restores, 0);
+        // a region of the wrong length, or upside down, is refused
+        let spec = controller(false).spec().clone();
+        for (lo, hi) in [(vec![-1.0], vec![1.0]), (vec![1.0, 1.0], vec![-1.0, -1.0]), (vec![], vec![1.0, 1.0])] {
+            let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
+            (cfg.options.region_low, cfg.options.region_high) = (lo.clone(), hi.clone());
+            assert!(cfg.validate(&spec).is_err() && Controller::new(exact_model(), spec.clone(), cfg).is_err(), "{lo:?} {hi:?}");
+        }
     }
 
     #[test]

@@ -124,3 +124,149 @@ impl Guard {
         }
     }
 }
+
+/// What the episode guard counts as regulated: an episode whose final error (the
+/// exponential average below) exceeds this factor × its first step's error, and the floor,
+/// ended farther from the set point than it started.
+const ENDED_WORSE: f64 = 2.0;
+/// The floor of that test, × Σw, in normalized units (the training data's standard
+/// deviations): an RMS deviation of 0.1 σ on every weighted state is "at the set point"
+/// whatever the first step was, so an episode started at the set point with measurement
+/// noise is not called a failure.
+const AT_SET_POINT: f64 = 1e-2;
+/// Time constant (steps) of the final error's average.
+const END_WINDOW: f64 = 20.0;
+
+/// The episode guard behind the carry-over checkpoint (`checkpoint`, `region_low`,
+/// `region_high`, `region_margin`). The one-step [`Guard`] cannot see a failure that builds
+/// over many steps: a pendulum that falls from a start the torque bound cannot recover
+/// feeds the law samples far from where the model was fitted, the operators learn that
+/// regime, carry over, and the next, easy start falls too. This guard
+/// - stops learning while the measured state lies outside the fitted region (widened by
+///   `region_margin` × its span on each side; no region given: everywhere inside), and
+/// - judges each episode when the next one starts: one that left the region, made the
+///   one-step guard fall back, or ended farther from the set point than it started
+///   (`ENDED_WORSE`, `AT_SET_POINT`) was not a good one, and the controller hands the next
+///   episode the operators of the last good episode instead (`Controller::reset`).
+///
+/// Per step: n comparisons and one weighted norm, no allocation.
+#[derive(Clone, Debug)]
+pub(crate) struct EpisodeGuard {
+    checkpoint: bool,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    w: Vec<f64>,
+    floor: f64,
+    beta: f64,
+    left_region: bool,
+    fell_back: bool,
+    err_start: f64,
+    err_end: f64,
+    steps: u32,
+    restores: u64,
+}
+
+/// The episode guard's options in range: the region's two bounds both empty or both n
+/// finite values with low ≤ high, the margin finite and ≥ 0.
+pub(crate) fn validate_region(o: &ControllerOptions, n: usize) -> Result<()> {
+    let bad = |reason: String| MakoError::InvalidConfig { what: "options region_low / region_high".into(), reason };
+    match (o.region_low.len(), o.region_high.len()) {
+        (0, 0) => {}
+        (a, b) if a == n && b == n => {
+            if let Some(i) = (0..n).find(|&i| !(o.region_low[i].is_finite() && o.region_high[i].is_finite())) {
+                return Err(bad(format!("region_low[{i}] = {}, region_high[{i}] = {} must be finite", o.region_low[i], o.region_high[i])));
+            }
+            if let Some(i) = (0..n).find(|&i| o.region_low[i] > o.region_high[i]) {
+                return Err(bad(format!("region_low[{i}] = {} must be <= region_high[{i}] = {}", o.region_low[i], o.region_high[i])));
+            }
+        }
+        (a, b) => return Err(bad(format!("give both or neither, n = {n} values each; got {a} and {b}"))),
+    }
+    if !(o.region_margin.is_finite() && o.region_margin >= 0.0) {
+        return Err(MakoError::InvalidParameter {
+            name: "region_margin".into(),
+            value: o.region_margin,
+            reason: "must be finite and >= 0".into(),
+        });
+    }
+    Ok(())
+}
+
+impl EpisodeGuard {
+    /// The episode guard of a controller with these options (`adaptive`: its law adapts)
+    /// and n states; `w` the state weights of the set-point test (q, or 1 where q = 0).
+    pub(crate) fn new(o: &ControllerOptions, adaptive: bool, n: usize) -> Self {
+        let (lo, hi) = if o.region_low.len() == n && o.region_high.len() == n {
+            (0..n)
+                .map(|i| {
+                    let pad = o.region_margin * (o.region_high[i] - o.region_low[i]);
+                    (o.region_low[i] - pad, o.region_high[i] + pad)
+                })
+                .unzip()
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        let w = if o.q.iter().any(|&q| q > 0.0) { o.q.clone() } else { vec![1.0; n] };
+        EpisodeGuard {
+            checkpoint: o.checkpoint && adaptive,
+            lo,
+            hi,
+            floor: AT_SET_POINT * w.iter().sum::<f64>(),
+            w,
+            beta: 1.0 - 1.0 / END_WINDOW,
+            left_region: false,
+            fell_back: false,
+            err_start: 0.0,
+            err_end: 0.0,
+            steps: 0,
+            restores: 0,
+        }
+    }
+
+    /// Whether episodes are judged and bad ones rolled back (`checkpoint`, an adaptive law).
+    pub(crate) fn checkpoint(&self) -> bool {
+        self.checkpoint
+    }
+
+    /// Fold in one measured state (physical `x`, normalized `xbar`, set point `r_bar`);
+    /// true when the law may learn from it (inside the widened region, or no region).
+    pub(crate) fn observe(&mut self, x: &[f64], xbar: &[f64], r_bar: &[f64]) -> bool {
+        let inside = self.lo.iter().zip(&self.hi).zip(x).all(|((lo, hi), v)| *lo <= *v && *v <= *hi);
+        self.left_region |= !inside;
+        let e: f64 = self.w.iter().zip(xbar.iter().zip(r_bar)).map(|(w, (x, r))| w * (x - r).powi(2)).sum();
+        if e.is_finite() {
+            if self.steps == 0 {
+                (self.err_start, self.err_end) = (e, e);
+            } else {
+                self.err_end = self.beta * self.err_end + (1.0 - self.beta) * e;
+            }
+            self.steps += 1;
+        } else {
+            self.left_region = true;
+        }
+        inside
+    }
+
+    /// The one-step guard fell back during this episode.
+    pub(crate) fn note_fallback(&mut self) {
+        self.fell_back = true;
+    }
+
+    /// The episode so far was a good one to carry over (no evidence yet: good).
+    pub(crate) fn episode_good(&self) -> bool {
+        self.steps == 0
+            || !(self.left_region || self.fell_back || self.err_end > ENDED_WORSE * self.err_start + self.floor)
+    }
+
+    /// An episode starts: forget the last one's evidence (after [`Self::episode_good`]).
+    pub(crate) fn restart(&mut self, restored: bool) {
+        (self.left_region, self.fell_back, self.steps) = (false, false, 0);
+        (self.err_start, self.err_end) = (0.0, 0.0);
+        self.restores += restored as u64;
+    }
+
+    /// How many episodes were rolled back to the last good operators.
+    pub(crate) fn restores(&self) -> u64 {
+        self.restores
+    }
+}

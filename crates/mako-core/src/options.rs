@@ -211,6 +211,20 @@ options! {
     /// The shipped reactor sets it (`System::control_spec`); the evaluation's cost is the
     /// plant's either way (docs/studies/adaptation_law.md).
     rls_q: Vec<f64> = Vec::new(),
+    /// The carry-over checkpoint (`guard::EpisodeGuard`): at `reset`, an episode that left
+    /// the fitted region (`region_low`/`region_high`), set off the guard or ended farther
+    /// from the set point than it started hands the next episode the operators of the last
+    /// good episode, not its own. Off by default (the paper's evaluation carries everything
+    /// over); the recommended controller turns it on (docs/adaptation.md).
+    checkpoint: bool = false,
+    /// The state region the model was fitted on, physical units, n values each (empty: no
+    /// region). The law learns only while the measured state lies inside it, widened by
+    /// `region_margin` × its span on each side. `mako_rs` fills it from the model file's
+    /// `data_range` when `checkpoint` is on and no region is given.
+    region_low: Vec<f64> = Vec::new(),
+    region_high: Vec<f64> = Vec::new(),
+    /// ≥ 0: how far past the fitted region (a fraction of its span) the law still learns.
+    region_margin: f64 = 0.1,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).

@@ -101,6 +101,7 @@ pub fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, 
     d.set_item("lambda", r.adapt.lambda)?;
     d.set_item("guard_reset", r.guard_reset)?;
     d.set_item("guard_ratio", r.guard_ratio)?;
+    d.set_item("outside_region", r.outside_region)?;
     d.set_item("t_encode", r.t_encode)?;
     d.set_item("t_adapt", r.t_adapt)?;
     d.set_item("t_build", r.t_build)?;
@@ -146,6 +147,12 @@ impl PyController {
         let mut u = vec![0.0; self.inner.model().m];
         self.inner.step(&vec1(&x), &mut u)?;
         Ok(out1(py, u))
+    }
+
+    /// How many episodes the carry-over checkpoint rolled back to the last good operators.
+    #[getter]
+    fn checkpoint_restores(&self) -> u64 {
+        self.inner.checkpoint_restores()
     }
 
     #[getter]

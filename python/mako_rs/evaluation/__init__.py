@@ -46,6 +46,7 @@ from mako_rs.evaluation.methods import (
     DEFAULT_METHODS,
     METHOD_LABELS,
     METHODS,
+    RECOMMENDED,
     _baseline,  # noqa: F401
     _policy_factory,  # noqa: F401
     method_label,
@@ -76,6 +77,7 @@ __all__ = [
     "METHODS",
     "METHOD_LABELS",
     "PLANT_OPTIONS",
+    "RECOMMENDED",
     "REGULATION_THRESHOLD",
     "STEP_REPORT_BYTES",
     "EvalConfig",

@@ -19,7 +19,13 @@ METHODS: dict[str, tuple[str, str]] = {
     # recursive least squares on the state-inclusive lifted model (mako_rs.lifted): needs a
     # model file with lifted operators
     "mako_rls": ("mako", "rls"),
+    # the recommended controller: the law and options chosen for the model file in closed
+    # loop (mako tune; docs/adaptation.md), else the documented default (_control.default_choice)
+    "mako_auto": ("mako", "auto"),
 }
+
+# the one MAKO controller to run: what the README, the demo and `mako eval` lead with
+RECOMMENDED = "mako_auto"
 
 
 
@@ -28,7 +34,7 @@ DEFAULT_METHODS = ("mako", "mako_robust", "mako_frozen", "desko")
 
 
 
-METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen", "mako_rls": "MAKO-RLS",
+METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen", "mako_rls": "MAKO-RLS", "mako_auto": "MAKO-auto",
                  "desko": "DeSKO-style", "nmpc_oracle": "NMPC-oracle", "nmpc_nominal": "NMPC-nominal",
                  "nmpc_oracle_h64": "NMPC-oracle-H64", "nmpc_adaptive": "NMPC-adaptive",
                  "edmdc_rls": "EDMDc-RLS"}

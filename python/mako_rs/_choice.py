@@ -1,0 +1,198 @@
+"""The recommended controller: a model's adaptation law and its options, chosen in closed loop.
+
+No law is right on every plant (docs/studies/adaptation_law.md): the least-squares law on the
+lifted model wins on the GRN and the reactor, the paper's robust law on some plants of the
+family, and on others adaptation is best left off. :func:`choose_controller` (``mako tune``,
+``tune_adaptation(law="auto")``) runs every candidate law with its options — none
+(MAKO-frozen, the reference), the robust law over α and κ, and ``rls`` over its prior
+strength, each with the carry-over checkpoint — against MAKO-frozen on the same seeded
+episodes: clean, under measurement noise and after a parameter step, from every start
+protocol the plant has, over several carried-over episodes per setting. A candidate is
+eligible when it is nowhere worse than frozen by more than the tolerance and collapses no
+more often; the choice is the eligible candidate with the lowest score (the geometric mean
+over the scenarios of each scenario's geometric-mean ratio to frozen), ties (within 0.5 %)
+to the earlier candidate in the list (none, then robust, then rls). ``none`` is always
+eligible, so a model where adaptation hurts everywhere is given no adaptation.
+
+The choice goes into the model file (``controller_choice`` metadata, with its score table);
+``Controller(model)`` and the method ``mako_auto`` (``RECOMMENDED``) use it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mako_rs._model import CHOICE_KEY, CHOICE_OPTIONS, KoopmanModel
+from mako_rs._plant import System
+from mako_rs.evaluation import METHODS, EvalConfig, EvaluationInterrupted, collapsed, evaluate_many
+from mako_rs.exceptions import ConfigError
+
+SCENARIOS = ("clean", "measurement_noise", "param_step")
+SIGMA = 0.05  # measurement noise, a fraction of each state's scale (docs/scenarios.md)
+CHOICE_ALPHAS = (1.1, 1.5, 1.9)
+CHOICE_INPUT_WEIGHTS = (1.0, 0.3)
+CHOICE_PRIOR_SAMPLES = (300.0, 100.0, 30.0)
+TIE = 0.005
+
+
+def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("none", "robust", "rls"),
+                      alphas: Sequence[float] = CHOICE_ALPHAS,
+                      input_weights: Sequence[float] = CHOICE_INPUT_WEIGHTS,
+                      prior_samples: Sequence[float] = CHOICE_PRIOR_SAMPLES) -> tuple[list[dict[str, Any]], list[str]]:
+    """The candidates of ``laws`` in their tie order, and the laws that could not be judged
+    (``rls`` without a lifted model in the file). The robust law's α include the spec's own."""
+    cands: list[dict[str, Any]] = []
+    not_judged: list[str] = []
+    for law in laws:
+        if law == "none":
+            cands.append({"adaptation": "none"})
+        elif law in ("robust", "nominal"):
+            al = sorted({float(a) for a in alphas} | {float(spec.alpha)}, reverse=True)  # the smaller step first
+            cands += [{"adaptation": law, "alpha": a, "input_weight": float(k), "terminal": spec.terminal,
+                       "checkpoint": True} for k in input_weights for a in al]
+        elif law == "rls":
+            if model.lifted_operators() is None:
+                not_judged.append("rls (the file has no lifted model: mako lift MODEL --data DATASET)")
+                continue
+            cands += [{"adaptation": "rls", "prior_samples": float(n0), "checkpoint": True} for n0 in prior_samples]
+        else:
+            raise ConfigError(f"laws: unknown law {law!r}; valid: none, robust, nominal, rls")
+    return cands, not_judged
+
+
+def _mirror(s: tuple[float, ...], lo: np.ndarray, hi: np.ndarray) -> list[float]:
+    """The parameter-step target of setting ``s``: mirrored through the middle of the box."""
+    m = lo + hi - np.asarray(s)
+    return (hi if np.allclose(m, s) else m).tolist()
+
+
+def _scenario(name: str, s: tuple[float, ...], lo: np.ndarray, hi: np.ndarray) -> Any:
+    if name == "clean":
+        return None
+    if name == "measurement_noise":
+        return {"name": "measurement_noise", "sigma": SIGMA}
+    if name == "param_step":
+        return {"name": "param_step", "to": _mirror(s, lo, hi), "at": 0.5}
+    raise ConfigError(f"scenarios: unknown scenario {name!r}; valid: {', '.join(SCENARIOS)}")
+
+
+def _method(options: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    law = options.get("adaptation", "none")
+    name = next(n for n, (kind, lw) in METHODS.items() if kind == "mako" and lw == law)
+    return name, {k: v for k, v in options.items() if k != "adaptation"}
+
+
+def _gmean(v: Sequence[float]) -> float:
+    return float(math.exp(np.mean(np.log(np.maximum(np.asarray(v, dtype=float), 1e-300)))))
+
+
+def choose_controller(model: KoopmanModel, system: str | System, settings: list[tuple[float, ...]],
+                      resets: list[Any] | None, *, candidates: list[dict[str, Any]], not_judged: list[str],
+                      scenarios: Sequence[str] = SCENARIOS, episodes: int = 3, steps: int | None = None,
+                      seed: int = 1, tolerance: float = 0.02, threshold: float | None = None,
+                      progress: bool = True) -> dict[str, Any]:
+    """Score ``candidates`` against MAKO-frozen and choose (module docs); returns the record
+    (``chosen``, ``eligible``, ``rule``, ``table``, ...). ``system``: a shipped plant's name
+    or a :class:`System` (``resets``: its start protocols, every one scored)."""
+    for c in candidates:
+        bad = sorted(set(c) - {"adaptation", *CHOICE_OPTIONS})
+        if bad or c.get("adaptation") not in ("none", "robust", "nominal", "rls"):
+            raise ConfigError(f"candidate {c!r}: needs 'adaptation' (none, robust, nominal, rls) and options among "
+                              f"{', '.join(CHOICE_OPTIONS)}")
+    tasks = np.asarray(model.metadata.get("task_params") or settings, dtype=float)
+    box = np.asarray(settings, dtype=float) if tasks.ndim != 2 or tasks.shape[1] != len(settings[0]) else tasks
+    lo, hi = box.min(axis=0), box.max(axis=0)
+    shipped = isinstance(system, str)
+    name = system if isinstance(system, str) else system.name
+    protocols: list[Any] = [system] if shipped else [
+        system if r is system.reset else system.replace(reset=r) for r in (resets or [system.reset])]  # type: ignore[union-attr]
+    runs = [{}] + [c for c in candidates if c.get("adaptation") != "none"]  # {}: the frozen reference
+    cells = [(sc, pi, s) for sc in scenarios for pi in range(len(protocols)) for s in settings]
+    cfgs = []
+    for opts in runs:
+        method, mopts = _method(opts)
+        cfgs += [EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), episodes=episodes, steps=steps,
+                            seed=seed, method_options={method: mopts} if mopts else {},
+                            scenario=_scenario(sc, s, lo, hi)) for sc, pi, s in cells]
+    t0 = time.perf_counter()
+    try:
+        evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [model]} for _ in cfgs])
+    except EvaluationInterrupted:
+        raise KeyboardInterrupt from None
+
+    def cell(ev: dict[str, Any]) -> tuple[float, int]:
+        ((eps,),) = ev["results"].values()
+        return float(np.median([e["total_cost"] for e in eps])), int(sum(collapsed(name, e, threshold) for e in eps))
+
+    scored = [[cell(ev) for ev in evs[i * len(cells):(i + 1) * len(cells)]] for i in range(len(runs))]
+    ref = scored[0]
+    ref_col = sum(c for _, c in ref)
+    rows = []
+    for cand in candidates:
+        res = ref if cand.get("adaptation") == "none" else scored[runs.index(cand)]
+        per: dict[str, list[float]] = {sc: [] for sc in scenarios}
+        for (sc, _, _), (cost, _), (fcost, _) in zip(cells, res, ref):
+            floor = 1e-9 * max(max(c for c, _ in ref), 1e-300)
+            per[sc].append((cost + floor) / (fcost + floor))
+        ratios = [r for sc in scenarios for r in per[sc]]
+        col = sum(c for _, c in res)
+        rows.append({"candidate": dict(cand), "median_cost": [c for c, _ in res], "ratios": ratios,
+                     "scenario_gmean": {sc: _gmean(per[sc]) for sc in scenarios},
+                     "scenario_max": {sc: float(max(per[sc])) for sc in scenarios},
+                     "score": _gmean([_gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(ratios)),
+                     "collapsed": col, "reference_collapsed": ref_col,
+                     "eligible": bool(max(ratios) <= 1.0 + tolerance and col <= ref_col)})
+    ok = [r for r in rows if r["eligible"]]
+    if ok:
+        best = min(r["score"] for r in ok)
+        chosen = next(r for r in ok if r["score"] <= best * (1.0 + TIE))
+    else:  # only when "none" was not a candidate
+        chosen = min(rows, key=lambda r: (r["ratio_max"], r["score"]))
+    return {
+        "version": 2, "method": "closed_loop", "reference": "mako_frozen",
+        "rule": (f"eligible: median cost <= (1 + {tolerance}) x MAKO-frozen's at every setting, scenario and start "
+                 "protocol, and no more collapsed episodes; chosen: the lowest score (geometric mean over the "
+                 "scenarios of each one's geometric-mean ratio), ties within 0.5 % to the earlier candidate "
+                 "(none, then robust from the larger alpha, then rls from the larger prior_samples)"),
+        "chosen": dict(chosen["candidate"]), "eligible": bool(ok), "score": chosen["score"],
+        "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,
+        "settings": [list(s) for s in settings], "episodes": episodes, "steps": steps, "seed": seed,
+        "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": [c for c, _ in ref],
+        "reference_collapsed": ref_col, "table": rows, "seconds": time.perf_counter() - t0,
+    }
+
+
+def write_choice(path: Any, record: dict[str, Any] | None) -> None:
+    """Set (or with None remove) the ``controller_choice`` metadata of a model file in place
+    (only the header is rewritten, atomically)."""
+    from mako_rs.tuning import rewrite_metadata  # the header writer lives with the tuning
+
+    def update(meta: dict[str, str]) -> None:
+        if record is None:
+            meta.pop(CHOICE_KEY, None)
+        else:
+            meta[CHOICE_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
+
+    rewrite_metadata(path, update)
+
+
+def format_choice_table(record: dict[str, Any]) -> str:
+    """The choice's score table as markdown (chosen row marked)."""
+    scen = record.get("scenarios", list(SCENARIOS))
+    head = " | ".join(f"{s} (geo / worst)" for s in scen)
+    lines = [f"| law | options | {head} | score | collapsed | eligible |", "|---" * (len(scen) + 5) + "|"]
+    for r in record["table"]:
+        c = dict(r["candidate"])
+        law = c.pop("adaptation")
+        opts = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in c.items()) or "-"
+        cells = " | ".join(f"{r['scenario_gmean'][s]:.3f} / {r['scenario_max'][s]:.3f}" for s in scen)
+        mark = " **chosen**" if r["candidate"] == record.get("chosen") else ""
+        lines.append(f"| {law} | {opts} | {cells} | {r['score']:.3f} | {r['collapsed']} (frozen "
+                     f"{r['reference_collapsed']}) | {'yes' if r['eligible'] else 'no'}{mark} |")
+    return "\n".join(lines)
