@@ -27,7 +27,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("closed loop", ("mako_rs._loop",)),
     ("data", ("mako_rs._dataset", "mako_rs._collect", "mako_rs._replay", "mako_rs.lifted")),
     ("evaluation", ("mako_rs.evaluation",)),
-    ("tuning and report", ("mako_rs.tuning", "mako_rs.plotting", "mako_rs.report")),
+    ("tuning and report", ("mako_rs._choice", "mako_rs.tuning", "mako_rs.plotting", "mako_rs.report")),
     ("sweep and baselines", ("mako_rs.sweep", "mako_rs.baselines")),
     ("CLI and the package's face", ("mako_rs.cli", "mako_rs._cli_args", "mako_rs.__main__", "mako_rs")),
 ]

@@ -17,6 +17,7 @@ from mako_rs._control import (
     controller_config,
     controller_option_defaults,
     controller_options,
+    default_choice,
     solve_mpc,
 )
 from mako_rs._core import __version__
@@ -42,6 +43,7 @@ __all__ = [
     "collect_dataset",
     "collect_from_env",
     "controller_config",
+    "default_choice",
     "controller_option_defaults",
     "controller_options",
     "exceptions",

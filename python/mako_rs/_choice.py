@@ -7,12 +7,17 @@ family, and on others adaptation is best left off. :func:`choose_controller` (``
 (MAKO-frozen, the reference), the robust law over α and κ, and ``rls`` over its prior
 strength, each with the carry-over checkpoint — against MAKO-frozen on the same seeded
 episodes: clean, under measurement noise and after a parameter step, from every start
-protocol the plant has, over several carried-over episodes per setting. A candidate is
-eligible when it is nowhere worse than frozen by more than the tolerance and collapses no
-more often; the choice is the eligible candidate with the lowest score (the geometric mean
-over the scenarios of each scenario's geometric-mean ratio to frozen), ties (within 0.5 %)
-to the earlier candidate in the list (none, then robust, then rls). ``none`` is always
-eligible, so a model where adaptation hurts everywhere is given no adaptation.
+protocol the plant has, over several carried-over episodes per setting. Each candidate's
+score is the geometric mean over the scenarios of each scenario's geometric-mean ratio to
+frozen. A candidate is *eligible* when it collapses no more often than frozen and is nowhere
+worse than ``WORST`` (1.5) × frozen, and *safe* when it is also nowhere worse than
+``1 + tolerance`` (1.05) × frozen. The choice is the safe candidate with the lowest score,
+unless an eligible one scores at most ``GAIN`` (0.5) × that: then the eligible one with the
+lowest score. Ties (within 0.5 %) go to the earlier candidate in the list (none, then robust
+from the larger α, then rls from the larger prior). ``none`` is always safe, so a model where
+adaptation hurts everywhere is given no adaptation. Why the second tier: on the reactor
+every adaptive candidate loses 10-20 % to frozen at one of the nine tuning settings of three
+short episodes while costing a fifth of frozen overall (docs/studies/adaptation_law.md).
 
 The choice goes into the model file (``controller_choice`` metadata, with its score table);
 ``Controller(model)`` and the method ``mako_auto`` (``RECOMMENDED``) use it.
@@ -35,10 +40,16 @@ from mako_rs.exceptions import ConfigError
 
 SCENARIOS = ("clean", "measurement_noise", "param_step")
 SIGMA = 0.05  # measurement noise, a fraction of each state's scale (docs/scenarios.md)
-CHOICE_ALPHAS = (1.1, 1.5, 1.9)
+CHOICE_ALPHAS = (1.5, 1.9)
 CHOICE_INPUT_WEIGHTS = (1.0, 0.3)
-CHOICE_PRIOR_SAMPLES = (300.0, 100.0, 30.0)
+CHOICE_PRIOR_SAMPLES = (300.0, 100.0)
 TIE = 0.005
+# The rule's bounds (module docs): "safe" is nowhere worse than frozen by more than TOLERANCE;
+# a candidate worse than WORST x frozen anywhere, or collapsing more often, is never chosen;
+# one that is not safe is chosen only when its score is at most GAIN x the best safe one's.
+TOLERANCE = 0.05
+WORST = 1.5
+GAIN = 0.5
 
 
 def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("none", "robust", "rls"),
@@ -95,7 +106,7 @@ def _gmean(v: Sequence[float]) -> float:
 def choose_controller(model: KoopmanModel, system: str | System, settings: list[tuple[float, ...]],
                       resets: list[Any] | None, *, candidates: list[dict[str, Any]], not_judged: list[str],
                       scenarios: Sequence[str] = SCENARIOS, episodes: int = 3, steps: int | None = None,
-                      seed: int = 1, tolerance: float = 0.02, threshold: float | None = None,
+                      seed: int = 1, tolerance: float = TOLERANCE, threshold: float | None = None,
                       progress: bool = True) -> dict[str, Any]:
     """Score ``candidates`` against MAKO-frozen and choose (module docs); returns the record
     (``chosen``, ``eligible``, ``rule``, ``table``, ...). ``system``: a shipped plant's name
@@ -118,7 +129,7 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     for opts in runs:
         method, mopts = _method(opts)
         cfgs += [EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), episodes=episodes, steps=steps,
-                            seed=seed, method_options={method: mopts} if mopts else {},
+                            seed=seed, method_options={method: mopts} if mopts else {}, models={"mako": str(model.path)},
                             scenario=_scenario(sc, s, lo, hi)) for sc, pi, s in cells]
     t0 = time.perf_counter()
     try:
@@ -147,20 +158,28 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                      "scenario_max": {sc: float(max(per[sc])) for sc in scenarios},
                      "score": _gmean([_gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(ratios)),
                      "collapsed": col, "reference_collapsed": ref_col,
-                     "eligible": bool(max(ratios) <= 1.0 + tolerance and col <= ref_col)})
-    ok = [r for r in rows if r["eligible"]]
-    if ok:
-        best = min(r["score"] for r in ok)
-        chosen = next(r for r in ok if r["score"] <= best * (1.0 + TIE))
+                     "eligible": bool(max(ratios) <= WORST and col <= ref_col),
+                     "safe": bool(max(ratios) <= 1.0 + tolerance and col <= ref_col)})
+    first = lambda rs: next(r for r in rs if r["score"] <= min(x["score"] for x in rs) * (1.0 + TIE))
+    ok, safe = [r for r in rows if r["eligible"]], [r for r in rows if r["safe"]]
+    if safe:
+        chosen = first(safe)
+        if ok and first(ok)["score"] <= GAIN * chosen["score"]:
+            chosen = first(ok)
+    elif ok:
+        chosen = first(ok)
     else:  # only when "none" was not a candidate
         chosen = min(rows, key=lambda r: (r["ratio_max"], r["score"]))
     return {
         "version": 2, "method": "closed_loop", "reference": "mako_frozen",
-        "rule": (f"eligible: median cost <= (1 + {tolerance}) x MAKO-frozen's at every setting, scenario and start "
-                 "protocol, and no more collapsed episodes; chosen: the lowest score (geometric mean over the "
-                 "scenarios of each one's geometric-mean ratio), ties within 0.5 % to the earlier candidate "
-                 "(none, then robust from the larger alpha, then rls from the larger prior_samples)"),
-        "chosen": dict(chosen["candidate"]), "eligible": bool(ok), "score": chosen["score"],
+        "rule": (f"score: the geometric mean over the scenarios of each one's geometric-mean ratio to MAKO-frozen; "
+                 f"eligible: no more collapsed episodes and median cost <= {WORST} x frozen's at every setting, "
+                 f"scenario and start protocol; safe: also <= (1 + {tolerance}) x; chosen: the safe candidate with "
+                 f"the lowest score, unless an eligible one scores <= {GAIN} x that (then the lowest eligible); "
+                 "ties within 0.5 % to the earlier candidate (none, then robust from the larger alpha, then rls "
+                 "from the larger prior_samples)"),
+        "chosen": dict(chosen["candidate"]), "eligible": bool(chosen["eligible"]), "safe": bool(chosen["safe"]),
+        "score": chosen["score"],
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,
         "settings": [list(s) for s in settings], "episodes": episodes, "steps": steps, "seed": seed,
         "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": [c for c, _ in ref],
@@ -186,7 +205,7 @@ def format_choice_table(record: dict[str, Any]) -> str:
     """The choice's score table as markdown (chosen row marked)."""
     scen = record.get("scenarios", list(SCENARIOS))
     head = " | ".join(f"{s} (geo / worst)" for s in scen)
-    lines = [f"| law | options | {head} | score | collapsed | eligible |", "|---" * (len(scen) + 5) + "|"]
+    lines = [f"| law | options | {head} | score | collapsed | eligible (safe) |", "|---" * (len(scen) + 5) + "|"]
     for r in record["table"]:
         c = dict(r["candidate"])
         law = c.pop("adaptation")
@@ -194,5 +213,6 @@ def format_choice_table(record: dict[str, Any]) -> str:
         cells = " | ".join(f"{r['scenario_gmean'][s]:.3f} / {r['scenario_max'][s]:.3f}" for s in scen)
         mark = " **chosen**" if r["candidate"] == record.get("chosen") else ""
         lines.append(f"| {law} | {opts} | {cells} | {r['score']:.3f} | {r['collapsed']} (frozen "
-                     f"{r['reference_collapsed']}) | {'yes' if r['eligible'] else 'no'}{mark} |")
+                     f"{r['reference_collapsed']}) | {'yes' if r['eligible'] else 'no'}"
+                     f"{' (safe)' if r.get('safe') else ''}{mark} |")
     return "\n".join(lines)

@@ -91,6 +91,8 @@ class SystemSpec:
     region_low: Any = None
     region_high: Any = None
     region_margin: float | None = None
+    # the excitation for identification (crates/mako-core/src/excite.rs)
+    excitation: float | None = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -116,7 +118,7 @@ class SystemSpec:
                 raw[key] = [str(s) for s in raw[key]]
         for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
                     "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge", "covariance_reset",
-                    "leakage", "region_margin"):
+                    "leakage", "region_margin", "excitation"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs._choice import SCENARIOS, choice_candidates, choose_controller, format_choice_table, write_choice
+from mako_rs._choice import TOLERANCE as CHOICE_TOLERANCE
 from mako_rs._control import resolve_spec
 from mako_rs._diagnose import CollapseWarning, user_stacklevel
 from mako_rs._model import (  # the tuning record's names live with the model file; re-exported here
@@ -200,7 +201,7 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
                     reset: Callable[..., Any] | Sequence[Callable[..., Any]] | None = None, *,
                     settings: Any = None, candidates: list[dict[str, Any]] | None = None, law: str = "auto",
                     episodes: int | None = None, steps: int | None = None, cost: Any = None, done: Any = None,
-                    regulation_threshold: float | None = None, seed: int = 1, tolerance: float = TOLERANCE,
+                    regulation_threshold: float | None = None, seed: int = 1, tolerance: float | None = None,
                     write: bool = True, progress: bool = True, laws: Sequence[str] = ("none", "robust", "rls"),
                     scenarios: Sequence[str] = SCENARIOS) -> dict[str, Any]:
     """Choose ``model``'s controller in closed loop: with ``law="auto"`` (default) the law
@@ -245,6 +246,8 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
         raise ConfigError(f"law must be 'auto', 'robust' or 'nominal', got {law!r}")
     if episodes is None:
         episodes = 3 if law == "auto" else 2
+    if tolerance is None:  # a choice's "safe" bar (mako_rs._choice), the paper's law's eligibility
+        tolerance = CHOICE_TOLERANCE if law == "auto" else TOLERANCE
 
     plant: System | None = None
     if isinstance(system, str) and (":" in system or system.endswith(".py")):

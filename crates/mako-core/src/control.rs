@@ -13,6 +13,7 @@ pub use crate::adapt::Adaptation;
 use crate::adapt::{AdaptInfo, Adapter};
 use crate::dims::Dims;
 use crate::error::{check_vec, MakoError, Result};
+use crate::excite::{self, Dither};
 use crate::guard::{self, EpisodeGuard, Guard};
 use crate::model::{EncoderScratch, KoopmanModel};
 use crate::mpc::{Mpc, MpcInfo};
@@ -128,6 +129,7 @@ impl ControllerConfig {
         }
         guard::validate_options(&self.options)?;
         guard::validate_region(&self.options, spec.n)?;
+        excite::validate(self.options.excitation)?;
         self.options.mpc_config(spec.u_low.clone(), spec.u_high.clone()).validate(spec.n, spec.m)
     }
 }
@@ -147,6 +149,8 @@ pub struct StepReport {
     /// The measured state lay outside the fitted region (`region_low`/`region_high`): the
     /// law did not learn from this step.
     pub outside_region: bool,
+    /// The excitation moved an input held at a bound (`excite::Dither`).
+    pub dithered: bool,
     pub t_encode: f64,
     pub t_adapt: f64,
     pub t_build: f64,
@@ -164,6 +168,7 @@ pub struct Controller {
     mpc: Mpc,
     guard: Guard,
     episode: EpisodeGuard,
+    dither: Dither,
     /// The operators (and RLS covariance) of the last good episode (`checkpoint` on).
     saved: Option<Box<Estimator>>,
     scratch: EncoderScratch,
@@ -229,6 +234,9 @@ impl Controller {
         };
         guard::validate_options(&cfg.options)?;
         guard::validate_region(&cfg.options, n)?;
+        excite::validate(cfg.options.excitation)?;
+        let adaptive = cfg.adaptation != Adaptation::None;
+        let dither = Dither::new(if adaptive { cfg.options.excitation } else { 0.0 }, m);
         let episode = EpisodeGuard::new(&cfg.options, cfg.adaptation != Adaptation::None, n);
         let saved = episode.checkpoint().then(|| Box::new(adapter.clone()));
         let guard =
@@ -243,6 +251,7 @@ impl Controller {
             mpc,
             guard,
             episode,
+            dither,
             saved,
             a0,
             b0,
@@ -299,6 +308,7 @@ impl Controller {
         self.last = None;
         self.mpc.reset();
         self.guard.restart();
+        self.dither.restart();
         if let Some(u) = &self.ubar_ref {
             self.ubar_prev.copy_from_slice(u);
         }
@@ -379,6 +389,8 @@ impl Controller {
         for i in 0..m {
             self.ubar_prev[i] = self.plan[i].clamp(self.u_lo[i], self.u_hi[i]);
         }
+        // The applied input is what the law learns from next step: the dithered one.
+        let dithered = self.dither.enabled() && self.dither.apply(&mut self.ubar_prev, &self.u_lo, &self.u_hi);
         self.model.denormalize_u(&self.ubar_prev, u_out);
         // Denormalizing can leave the box by a rounding error (−5.6e-17 for a lower bound
         // of 0): the applied input is clipped to the physical box as well.
@@ -395,6 +407,7 @@ impl Controller {
             guard_reset,
             guard_ratio: if self.guard.enabled() { self.guard.ratio() } else { f64::NAN },
             outside_region: !inside,
+            dithered,
             t_encode: secs(t0, t1),
             t_adapt: secs(t1, t2),
             t_build: secs(t2, t3) + info.build_time,
@@ -569,6 +582,37 @@ mod tests {
             (cfg.options.region_low, cfg.options.region_high) = (lo.clone(), hi.clone());
             assert!(cfg.validate(&spec).is_err() && Controller::new(exact_model(), spec.clone(), cfg).is_err(), "{lo:?} {hi:?}");
         }
+    }
+
+    /// The excitation dithers only an input held at a bound, inward, by its amplitude × the
+    /// range, and never for a frozen model or with `excitation = 0`.
+    #[test]
+    fn excitation_moves_only_inputs_held_at_a_bound() {
+        let spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![50.0, 0.0], vec![1.0, 0.0], vec![0.01]).unwrap();
+        let run = |law: Adaptation, excitation: f64| {
+            let mut cfg = ControllerConfig::for_spec(&spec, law);
+            cfg.options.excitation = excitation;
+            let mut ctrl = Controller::new(exact_model(), spec.clone(), cfg).unwrap();
+            let (mut x, mut u, mut inputs) = (vec![0.0, 0.0], vec![0.0], Vec::new());
+            for _ in 0..60 {
+                let rep = ctrl.step(&x, &mut u).unwrap();
+                inputs.push((u[0], rep.dithered));
+                x = vec![A[0] * x[0] + A[1] * x[1] + B[0] * u[0], A[2] * x[0] + A[3] * x[1] + B[1] * u[0]];
+            }
+            inputs
+        };
+        // the set point is out of reach: the plan holds u at its upper bound
+        let plain = run(Adaptation::Robust, 0.0);
+        assert!(plain[5..].iter().all(|&(u, d)| u == 1.0 && !d), "{plain:?}");
+        let dithered = run(Adaptation::Robust, 0.1);
+        let moved: Vec<f64> = dithered.iter().filter(|(_, d)| *d).map(|(u, _)| *u).collect();
+        assert!(dithered[..=crate::excite::HOLD_STEPS as usize].iter().all(|(_, d)| !d), "dithered before the hold");
+        assert!(moved.len() > 10 && moved.len() < 45, "about half the held steps: {}", moved.len());
+        assert!(moved.iter().all(|&u| (u - 0.8).abs() < 1e-12), "inward by 0.1 x the range (2): {moved:?}");
+        assert!(run(Adaptation::None, 0.1).iter().all(|(_, d)| !d), "a frozen model is not probed");
+        let mut cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
+        cfg.options.excitation = 0.6;
+        assert!(cfg.validate(&spec).is_err());
     }
 
     #[test]

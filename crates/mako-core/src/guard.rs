@@ -254,8 +254,7 @@ impl EpisodeGuard {
 
     /// The episode so far was a good one to carry over (no evidence yet: good).
     pub(crate) fn episode_good(&self) -> bool {
-        self.steps == 0
-            || !(self.left_region || self.fell_back || self.err_end > ENDED_WORSE * self.err_start + self.floor)
+        self.steps == 0 || !(self.left_region || self.fell_back || self.err_end > ENDED_WORSE * self.err_start + self.floor)
     }
 
     /// An episode starts: forget the last one's evidence (after [`Self::episode_good`]).

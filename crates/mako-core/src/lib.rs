@@ -15,7 +15,8 @@
 //!    of the controller's options);
 //! 4. `options`, `system`, `model`: the one table of controller options, a plant as the
 //!    controller sees it, the Koopman model (with the spec it carries);
-//! 5. `guard`, `control`: the safeguard against harmful updates, the controller;
+//! 5. `guard`, `excite`, `control`: the safeguards against harmful updates, the excitation
+//!    for identification, the controller;
 //! 6. `replay`, `closed_loop`: the adaptation law along logged data, closed-loop runs.
 // Unsafe code is denied everywhere but in the one SIMD kernel (`linalg::simd`),
 // which allows it locally with the bounds it relies on asserted by its safe caller.
@@ -27,6 +28,7 @@ pub mod control;
 pub mod dataset;
 pub mod dims;
 pub mod error;
+mod excite;
 mod guard;
 pub mod linalg;
 pub mod model;

@@ -225,6 +225,10 @@ options! {
     region_high: Vec<f64> = Vec::new(),
     /// ≥ 0: how far past the fitted region (a fraction of its span) the law still learns.
     region_margin: f64 = 0.1,
+    /// ∈ [0, 0.5] (0 = off): a bounded dither on an input the plan has held at a bound, as
+    /// a fraction of the input's range (`excite::Dither`), so that the data keep information
+    /// along an input direction the loop no longer excites (identification after a jump).
+    excitation: f64 = 0.0,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).

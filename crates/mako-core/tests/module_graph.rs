@@ -9,7 +9,8 @@
 //!    of the controller's options);
 //! 4. `options`, `system`, `model`: the one table of controller options, a plant as the
 //!    controller sees it, the Koopman model (with the spec it carries);
-//! 5. `guard`, `control`: the safeguard against harmful updates, the controller;
+//! 5. `guard`, `excite`, `control`: the safeguards against harmful updates, the excitation
+//!    for identification, the controller;
 //! 6. `replay`, `closed_loop`: the adaptation law along logged data, closed-loop runs.
 //!
 //! Reads `src/**/*.rs`, takes every module-level dependency of a file (`use crate::a::…`,
@@ -33,7 +34,7 @@ const LAYERS: &[&[&str]] = &[
     &["plant", "scenario", "dataset"],
     &["adapt", "rls", "mpc"],
     &["options", "system", "model"],
-    &["guard", "control"],
+    &["guard", "excite", "control"],
     &["replay", "closed_loop"],
 ];
 

@@ -18,16 +18,22 @@ use common::allocs;
 #[test]
 fn control_step_allocates_nothing() {
     for law in [Adaptation::Robust, Adaptation::Rls] {
-        steps_allocate_nothing(law);
+        steps_allocate_nothing(law, false);
     }
+    // the recommended controller's parts: the checkpoint with its fitted region, the dither
+    steps_allocate_nothing(Adaptation::Rls, true);
 }
 
-fn steps_allocate_nothing(law: Adaptation) {
+fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/mako_rs/models");
     for (system, name) in [(System::Cartpole, "cartpole"), (System::Grn, "grn"), (System::ReactorSeparator, "reactor_separator")] {
         let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
         let (n, m) = (model.n, model.m);
-        let cfg = ControllerConfig::for_system(system, law);
+        let mut cfg = ControllerConfig::for_system(system, law);
+        if safeguards {
+            let (lo, hi): (Vec<f64>, Vec<f64>) = model.x_mean.iter().zip(&model.x_std).map(|(m, s)| (m - 2.0 * s, m + 2.0 * s)).unzip();
+            (cfg.options.checkpoint, cfg.options.region_low, cfg.options.region_high, cfg.options.excitation) = (true, lo, hi, 0.05);
+        }
         let mut ctrl = Controller::new(model, system.control_spec(), cfg).unwrap();
         let spec = system.info();
         let mut plant = Plant::new(system, Some(&spec.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
@@ -51,7 +57,7 @@ fn steps_allocate_nothing(law: Adaptation) {
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        eprintln!("{name} ({}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check", law.as_str());
+        eprintln!("{name} ({}{}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check", law.as_str(), if safeguards { ", checkpoint and dither" } else { "" });
         assert!(checked > 100, "{name}: only {checked} steps checked");
     }
 }

@@ -102,6 +102,7 @@ pub fn report_dict<'py>(py: Python<'py>, r: &StepReport) -> PyResult<Bound<'py, 
     d.set_item("guard_reset", r.guard_reset)?;
     d.set_item("guard_ratio", r.guard_ratio)?;
     d.set_item("outside_region", r.outside_region)?;
+    d.set_item("dithered", r.dithered)?;
     d.set_item("t_encode", r.t_encode)?;
     d.set_item("t_adapt", r.t_adapt)?;
     d.set_item("t_build", r.t_build)?;

@@ -1,0 +1,143 @@
+"""The recommended controller (``adaptation="auto"``, method ``mako_auto``): the law chosen per
+model file in closed loop, the documented default without a choice, and the carry-over
+checkpoint that keeps one unrecoverable episode from poisoning the next."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mako_rs as mk
+import numpy as np
+import pytest
+from mako_rs import tuning
+from mako_rs._choice import write_choice
+from mako_rs.evaluation import METHODS, RECOMMENDED
+from mako_rs.exceptions import ConfigError
+from model_factory import write_model
+
+DT, G = 0.05, 10.0
+PEND = mk.SystemSpec("pendulum", 2, 1, u_low=-2.0, u_high=2.0, x_ref=[0.0, 0.0], q=[1.0, 0.1], r=0.01)
+
+
+def pendulum(x, u, m=1.25, length=1.25):
+    """Gymnasium's Pendulum-v1 step (θ = 0 upright, torque bound 2, θ̇ clipped to ±8)."""
+    th, thd = x
+    thd = np.clip(thd + (3 * G / (2 * length) * np.sin(th) + 3.0 / (m * length**2) * float(np.clip(u[0], -2, 2))) * DT,
+                  -8, 8)
+    return np.array([th + thd * DT, thd])
+
+
+def pendulum_model(path: Path) -> mk.KoopmanModel:
+    """The nominal (m = l = 1) pendulum linearized at upright, ψ = identity, fitted on
+    |θ| ≤ 0.6 (its ``data_range``)."""
+    f0, eps = pendulum(np.zeros(2), [0.0], 1.0, 1.0), 1e-6
+    A = np.column_stack([(pendulum(eps * np.eye(2)[i], [0.0], 1.0, 1.0) - f0) / eps for i in range(2)])
+    B = ((pendulum(np.zeros(2), [eps], 1.0, 1.0) - f0) / eps)[:, None]
+    sx = np.array([0.3, 1.0])
+    An, Bn = np.diag(1 / sx) @ A @ np.diag(sx), np.diag(1 / sx) @ B
+    rng = {"x_min": [-0.6, -2.0], "x_max": [0.6, 2.0], "u_min": [-2.0], "u_max": [2.0]}
+    write_model(path, "pendulum", [(np.eye(2), np.zeros(2))], An[None], Bn[None], np.eye(2)[None], np.zeros(2), sx,
+                np.zeros(1), np.ones(1), metadata={"data_range": json.dumps(rng), "spec": PEND.to_json()})
+    return mk.KoopmanModel.load(path)
+
+
+def _episode(ctrl: mk.Controller, x0, steps: int = 200) -> np.ndarray:
+    ctrl.reset()
+    x = np.asarray(x0, dtype=float)
+    for _ in range(steps):
+        x = pendulum(x, ctrl.step(x))
+    return x
+
+
+def test_a_fall_does_not_make_the_next_feasible_start_fall(tmp_path):
+    """The poisoning sequence: a feasible start, one the torque bound cannot recover (the
+    pendulum falls), the same feasible start again. Carried over as the paper's evaluation
+    does, what the law learnt while falling makes the third episode fall too; the recommended
+    controller (the same law and options, recorded as the file's choice, with the checkpoint)
+    balances it, as a fresh controller does."""
+    model = pendulum_model(tmp_path / "pendulum_mako.safetensors")
+    tuned = {"adaptation": "robust", "alpha": 1.9, "input_weight": 0.3, "checkpoint": True}
+    write_choice(model.path, {"version": 2, "chosen": tuned})
+    model = mk.KoopmanModel.load(model.path)
+    easy, hard = [0.25, 0.3], [3.0, 0.0]
+    assert abs(_episode(mk.Controller(model), easy)[0]) < 1e-3  # a fresh controller balances it
+
+    plain = mk.Controller(model, adaptation="robust", alpha=1.9, input_weight=0.3)  # carry-over, no checkpoint
+    assert plain.config_dict()["checkpoint"] is False
+    assert abs(_episode(plain, easy)[0]) < 1e-3
+    assert abs(_episode(plain, hard)[0]) > 1.0  # the fall
+    assert abs(_episode(plain, easy)[0]) > 0.1, "the poisoning no longer reproduces: the test shows nothing"
+
+    ctrl = mk.Controller(model)  # the file's choice
+    cfg = ctrl.config_dict()
+    assert (cfg["adaptation"], cfg["alpha"], cfg["checkpoint"]) == ("robust", 1.9, True)
+    assert (cfg["region_low"], cfg["region_high"]) == ([-0.6, -2.0], [0.6, 2.0])  # from data_range
+    assert abs(_episode(ctrl, easy)[0]) < 1e-3
+    assert abs(_episode(ctrl, hard)[0]) > 1.0
+    assert abs(_episode(ctrl, easy)[0]) < 1e-3, "the fall poisoned the next episode"
+    assert ctrl._inner.checkpoint_restores >= 1
+
+
+def test_auto_uses_the_files_choice_else_the_documented_default(tmp_path):
+    assert RECOMMENDED in METHODS and METHODS[RECOMMENDED] == ("mako", "auto")
+    model = pendulum_model(tmp_path / "p.safetensors")
+    # no choice recorded, no lifted model: the robust law with the checkpoint
+    assert mk.default_choice(model) == {"adaptation": "robust", "checkpoint": True}
+    cfg = mk.Controller(model).config_dict()
+    assert (cfg["adaptation"], cfg["checkpoint"]) == ("robust", True)
+    # the shipped files carry a lifted model: without a recorded choice, rls
+    grn = mk.pretrained("grn")
+    assert mk.default_choice(grn) == {"adaptation": "rls", "checkpoint": True}
+    # an explicit law wins and takes no choice's options; explicit options win over the choice
+    write_choice(model.path, {"version": 2, "chosen": {"adaptation": "none"}})
+    model = mk.KoopmanModel.load(model.path)
+    assert mk.Controller(model).config_dict()["adaptation"] == "none"
+    assert mk.Controller(model, adaptation="robust").config_dict()["checkpoint"] is False
+    write_choice(model.path, {"version": 2, "chosen": {"adaptation": "robust", "alpha": 1.1, "checkpoint": True}})
+    model = mk.KoopmanModel.load(model.path)
+    assert mk.Controller(model, alpha=1.3).config_dict()["alpha"] == 1.3
+    # a harness run of the recommended method records the law it resolved to
+    assert mk.controller_config(PEND, "auto", model).to_dict()["adaptation"] == "robust"
+    with pytest.raises(ConfigError, match="per model"):
+        mk.controller_config(PEND, "auto")
+    # a record the engine cannot read is one clear error
+    write_choice(model.path, {"version": 2, "chosen": {"adaptation": "lms"}})
+    with pytest.raises(ConfigError, match="controller_choice"):
+        mk.Controller(mk.KoopmanModel.load(model.path))
+
+
+def _step(x, u, theta, rng):
+    return np.array([theta[0] * x[0] + theta[1] * np.clip(u[0], -1, 1) + 1e-4 * rng.standard_normal()])
+
+
+def _reset(theta, rng):
+    return rng.uniform(-0.5, 0.5, size=1)
+
+
+def test_the_tuner_chooses_the_law_reproducibly_and_records_it(tmp_path):
+    """tune_adaptation(law="auto") scores none / robust / rls against frozen under the three
+    scenarios; the choice is in the file, the same seed gives the same choice, and a
+    candidate without its law is refused."""
+    spec = mk.SystemSpec("scalar", 1, 1, u_low=-1.0, u_high=1.0, x_ref=[0.3], q=[1.0], r=0.01)
+    # the model's B is half the plant's: adapting helps
+    path = write_model(tmp_path / "s.safetensors", "scalar", [(np.eye(1), np.zeros(1))], np.array([[[0.9]]]),
+                       np.array([[[0.25]]]), np.array([[[1.0]]]), [0.0], [1.0], [0.0], [1.0],
+                       metadata={"spec": spec.to_json(), "task_params": json.dumps([[0.9, 0.5], [0.9, 0.5]])})
+    model = mk.KoopmanModel.load(path)
+    kw = dict(settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False)
+    rec = mk.tune_adaptation(model, spec, _step, _reset, **kw)
+    assert rec["version"] == 2 and rec["scenarios"] == ["clean", "measurement_noise", "param_step"]
+    laws = [r["candidate"]["adaptation"] for r in rec["table"]]
+    assert laws[0] == "none" and "robust" in laws and "rls" not in laws  # no lifted model
+    assert any("rls" in w for w in rec["not_judged"])
+    assert rec["table"][0]["score"] == 1.0 and rec["table"][0]["eligible"]
+    assert rec["chosen"]["adaptation"] == "robust", tuning.format_choice_table(rec)
+    again = mk.KoopmanModel.load(path)
+    assert mk.Controller(again).config_dict()["adaptation"] == rec["chosen"]["adaptation"]
+    rec2 = mk.tune_adaptation(again, spec, _step, _reset, write=False, **kw)
+    assert rec2["chosen"] == rec["chosen"] and [r["score"] for r in rec2["table"]] == [r["score"] for r in rec["table"]]
+    with pytest.raises(ConfigError, match="its 'adaptation'"):
+        mk.tune_adaptation(again, spec, _step, _reset, candidates=[{"alpha": 1.5}], **kw)
+    with pytest.raises(ConfigError, match="unknown scenario"):
+        mk.tune_adaptation(again, spec, _step, _reset, scenarios=["storm"], **kw)
