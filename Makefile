@@ -101,7 +101,8 @@ clean:
 # then the quick preset, seed 0. Takes ~15 min on 2 idle cores. The adaptation options: the
 # GRN's are tuned in closed loop (mako tune, recorded in the file); the cartpole and the reactor
 # keep the paper's hand-chosen ones (--tune none), for the reasons measured in docs/results.md,
-# "Tuned adaptation options for the shipped GRN".
+# "Tuned adaptation options for the shipped GRN". Then the recommended controller is chosen
+# (`mako tune`, --law auto: the law and its options, after `mako lift`; ~6 min for the three).
 PRESET ?= quick
 # shell: $$tune for system $$s (the closed-loop tuning is adopted for the GRN only)
 TUNE_OF_S = tune=none; [ $$s = grn ] && tune=closed-loop
@@ -112,8 +113,10 @@ models: build
 	  test -f data/$$s.npz || $(VENV)/bin/mako dataset $$s --out data/$$s.npz --seed 0; \
 	  test -f data/$${s}_nominal.npz || $(VENV)/bin/mako dataset $$s --nominal --out data/$${s}_nominal.npz \
 	    --train-windows $$tw --val-windows $$vw --test-windows $$vw --seed 1; \
-	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 --tune $$tune || exit 1; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 --tune $$tune \
+	    --choose none || exit 1; \
 	  $(VENV)/bin/mako lift runs/$(PRESET)/$${s}_mako.safetensors || exit 1; \
+	  $(VENV)/bin/mako tune runs/$(PRESET)/$${s}_mako.safetensors --no-progress || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/$(PRESET) --preset $(PRESET) --seed 0 || exit 1; \
 	  for k in mako desko; do \
 	    cp runs/$(PRESET)/$${s}_$$k.safetensors runs/$(PRESET)/$${s}_$$k.json python/mako_rs/models/; \
@@ -161,7 +164,9 @@ SEEDS ?= 1 2 3 4
 seeds: build
 	for S in $(SEEDS); do for s in cartpole grn reactor_separator; do \
 	  $(TUNE_OF_S); \
-	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune $$tune || exit 1; \
+	  $(VENV)/bin/mako-train $$s --data data/$$s.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet --tune $$tune \
+	    --choose none || exit 1; \
 	  $(VENV)/bin/mako lift runs/seed$$S/$${s}_mako.safetensors || exit 1; \
+	  $(VENV)/bin/mako tune runs/seed$$S/$${s}_mako.safetensors --no-progress || exit 1; \
 	  $(VENV)/bin/mako-train $$s --kind desko --data data/$${s}_nominal.npz --out runs/seed$$S --preset $(PRESET) --seed $$S --quiet || exit 1; \
 	done; done

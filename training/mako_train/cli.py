@@ -73,6 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
         "record them in the file: closed loop on the Rust plant for a shipped system, else by replaying the law "
         "along the dataset's test episodes (auto, the default); none: keep the spec's defaults. Needs mako_rs",
     )
+    p.add_argument(
+        "--choose",
+        choices=("auto", "none"),
+        default="auto",
+        help="after the tuning, choose the recommended controller (the law itself: none, robust or rls, and its "
+        "options) in closed loop and record it in the file (auto, the default; for a shipped system: the lifted "
+        "model is fitted on --data first, the rls law needs it); a dataset alone cannot judge a law, so a user's "
+        "plant keeps the documented default (mako tune MODEL --plant P chooses later); none: skip",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.add_argument("--print-config", action="store_true", help="print the config and exit")
     return p
@@ -177,7 +186,38 @@ def _train_and_export(args: argparse.Namespace, cfg: Any, dataset: Any, stem: st
         print(f"wrote {kind}: {path}")
     if cfg.kind == "mako" and args.tune != "none":
         _tune(paths["model"], args.data, args.tune, args.quiet)
+    if cfg.kind == "mako" and args.choose != "none":
+        _choose(paths["model"], args.data, args.quiet)
     return 0
+
+
+def _choose(model_path: Path, data: Path, quiet: bool) -> None:
+    """The recommended controller for the new model (mako_rs tune_adaptation(law="auto")),
+    recorded in the file, where a simulator exists (a shipped system); else say what could
+    not be judged."""
+    try:
+        import mako_rs as mk
+        from mako_rs import lifted
+    except ImportError:
+        print("note: mako_rs is not installed, so no controller was chosen (mako tune MODEL later)")
+        return
+    model = mk.KoopmanModel.load(model_path)
+    if model.system not in mk.SYSTEMS:
+        print(f"note: {model.system} has no simulator here: from logged data alone none of the laws (none, robust, "
+              f"rls) can be judged in closed loop, so the recommended controller is the documented default "
+              f"{mk.default_choice(model)} (mako tune {model_path} --plant PLANT chooses it in closed loop)")
+        return
+    try:
+        if model.lifted_operators() is None:
+            fit = lifted.fit(model, data)
+            lifted.write(model_path, fit, {"data": str(data)})
+            model = mk.KoopmanModel.load(model_path)
+        rec = mk.tune_adaptation(model, progress=not quiet)
+    except (mk.exceptions.MakoError, AttributeError) as e:  # the model is written: keep it
+        print(f"note: no controller was chosen ({e}); the documented default applies (mako tune MODEL later)")
+        return
+    print(f"controller chosen (closed loop, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): {rec['chosen']}, "
+          f"score {rec['score']:.3f} against frozen, worst {rec['ratio_max']:.3f}; recorded in {model_path}")
 
 
 def _tune(model_path: Path, data: Path, how: str, quiet: bool) -> None:
@@ -191,7 +231,7 @@ def _tune(model_path: Path, data: Path, how: str, quiet: bool) -> None:
     model = mk.KoopmanModel.load(model_path)
     try:
         if how == "closed-loop" or (how == "auto" and model.system in mk.SYSTEMS):
-            rec = tune_adaptation(model, progress=not quiet)
+            rec = tune_adaptation(model, law="robust", progress=not quiet)
         else:
             rec = tune_from_replay(model, data, progress=not quiet)
     except (mk.exceptions.MakoError, AttributeError) as e:  # the model is written: keep it

@@ -224,7 +224,10 @@ options! {
     region_low: Vec<f64> = Vec::new(),
     region_high: Vec<f64> = Vec::new(),
     /// ≥ 0: how far past the fitted region (a fraction of its span) the law still learns.
-    region_margin: f64 = 0.1,
+    /// 1, not 0.1: the shipped GRN's regulated closed loop goes 0.55 of a span past its
+    /// training data's largest values at three grid settings, and stopping the law there cost
+    /// 1.03 → 1.41 × the oracle (docs/studies/adaptation_law.md, "The recommended controller").
+    region_margin: f64 = 1.0,
     /// ∈ [0, 0.5] (0 = off): a bounded dither on an input the plan has held at a bound, as
     /// a fraction of the input's range (`excite::Dither`), so that the data keep information
     /// along an input direction the loop no longer excites (identification after a jump).
