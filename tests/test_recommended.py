@@ -11,7 +11,7 @@ import mako_rs as mk
 import numpy as np
 import pytest
 from mako_rs import tuning
-from mako_rs._choice import write_choice
+from mako_rs.tuning import write_choice
 from mako_rs.evaluation import METHODS, RECOMMENDED
 from mako_rs.exceptions import ConfigError
 from model_factory import write_model

@@ -13,7 +13,7 @@ from test_tuning import SPEC, _reset, _scalar_model, _step
 
 TOY = mk.System(SPEC, _step, _reset)
 CANDS = [{"alpha": a, "input_weight": 1.0, "terminal": "soft"} for a in (1.999, 1.0)]
-TUNE = {"candidates": CANDS, "episodes": 1, "steps": 40, "write": False, "progress": False}
+TUNE = {"candidates": CANDS, "law": "robust", "episodes": 1, "steps": 40, "write": False, "progress": False}
 
 
 def _same_record(a, b):
@@ -41,7 +41,7 @@ def test_tune_adaptation_takes_a_system(tmp_path):
 
 def test_tune_adaptation_takes_a_shipped_system_as_its_name():
     model = mk.pretrained("cartpole")
-    kw = {"candidates": [{"alpha": 1.9}], "settings": [[0.15, 0.75]], "episodes": 1, "steps": 30, "write": False,
+    kw = {"candidates": [{"alpha": 1.9}], "law": "robust", "settings": [[0.15, 0.75]], "episodes": 1, "steps": 30, "write": False,
           "progress": False}
     _same_record(tuning.tune_adaptation(model, "cartpole", **kw), tuning.tune_adaptation(model, mk.system("cartpole"), **kw))
 

@@ -243,7 +243,7 @@ def test_mako_tune_command_line(tmp_path, capsys):
     model = _scalar_model(tmp_path)
     plant = toy_plant_file(tmp_path)
     before = tuning.tuning_record(model)
-    args = ["tune", model.path, "--plant", str(plant), "--episodes", "1", "--steps", "40", "--no-progress"]
+    args = ["tune", model.path, "--plant", str(plant), "--episodes", "1", "--steps", "40", "--no-progress", "--law", "robust"]
     assert main([*args, "--no-write"]) == 0
     assert "chosen" in capsys.readouterr().out
     assert tuning.tuning_record(mk.KoopmanModel.load(model.path)) == before is None
@@ -261,3 +261,11 @@ def test_mako_tune_command_line(tmp_path, capsys):
     assert tuning.tuning_record(mk.KoopmanModel.load(model.path)) is None
     assert main(["tune", model.path, "--clear"]) == 0
     assert "no tuning was recorded" in capsys.readouterr().out
+    # the default --law auto chooses the law and records the choice; --clear removes it too
+    assert main([*args[:-2]]) == 0
+    out = capsys.readouterr()
+    assert "chosen adaptation=" in out.out and "not judged: rls" in out.err
+    assert mk.KoopmanModel.load(model.path).metadata["controller_choice"]["version"] == 2
+    assert main(["tune", model.path, "--clear"]) == 0
+    assert "removed the controller choice" in capsys.readouterr().out
+    assert "controller_choice" not in mk.KoopmanModel.load(model.path).metadata

@@ -25,7 +25,6 @@ The choice goes into the model file (``controller_choice`` metadata, with its sc
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Sequence
@@ -33,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs._model import CHOICE_KEY, CHOICE_OPTIONS, KoopmanModel
+from mako_rs._model import CHOICE_OPTIONS, KoopmanModel
 from mako_rs._plant import System
 from mako_rs.evaluation import METHODS, EvalConfig, EvaluationInterrupted, collapsed, evaluate_many
 from mako_rs.exceptions import ConfigError
@@ -185,20 +184,6 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
         "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": [c for c, _ in ref],
         "reference_collapsed": ref_col, "table": rows, "seconds": time.perf_counter() - t0,
     }
-
-
-def write_choice(path: Any, record: dict[str, Any] | None) -> None:
-    """Set (or with None remove) the ``controller_choice`` metadata of a model file in place
-    (only the header is rewritten, atomically)."""
-    from mako_rs.tuning import rewrite_metadata  # the header writer lives with the tuning
-
-    def update(meta: dict[str, str]) -> None:
-        if record is None:
-            meta.pop(CHOICE_KEY, None)
-        else:
-            meta[CHOICE_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
-
-    rewrite_metadata(path, update)
 
 
 def format_choice_table(record: dict[str, Any]) -> str:

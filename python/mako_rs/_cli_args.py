@@ -85,7 +85,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _eval_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", help="comma-separated: mako,mako_robust,mako_frozen,desko, mako_rls (the rls law; needs a lifted model: mako lift), a baseline (nmpc_oracle, nmpc_nominal, nmpc_adaptive, nmpc_oracle_h64, edmdc_rls) or a policy (default: the four MAKO-model methods; with --plant, desko only when --desko-model is given)")
+    p.add_argument("--methods", help="comma-separated: mako_auto (the recommended controller: the model file's chosen law, mako tune), mako,mako_robust,mako_frozen,desko, mako_rls (the rls law; needs a lifted model: mako lift), a baseline (nmpc_oracle, nmpc_nominal, nmpc_adaptive, nmpc_oracle_h64, edmdc_rls) or a policy (default: the five MAKO-model methods; with --plant, desko only when --desko-model is given)")
     p.add_argument("--settings", type=_settings,
                    help='parameter settings "p0,p1;p0,p1;...", one value per parameter (default: 9-point grid + nominal)')
     p.add_argument("--episodes", type=_POSITIVE, help="episodes per setting (default 10)")

@@ -24,7 +24,15 @@ def default_choice(model: KoopmanModel) -> dict[str, Any]:
     """The recommended controller of a model file that records no choice: the least-squares
     law on the lifted model where the file has one, else the paper's robust law, both with
     the carry-over checkpoint (docs/adaptation.md, "The recommended controller", has the
-    measurements behind it)."""
+    measurements behind it).
+
+    Examples:
+        ```python
+        import mako_rs as mk
+
+        print(mk.default_choice(mk.pretrained("grn")))  # {'adaptation': 'rls', 'checkpoint': True}
+        ```
+    """
     law = "rls" if model.lifted_operators() is not None else "robust"
     return {"adaptation": law, "checkpoint": True}
 

@@ -22,9 +22,9 @@ from mako_rs import lifted
 from mako_rs._arrays import ensure_writable_dir
 from mako_rs._atomic import atomic_file, output_lock
 from mako_rs._cli_args import DEMO_SYSTEM, build_parser
-from mako_rs._control import resolve_spec
+from mako_rs._control import default_choice, resolve_spec
 from mako_rs._dataset import generate_dataset
-from mako_rs._model import KoopmanModel
+from mako_rs._model import KoopmanModel, controller_choice
 from mako_rs._plant import (
     SYSTEMS,
     Plant,
@@ -56,6 +56,7 @@ from mako_rs.tuning import (
     tune_adaptation,
     tune_from_replay,
     tuning_record,
+    write_choice,
     write_tuning,
 )
 
@@ -132,7 +133,7 @@ def _eval_config(system: str, args: argparse.Namespace) -> Any:
         opts["models"] = models
     if "methods" not in opts and system not in SYSTEMS and not (isinstance(models, dict) and models.get("desko")):
         # a user's plant has no shipped DeSKO-style model: the MAKO methods unless one is given
-        opts["methods"] = ["mako", "mako_robust", "mako_frozen"]
+        opts["methods"] = ["mako_auto", "mako", "mako_robust", "mako_frozen"]
     opts["system"] = system  # the command line's (or the one the file names, see cmd_eval)
     try:  # every key, every field's type and range, before any file is written
         return config_from_dict(opts)
@@ -366,11 +367,15 @@ def _run_tune(args: argparse.Namespace) -> int:
     if args.clear:
         if args.no_write or args.plant or args.replay:
             raise MakoError("--clear removes the recorded tuning and tunes nothing: give it alone")
-        rec = tuning_record(model)
+        rec, choice = tuning_record(model), controller_choice(model)
         write_tuning(args.model, None)
+        write_choice(args.model, None)
         print(f"{args.model}: " + ("no tuning was recorded" if rec is None else
                                    f"removed the tuning ({plain_options(rec.get('chosen', {}))}, {rec.get('method')})")
               + "; the spec's defaults apply")
+        if choice is not None:
+            print(f"{args.model}: removed the controller choice ({plain_options(choice['chosen'])}); the recommended "
+                  f"controller is the default {plain_options(default_choice(model))} again")
         return 0
     settings = None if args.settings is None else [list(s) for s in args.settings]
     try:

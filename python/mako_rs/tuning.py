@@ -30,11 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from mako_rs._choice import SCENARIOS, choice_candidates, choose_controller, format_choice_table, write_choice
+from mako_rs._choice import SCENARIOS, choice_candidates, choose_controller, format_choice_table
 from mako_rs._choice import TOLERANCE as CHOICE_TOLERANCE
 from mako_rs._control import resolve_spec
 from mako_rs._diagnose import CollapseWarning, user_stacklevel
 from mako_rs._model import (  # the tuning record's names live with the model file; re-exported here
+    CHOICE_KEY,
     METADATA_KEY,
     TUNED_OPTIONS,
     KoopmanModel,
@@ -234,10 +235,14 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
         import mako_rs as mk
 
         model = mk.pretrained("cartpole")
-        record = mk.tune_adaptation(model, candidates=[{"alpha": 1.5}, {"alpha": 1.9}],
+        record = mk.tune_adaptation(model, candidates=[{"adaptation": "none"},
+                                                       {"adaptation": "rls", "checkpoint": True}],
                                     settings=[[0.15, 0.75]], episodes=1, steps=50,
                                     write=False, progress=False)
-        print(record["chosen"], record["eligible"])
+        print(record["chosen"], record["score"])   # the law and its options; vs frozen
+        paper = mk.tune_adaptation(model, law="robust", candidates=[{"alpha": 1.5}, {"alpha": 1.9}],
+                                   settings=[[0.15, 0.75]], episodes=1, steps=50,
+                                   write=False, progress=False)
         ```
     """
     if not isinstance(model, KoopmanModel):
@@ -445,6 +450,18 @@ def write_tuning(path: str | os.PathLike[str], record: dict[str, Any] | None) ->
             meta.pop(METADATA_KEY, None)
         else:
             meta[METADATA_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
+
+    rewrite_metadata(path, update)
+
+
+def write_choice(path: Any, record: dict[str, Any] | None) -> None:
+    """Set (or with None remove) the ``controller_choice`` metadata of a model file in place
+    (only the header is rewritten, atomically)."""
+    def update(meta: dict[str, str]) -> None:
+        if record is None:
+            meta.pop(CHOICE_KEY, None)
+        else:
+            meta[CHOICE_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
 
     rewrite_metadata(path, update)
 

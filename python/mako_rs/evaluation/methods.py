@@ -29,8 +29,8 @@ RECOMMENDED = "mako_auto"
 
 
 
-# what an evaluation runs when no method is named (the SPEC §7 four)
-DEFAULT_METHODS = ("mako", "mako_robust", "mako_frozen", "desko")
+# what an evaluation runs when no method is named: the recommended controller, then the SPEC §7 four
+DEFAULT_METHODS = ("mako_auto", "mako", "mako_robust", "mako_frozen", "desko")
 
 
 
