@@ -2,6 +2,7 @@
 each system, measured inside the Rust closed loop on the shipped models (release build).
 
     python benchmarks/bench_step.py [--systems cartpole,grn] [--episodes 3] [--adaptation robust]
+        [--option checkpoint=true --option excitation=0.05]
 
 Prints figures; asserts nothing about time.
 """
@@ -9,6 +10,7 @@ Prints figures; asserts nothing about time.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 
@@ -47,16 +49,19 @@ def main() -> None:
     ap.add_argument("--adaptation", default="robust")
     ap.add_argument("--terminal", help="default: the model file's tuned value, else the system's")
     ap.add_argument("--model", help="model file (single system only)")
+    ap.add_argument("--option", action="append", default=[], help="KEY=VALUE, a controller option (JSON value)")
     args = ap.parse_args()
+    extra = {k: json.loads(v) for k, _, v in (o.partition("=") for o in args.option)}
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; one thread per episode run")
-    print(f"adaptation={args.adaptation}, terminal={args.terminal or 'the model default'}; times in ms (median / p99)")
+    print(f"adaptation={args.adaptation}, terminal={args.terminal or 'the model default'}, options {extra}; "
+          "times in ms (median / p99)")
     print(f"{'system':<18}{'encode':>16}{'adapt':>16}{'build':>16}{'solve':>16}{'total':>16}"
           f"{'iters':>7}  problems")
     for system in args.systems.split(","):
         model = mk.KoopmanModel.load(args.model) if args.model else mk.pretrained(system)
         # the options a user's controller of this file gets: the file's tuning, then --terminal
         cfg = mk.controller_config(system, args.adaptation, model=model,
-                                   **({"terminal": args.terminal} if args.terminal else {}))
+                                   **({"terminal": args.terminal} if args.terminal else {}), **extra)
         info = mk.system_info(system)
         x0 = initial_states(system, args.episodes, 0)
         res = run_one(system, model, cfg, info.nominal_params, x0, info.episode_len)

@@ -11,9 +11,9 @@ import mako_rs as mk
 import numpy as np
 import pytest
 from mako_rs import tuning
-from mako_rs.tuning import write_choice
 from mako_rs.evaluation import METHODS, RECOMMENDED
 from mako_rs.exceptions import ConfigError
+from mako_rs.tuning import write_choice
 from model_factory import write_model
 
 DT, G = 0.05, 10.0

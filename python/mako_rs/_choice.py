@@ -39,10 +39,17 @@ from mako_rs.exceptions import ConfigError
 
 SCENARIOS = ("clean", "measurement_noise", "param_step")
 SIGMA = 0.05  # measurement noise, a fraction of each state's scale (docs/scenarios.md)
-CHOICE_ALPHAS = (1.5, 1.9)
+# α = 1.5 and 1.1 were candidates too; never chosen on the shipped files, the most harmful
+# under noise (cartpole 7.3x frozen), and dropping them keeps the reactor's choice under 5
+# minutes on 2 cores (322 s with 1.5): docs/studies/adaptation_law.md
+CHOICE_ALPHAS = (1.9,)
 CHOICE_INPUT_WEIGHTS = (1.0, 0.3)
 CHOICE_PRIOR_SAMPLES = (300.0, 100.0)
 TIE = 0.005
+# Measurement noise's harm builds up over carried-over episodes: at 3 episodes per setting the
+# shipped cartpole's robust law looked 1.014x frozen under noise, at 6 1.14x (the SPEC §7
+# grid: 1.10x). The noise scenario runs this many times the episodes of the others.
+NOISE_EPISODES = 2
 # The rule's bounds (module docs): "safe" is nowhere worse than frozen by more than TOLERANCE;
 # a candidate worse than WORST x frozen anywhere, or collapsing more often, is never chosen;
 # one that is not safe is chosen only when its score is at most GAIN x the best safe one's.
@@ -127,7 +134,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     cfgs = []
     for opts in runs:
         method, mopts = _method(opts)
-        cfgs += [EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), episodes=episodes, steps=steps,
+        cfgs += [EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), steps=steps,
+                            episodes=episodes * (NOISE_EPISODES if sc == "measurement_noise" else 1),
                             seed=seed, method_options={method: mopts} if mopts else {}, models={"mako": str(model.path)},
                             scenario=_scenario(sc, s, lo, hi)) for sc, pi, s in cells]
     t0 = time.perf_counter()
@@ -180,7 +188,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
         "chosen": dict(chosen["candidate"]), "eligible": bool(chosen["eligible"]), "safe": bool(chosen["safe"]),
         "score": chosen["score"],
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,
-        "settings": [list(s) for s in settings], "episodes": episodes, "steps": steps, "seed": seed,
+        "settings": [list(s) for s in settings], "episodes": episodes,
+        "noise_episodes": episodes * NOISE_EPISODES, "steps": steps, "seed": seed,
         "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": [c for c, _ in ref],
         "reference_collapsed": ref_col, "table": rows, "seconds": time.perf_counter() - t0,
     }

@@ -381,6 +381,11 @@ def _run_tune(args: argparse.Namespace) -> int:
     try:
         if args.replay:
             rec = tune_from_replay(model, args.replay, write=not args.no_write, progress=not args.no_progress)
+            print("mako: logged data tune the paper's law by its prediction error only; the law itself (none, robust, "
+                  "rls) cannot be judged without the plant, so the recommended controller keeps "
+                  + ("the file's choice" if controller_choice(model) else
+                     f"the default {plain_options(default_choice(model))}")
+                  + " (mako tune MODEL --plant P chooses it in closed loop)", file=sys.stderr)
         elif args.plant:
             plant, resets = load_plant(args.plant, model)
             rec = tune_adaptation(model, plant, reset=resets, settings=settings, law=args.law, episodes=args.episodes,
