@@ -203,7 +203,7 @@ def test_ctrl_c_keeps_the_old_results_whole_and_the_partial_ones_apart(tmp_path)
     reader = threading.Thread(target=lambda: err.extend(iter(lambda: p.stderr.read(1), "")), daemon=True)
     reader.start()
     deadline = time.monotonic() + 120
-    while "1/4 [" not in "".join(err):  # one run of four finished (the progress bar)
+    while "1/5 [" not in "".join(err):  # one run of five finished (the progress bar: five default methods)
         assert p.poll() is None and time.monotonic() < deadline, "".join(err)
         time.sleep(0.01)
     p.send_signal(signal.SIGINT)

@@ -142,7 +142,7 @@ def test_ctrl_c_stops_mako_tune_with_the_candidates_scored_so_far(tmp_path):
     before = model.read_bytes()
     table = tmp_path / "table.md"
     cmd = [sys.executable, "-m", "mako_rs", "tune", str(model), "--plant", "counting_plant.py", "--settings",
-           "0.9,0.4", "--episodes", "1", "--steps", "10", "--no-progress", "--table", str(table)]
+           "0.9,0.4", "--episodes", "1", "--steps", "10", "--no-progress", "--table", str(table), "--law", "robust"]
     rc, out, err = interrupt_when_blocked(cmd, tmp_path)
     assert rc == 130, err
     assert "Traceback" not in err and "interrupted: 1 of " in err and "candidates scored" in err, err

@@ -271,7 +271,7 @@ def test_mako_tune_table_is_written_whole_and_a_busy_table_is_refused_before_wor
         assert model.read_bytes() == before
     r = run(args)
     assert r.returncode == 0, r.stderr
-    assert table.read_text().startswith("| alpha |") and table.read_text() in r.stdout + "\n"
+    assert table.read_text().startswith("| law |") and table.read_text() in r.stdout + "\n"
     assert visible(table.parent) == {"table.md"}  # no temporary file left beside it
     r = run([*args[:-1], str(table.parent)])
     assert r.returncode == 2 and "is a directory" in r.stderr, r.stderr

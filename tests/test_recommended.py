@@ -76,7 +76,7 @@ def test_a_fall_does_not_make_the_next_feasible_start_fall(tmp_path):
     assert abs(_episode(ctrl, easy)[0]) < 1e-3
     assert abs(_episode(ctrl, hard)[0]) > 1.0
     assert abs(_episode(ctrl, easy)[0]) < 1e-3, "the fall poisoned the next episode"
-    assert ctrl._inner.checkpoint_restores >= 1
+    assert ctrl.checkpoint_restores >= 1
 
 
 def test_auto_uses_the_files_choice_else_the_documented_default(tmp_path):

@@ -287,7 +287,7 @@ def test_mako_eval_plant_without_methods_runs_the_mako_methods(tmp_path):
            "--episodes", "1", "--steps", "20", "--out", str(out), "--no-plots", "--no-progress"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 0, r.stderr
-    assert json.loads((out / "config.json").read_text())["config"]["methods"] == ["mako", "mako_robust", "mako_frozen"]
+    assert json.loads((out / "config.json").read_text())["config"]["methods"] == ["mako_auto", "mako", "mako_robust", "mako_frozen"]
     no_steps = [*cmd[:8], "--episodes", "1", "--out", str(tmp_path / "r2"), "--no-progress"]
     r = subprocess.run(no_steps, capture_output=True, text=True, timeout=300, check=False, env=child_env())
     assert r.returncode == 2 and "--steps N" in r.stderr  # no episode length: says how to give it

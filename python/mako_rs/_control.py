@@ -191,6 +191,12 @@ class Controller:
         return self._inner.step(f64(x, "x", 1))
 
     @property
+    def checkpoint_restores(self) -> int:
+        """How many episodes the carry-over checkpoint (option ``checkpoint``) rolled back to
+        the operators of the last good episode."""
+        return int(self._inner.checkpoint_restores)
+
+    @property
     def last_step(self) -> dict[str, Any] | None:
         """Problem used, solver status and iterations, and timings (s) of the last step."""
         return self._inner.last_step

@@ -444,24 +444,21 @@ def format_table(record: dict[str, Any]) -> str:
 def write_tuning(path: str | os.PathLike[str], record: dict[str, Any] | None) -> None:
     """Set (or with None remove) the ``adaptation_tuning`` metadata of a model file in place:
     the safetensors header is rewritten, the tensors are copied verbatim, atomically."""
-
-    def update(meta: dict[str, str]) -> None:
-        if record is None:
-            meta.pop(METADATA_KEY, None)
-        else:
-            meta[METADATA_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
-
-    rewrite_metadata(path, update)
+    _write_record(path, METADATA_KEY, record)
 
 
-def write_choice(path: Any, record: dict[str, Any] | None) -> None:
+def write_choice(path: str | os.PathLike[str], record: dict[str, Any] | None) -> None:
     """Set (or with None remove) the ``controller_choice`` metadata of a model file in place
-    (only the header is rewritten, atomically)."""
+    (the recommended controller's choice; only the header is rewritten, atomically)."""
+    _write_record(path, CHOICE_KEY, record)
+
+
+def _write_record(path: str | os.PathLike[str], key: str, record: dict[str, Any] | None) -> None:
     def update(meta: dict[str, str]) -> None:
         if record is None:
-            meta.pop(CHOICE_KEY, None)
+            meta.pop(key, None)
         else:
-            meta[CHOICE_KEY] = json.dumps(record, sort_keys=True, allow_nan=False)
+            meta[key] = json.dumps(record, sort_keys=True, allow_nan=False)
 
     rewrite_metadata(path, update)
 
