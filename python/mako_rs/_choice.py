@@ -105,8 +105,16 @@ def _method(options: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     return name, {k: v for k, v in options.items() if k != "adaptation"}
 
 
-def _gmean(v: Sequence[float]) -> float:
+def gmean(v: Sequence[float]) -> float:
+    """The geometric mean of positive ratios (the tuners' score)."""
     return float(math.exp(np.mean(np.log(np.maximum(np.asarray(v, dtype=float), 1e-300)))))
+
+
+def ratios(cand: Sequence[float], ref: Sequence[float]) -> list[float]:
+    """Cost ratios candidate / reference; a small floor keeps cells where both costs are ~0
+    from dominating."""
+    floor = 1e-9 * max(max(ref), 1e-300)
+    return [(c + floor) / (f + floor) for c, f in zip(cand, ref)]
 
 
 def choose_controller(model: KoopmanModel, system: str | System, settings: list[tuple[float, ...]],
@@ -151,22 +159,22 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     scored = [[cell(ev) for ev in evs[i * len(cells):(i + 1) * len(cells)]] for i in range(len(runs))]
     ref = scored[0]
     ref_col = sum(c for _, c in ref)
+    ref_cost = [c for c, _ in ref]
     rows = []
     for cand in candidates:
         res = ref if cand.get("adaptation") == "none" else scored[runs.index(cand)]
         per: dict[str, list[float]] = {sc: [] for sc in scenarios}
-        for (sc, _, _), (cost, _), (fcost, _) in zip(cells, res, ref):
-            floor = 1e-9 * max(max(c for c, _ in ref), 1e-300)
-            per[sc].append((cost + floor) / (fcost + floor))
-        ratios = [r for sc in scenarios for r in per[sc]]
+        for (sc, _, _), r in zip(cells, ratios([c for c, _ in res], ref_cost)):
+            per[sc].append(r)
+        flat = [r for sc in scenarios for r in per[sc]]
         col = sum(c for _, c in res)
-        rows.append({"candidate": dict(cand), "median_cost": [c for c, _ in res], "ratios": ratios,
-                     "scenario_gmean": {sc: _gmean(per[sc]) for sc in scenarios},
+        rows.append({"candidate": dict(cand), "median_cost": [c for c, _ in res], "ratios": flat,
+                     "scenario_gmean": {sc: gmean(per[sc]) for sc in scenarios},
                      "scenario_max": {sc: float(max(per[sc])) for sc in scenarios},
-                     "score": _gmean([_gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(ratios)),
+                     "score": gmean([gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(flat)),
                      "collapsed": col, "reference_collapsed": ref_col,
-                     "eligible": bool(max(ratios) <= WORST and col <= ref_col),
-                     "safe": bool(max(ratios) <= 1.0 + tolerance and col <= ref_col)})
+                     "eligible": bool(max(flat) <= WORST and col <= ref_col),
+                     "safe": bool(max(flat) <= 1.0 + tolerance and col <= ref_col)})
     first = lambda rs: next(r for r in rs if r["score"] <= min(x["score"] for x in rs) * (1.0 + TIE))
     ok, safe = [r for r in rows if r["eligible"]], [r for r in rows if r["safe"]]
     if safe:
@@ -190,7 +198,7 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,
         "settings": [list(s) for s in settings], "episodes": episodes,
         "noise_episodes": episodes * NOISE_EPISODES, "steps": steps, "seed": seed,
-        "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": [c for c, _ in ref],
+        "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": ref_cost,
         "reference_collapsed": ref_col, "table": rows, "seconds": time.perf_counter() - t0,
     }
 

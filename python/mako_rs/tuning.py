@@ -18,19 +18,26 @@ defaults.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import math
 import os
 import struct
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mako_rs._choice import SCENARIOS, choice_candidates, choose_controller, format_choice_table
+from mako_rs._choice import (
+    SCENARIOS,
+    choice_candidates,
+    choose_controller,
+    format_choice_table,
+    gmean,
+    ratios,
+)
 from mako_rs._choice import TOLERANCE as CHOICE_TOLERANCE
 from mako_rs._control import resolve_spec
 from mako_rs._diagnose import CollapseWarning, user_stacklevel
@@ -125,23 +132,17 @@ def _select(rows: list[dict[str, Any]], tol: float) -> tuple[dict[str, Any], boo
     return max(close, key=lambda r: (r["candidate"]["alpha"], -r["ratio_gmean"])), True
 
 
-def _ratios(cand: list[float], ref: list[float]) -> list[float]:
-    # A small floor keeps settings where both costs are ~0 from dominating the ratios.
-    floor = 1e-9 * max(max(ref), 1e-300)
-    return [(c + floor) / (f + floor) for c, f in zip(cand, ref)]
-
-
 def _row(cand: dict[str, Any], ratios: list[float], collapsed: int, reference_collapsed: int,
          **extra: Any) -> dict[str, Any]:
     """One candidate's line of the score table (closed loop or replay)."""
     return {"candidate": cand, **extra, "ratios": ratios, "ratio_max": float(max(ratios)),
-            "ratio_gmean": float(math.exp(np.mean(np.log(np.maximum(ratios, 1e-300))))),
+            "ratio_gmean": gmean(ratios),
             "collapsed": int(collapsed), "reference_collapsed": int(reference_collapsed)}
 
 
 def _score(cands: list[dict[str, Any]], costs: list[list[float]], collapses: list[int],
            ref_costs: list[float], ref_collapses: int, tol: float) -> tuple[list[dict[str, Any]], dict[str, Any], bool]:
-    rows = [_row(cand, _ratios(med, ref_costs), col, ref_collapses, median_cost=med)
+    rows = [_row(cand, ratios(med, ref_costs), col, ref_collapses, median_cost=med)
             for cand, med, col in zip(cands, costs, collapses)]
     chosen, ok = _select(rows, tol)
     return rows, chosen, ok
@@ -276,8 +277,10 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
         if regulation_threshold is not None:
             plant = plant.with_threshold(regulation_threshold)
     th = [tuple(map(float, np.atleast_1d(s))) for s in (settings if settings is not None else tuning_settings(model))]
+    resets = (list(reset) if isinstance(reset, (list, tuple)) else [reset] if reset is not None
+              else [plant.reset] if plant is not None else [])
     if law == "auto":
-        return _choose(model, spec, plant, shipped, reset, th, candidates, laws, scenarios, episodes, steps, seed,
+        return _choose(model, spec, plant, shipped, resets, th, candidates, laws, scenarios, episodes, steps, seed,
                        tolerance, write, progress)
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
@@ -286,14 +289,8 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
             raise ConfigError(f"candidate options {bad} cannot be tuned; valid: {', '.join(TUNED_OPTIONS)}")
     t0 = time.perf_counter()
     opts: list[dict[str, Any]] = [{}] + [dict(c) for c in cands]  # {} = the frozen reference
-    resets = (list(reset) if isinstance(reset, (list, tuple)) else [reset] if reset is not None
-              else [plant.reset] if plant is not None else [])
 
-    with warnings.catch_warnings():
-        # Candidates that collapse are what the score table reports; one warning per bad
-        # candidate would bury the result.
-        warnings.simplefilter("ignore", CollapseWarning)
-        warnings.simplefilter("ignore", OutOfTrainingRangeWarning)
+    with _quiet_candidates():
         try:
             if shipped:
                 res = _medians_shipped(model, spec.name, th, opts, law, episodes, steps, seed, progress)
@@ -323,7 +320,17 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
     return record
 
 
-def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped: bool, reset: Any,
+@contextlib.contextmanager
+def _quiet_candidates() -> Iterator[None]:
+    """Candidates that collapse are what the score table reports; one warning per bad
+    candidate would bury the result."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CollapseWarning)
+        warnings.simplefilter("ignore", OutOfTrainingRangeWarning)
+        yield
+
+
+def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped: bool, resets: list[Any],
             settings: list[tuple[float, ...]], candidates: list[dict[str, Any]] | None, laws: Sequence[str],
             scenarios: Sequence[str], episodes: int, steps: int | None, seed: int, tolerance: float, write: bool,
             progress: bool) -> dict[str, Any]:
@@ -336,11 +343,7 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
                               "with law='robust'")
     else:
         candidates, not_judged = choice_candidates(spec, model, laws)
-    resets = (list(reset) if isinstance(reset, (list, tuple)) else [reset] if reset is not None
-              else [plant.reset] if plant is not None else [])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", CollapseWarning)
-        warnings.simplefilter("ignore", OutOfTrainingRangeWarning)
+    with _quiet_candidates():
         try:
             record = choose_controller(model, spec.name if shipped else plant, settings,  # type: ignore[arg-type]
                                        None if shipped else resets, candidates=candidates, not_judged=not_judged,

@@ -237,10 +237,9 @@ impl Controller {
         excite::validate(cfg.options.excitation)?;
         let adaptive = cfg.adaptation != Adaptation::None;
         let dither = Dither::new(if adaptive { cfg.options.excitation } else { 0.0 }, m);
-        let episode = EpisodeGuard::new(&cfg.options, cfg.adaptation != Adaptation::None, n);
+        let episode = EpisodeGuard::new(&cfg.options, adaptive, n);
         let saved = episode.checkpoint().then(|| Box::new(adapter.clone()));
-        let guard =
-            Guard::new(&cfg.options, cfg.adaptation != Adaptation::None, Dims { n, m, h: hz, horizon: cfg.options.horizon }, &a0, &b0, &c0);
+        let guard = Guard::new(&cfg.options, adaptive, Dims { n, m, h: hz, horizon: cfg.options.horizon }, &a0, &b0, &c0);
         let mut mpc = Mpc::new(n, m, hz, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();

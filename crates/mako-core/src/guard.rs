@@ -19,6 +19,15 @@ pub(crate) fn validate_options(o: &ControllerOptions) -> Result<()> {
     Ok(())
 }
 
+/// The state weights both guards measure errors with: q, or 1 on every state where q is 0.
+fn state_weights(o: &ControllerOptions, n: usize) -> Vec<f64> {
+    if o.q.iter().any(|&q| q > 0.0) {
+        o.q.clone()
+    } else {
+        vec![1.0; n]
+    }
+}
+
 /// The guard against harmful updates. The adaptation law decreases the distance to *a*
 /// model consistent with each sample; nothing stops a sequence of samples (saturated inputs,
 /// a sensor glitch, a regime the encoder cannot represent) from dragging the operators to a
@@ -62,7 +71,7 @@ impl Guard {
                 }
             }
         }
-        let w = if o.q.iter().any(|&q| q > 0.0) { o.q.clone() } else { vec![1.0; n] };
+        let w = state_weights(o, n);
         Guard {
             enabled: o.guard && adaptive,
             margin: o.guard_margin,
@@ -206,7 +215,7 @@ impl EpisodeGuard {
         } else {
             (Vec::new(), Vec::new())
         };
-        let w = if o.q.iter().any(|&q| q > 0.0) { o.q.clone() } else { vec![1.0; n] };
+        let w = state_weights(o, n);
         EpisodeGuard {
             checkpoint: o.checkpoint && adaptive,
             lo,
