@@ -37,19 +37,22 @@ DEFAULT_METHODS = ("mako_auto", "mako", "mako_robust", "mako_frozen", "desko")
 METHOD_LABELS = {"mako": "MAKO", "mako_robust": "MAKO-Robust", "mako_frozen": "MAKO-frozen", "mako_rls": "MAKO-RLS", "mako_auto": "MAKO-auto",
                  "desko": "DeSKO-style", "nmpc_oracle": "NMPC-oracle", "nmpc_nominal": "NMPC-nominal",
                  "nmpc_oracle_h64": "NMPC-oracle-H64", "nmpc_adaptive": "NMPC-adaptive",
-                 "edmdc_rls": "EDMDc-RLS"}
+                 "edmdc_rls": "EDMDc-RLS", "lqr": "LQR", "linear_mpc": "Linear-MPC"}
 
 
 
 # Built-in baselines: method name -> "module:function"; function(system, cfg) gives the
 # factory(theta) of the method's policies (python/mako_rs/baselines; the nmpc_* need the
-# `baselines` extra, casadi; edmdc_rls needs nothing more).
+# `baselines` extra, casadi; edmdc_rls, lqr and linear_mpc need nothing more).
 BASELINES: dict[str, str] = {
     "nmpc_oracle": "mako_rs.baselines.nmpc:nmpc_oracle",
     "nmpc_nominal": "mako_rs.baselines.nmpc:nmpc_nominal",
     "nmpc_oracle_h64": "mako_rs.baselines.nmpc:nmpc_oracle_h64",
     "nmpc_adaptive": "mako_rs.baselines.estimation:nmpc_adaptive",
     "edmdc_rls": "mako_rs.baselines.edmdc:edmdc_rls",
+    # the nominal linear design from the plant's own simulator, for any System
+    "lqr": "mako_rs.baselines.linear:lqr",
+    "linear_mpc": "mako_rs.baselines.linear:linear_mpc",
 }
 
 
