@@ -290,7 +290,7 @@ def test_collect_from_env_uses_the_task_parameters():
                             train_windows=100, val_windows=0, test_windows=0, progress=False)
     assert {tuple(p) for p in seen} >= {(3.0, 4.0), (6.0, 5.0)}
     assert d["x"].shape[1] == 6 and np.bincount(d["train_task"]).tolist() == [100, 100]
-    with pytest.raises(ConfigError, match="exactly one"):
+    with pytest.raises(ConfigError, match="set_params.*reset_options"):
         mk.collect_from_env(spec, env, tp)
 
 
@@ -418,3 +418,68 @@ def test_collect_train_control(tt, tmp_path):
     assert method_summary(ev, "mako_robust")["episodes"] == 4
     report = write_results(ev, tmp_path / "eval", plots=False)
     assert "two_tanks" in report.read_text()
+
+
+# ------------------------------------------------ a plant as it comes (issue 35)
+class _AngleEnv:
+    """A Gymnasium-like pendulum whose observation is [cos θ, sin θ, θ̇] (as Pendulum-v1's),
+    its mass set by an attribute, its start by reset options."""
+
+    action_space = None
+
+    def __init__(self):
+        self.mass, self.state, self.rng = 1.0, np.zeros(2), np.random.default_rng(0)
+
+    def _obs(self):
+        return np.array([np.cos(self.state[0]), np.sin(self.state[0]), self.state[1]])
+
+    def reset(self, seed=None, options=None):
+        self.rng = np.random.default_rng(seed)
+        high = (options or {}).get("high", np.pi)
+        self.state = self.rng.uniform(-high, high, size=2)
+        return self._obs(), {}
+
+    def step(self, u):
+        th, om = self.state
+        om = om + 0.1 * (2 * np.sin(th) / self.mass + float(np.asarray(u).reshape(-1)[0]))
+        self.state = np.array([th + 0.1 * om, om])
+        return self._obs(), 0.0, bool(abs(self.state[0]) > 1.0), False, {}
+
+
+ANGLE_SPEC = mk.SystemSpec("angle", state_dim=2, input_dim=1, u_low=-2.0, u_high=2.0, x_ref=[0.0, 0.0],
+                           q=[1.0, 0.1], r=0.01, param_names=["mass"])
+
+
+def test_collect_from_env_takes_parameters_starts_and_a_state_map_together():
+    """Before: 'needs exactly one of' refused set_params with reset_options, and the
+    observation [cos, sin, ω] was taken as the state."""
+    env = _AngleEnv()
+    masses = []
+
+    def set_params(e, theta):
+        e.mass = float(theta[0])
+        masses.append(e.mass)
+
+    with pytest.warns(mk.DroppedEpisodesWarning, match=r"\d+ of \d+ episodes ended before 16 states"):
+        d = mk.collect_from_env(ANGLE_SPEC, env, [[0.8], [1.2]], set_params=set_params,
+                                reset_options=lambda th: {"high": 0.3},
+                                state_of=lambda obs, e: np.array([np.arctan2(obs[1], obs[0]), obs[2]]),
+                                episode_len=40, train_windows=50, val_windows=0, test_windows=0, progress=False)
+    assert set(masses) == {0.8, 1.2}
+    assert d["x"].shape[1] == 2
+    assert np.all(np.abs(d["x"][:, 0]) <= 1.0 + 0.2)  # angles near the chosen starts, not cos/sin
+    assert json.loads(str(d["config"]))["dropped_episodes"] > 0
+    with pytest.raises(ConfigError, match="set_params.*reset_options"):
+        mk.collect_from_env(ANGLE_SPEC, env, [[1.0]])
+
+
+def test_collect_under_a_policy_records_the_applied_input(tt):
+    gain = lambda x, theta: np.array([0.5])  # a constant "policy"
+    d = small_collect(tt, policy=gain, excitation=0.1)
+    u = d["u"][d["u"] != 0]  # the padding rows after each episode are 0
+    lo, hi = float(tt.SPEC.u_low[0]), float(tt.SPEC.u_high[0])
+    half = (hi - lo) / 2
+    assert np.all(np.abs(u - 0.5) <= 0.1 * half + 1e-12) and np.std(u) > 0.01 * half
+    assert json.loads(str(d["config"]))["excitation"] == 0.1
+    with pytest.raises(ConfigError, match="excitation"):
+        small_collect(tt, policy=gain, excitation=2.0)

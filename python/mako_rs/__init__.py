@@ -10,7 +10,7 @@ the sweep and file formats.
 import importlib
 
 from mako_rs import exceptions
-from mako_rs._collect import collect_dataset, collect_from_env, write_dataset
+from mako_rs._collect import DroppedEpisodesWarning, collect_dataset, collect_from_env, write_dataset
 from mako_rs._control import (
     Controller,
     adapt,
@@ -40,6 +40,7 @@ __all__ = [
     "SystemSpec",
     "__version__",
     "adapt",
+    "DroppedEpisodesWarning",
     "collect_dataset",
     "collect_from_env",
     "controller_config",

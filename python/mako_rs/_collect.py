@@ -7,7 +7,9 @@ the dataset format of docs/dataset_format.md.
   requested windows per split, the splits from separate episodes (as the shipped data).
 * :func:`write_dataset` indexes logged trajectories: whole episodes go to one split each.
 * :func:`collect_from_env` adapts a Gymnasium environment whose parameters can be set per
-  episode.
+  episode (and its starts chosen), with a map from its observation to the state.
+* Under a user's ``policy`` plus a dither instead of random inputs (data near the set point
+  of an unstable plant).
 
 The episodes run in the core (``closed_loop::collect_episode``, the episode loop of the
 shipped plants' data, driving the Python plant as the closed loop does); windows and
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -33,6 +36,10 @@ from mako_rs._plant import System, reset_caller, resolve_system
 from mako_rs._progress import progress_bar
 from mako_rs._system import SystemSpec
 from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
+
+
+class DroppedEpisodesWarning(UserWarning):
+    """Episodes of a collection ended before one window and were dropped (once per call)."""
 
 WINDOW: int = _core.WINDOW
 
@@ -72,6 +79,8 @@ def collect_dataset(
     seed: int = 0,
     progress: bool = True,
     max_attempts: int | None = None,
+    policy: Callable[[np.ndarray, np.ndarray], Any] | None = None,
+    excitation: float = 0.1,
 ) -> dict[str, Any]:
     """Collect a multi-task dataset from a Python simulator; write it to ``out`` (.npz).
 
@@ -83,9 +92,15 @@ def collect_dataset(
     input ``u`` at parameters ``theta`` (its noise, if any, from ``rng``);
     ``reset(theta, rng) -> x0`` draws an initial state (the older order ``reset(rng, theta)``
     still works, with a DeprecationWarning). ``task_params`` (N, p): one row per
-    task. Inputs are uniform draws from ``[spec.u_low, spec.u_high]``. Each task gives
-    ``train_windows``/``val_windows``/``test_windows`` windows of 16 states. Seeded: the
-    same arguments give the same file. Returns the arrays.
+    task. Inputs are uniform draws from ``[spec.u_low, spec.u_high]``, or, with
+    ``policy(x, theta) -> u`` (for example a stabilizing controller, so that an unstable
+    plant's data lie near its set point), the policy's input plus a dither: ``excitation``
+    × the input box's half width × a uniform draw in [−1, 1], clipped to the box (the
+    applied input is what the dataset records). Each task gives
+    ``train_windows``/``val_windows``/``test_windows`` windows of 16 states; an episode
+    that ends (``done``) before 16 states is dropped, and the drops are counted
+    (``config["dropped_episodes"]``) and warned about once. Seeded: the same arguments give
+    the same file. Returns the arrays.
 
     Examples:
         ```python
@@ -124,9 +139,12 @@ def collect_dataset(
             raise ConfigError(f"{name} must be a non-negative integer, got {v!r}")
     if episode_len + 1 < WINDOW:
         raise ConfigError(f"episode_len {episode_len} gives episodes shorter than a window ({WINDOW} states)")
-    for name, fn in (("step", step), ("reset", reset), ("done", done)):
+    for name, fn in (("step", step), ("reset", reset), ("done", done), ("policy", policy)):
         if fn is not None and not callable(fn):
             raise ConfigError(f"{name} must be callable, got {fn!r}")
+    if isinstance(excitation, bool) or not isinstance(excitation, (int, float, np.floating)) \
+            or not 0.0 <= float(excitation) <= 1.0:
+        raise ConfigError(f"excitation must be a number in [0, 1] (a fraction of the input box), got {excitation!r}")
     reset = reset_caller(reset)  # reset(theta, rng); the older reset(rng, theta) warns
     path = None if out is None else writable_npz(out)
     with dataset_lock(path):  # before any work: a second writer of `out` fails at once
@@ -137,8 +155,20 @@ def collect_dataset(
         probe = np.random.default_rng([seed, 2**32])
         x = state_vector(reset(tp[0].copy(), probe), n, "reset(theta, rng)")
         state_vector(step(x, (lo + hi) / 2, tp[0].copy(), probe), n, "step(x, u, theta, rng)")
+        applied: list[np.ndarray] = []  # under a policy: the inputs of the current episode
+        plant_step = step
+        if policy is not None:
+            state_vector(policy(x, tp[0].copy()), m, "policy(x, theta)")  # one probe: (m,), finite
+            half = np.where(np.isfinite(hi - lo), (hi - lo) / 2, 1.0)
 
-        plant, stop = PlantCallbacks(System(spec, step, reset, done), None), done is not None
+            def plant_step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generator) -> Any:
+                # u: the episode's uniform draw, used as the dither's source
+                dither = float(excitation) * half * (2 * (u - lo) / np.where(hi > lo, hi - lo, 1.0) - 1)
+                ua = np.clip(state_vector(policy(x, theta), m, "policy(x, theta)") + dither, lo, hi)
+                applied.append(ua)
+                return step(x, ua, theta, rng)
+
+        plant, stop = PlantCallbacks(System(spec, plant_step, reset, done), None), done is not None
         targets = (int(train_windows), int(val_windows), int(test_windows))
         limit = max_attempts or 1000 + 10 * sum(targets)
         xs_all: list[np.ndarray] = []
@@ -148,7 +178,7 @@ def collect_dataset(
         ep_take: list[int] = []
         bar = progress_bar(sum(targets) * len(tp), f"{spec.name} dataset", progress, unit="window")
         t0 = time.perf_counter()
-        steps = 0
+        steps = dropped = episodes = 0
         try:
             for task, theta in enumerate(tp):
                 input_rng = np.random.default_rng([seed, task, 0])
@@ -164,12 +194,17 @@ def collect_dataset(
                                 f"ending (done) before {WINDOW} states")
                         who = f"task {task} episode {len(ep_task)}"
                         U = input_rng.uniform(lo, hi, size=(episode_len, m))
+                        applied.clear()
                         # reset, then the steps under U until done(x): in the core (the
                         # plant's generator passed to both, every state checked)
                         X = _core.collect_episode(plant, theta, U, plant_rng, who, state_vector, stop)
                         length = len(X)
                         steps += length - 1
+                        episodes += 1
+                        if policy is not None:
+                            U = np.asarray(applied, dtype=float).reshape(-1, m)
                         if length < WINDOW:
+                            dropped += 1
                             continue
                         take = min(length - WINDOW + 1, target - have)
                         xs_all.append(X)
@@ -182,6 +217,9 @@ def collect_dataset(
         finally:
             bar.close()
         elapsed = time.perf_counter() - t0
+        if dropped:
+            warnings.warn(f"{spec.name}: {dropped} of {episodes} episodes ended before {WINDOW} states (done) and "
+                          f"were dropped", DroppedEpisodesWarning, stacklevel=2)
         d = _core.index_episodes(np.concatenate(xs_all), np.concatenate(us_all), _starts(xs_all), ep_task,
                                  ep_split, ep_take)
         d["task_params"] = tp
@@ -189,7 +227,9 @@ def collect_dataset(
             "source": "collect_dataset", "system": spec.name, "num_tasks": len(tp),
             "train_windows": targets[0], "val_windows": targets[1], "test_windows": targets[2],
             "episode_len": int(episode_len), "seed": seed, "early_stop": done is not None,
-            "n": n, "m": m, "steps": steps, "generation_seconds": elapsed,
+            "n": n, "m": m, "steps": steps, "generation_seconds": elapsed, "episodes": episodes,
+            "dropped_episodes": dropped, "policy": None if policy is None else getattr(policy, "__qualname__", "policy"),
+            "excitation": None if policy is None else float(excitation),
             "steps_per_second": steps / elapsed if elapsed > 0 else None,
         }
         return finish_dataset(d, spec, config, path)
@@ -345,14 +385,23 @@ def collect_from_env(
     *,
     set_params: Callable[[Any, np.ndarray], None] | None = None,
     reset_options: Callable[[np.ndarray], dict[str, Any]] | None = None,
+    state_of: Callable[[Any, Any], Any] | None = None,
     **kwargs: Any,
 ) -> dict[str, Any]:
     """:func:`collect_dataset` on a Gymnasium environment whose parameters can be set per
-    episode: either ``set_params(env, theta)`` before each ``env.reset``, or
+    episode: ``set_params(env, theta)`` before each ``env.reset``, and/or
     ``reset_options(theta)`` giving the ``options`` of ``env.reset`` (mako's own envs:
-    ``lambda th: {"params": th}``). The observation is the state; an episode ends at
+    ``lambda th: {"params": th}``; a start distribution, e.g. near upright). At least one of
+    the two is needed (else every task would be the same plant). An episode ends at
     ``terminated``/``truncated`` or ``episode_len`` steps. The environment holds its own
     state: ``step`` ignores the ``x`` it is given and steps the env.
+
+    ``state_of(obs, env) -> x``: the state the controller sees, from the observation (and
+    the env, for what the observation lacks). Default: the observation is the state. For
+    Gymnasium's ``Pendulum-v1``, whose observation is [cos θ, sin θ, θ̇]:
+    ``state_of=lambda obs, env: np.array([np.arctan2(obs[1], obs[0]), obs[2]])`` (an angle:
+    declare it periodic in the spec). Every keyword of :func:`collect_dataset` passes
+    through (``policy``, ``excitation``, ``episode_len``, windows, ``seed``, ...).
 
     Examples:
         ```python
@@ -366,12 +415,17 @@ def collect_from_env(
                                    test_windows=10, progress=False)
         ```
     """
-    if (set_params is None) == (reset_options is None):
-        raise ConfigError("collect_from_env needs exactly one of set_params(env, theta) and reset_options(theta)")
+    if set_params is None and reset_options is None:
+        raise ConfigError("collect_from_env needs set_params(env, theta) or reset_options(theta) (or both): "
+                          "without them every task is the same plant")
+    for name, fn in (("set_params", set_params), ("reset_options", reset_options), ("state_of", state_of)):
+        if fn is not None and not callable(fn):
+            raise ConfigError(f"{name} must be callable, got {fn!r}")
     for name in ("reset", "step"):
         if not callable(getattr(env, name, None)):
             raise ConfigError(f"env has no {name}() method: not a Gymnasium environment ({type(env).__name__})")
     ended = [False]
+    observe = (lambda obs: obs) if state_of is None else (lambda obs: state_of(obs, env))
 
     def reset(theta: np.ndarray, rng: np.random.Generator) -> Any:
         if set_params is not None:
@@ -379,12 +433,12 @@ def collect_from_env(
         options = reset_options(theta) if reset_options is not None else None
         obs, _info = env.reset(seed=int(rng.integers(2**31)), options=options)
         ended[0] = False
-        return obs
+        return observe(obs)
 
     def step(x: np.ndarray, u: np.ndarray, theta: np.ndarray, rng: np.random.Generator) -> Any:
         obs, _r, terminated, truncated, _info = env.step(u.astype(np.float32) if _float32(env) else u)
         ended[0] = bool(terminated or truncated)
-        return obs
+        return observe(obs)
 
     user_done = kwargs.pop("done", None)
 
