@@ -18,6 +18,9 @@ seed-0 models, process noise on):
   engine's defaults or of the shipped models), the baselines' rows kept: its records replace
   ``main``'s for those methods, and MAKO-frozen's costs must equal ``main``'s (checked; the
   run stops otherwise, since then the episodes are not the same).
+- ``linear``: ``lqr`` and ``linear_mpc`` (the nominal linear design from the plant's own
+  simulator, mako_rs.baselines.linear) and ``mako_auto`` (the recommended controller), with
+  ``mako_frozen`` to check that the episodes are ``main``'s.
 - ``task``: ``mako_task``, MAKO's MPC with the operators of the training task nearest to the
   setting (in parameters scaled by the training range) and no adaptation: MAKO-frozen on a
   copy of the model whose every task carries that task's operators (so their mean is it).
@@ -57,7 +60,10 @@ OUT = Path(__file__).resolve().parent.parent / "docs" / "results" / "baselines"
 MAKO_METHODS = ("mako_robust", "mako", "mako_frozen", "mako_rls")
 MAIN = (*MAKO_METHODS, "nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "edmdc_rls")
 # in the order their records are read: a later part's method replaces an earlier one's
-PARTS = ("main", "mako", "h64", "h32", "task")
+PARTS = ("main", "mako", "h64", "h32", "task", "linear")
+# the linear designs of any plant (mako_rs.baselines.linear) and the recommended controller,
+# with MAKO-frozen again to check that they ran main's episodes
+LINEAR = ("lqr", "linear_mpc", "mako_auto", "mako_frozen")
 NMPC = ("nmpc_oracle", "nmpc_nominal", "nmpc_adaptive", "nmpc_oracle_h64")
 # where compiling the NLP pays (cartpole, GRN: IPOPT's own time dominates), H = 16 only: the
 # reactor's H = 32/64 NLPs take gcc over 10 minutes and 5 GB at -O1, so they run interpreted
@@ -139,7 +145,7 @@ def _check_same_episodes(system: str, methods: dict[str, Any]) -> None:
     new = methods["mako_frozen"]["cost"]
     if len(main) != len(new) or [c[:len(n)] for c, n in zip(main, new)] != new:
         raise SystemExit(f"{system}: MAKO-frozen's costs differ from {p.name}'s: not the same episodes")
-    print(f"{system} mako: MAKO-frozen's {sum(map(len, new))} episodes identical to the main part's")
+    print(f"{system}: MAKO-frozen's {sum(map(len, new))} episodes identical to the main part's")
 
 
 def run(a: argparse.Namespace) -> None:
@@ -152,11 +158,13 @@ def run(a: argparse.Namespace) -> None:
                                  method_options=_nmpc_options(system, MAIN))
                 ev = evaluate(cfg, progress=True)
                 _save(system, part, ev, _compact(ev), time.perf_counter() - t0)
-            elif part == "mako":
-                cfg = EvalConfig(system, methods=MAKO_METHODS, episodes=a.episodes, threads=a.threads, steps=a.steps)
+            elif part in ("mako", "linear"):
+                cfg = EvalConfig(system, methods=MAKO_METHODS if part == "mako" else LINEAR, episodes=a.episodes, threads=a.threads, steps=a.steps)
                 ev = evaluate(cfg, progress=True)
                 methods = _compact(ev)
                 _check_same_episodes(system, methods)
+                if part == "linear":  # run for the check only: main's (or mako's) row stays
+                    methods.pop("mako_frozen")
                 _save(system, part, ev, methods, time.perf_counter() - t0)
             elif part in ("h64", "h32"):
                 method = "nmpc_oracle_h64" if part == "h64" else "nmpc_oracle"
@@ -181,7 +189,7 @@ def run(a: argparse.Namespace) -> None:
 
                 _save(system, part, ev, _compact(ev, {"mako_frozen": "mako_task"}, pick), time.perf_counter() - t0)
             else:
-                raise SystemExit(f"unknown part {part!r} (main, mako, h64, h32, task)")
+                raise SystemExit(f"unknown part {part!r} (main, mako, h64, h32, task, linear)")
 
 
 # ---------------------------------------------------------------------------------------- tables
@@ -217,9 +225,11 @@ NEEDS = {
     "nmpc_nominal": "equations + the nominal Θ", "nmpc_adaptive": "equations + the nominal Θ (estimates Θ online)",
     "edmdc_rls": "data from many Θ (fixed dictionary)",
     "mako_rls": "data from many Θ (MAKO's encoder as the dictionary, least squares)",
+    "mako_auto": "data from many Θ (the law chosen in closed loop: mako tune)",
+    "lqr": "the simulator at the nominal Θ (linearized)", "linear_mpc": "the simulator at the nominal Θ (linearized)",
 }
 ORDER = ("nmpc_oracle_h64", "nmpc_oracle_h32", "nmpc_oracle", "nmpc_adaptive", "nmpc_nominal", "edmdc_rls",
-         "mako_rls", "mako_robust", "mako", "mako_frozen", "mako_task")
+         "lqr", "linear_mpc", "mako_auto", "mako_rls", "mako_robust", "mako", "mako_frozen", "mako_task")
 
 
 def tables(a: argparse.Namespace) -> None:

@@ -200,3 +200,49 @@ def test_measurement_noise_on_a_shipped_system_needs_no_model_argument() -> None
                              scenario={"name": "measurement_noise", "sigma": 0.05}), progress=False)
     (ep,) = ev["results"]["edmdc_rls"][0]
     assert np.isfinite(ep["total_cost"])
+
+
+def _as_user_model(src: str, out: Path, dataset: dict | None) -> Path:
+    """The cartpole file as a user's model ('mycart', its spec in the file) whose training
+    record names ``dataset``."""
+    from safetensors import safe_open
+    from safetensors.numpy import save_file
+
+    with safe_open(src, "np") as f:
+        meta = dict(f.metadata())
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    spec = json.loads(mk.system_spec("cartpole").to_json())
+    spec["name"] = "mycart"
+    meta.update(system="mycart", spec=json.dumps(spec))
+    meta.pop("dataset", None)
+    if dataset is not None:
+        meta["dataset"] = json.dumps(dataset)
+    save_file(tensors, str(out), metadata=meta)
+    return out
+
+
+@pytest.mark.slow
+def test_mako_lift_finds_a_user_models_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: 'mycart is not a shipped system: give its dataset (--data)' although the
+    file's training record names the dataset."""
+    from mako_rs.cli import main
+
+    (tmp_path / "data").mkdir()
+    (tmp_path / "run").mkdir()
+    d = mk.generate_dataset("cartpole", None, num_tasks=2, seed=0, train_windows=300, val_windows=64,
+                            test_windows=16, progress=False)
+    np.savez(tmp_path / "data" / "d.npz", **{**d, "system": np.array("mycart")})
+    # recorded as given to mako-train from tmp_path: found from the model's folder's parent
+    model = _as_user_model(_without_lifted(), tmp_path / "run" / "m.safetensors", {"path": "data/d.npz"})
+    assert main(["lift", str(model)]) == 0
+    assert "training record: " in capsys.readouterr().err
+    assert mk.KoopmanModel.load(model).lifted_operators() is not None
+    # a record whose dataset is gone, or none: one line that says what to pass
+    gone = _as_user_model(_without_lifted(), tmp_path / "run" / "g.safetensors", {"path": "data/gone.npz"})
+    assert main(["lift", str(gone)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "data/gone.npz is not there" in err[0] and "--data" in err[0]
+    bare = _as_user_model(_without_lifted(), tmp_path / "run" / "b.safetensors", None)
+    assert main(["lift", str(bare)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "records no training dataset" in err[0] and "--data" in err[0]
