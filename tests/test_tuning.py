@@ -129,6 +129,21 @@ def test_selection_rule_guards_the_worst_setting():
     assert not ok and chosen["candidate"]["alpha"] == 1.9  # none eligible: the least harmful
 
 
+def test_the_tie_rule_is_the_documented_one_and_printed_with_the_table():
+    """Issue 35: alpha 1.5 was chosen where alpha 1.1 scored slightly better, unexplained."""
+    row = lambda a, g: {"candidate": {"alpha": a, "input_weight": 1.0}, "ratio_max": 1.0, "ratio_gmean": g,
+                        "collapsed": 0, "reference_collapsed": 0}
+    rows = [row(1.1, 0.994), row(1.5, 0.997), row(1.9, 1.002)]
+    chosen, ok = tuning._select(rows, 0.02)
+    assert ok and chosen["candidate"]["alpha"] == 1.5  # 0.997 <= 1.005 x 0.994: tied; the larger alpha
+    rows = [row(1.1, 0.90), row(1.5, 0.997)]
+    assert tuning._select(rows, 0.02)[0]["candidate"]["alpha"] == 1.1  # not a tie: the better score
+    text = tuning.format_table({"table": rows, "chosen": rows[0]["candidate"]})
+    assert "within 0.5 %" in text and "largest alpha" in text
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "adaptation.md").read_text()
+    assert "within\n0.5 % of the best" in docs or "within 0.5 % of the best" in docs
+
+
 # ---------------------------------------------------------------------------------------
 # The collapse warning
 # ---------------------------------------------------------------------------------------

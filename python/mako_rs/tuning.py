@@ -441,6 +441,8 @@ def format_table(record: dict[str, Any]) -> str:
         lines.append(f"| {c['alpha']} | {c['input_weight']} | {c.get('terminal', '-')} | {r['ratio_gmean']:.3f} | "
                      f"{r['ratio_max']:.3f} | {r['collapsed']} (frozen {r['reference_collapsed']}) | "
                      f"{'yes' if r['eligible'] else 'no'}{mark} |")
+    lines.append("\nTies: eligible rows within 0.5 % of the best geometric-mean ratio count as tied; of those the "
+                 "largest alpha (the smallest step) is chosen.")
     return "\n".join(lines)
 
 

@@ -92,7 +92,16 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
+def _one_line_warning(message: Any, category: type[Warning], filename: str, lineno: int, file: Any = None,
+                      line: str | None = None) -> None:
+    """Warnings on the command line as one plain line (no source location, no code line)."""
+    print(f"mako-train: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+
+    warnings.showwarning = _one_line_warning
     args = build_parser().parse_args(argv)
     if not args.print_config and (args.data is None or args.out is None):
         return _fail("--data and --out are required", 2)
@@ -223,26 +232,35 @@ def _choose(model_path: Path, data: Path, quiet: bool) -> None:
 def _tune(model_path: Path, data: Path, how: str, quiet: bool) -> None:
     """The adaptation law's options for the new model (mako_rs.tuning), recorded in the file."""
     try:
+        import warnings
+
         import mako_rs as mk
-        from mako_rs.tuning import tune_adaptation, tune_from_replay
+        from mako_rs.tuning import TuningWarning, tune_adaptation, tune_from_replay, write_tuning
     except ImportError:
         print("note: mako_rs is not installed, so the adaptation options were not tuned (mako tune MODEL later)")
         return
     model = mk.KoopmanModel.load(model_path)
     try:
-        if how == "closed-loop" or (how == "auto" and model.system in mk.SYSTEMS):
-            rec = tune_adaptation(model, law="robust", progress=not quiet)
-        else:
-            rec = tune_from_replay(model, data, progress=not quiet)
+        # the record is written below, and only for a candidate the tuning judged eligible
+        # (its own "kept the least harmful" warning would say the opposite of what happens)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", TuningWarning)
+            if how == "closed-loop" or (how == "auto" and model.system in mk.SYSTEMS):
+                rec = tune_adaptation(model, law="robust", progress=not quiet, write=False)
+            else:
+                rec = tune_from_replay(model, data, progress=not quiet, write=False)
     except (mk.exceptions.MakoError, AttributeError) as e:  # the model is written: keep it
         print(f"note: the adaptation options were not tuned ({e}); the spec's defaults apply (mako tune MODEL later)")
         return
-    print(
-        f"adaptation tuned ({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): {rec['chosen']}, "
-        f"geometric-mean ratio to frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}"
-        + ("" if rec["eligible"] else " (no candidate as good as frozen everywhere)")
-        + f"; recorded in {model_path}"
-    )
+    summary = (f"({rec['method']}, {len(rec['table'])} candidates, {rec['seconds']:.1f} s): best {rec['chosen']}, "
+               f"geometric-mean ratio to frozen {rec['ratio_gmean']:.3f}, worst {rec['ratio_max']:.3f}")
+    if not rec["eligible"]:
+        print(f"adaptation not tuned {summary}: no candidate was as good as frozen everywhere, so nothing is "
+              f"recorded and the spec's defaults apply; check the law in closed loop (mako tune {model_path} "
+              "--plant ...)")
+        return
+    write_tuning(model_path, rec)
+    print(f"adaptation tuned {summary}; recorded in {model_path}")
 
 
 if __name__ == "__main__":

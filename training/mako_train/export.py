@@ -12,6 +12,7 @@ that exists is a finished export, and an interrupted one leaves the earlier file
 from __future__ import annotations
 
 import contextlib
+import errno
 import dataclasses
 import json
 import math
@@ -121,13 +122,36 @@ def _checked_tensors(result: TrainResult, path: Path) -> dict[str, torch.Tensor]
     return tensors
 
 
+def _save_tensors(tensors: dict[str, torch.Tensor], tmp: Path, final: Path, metadata: dict[str, str]) -> None:
+    """safetensors' ``save_file`` with its errors as an OSError naming the file being written
+    (its own ``SafetensorError``, e.g. "No space left on device (os error 28)", names none)."""
+    try:
+        save_file(tensors, str(tmp), metadata=metadata)
+    except OSError as e:
+        raise OSError(e.errno, e.strerror or str(e), str(final)) from None
+    except Exception as e:  # SafetensorError: not an OSError, and it carries only a message
+        if type(e).__name__ != "SafetensorError":
+            raise
+        text = str(e)
+        code = errno.ENOSPC if "os error 28" in text else errno.EIO
+        raise OSError(code, f"cannot write the model file: {text}", str(final)) from None
+
+
+def _named(final: Path, write: Any) -> None:
+    """A write to a temporary file whose error names the file it stands for."""
+    try:
+        write()
+    except OSError as e:
+        raise OSError(e.errno, e.strerror or str(e), str(final)) from None
+
+
 def save_model(result: TrainResult, path: str | Path) -> Path:
     """Write the model file; refuses non-finite weights or a non-positive std."""
     path = Path(path)
     tensors = _checked_tensors(result, path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path, suffix=".safetensors") as tmp:
-        save_file(tensors, str(tmp), metadata=model_metadata(result))
+        _save_tensors(tensors, tmp, path, model_metadata(result))
     return path
 
 
@@ -213,10 +237,10 @@ def export_all(
     with output_lock(out_dir / stem, "training output"), contextlib.ExitStack() as files:
         # entered in this order, renamed in the reverse one: the model file last
         tmp = {k: files.enter_context(atomic_file(p, suffix=p.suffix)) for k, p in paths.items()}
-        save_file(tensors, str(tmp["model"]), metadata=model_metadata(result))
-        tmp["record"].write_text(_record_text(result, paths["model"].name))
-        _draw_curves(result.history, tmp["curves"],
-                     f"{result.config.system} / {result.config.kind} (seed {result.config.seed})")
+        _save_tensors(tensors, tmp["model"], paths["model"], model_metadata(result))
+        _named(paths["record"], lambda: tmp["record"].write_text(_record_text(result, paths["model"].name)))
+        _named(paths["curves"], lambda: _draw_curves(
+            result.history, tmp["curves"], f"{result.config.system} / {result.config.kind} (seed {result.config.seed})"))
     return paths
 
 

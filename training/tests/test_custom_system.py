@@ -216,3 +216,36 @@ def test_the_readme_says_how_many_steps_an_epoch_of_the_quick_preset_has():
         windows = [np.arange(w), np.arange(w // 2)]  # the largest task counts
         assert TaskBatchSampler(windows, b, rng, optim.max_steps_per_epoch).steps_per_epoch == steps
     assert math.ceil(2_000 / b) < cap
+
+
+def test_cli_on_a_full_disk_fails_in_one_line_naming_the_path(
+    tmp_path: Path, toy_npz: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Before: it trained to the end, then a raw SafetensorError traceback ('No space left on
+    device (os error 28)') that named no file."""
+    from mako_train import export
+    from safetensors import SafetensorError
+
+    def full(*a: object, **k: object) -> None:
+        raise SafetensorError("Error while serializing: IoError(Os { code: 28, kind: StorageFull, message: "
+                              '"No space left on device" }) (os error 28)')
+
+    monkeypatch.setattr(export, "save_file", full)
+    out = tmp_path / "run"
+    rc = cli_main(["--data", str(toy_npz), "--out", str(out), "--preset", "tiny", "--quiet", "--tune", "none",
+                   "--choose", "none"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1, err
+    assert str(out / "toy_tank_mako.safetensors") in err[0] and "No space left on device" in err[0]
+    assert not list(out.glob("toy_tank_mako.*"))  # nothing half-written
+
+
+def test_cli_warnings_are_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    import warnings
+
+    from mako_train import cli
+
+    cli_main(["--print-config", "cartpole"])  # installs the CLI's warning format
+    warnings.warn_explicit("a warning", UserWarning, "somefile.py", 12)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["mako-train: warning: a warning"]

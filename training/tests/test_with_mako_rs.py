@@ -76,3 +76,37 @@ def test_generated_dataset_trains_and_loads_in_rust(tmp_path: Path, system: str)
     np.testing.assert_allclose(
         C, res.model.C.detach().double().mean(0).numpy(), rtol=1e-5, atol=1e-6
     )
+
+
+@pytest.mark.parametrize("eligible", [False, True])
+def test_post_training_tuning_records_only_an_eligible_candidate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], eligible: bool
+) -> None:
+    """Before: the replay tuning wrote alpha = 1.995 into a user's file although its record
+    said eligible: False ('kept the least harmful alpha')."""
+    import shutil
+
+    import mako_rs.tuning as tuning
+    from mako_train import cli
+
+    model = tmp_path / "m.safetensors"
+    shutil.copy(mk.pretrained_path("grn", "mako"), model)
+    tuning.write_tuning(model, None)
+    record = {"version": 1, "method": "replay", "chosen": {"alpha": 1.995, "input_weight": 1.0},
+              "eligible": eligible, "ratio_gmean": 1.01, "ratio_max": 1.2, "table": [{}], "seconds": 0.1}
+    seen = {}
+
+    def fake(model_, data, *, progress, write):
+        seen["write"] = write
+        return record
+
+    monkeypatch.setattr(tuning, "tune_from_replay", fake)
+    cli._tune(model, tmp_path / "d.npz", "replay", quiet=True)
+    out = capsys.readouterr().out
+    assert seen["write"] is False  # the tuner itself writes nothing
+    rec = mk.KoopmanModel.load(str(model)).metadata.get("adaptation_tuning")
+    if eligible:
+        assert rec is not None and rec["chosen"]["alpha"] == 1.995 and "recorded in" in out
+    else:
+        assert rec is None
+        assert "nothing is recorded and the spec's defaults apply" in out and "mako tune" in out
