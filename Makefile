@@ -12,7 +12,7 @@ DOCS_STAMP := $(VENV)/.docs-stamp
 TORCH_INDEX ?=
 TORCH_PIN := $(shell sed -n 's/^ *"\(torch==[^"]*\)".*/\1/p' training/pyproject.toml)
 
-.PHONY: own-system setup build demo docs test test-fast test-rust test-python lint-rust lint-python test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
+.PHONY: own-system pendulum setup build demo docs test test-fast test-rust test-python lint-rust lint-python test-wheel build-runtime bench lint clean models seeds study l2-study eps-study sweep-study
 
 # The engine's runtime only (what `make demo` needs): maturin to build it, its dependencies
 # and the plot extra. No torch.
@@ -50,6 +50,10 @@ demo: build-runtime
 # Bring your own system: examples/own_system end to end (collect, train on CPU, control).
 own-system: build
 	$(PY) examples/own_system/run.py --out runs/own_system
+
+# Gymnasium's Pendulum-v1 as it comes: collect, train, tune, evaluate against the LQR
+pendulum: build
+	$(PY) examples/pendulum/run.py --out runs/pendulum
 
 # The guides and the API reference into site/ (mkdocs.yml). --strict: a broken reference, a
 # docstring griffe cannot parse or a dead link between the guides fails. The reference is read
