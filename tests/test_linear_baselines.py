@@ -5,10 +5,9 @@ harness on a user's System."""
 
 from __future__ import annotations
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs.baselines import linear as L
 from mako_rs.evaluation import BASELINES, METHOD_LABELS, summarize
 from mako_rs.exceptions import ConfigError, MakoError

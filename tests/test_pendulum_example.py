@@ -7,10 +7,9 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs.evaluation import summarize
 
 pytest.importorskip("gymnasium.envs.classic_control")

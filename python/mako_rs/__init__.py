@@ -10,7 +10,12 @@ the sweep and file formats.
 import importlib
 
 from mako_rs import exceptions
-from mako_rs._collect import DroppedEpisodesWarning, collect_dataset, collect_from_env, write_dataset
+from mako_rs._collect import (
+    DroppedEpisodesWarning,
+    collect_dataset,
+    collect_from_env,
+    write_dataset,
+)
 from mako_rs._control import (
     Controller,
     adapt,

@@ -12,8 +12,8 @@ that exists is a finished export, and an interrupted one leaves the earlier file
 from __future__ import annotations
 
 import contextlib
-import errno
 import dataclasses
+import errno
 import json
 import math
 from pathlib import Path

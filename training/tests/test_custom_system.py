@@ -243,7 +243,6 @@ def test_cli_on_a_full_disk_fails_in_one_line_naming_the_path(
 def test_cli_warnings_are_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     import warnings
 
-    from mako_train import cli
 
     cli_main(["--print-config", "cartpole"])  # installs the CLI's warning format
     warnings.warn_explicit("a warning", UserWarning, "somefile.py", 12)
