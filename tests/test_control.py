@@ -177,3 +177,21 @@ def test_noisy_episodes_identical_across_runs_and_thread_counts(system):
     # and the noise is really on: two seeds differ
     other_seed = run(jobs[:1], 1, seed=99)
     assert not np.array_equal(other_seed[0][0]["states"], runs[0][0][0]["states"])
+
+
+def test_weights_in_physical_units_convert_with_the_models_scales():
+    """Issue 35: q and r are on normalized coordinates, known only after collection."""
+    model = mk.pretrained("grn")
+    qp = [0.0, 0.0, 0.0, 2.0, 0.0, 0.0]
+    a = mk.Controller(model, adaptation="none", q_physical=qp, r_physical=0.5)
+    b = mk.Controller(model, adaptation="none", q=list(np.array(qp) * np.asarray(model.x_std) ** 2),
+                      r=list(0.5 * np.asarray(model.u_std) ** 2))
+    assert a.config_dict()["q"] == b.config_dict()["q"] and a.config_dict()["r"] == b.config_dict()["r"]
+    x = np.full(6, 2.0)
+    np.testing.assert_array_equal(a.step(x), b.step(x))
+    with pytest.raises(ex.ConfigError, match="not both"):
+        mk.Controller(model, adaptation="none", q=[1.0] * 6, q_physical=qp)
+    with pytest.raises(ex.ConfigError, match="q_physical"):
+        mk.Controller(model, adaptation="none", q_physical=[-1.0] * 6)
+    with pytest.raises(ex.ConfigError, match="normalization"):
+        mk.controller_config("grn", "none", q_physical=qp)

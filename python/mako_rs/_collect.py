@@ -39,7 +39,19 @@ from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeE
 
 
 class DroppedEpisodesWarning(UserWarning):
-    """Episodes of a collection ended before one window and were dropped (once per call)."""
+    """Episodes of a collection ended (``done``) before one window of 16 states and were
+    dropped: warned once per call, with the count (also ``config["dropped_episodes"]``).
+
+    Examples:
+        ```python
+        import warnings
+        import mako_rs as mk
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", mk.DroppedEpisodesWarning)  # make every drop an error
+            ...
+        ```
+    """
 
 WINDOW: int = _core.WINDOW
 

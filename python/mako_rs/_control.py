@@ -62,13 +62,47 @@ def fitted_region(model: KoopmanModel | None, options: dict[str, Any]) -> dict[s
     return {**options, "region_low": [float(v) for v in rng["x_min"]], "region_high": [float(v) for v in rng["x_max"]]}
 
 
+# Weights in physical units: q_physical[i] weighs (x_i − x_ref,i)² and r_physical[j] weighs
+# Δu_j² in the plant's own units; the MPC's q, r are on the model's normalized coordinates,
+# so q = q_physical · x_std², r = r_physical · u_std² (the data's scales, known once a model
+# is trained on them).
+PHYSICAL_WEIGHTS = {"q_physical": ("q", "x_std"), "r_physical": ("r", "u_std")}
+
+
+def physical_weights(model: KoopmanModel | None, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with ``q_physical`` / ``r_physical`` converted to ``q`` / ``r`` with the
+    model's normalization (module comment above)."""
+    if not any(k in options for k in PHYSICAL_WEIGHTS):
+        return options
+    out = dict(options)
+    for key, (target, scale) in PHYSICAL_WEIGHTS.items():
+        if key not in out:
+            continue
+        value = out.pop(key)
+        if target in out and out[target] is not None:
+            raise ConfigError(f"give {target} (normalized) or {key} (physical units), not both")
+        if model is None:
+            raise ConfigError(f"{key} needs the model's normalization (a Controller of a model file)")
+        std = np.asarray(getattr(model, scale), dtype=float)
+        try:
+            w = np.broadcast_to(np.asarray(value, dtype=float), std.shape)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{key}: expected a number or {std.size} numbers, got {value!r}") from None
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ConfigError(f"{key}: every weight must be finite and >= 0, got {np.asarray(value).tolist()}")
+        out[target] = [float(v) for v in w * std**2]
+    return out
+
+
 def controller_config(system: str | SystemSpec, adaptation: str = "robust", model: KoopmanModel | None = None,
                       **options: Any) -> Any:
     """The resolved configuration: the defaults of ``system`` (a shipped plant's name or a
     :class:`SystemSpec`), then, for the paper's adaptive laws, the values a tuning recorded in
     ``model`` (:mod:`mako_rs.tuning`), then ``options``: any of :func:`controller_options`
     (the core's one table, crates/mako-core/src/options.rs, with its defaults in
-    :func:`controller_option_defaults`).
+    :func:`controller_option_defaults`). With a ``model``, ``q_physical`` and ``r_physical``
+    give the weights in the plant's own units instead of ``q``, ``r`` (converted with the
+    model's x_std, u_std: q = q_physical · x_std²).
 
     Examples:
         ```python
@@ -81,6 +115,7 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     valid = controller_options()
     if not isinstance(adaptation, str):
         raise ConfigError(f"adaptation must be a name ({', '.join(ADAPTATIONS)}), got {adaptation!r}")
+    options = physical_weights(model, options)
     law, chosen = resolve_adaptation(model, adaptation)
     if model is not None and adaptation in ("nominal", "robust"):  # a tuning is of the paper's laws
         options = {**tuned_options(model), **options}

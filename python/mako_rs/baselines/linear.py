@@ -262,8 +262,8 @@ def design(system: System, cfg: Any = None, method: str = "lqr") -> Design:
     if weights not in ("eval", "mpc"):
         raise ConfigError(f"{method}: weights must be 'eval' or 'mpc', got {weights!r}")
     spec = system.spec
-    resolved = controller_config(spec, "none", **dict(getattr(cfg, "controller", None) or {})).to_dict()
     model = _model_of(system, cfg)
+    resolved = controller_config(spec, "none", model, **dict(getattr(cfg, "controller", None) or {})).to_dict()
     lo, hi = np.asarray(spec.u_low, float), np.asarray(spec.u_high, float)
     x_ref = np.asarray(spec.x_ref, float)
     if model is not None:
