@@ -7,7 +7,9 @@
    dither (``policy=``, ``excitation=``), so that the data lie near upright where the plant
    is controlled,
 2. meta-train a MAKO model (mako-train, CPU),
-3. choose its controller in closed loop (``mako tune --plant``: the recommended one),
+3. fit the state-inclusive lifted model (``mako lift``, which finds the dataset from the
+   file's training record) and choose the controller in closed loop (``mako tune --plant``:
+   the recommended one),
 4. evaluate MAKO-auto, MAKO-frozen and the LQR (``lqr``: the env linearized at upright with
    the nominal m, l and its own cost) from the same starts |θ|, |θ̇| ≤ 0.15 at five settings
    (two outside the training range), print the table, write the report and a figure.
@@ -32,6 +34,9 @@ from mako_rs.baselines.linear import LqrPolicy, design
 from mako_rs.evaluation import summarize
 
 METHODS = ("mako_auto", "mako_frozen", "lqr")
+# the recommended controller again with the env's own cost as its objective: q in physical
+# units (mk.Controller(..., q_physical=...)), a small input-change weight, a longer horizon
+ENV_WEIGHTS = {"q_physical": [1.0, 0.1], "r": [1e-4], "horizon": 32}
 
 
 def inside(theta: tuple[float, float]) -> bool:
@@ -75,13 +80,16 @@ def main(argv: list[str] | None = None) -> int:
     path = args.out / "pendulum_mako.safetensors"
     print(f"[2/4] trained {path} in {time.perf_counter() - t0:.1f} s")
 
-    # 3. the recommended controller, chosen in closed loop on the env
+    # 3. the state-inclusive lifted fit (the rls law's model; the dataset is found from the
+    # file's training record), then the recommended controller, chosen in closed loop on the env
     t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "mako_rs", "lift", str(path)], check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
     subprocess.run([sys.executable, "-m", "mako_rs", "tune", str(path), "--plant", str(HERE / "plant.py"),
                     "--no-progress"], check=True, stdout=subprocess.DEVNULL)
     model = mk.KoopmanModel.load(path)
     choice = model.metadata.get("controller_choice") or {}
-    print(f"[3/4] mako tune: {choice.get('chosen')} in {time.perf_counter() - t0:.1f} s")
+    print(f"[3/4] mako lift + mako tune: {choice.get('chosen')} in {time.perf_counter() - t0:.1f} s")
 
     # 4. the same starts for every method
     t0 = time.perf_counter()
@@ -89,14 +97,19 @@ def main(argv: list[str] | None = None) -> int:
                          seed=args.seed, progress=False)
     print(f"[4/4] {len(METHODS)} methods × {len(pd.SETTINGS)} settings × {args.episodes} episodes in "
           f"{time.perf_counter() - t0:.1f} s\n")
+    env_w = mk.run_episodes(pd.SYSTEM, model, methods=("mako_auto",), episodes=args.episodes, steps=args.steps,
+                            seed=args.seed, progress=False, controller=ENV_WEIGHTS)
     rows = {(r["method"], r["setting"]): r for r in summarize(ev)}
-    print(f"{'setting (m, l)':<22}" + "".join(f"{m:>13}" for m in METHODS) + "   auto/LQR  auto/frozen")
+    rows.update({("env_weights", r["setting"]): r for r in summarize(env_w)})
+    cols = (*METHODS, "env_weights")
+    print(f"{'setting (m, l)':<22}" + "".join(f"{m:>13}" for m in cols) + "   auto/LQR  auto/frozen  env_w/LQR")
     for si, th in enumerate(pd.SETTINGS):
         where = "nominal" if th == pd.NOMINAL else "inside" if inside(th) else "OUTSIDE"
-        c = [rows[(m, si)]["cost_median"] for m in METHODS]
+        c = [rows[(m, si)]["cost_median"] for m in cols]
         print(f"{str(th) + ' ' + where:<22}" + "".join(f"{v:>13.4f}" for v in c) + f"   {c[0] / c[2]:8.3f}"
-              f"  {c[0] / c[1]:10.3f}")
-    print("(median cumulative cost over episodes: the env's θ² + 0.1 θ̇² + 0.001 u² per step)")
+              f"  {c[0] / c[1]:10.3f}  {c[3] / c[2]:9.3f}")
+    print("(median cumulative cost over episodes: the env's θ² + 0.1 θ̇² + 0.001 u² per step; env_weights: "
+          f"mako_auto with {ENV_WEIGHTS})")
 
     from mako_rs.report import write_results
 
