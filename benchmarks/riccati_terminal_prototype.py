@@ -21,9 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 import mako_rs as mk
+import numpy as np
 from mako_rs.baselines import linear as L
 from mako_rs.evaluation import summarize
 

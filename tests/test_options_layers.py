@@ -15,7 +15,7 @@ from mako_rs.exceptions import ConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PLANT_FIELDS = {"name", "state_dim", "input_dim", "u_low", "u_high", "x_ref", "u_ref", "state_names",
-                "input_names", "param_names"}
+                "input_names", "param_names", "periodic"}
 
 
 def _stub_kwonly(func_name, cls_name=None):

@@ -483,3 +483,41 @@ def test_collect_under_a_policy_records_the_applied_input(tt):
     assert json.loads(str(d["config"]))["excitation"] == 0.1
     with pytest.raises(ConfigError, match="excitation"):
         small_collect(tt, policy=gain, excitation=2.0)
+
+
+def test_periodic_states_are_declared_in_the_spec_and_wrapped_everywhere(tmp_path):
+    """Issue 35: no way to say that a state is an angle (θ and θ + 2π the same state)."""
+    spec = mk.SystemSpec("angle", state_dim=2, input_dim=1, u_low=-2.0, u_high=2.0, x_ref=[0.0, 0.0],
+                         q=[1.0, 0.1], r=0.01, periodic=[0])
+    assert spec.periodic == (0,) and mk.SystemSpec.from_json(spec.to_json()).periodic == (0,)
+    assert mk.system_spec("grn").periodic == ()
+    for bad, match in (([2], "not a state index"), ([0, 0], "twice"), (["theta"], "state indices")):
+        with pytest.raises(ConfigError, match=match):
+            mk.SystemSpec("angle", 2, 1, u_low=-2.0, u_high=2.0, x_ref=[0.0, 0.0], q=1.0, r=0.01, periodic=bad)
+    # collection: an angle that spins through ±π stays continuous along its episode
+    def step(x, u, theta, rng):
+        th = x[0] + 0.4  # spins
+        return np.array([np.arctan2(np.sin(th), np.cos(th)), 0.4])
+
+    def reset(theta, rng):
+        return np.array([rng.uniform(-0.5, 0.5), 0.4])
+
+    d = mk.collect_dataset(spec, step, reset, [[1.0]], None, episode_len=40, train_windows=20, val_windows=0,
+                           test_windows=0, progress=False)
+    theta = d["x"][:, 0]
+    starts = set(np.asarray(d["episode_start"]).tolist()) if "episode_start" in d else set()
+    jumps = [abs(b - a) for i, (a, b) in enumerate(zip(theta[:-1], theta[1:])) if i + 1 not in starts]
+    assert np.percentile(jumps, 90) == pytest.approx(0.4, abs=1e-9)  # steady steps of 0.4, no 2π jumps
+    assert theta.max() > np.pi  # unwrapped past π
+    # the default stage cost wraps the error; the controller sees θ modulo 2π
+    model = mk.pretrained("cartpole")  # any model with n = 4 for the cost helper
+    spec4 = mk.SystemSpec("a4", 4, 1, u_low=-1.0, u_high=1.0, x_ref=[0.0] * 4, q=1.0, r=0.01, periodic=[2])
+    cost = mk.quadratic_cost(spec4, model)
+    x = np.array([0.0, 0.0, 0.1, 0.0])
+    assert cost(x + [0, 0, 2 * np.pi, 0], None) == pytest.approx(cost(x, None))
+    ctrl_a = mk.Controller(model, mk.SystemSpec(**{**mk.system_spec("cartpole").to_dict(), "periodic": [2]}),
+                           adaptation="none")
+    ctrl_b = mk.Controller(model, mk.SystemSpec(**{**mk.system_spec("cartpole").to_dict(), "periodic": [2]}),
+                           adaptation="none")
+    np.testing.assert_allclose(ctrl_a.step([0.1, 0.0, 0.05, 0.0]), ctrl_b.step([0.1, 0.0, 0.05 - 4 * np.pi, 0.0]),
+                               rtol=0, atol=1e-9)

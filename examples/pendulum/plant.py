@@ -36,6 +36,7 @@ SPEC = mk.SystemSpec(
     state_names=["theta", "theta_dot"],
     input_names=["torque"],
     param_names=["m", "l"],
+    periodic=[0],  # θ is an angle: θ and θ + 2π are the same state
 )
 
 

@@ -29,7 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import PLANTS, PROTOCOLS, check_reachable, load_plant, reset_for, where
 
 METHODS = ("mako_robust", "mako", "mako_frozen")  # the default --methods
-CHOICES = (*METHODS, "mako_rls")
+# mako_auto: the recommended controller (the file's choice, else the default: rls with the
+# checkpoint, so it lifts the model first, as mako_rls does); lqr, linear_mpc: the nominal
+# linear design from the plant's own step (mako_rs.baselines.linear)
+CHOICES = (*METHODS, "mako_rls", "mako_auto", "lqr", "linear_mpc")
 ROW_KEYS = ("cost_median", "cost_mean", "cost_std", "final_cost_median", "regulated", "regulated_episodes",
             "collapsed", "diverged", "episodes", "fallbacks", "steps_mean")
 
@@ -126,9 +129,12 @@ def evaluate(plant: ModuleType, model: mk.KoopmanModel, protocol: str, args: arg
     methods = tuple(args.methods)
     steps = args.steps or plant.STEPS
     t0 = time.perf_counter()
-    ev = mk.run_episodes(model, plant.SPEC, plant.step, plant.SETTINGS, reset=reset_for(plant, protocol),
-                         methods=methods, episodes=args.episodes, steps=steps, cost=plant.cost, seed=args.seed,
-                         controller=opts, regulation_threshold=plant.REGULATED, progress=False)
+    # the training range tells the linear baselines the nominal setting (its middle: NOMINAL)
+    system = mk.System(plant.SPEC, plant.step, reset_for(plant, protocol), cost=plant.cost, settings=plant.SETTINGS,
+                       regulation_threshold=plant.REGULATED, train_low=[r[0] for r in plant.TRAIN_RANGE],
+                       train_high=[r[1] for r in plant.TRAIN_RANGE])
+    ev = mk.run_episodes(system, model, methods=methods, episodes=args.episodes, steps=steps, seed=args.seed,
+                         controller=opts, progress=False)
     seconds = time.perf_counter() - t0
     rows = {(r["method"], r["setting"]): r for r in summarize(ev)}
     settings = []
@@ -148,7 +154,8 @@ def evaluate(plant: ModuleType, model: mk.KoopmanModel, protocol: str, args: arg
 
 def show(res: dict[str, Any]) -> None:
     methods = list(res["settings"][0]["methods"])
-    short = {"mako_robust": "robust", "mako": "mako", "mako_frozen": "frozen", "mako_rls": "rls"}
+    short = {"mako_robust": "robust", "mako": "mako", "mako_frozen": "frozen", "mako_rls": "rls", "mako_auto": "auto",
+             "linear_mpc": "lin_mpc"}
     names = [short.get(m, m) for m in methods]
     adaptive = [m for m in methods if m != "mako_frozen"]
     print(f"  {res['protocol']:<5} {'setting':<18}" + "".join(f"{n:>11}" for n in names)
@@ -195,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         model, timing = prepare(plant, folder, args)
         if args.tune or args.retune:
             model = tuned(plant, model, folder, args.retune)
-        if "mako_rls" in args.methods:
+        if "mako_rls" in args.methods or "mako_auto" in args.methods:
             model = lifted(plant, model, folder)
         for protocol in args.protocols:
             res = evaluate(plant, model, protocol, args, opts)

@@ -34,7 +34,7 @@ from mako_rs._dataset import dataset_lock, finish_dataset, writable_npz
 from mako_rs._loop import PlantCallbacks
 from mako_rs._plant import System, reset_caller, resolve_system
 from mako_rs._progress import progress_bar
-from mako_rs._system import SystemSpec
+from mako_rs._system import SystemSpec, periodic_states, wrap_states
 from mako_rs.exceptions import ConfigError, DatasetError, NonFiniteError, ShapeError
 
 
@@ -209,7 +209,8 @@ def collect_dataset(
                         applied.clear()
                         # reset, then the steps under U until done(x): in the core (the
                         # plant's generator passed to both, every state checked)
-                        X = _core.collect_episode(plant, theta, U, plant_rng, who, state_vector, stop)
+                        X = unwrap_episode(spec, _core.collect_episode(plant, theta, U, plant_rng, who, state_vector,
+                                                                       stop))
                         length = len(X)
                         steps += length - 1
                         episodes += 1
@@ -245,6 +246,20 @@ def collect_dataset(
             "steps_per_second": steps / elapsed if elapsed > 0 else None,
         }
         return finish_dataset(d, spec, config, path)
+
+
+def unwrap_episode(spec: SystemSpec, X: np.ndarray) -> np.ndarray:
+    """An episode's periodic states made continuous (no jump of 2π between steps) and
+    shifted by whole turns so that the first lies within π of the set point: the windows of
+    an angle that crosses ±π are then smooth, as the model must predict them."""
+    idx = periodic_states(spec)
+    if not idx or len(X) == 0:
+        return X
+    X = np.array(X, dtype=float, copy=True)
+    X[:, idx] = np.unwrap(X[:, idx], axis=0)
+    first = wrap_states(spec, X[0])
+    X[:, idx] += (first[idx] - X[0, idx])
+    return X
 
 
 def _system_form(system: Any, step: Any, reset: Any, task_params: Any, out: Any,
@@ -357,7 +372,7 @@ def write_dataset(
             if not np.all(np.isfinite(a)):
                 r = int(np.flatnonzero(~np.isfinite(a).all(1))[0])
                 raise NonFiniteError(f"episode {e}: {what} row {r} is not finite")
-        xs.append(X)
+        xs.append(unwrap_episode(spec, X))
         us.append(np.vstack([U[: X.shape[0] - 1], np.zeros((1, m))]))
     if episode_split is None:
         splits = _split_episodes(tasks, len(tp), float(val_fraction), float(test_fraction), seed)

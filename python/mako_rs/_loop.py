@@ -18,6 +18,7 @@ from mako_rs._arrays import state_vector
 from mako_rs._control import Controller
 from mako_rs._model import KoopmanModel
 from mako_rs._plant import System
+from mako_rs._system import periodic_states, wrap_states
 from mako_rs.exceptions import ConfigError
 
 __all__ = ["PlantCallbacks", "quadratic_cost", "run_episode"]
@@ -75,6 +76,8 @@ def quadratic_cost(spec: Any, model: KoopmanModel) -> Any:
     q = np.asarray(spec.q)
     ref = np.asarray(spec.x_ref)
     std = np.asarray(model.x_std)
+    if periodic_states(spec):  # an angle's error modulo 2π (SystemSpec.periodic)
+        return lambda x, u: float(np.sum(q * ((wrap_states(spec, x) - ref) / std) ** 2))
     return lambda x, u: float(np.sum(q * ((x - ref) / std) ** 2))
 
 

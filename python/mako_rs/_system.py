@@ -34,6 +34,12 @@ class SystemSpec:
     ``u_ref``: the input held before an episode's first step (the first move is penalized
     against it); ``None`` keeps the previous episode's last input.
 
+    ``periodic``: the indices of states that are angles in radians (a fact of the plant, not
+    an option): the controller takes each modulo 2π, within π of its set point, before it
+    encodes, adapts or plans, so θ and θ + 2π are the same state; ``collect_dataset``
+    unwraps them along each episode (no jump of 2π inside a window), and the default stage
+    cost wraps the error.
+
     Examples:
         ```python
         import mako_rs as mk
@@ -93,6 +99,11 @@ class SystemSpec:
     region_margin: float | None = None
     # the excitation for identification (crates/mako-core/src/excite.rs)
     excitation: float | None = None
+    # A fact of the plant (not an option): the states that are angles in radians, by index.
+    # The controller takes each modulo 2π within π of its set point before it encodes,
+    # adapts or plans; collect_dataset unwraps them along each episode; quadratic_cost wraps
+    # the error.
+    periodic: Any = None
 
     def __post_init__(self) -> None:
         raw: dict[str, Any] = {}
@@ -111,6 +122,8 @@ class SystemSpec:
         for key, dim_key in _VECTORS.items():
             if raw[key] is not None:
                 raw[key] = _vector(raw[key], key, raw[dim_key])
+        if raw["periodic"] is not None:
+            raw["periodic"] = _indices(raw["periodic"], raw["state_dim"])
         for key in ("state_names", "input_names", "param_names"):
             if raw[key] is not None:
                 if isinstance(raw[key], str):
@@ -187,6 +200,42 @@ def _checked_init(init: Any) -> Any:
 
 
 SystemSpec.__init__ = _checked_init(SystemSpec.__init__)  # type: ignore[method-assign]
+
+
+def _indices(value: Any, n: int) -> list[int]:
+    """``periodic``: state indices (or names are not accepted: indices), ascending, each once."""
+    try:
+        arr = np.atleast_1d(np.asarray(value))
+    except (TypeError, ValueError):
+        raise ConfigError(f"SystemSpec periodic: expected state indices, got {value!r}") from None
+    if arr.size and (arr.dtype.kind not in "iu" or arr.ndim != 1):
+        raise ConfigError(f"SystemSpec periodic: expected a list of state indices, got {value!r}")
+    out = sorted(int(i) for i in arr)
+    bad = [i for i in out if not 0 <= i < n]
+    if bad:
+        raise ConfigError(f"SystemSpec periodic: {bad[0]} is not a state index (state_dim {n})")
+    if len(set(out)) != len(out):
+        raise ConfigError(f"SystemSpec periodic: {value!r} names a state twice")
+    return out
+
+
+def periodic_states(spec: Any) -> list[int]:
+    """The spec's periodic state indices (empty for a spec without any)."""
+    return list(getattr(spec, "periodic", None) or ())
+
+
+def wrap_states(spec: Any, x: Any) -> np.ndarray:
+    """``x`` (n,) or (k, n) with each periodic state taken modulo 2π within π of its set
+    point, as the controller sees it (crates/mako-core/src/system.rs ``wrap_periodic``)."""
+    out = np.array(x, dtype=float, copy=True)
+    idx = periodic_states(spec)
+    if idx:
+        ref = np.asarray(spec.x_ref, dtype=float)[idx]
+        d = out[..., idx] - ref
+        w = np.mod(d + np.pi, 2 * np.pi) - np.pi
+        w = np.where(w == -np.pi, np.pi, w)
+        out[..., idx] = np.where((d > np.pi) | (d <= -np.pi), ref + w, out[..., idx])
+    return out
 
 
 def _vector(value: Any, what: str, dim: int) -> list[float]:

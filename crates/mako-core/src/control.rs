@@ -181,6 +181,8 @@ pub struct Controller {
     u_lo_phys: Vec<f64>,
     u_hi_phys: Vec<f64>,
     xbar: Vec<f64>,
+    /// x with its periodic states wrapped near the set point (the spec's `periodic`).
+    x_wrapped: Vec<f64>,
     g_prev: Vec<f64>,
     g: Vec<f64>,
     ubar_prev: Vec<f64>,
@@ -261,6 +263,7 @@ impl Controller {
             u_lo_phys: spec.u_low.clone(),
             u_hi_phys: spec.u_high.clone(),
             xbar: vec![0.0; n],
+            x_wrapped: vec![0.0; n],
             g_prev: vec![0.0; hz],
             g: vec![0.0; hz],
             ubar_prev: ubar_ref.clone().unwrap_or_else(|| vec![0.0; m]),
@@ -346,6 +349,13 @@ impl Controller {
             return Err(MakoError::Shape { what: "u_out".into(), expected: format!("({m},)"), got: format!("({},)", u_out.len()) });
         }
         let t0 = Instant::now();
+        let x = if self.spec.periodic.is_empty() {
+            x
+        } else {
+            self.x_wrapped.copy_from_slice(x);
+            crate::system::wrap_periodic(&self.spec.periodic, &self.spec.x_ref, &mut self.x_wrapped);
+            &self.x_wrapped[..]
+        };
         self.model.normalize_x(x, &mut self.xbar);
         if self.lifted {
             let h = self.model.h;
@@ -468,6 +478,28 @@ mod tests {
         o.terminal = crate::mpc::TerminalMode::SoftOnly;
         o.guard = guard;
         Controller::new(exact_model(), spec, cfg).unwrap()
+    }
+
+    #[test]
+    fn a_periodic_state_is_taken_modulo_two_pi() {
+        use std::f64::consts::PI;
+        let mut spec = SystemSpec::new("toy", 2, 1, vec![-1.0], vec![1.0], vec![0.5, 0.0], vec![1.0, 0.1], vec![0.01]).unwrap();
+        spec.periodic = vec![0];
+        let cfg = ControllerConfig::for_spec(&spec, Adaptation::Robust);
+        let (mut a, mut b) =
+            (Controller::new(exact_model(), spec.clone(), cfg.clone()).unwrap(), Controller::new(exact_model(), spec, cfg).unwrap());
+        let (mut ua, mut ub) = ([0.0], [0.0]);
+        for k in 0..20 {
+            let x = [0.5 + 0.3 * (k as f64 * 0.7).sin(), 0.1 * k as f64 - 1.0];
+            // the same angle, some turns away
+            let turns = [0.0, 1.0, -3.0, 7.0][k % 4];
+            a.step(&x, &mut ua).unwrap();
+            b.step(&[x[0] + 2.0 * PI * turns, x[1]], &mut ub).unwrap();
+            // equal to rounding (x + 2πk − 2πk is not x in floating point)
+            assert!((ua[0] - ub[0]).abs() <= 1e-9, "step {k}: {ua:?} vs {ub:?}");
+        }
+        let (oa, ob) = (a.operators(), b.operators());
+        assert!(oa.0.iter().zip(ob.0).all(|(p, q)| (p - q).abs() <= 1e-9));
     }
 
     /// Runs `steps` steps; the controller measures x + bias while `corrupt(k)`. Returns the

@@ -42,11 +42,29 @@ pub struct SystemSpec {
     pub state_names: Vec<String>,
     pub input_names: Vec<String>,
     pub param_names: Vec<String>,
+    /// The states that are angles in radians (indices, ascending): the controller takes
+    /// such a state modulo 2π, within π of its set point (`wrap_periodic`), before it
+    /// normalizes, encodes, adapts or plans.
+    pub periodic: Vec<usize>,
 }
 
 /// The keys of a spec's JSON that are facts of the plant (the rest are option names).
-const PLANT_KEYS: [&str; 10] =
-    ["name", "state_dim", "input_dim", "u_low", "u_high", "x_ref", "u_ref", "state_names", "input_names", "param_names"];
+const PLANT_KEYS: [&str; 11] =
+    ["name", "state_dim", "input_dim", "u_low", "u_high", "x_ref", "u_ref", "state_names", "input_names", "param_names", "periodic"];
+
+/// `x[i]` for each periodic `i` replaced by the angle equal to it modulo 2π that lies in
+/// (x_ref[i] − π, x_ref[i] + π]; the other states unchanged.
+pub fn wrap_periodic(periodic: &[usize], x_ref: &[f64], x: &mut [f64]) {
+    use std::f64::consts::PI;
+    for &i in periodic {
+        let d = x[i] - x_ref[i];
+        if d > PI || d <= -PI {
+            // (−π, π]: rem_euclid gives [0, 2π) of d + π, shifted back
+            let w = (d + PI).rem_euclid(2.0 * PI) - PI;
+            x[i] = x_ref[i] + if w == -PI { PI } else { w };
+        }
+    }
+}
 
 fn invalid(what: &str, reason: impl Into<String>) -> MakoError {
     MakoError::InvalidConfig { what: format!("system spec {what}"), reason: reason.into() }
@@ -129,6 +147,12 @@ impl SystemSpec {
                 return Err(invalid(what, format!("has {} names, expected {len}", v.len())));
             }
         }
+        if let Some(&i) = self.periodic.iter().find(|&&i| i >= n) {
+            return Err(invalid("periodic", format!("state index {i} is not a state (state_dim {n})")));
+        }
+        if self.periodic.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(invalid("periodic", format!("{:?}: state indices, ascending, each once", self.periodic)));
+        }
         Ok(())
     }
 
@@ -147,6 +171,7 @@ impl SystemSpec {
             "state_names": self.state_names,
             "input_names": self.input_names,
             "param_names": self.param_names,
+            "periodic": self.periodic,
         });
         obj.extend(plant.as_object().expect("a JSON object").clone());
         Value::Object(obj)
@@ -222,6 +247,13 @@ impl SystemSpec {
         if let Some(v) = get("param_names") {
             self.param_names = names("param_names", v)?;
         }
+        if let Some(v) = get("periodic") {
+            let arr = v.as_array().ok_or_else(|| invalid("periodic", "must be a list of state indices"))?;
+            self.periodic = arr
+                .iter()
+                .map(|x| x.as_u64().map(|i| i as usize).ok_or_else(|| invalid("periodic", format!("entry {x} is not a state index"))))
+                .collect::<Result<_>>()?;
+        }
         Ok(())
     }
 
@@ -243,6 +275,7 @@ impl SystemSpec {
             state_names: (0..n).map(|i| format!("x{i}")).collect(),
             input_names: (0..m).map(|i| format!("u{i}")).collect(),
             param_names: Vec::new(),
+            periodic: Vec::new(),
         }
     }
 }
@@ -289,6 +322,37 @@ impl System {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn wrap_periodic_lands_within_pi_of_the_set_point() {
+        use std::f64::consts::PI;
+        for &r in &[0.0, 1.0, -2.5, PI] {
+            for k in -40..=40 {
+                let v = r + 0.37 * k as f64;
+                let mut x = [v, v];
+                wrap_periodic(&[0], &[r, r], &mut x);
+                assert!(x[0] - r <= PI + 1e-12 && x[0] - r > -PI - 1e-12, "{v} -> {}", x[0]);
+                let turns = (x[0] - v) / (2.0 * PI);
+                assert!((turns - turns.round()).abs() < 1e-9, "{v} -> {}: not a whole number of turns", x[0]);
+                assert_eq!(x[1], v); // not periodic: unchanged
+            }
+        }
+        let mut x = [-PI];
+        wrap_periodic(&[0], &[0.0], &mut x);
+        assert_eq!(x, [PI]); // (−π, π]
+    }
+
+    #[test]
+    fn periodic_round_trips_and_is_validated() {
+        let mut s = SystemSpec::new("p", 2, 1, vec![-1.0], vec![1.0], vec![0.0; 2], vec![1.0; 2], vec![0.1]).unwrap();
+        s.periodic = vec![0];
+        let back = SystemSpec::from_json(&s.to_json()).unwrap();
+        assert_eq!(back.periodic, vec![0]);
+        for bad in [vec![2], vec![1, 0], vec![0, 0]] {
+            s.periodic = bad.clone();
+            assert!(s.validate().unwrap_err().to_string().contains("periodic"), "{bad:?}");
+        }
+    }
+
     use super::*;
 
     #[test]

@@ -20,7 +20,8 @@ fn control_step_allocates_nothing() {
     for law in [Adaptation::Robust, Adaptation::Rls] {
         steps_allocate_nothing(law, false);
     }
-    // the recommended controller's parts: the checkpoint with its fitted region, the dither
+    // the recommended controller's parts: the checkpoint with its fitted region, the dither;
+    // with a periodic state
     steps_allocate_nothing(Adaptation::Rls, true);
 }
 
@@ -34,7 +35,11 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
             let (lo, hi): (Vec<f64>, Vec<f64>) = model.x_mean.iter().zip(&model.x_std).map(|(m, s)| (m - 2.0 * s, m + 2.0 * s)).unzip();
             (cfg.options.checkpoint, cfg.options.region_low, cfg.options.region_high, cfg.options.excitation) = (true, lo, hi, 0.05);
         }
-        let mut ctrl = Controller::new(model, system.control_spec(), cfg).unwrap();
+        let mut spec_ = system.control_spec();
+        if safeguards {
+            spec_.periodic = vec![0]; // and a periodic state (the wrap is in place)
+        }
+        let mut ctrl = Controller::new(model, spec_, cfg).unwrap();
         let spec = system.info();
         let mut plant = Plant::new(system, Some(&spec.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
         let mut x = vec![0.0; n];
@@ -57,7 +62,7 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        eprintln!("{name} ({}{}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check", law.as_str(), if safeguards { ", checkpoint and dither" } else { "" });
+        eprintln!("{name} ({}{}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check", law.as_str(), if safeguards { ", checkpoint, dither, a periodic state" } else { "" });
         assert!(checked > 100, "{name}: only {checked} steps checked");
     }
 }
