@@ -2,7 +2,7 @@
 weight let MAKO's lifted MPC match the LQR near a set point? Issue 35's lead, measured before
 building it in the Rust step.
 
-    python benchmarks/riccati_terminal_prototype.py MODEL.safetensors [--plant examples/pendulum/plant.py]
+    python benchmarks/riccati_terminal_prototype.py MODEL.safetensors [--plant examples/pendulum/plant.py] [--lifted]
 
 The MPC here: the model's mean operators (MAKO-frozen's), stage cost ‖Ĉĝ_t − r̄‖²_Q +
 ‖ū_t − ū_ref‖²_{R_u} for t = 0..H−1 (+ optionally r_Δ‖ū_t − ū_{t−1}‖²), terminal cost
@@ -35,7 +35,7 @@ class RiccatiMpc:
         sx, su = np.asarray(model.x_std), np.asarray(model.u_std)
         Q = np.diag(q_phys * sx**2)
         Ru = np.diag(r_phys * su**2)
-        h, m, n, H = A.shape[0], B.shape[1], C.shape[0], horizon
+        h, m, H = A.shape[0], B.shape[1], horizon
         x_ref = np.asarray(spec.x_ref, dtype=float)
         rbar = model.normalize_x(x_ref)
         self.gref = model.encode(x_ref)
@@ -85,6 +85,34 @@ class RiccatiMpc:
         return np.asarray(self.model.u_mean) + np.asarray(self.model.u_std) * U[: self.m]
 
 
+class LiftedView:
+    """The model as the prototype reads it, with the rls law's state-inclusive lifted fit
+    (``mako lift``) instead of the mean operators: z = [x̄; ψ(x̄); 1], x̄ = [I 0] z."""
+
+    def __init__(self, model: mk.KoopmanModel) -> None:
+        from mako_rs import lifted
+
+        ops = model.lifted_operators()
+        if ops is None:
+            raise SystemExit(f"{model.path} has no lifted model: mako lift it first")
+        self.A, self.B = ops[0], ops[1]
+        self.C = np.eye(model.n, self.A.shape[0])
+        self.m, self._features = model, lifted.features
+        self.x_std, self.u_std, self.x_mean, self.u_mean = model.x_std, model.u_std, model.x_mean, model.u_mean
+
+    def normalize_x(self, x):
+        return self.m.normalize_x(x)
+
+    def normalize_u(self, u):
+        return self.m.normalize_u(u)
+
+    def encode(self, x):
+        return self._features(self.m, self.m.normalize_x(x))
+
+    def mean_operators(self):
+        return self.A, self.B, self.C
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("model")
@@ -93,6 +121,7 @@ def main() -> None:
     ap.add_argument("--r", default="0.001", help="the plant's input weights, physical units")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--lifted", action="store_true", help="the rls law's lifted fit instead of the mean operators")
     a = ap.parse_args()
     spec_ = importlib.util.spec_from_file_location("proto_plant", a.plant)
     pd = importlib.util.module_from_spec(spec_)
@@ -100,14 +129,20 @@ def main() -> None:
     spec_.loader.exec_module(pd)
     model = mk.KoopmanModel.load(a.model)
     q, r = np.array([float(v) for v in a.q.split(",")]), np.array([float(v) for v in a.r.split(",")])
+    view = LiftedView(model) if a.lifted else model
     variants = {
         "riccati H16": dict(horizon=16, terminal="riccati", r_delta=0.0),
         "riccati H4": dict(horizon=4, terminal="riccati", r_delta=0.0),
         "output H16": dict(horizon=16, terminal="output", r_delta=0.0),
+        "output H32": dict(horizon=32, terminal="output", r_delta=0.0),
     }
     policies = {}
     for name, kw in variants.items():
-        proto = RiccatiMpc(model, pd.SPEC, q, r, **kw)
+        try:
+            proto = RiccatiMpc(view, pd.SPEC, q, r, **kw)
+        except mk.exceptions.MakoError as e:  # no stabilizing Riccati solution for this model
+            print(f"{name}: {e}")
+            continue
         print(f"{name}: Riccati {proto.riccati_seconds * 1e3:.1f} ms (h = {proto.h})")
         policies[name] = (lambda p: (lambda theta: p))(proto)
     t0 = time.perf_counter()
