@@ -195,3 +195,41 @@ def test_weights_in_physical_units_convert_with_the_models_scales():
         mk.Controller(model, adaptation="none", q_physical=[-1.0] * 6)
     with pytest.raises(ex.ConfigError, match="normalization"):
         mk.controller_config("grn", "none", q_physical=qp)
+
+
+def test_input_cost_adds_the_inputs_own_weight_to_the_mpc_objective():
+    """Issue 35: the MPC penalized input changes only, so its objective could not be a
+    plant's own quadratic cost with an input term (an LQR's)."""
+    rng = np.random.default_rng(3)
+    h, n, m, H = 4, 2, 2, 3
+    A = 0.5 * rng.normal(size=(h, h))
+    B = rng.normal(size=(h, m))
+    C = rng.normal(size=(n, h))
+    g0, r = rng.normal(size=h), rng.normal(size=n)
+    q, R, c, up, ew = np.array([1.0, 0.5]), np.array([0.2, 0.1]), np.array([0.3, 0.7]), rng.normal(size=m), 2.0
+
+    def dense(cost):  # the documented objective, minimized without the (wide) box
+        def J(U):
+            U = U.reshape(H, m)
+            g, total, prev = g0.copy(), 0.0, up
+            for t in range(H):
+                total += np.sum(R * (U[t] - prev) ** 2) + (np.sum(cost * U[t] ** 2) if cost is not None else 0.0)
+                prev = U[t]
+                g = A @ g + B @ U[t]
+                e = C @ g - r
+                total += (ew if t == H - 1 else 1.0) * np.sum(q * e**2)
+            return total
+        # J is quadratic: its minimizer from the gradient and Hessian by differences
+        d = H * m
+        E = np.eye(d)
+        Hm = np.array([[J(E[i] + E[j]) - J(E[i]) - J(E[j]) + J(np.zeros(d)) for j in range(d)] for i in range(d)])
+        gr = np.array([J(E[i]) - J(-E[i]) for i in range(d)]) / 2
+        return np.linalg.solve(Hm, -gr).reshape(H, m)
+
+    for cost in (None, c):
+        opts = {} if cost is None else {"input_cost": list(cost)}
+        U, rep = mk.solve_mpc(A, B, C, g0, r, q, R, [-1e3] * m, [1e3] * m, up, horizon=H, terminal="soft",
+                              end_weight=ew, **opts)
+        np.testing.assert_allclose(U, dense(cost), rtol=1e-6, atol=1e-8)
+    with pytest.raises(ex.MakoError, match="input_cost"):
+        mk.solve_mpc(A, B, C, g0, r, q, R, [-1.0] * m, [1.0] * m, horizon=H, input_cost=[-1.0, 0.0])

@@ -17,7 +17,7 @@ from mako_rs.exceptions import ConfigError, InvalidParameterError, NonFiniteErro
 
 _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
             "r": "input_dim", "u_ref": "input_dim", "rls_q": "state_dim", "region_low": "state_dim",
-            "region_high": "state_dim"}
+            "region_high": "state_dim", "input_cost": "input_dim"}
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,8 @@ class SystemSpec:
     region_margin: float | None = None
     # the excitation for identification (crates/mako-core/src/excite.rs)
     excitation: float | None = None
+    # the MPC's weight on the input itself, beside r on its changes (crates/mako-core/src/mpc)
+    input_cost: Any = None
     # A fact of the plant (not an option): the states that are angles in radians, by index.
     # The controller takes each modulo 2π within π of its set point before it encodes,
     # adapts or plans; collect_dataset unwraps them along each episode; quadratic_cost wraps
@@ -116,7 +118,7 @@ class SystemSpec:
             raw[key] = int(v)
         if not isinstance(raw["name"], str):
             raise ConfigError(f"SystemSpec name must be a str, got {raw['name']!r}")
-        for key in ("rls_q", "region_low", "region_high"):
+        for key in ("rls_q", "region_low", "region_high", "input_cost"):
             if raw[key] is not None and np.size(raw[key]) == 0:
                 raw[key] = None  # empty: the rls law's MPC uses q; no fitted region
         for key, dim_key in _VECTORS.items():

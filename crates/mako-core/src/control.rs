@@ -242,7 +242,11 @@ impl Controller {
         let episode = EpisodeGuard::new(&cfg.options, adaptive, n);
         let saved = episode.checkpoint().then(|| Box::new(adapter.clone()));
         let guard = Guard::new(&cfg.options, adaptive, Dims { n, m, h: hz, horizon: cfg.options.horizon }, &a0, &b0, &c0);
-        let mut mpc = Mpc::new(n, m, hz, cfg.options.mpc_config(u_lo.clone(), u_hi.clone()))?;
+        let mut mpc_cfg = cfg.options.mpc_config(u_lo.clone(), u_hi.clone());
+        if let (false, Some(u)) = (mpc_cfg.input_cost.is_empty(), &ubar_ref) {
+            mpc_cfg.u_target = u.clone(); // the input cost's target: the spec's u_ref
+        }
+        let mut mpc = Mpc::new(n, m, hz, mpc_cfg)?;
         mpc.set_model(&a0, &b0, &c0)?;
         let scratch = model.scratch();
         Ok(Controller {

@@ -232,6 +232,12 @@ options! {
     /// a fraction of the input's range (`excite::Dither`), so that the data keep information
     /// along an input direction the loop no longer excites (identification after a jump).
     excitation: f64 = 0.0,
+    /// diag weights (length m, ≥ 0; empty = off) on the input itself in the MPC's cost,
+    /// Σ_{t=0}^{H−1} ‖ū_t − ū_ref‖² on normalized coordinates, beside R's penalty on its
+    /// changes: with it the MPC's objective can be a plant's own quadratic cost (a stage cost
+    /// with an input term, as an LQR's). ū_ref: the spec's `u_ref`, normalized; without one
+    /// the data's mean input (ū = 0).
+    input_cost: Vec<f64> = Vec::new(),
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
@@ -249,6 +255,7 @@ pub const MPC_OPTIONS: &[&str] = &[
     "infeasibility_shortcut",
     "tol_gap",
     "tol_feas",
+    "input_cost",
 ];
 
 impl ControllerOptions {
@@ -281,6 +288,8 @@ impl ControllerOptions {
             infeasibility_shortcut: self.infeasibility_shortcut,
             tol_gap: self.tol_gap,
             tol_feas: self.tol_feas,
+            input_cost: self.input_cost.clone(),
+            u_target: Vec::new(),
         }
     }
 

@@ -129,6 +129,10 @@ pub struct MpcConfig {
     /// Clarabel's duality-gap and feasibility tolerances (see `ControllerOptions::tol_gap`).
     pub tol_gap: f64,
     pub tol_feas: f64,
+    /// diag weights on ‖ū_t − ū_target‖² at every stage t = 0..H−1 (empty: none).
+    pub input_cost: Vec<f64>,
+    /// ū_target of `input_cost` (empty: 0, the data's mean input).
+    pub u_target: Vec<f64>,
 }
 
 impl MpcConfig {
@@ -151,6 +155,8 @@ impl MpcConfig {
         infeasibility_shortcut: true,
         tol_gap: 1e-10,
         tol_feas: 1e-8,
+        input_cost: Vec::new(),
+        u_target: Vec::new(),
     };
 
     /// The defaults ([`Self::DEFAULT`], those of `ControllerOptions::default()`) for the
@@ -206,6 +212,21 @@ impl MpcConfig {
             if !(v.is_finite() && v > 0.0) {
                 return Err(MakoError::InvalidParameter { name: name.into(), value: v, reason: "must be positive".into() });
             }
+        }
+        if !self.input_cost.is_empty() {
+            check_len("input_cost", &self.input_cost, m)?;
+            check_finite("input_cost", &self.input_cost)?;
+            if let Some(i) = self.input_cost.iter().position(|&v| v < 0.0) {
+                return Err(MakoError::InvalidParameter {
+                    name: format!("input_cost[{i}]"),
+                    value: self.input_cost[i],
+                    reason: "weights must be >= 0".into(),
+                });
+            }
+        }
+        if !self.u_target.is_empty() {
+            check_len("u_target", &self.u_target, m)?;
+            check_finite("u_target", &self.u_target)?;
         }
         if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
             return Err(MakoError::InvalidParameter {

@@ -5,6 +5,7 @@
 //!
 //! ```text
 //! min  Σ_{t=1}^{H−1} ‖Ĉĝ_t − r̄‖²_Q + Σ_{t=1}^{H−1} ‖ū_t − ū_{t−1}‖²_R  [+ ‖ū_0 − ū_prev‖²_R]
+//!      [+ Σ_{t=0}^{H−1} ‖ū_t − ū_target‖²_{input_cost}]
 //! s.t. ū_lo ≤ ū_t ≤ ū_hi
 //!      hard: Ĉ ĝ_H = r̄ (all n components, or only those Q weights)
 //!      soft: no terminal equality, + e_w ‖Ĉ ĝ_H − r̄‖²_Q in the cost
@@ -224,6 +225,13 @@ impl Mpc {
             &mut self.p_hard,
             &mut self.p_term,
         );
+        // The input's own cost, Σ_t ‖ū_t − ū_target‖²_{input_cost}: 2·c on every diagonal entry.
+        for (i, &c) in self.cfg.input_cost.iter().enumerate() {
+            for t in 0..hz {
+                let d = t * m + i;
+                self.p_hard[d * nu + d] += 2.0 * c;
+            }
+        }
         let ew = self.cfg.end_weight;
         for (s, (ph, pt)) in self.p_soft.iter_mut().zip(self.p_hard.iter().zip(&self.p_term)) {
             *s = ph + ew * pt;
@@ -312,6 +320,13 @@ impl Mpc {
         }
         let up = self.cfg.penalize_first_move.then_some(u_prev);
         condense::gradients(dims, &self.markov, &self.cfg.q, &self.cfg.r, &self.err, up, &mut self.hard.q, &mut self.q_term);
+        if !self.cfg.u_target.is_empty() {
+            for (i, (&c, &target)) in self.cfg.input_cost.iter().zip(&self.cfg.u_target).enumerate() {
+                for t in 0..hz {
+                    self.hard.q[t * m + i] -= 2.0 * c * target;
+                }
+            }
+        }
         let ew = self.cfg.end_weight;
         for i in 0..nu {
             self.soft.q[i] = self.hard.q[i] + ew * self.q_term[i];
