@@ -141,3 +141,26 @@ def test_the_tuner_chooses_the_law_reproducibly_and_records_it(tmp_path):
         mk.tune_adaptation(again, spec, _step, _reset, candidates=[{"alpha": 1.5}], **kw)
     with pytest.raises(ConfigError, match="unknown scenario"):
         mk.tune_adaptation(again, spec, _step, _reset, scenarios=["storm"], **kw)
+
+
+def test_a_users_plant_with_a_cost_gets_plant_objective_candidates():
+    """Issue 35: the MPC's objective was never the plant's own; the tuner now also scores
+    none and rls with the plant's stage cost as the MPC's state weights."""
+    from mako_rs._choice import choice_candidates, plant_objective
+
+    model = mk.pretrained("cartpole")
+    spec = mk.system_spec("cartpole")
+    sx = np.asarray(model.x_std)
+    w = np.array([2.0, 0.0, 1.0, 0.5])
+    system = mk.System(spec, lambda x, u, th, rng: x, lambda th, rng: np.zeros(4),
+                       cost=lambda x, u: float(np.sum(w * (np.asarray(x) - spec.x_ref) ** 2)))
+    obj = plant_objective(system, model)
+    q = np.asarray(obj["q"])
+    expected = w * sx**2 * sum(spec.q) / np.sum(w * sx**2)  # the cost's weights, normalized, Σq kept
+    np.testing.assert_allclose(q, expected, rtol=1e-5)
+    assert plant_objective(mk.system("cartpole"), model) is None  # shipped: not offered
+    assert plant_objective(system.replace(cost=None), model) is None
+    cands, _ = choice_candidates(spec, model, ("none", "robust", "rls"), objective=obj)
+    extra = [c for c in cands if "q" in c]
+    assert [c["adaptation"] for c in extra] == ["none", "rls", "rls"] and cands.index(extra[0]) > 0
+    assert all(c["q"] == obj["q"] for c in extra)

@@ -14,7 +14,9 @@ worse than ``WORST`` (1.5) × frozen, and *safe* when it is also nowhere worse t
 ``1 + tolerance`` (1.05) × frozen. The choice is the safe candidate with the lowest score,
 unless an eligible one scores at most ``GAIN`` (0.5) × that: then the eligible one with the
 lowest score. Ties (within 0.5 %) go to the earlier candidate in the list (none, then robust
-from the larger α, then rls from the larger prior). ``none`` is always safe, so a model where
+from the larger α, then rls from the larger prior, then the plant-objective ones). For a user's plant with a stage cost,
+the candidates include ``none`` and ``rls`` again with the plant's own cost as the MPC's state
+weights (:func:`plant_objective`). ``none`` is always safe, so a model where
 adaptation hurts everywhere is given no adaptation. Why the second tier: on the reactor
 every adaptive candidate loses 10-20 % to frozen at one of the nine tuning settings of three
 short episodes while costing a fifth of frozen overall (docs/studies/adaptation_law.md).
@@ -32,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs._loop import cost_quadratic_form
 from mako_rs._model import CHOICE_OPTIONS, KoopmanModel
 from mako_rs._plant import System
 from mako_rs.evaluation import METHODS, EvalConfig, EvaluationInterrupted, collapsed, evaluate_many
@@ -58,12 +61,39 @@ WORST = 1.5
 GAIN = 0.5
 
 
+def plant_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
+    """The MPC weights ``{"q": [...]}`` that make its state cost the plant's own stage cost
+    (a user's System with a ``cost``): the diagonal of the cost's quadratic form at the set
+    point (``mako_rs._loop.cost_quadratic_form``) in normalized coordinates (× x_std²),
+    scaled to the spec's Σq so that the spec's r keeps its balance. None when the System has
+    no cost or the form weighs no state."""
+    cost = getattr(system, "cost", None)
+    if cost is None or getattr(system, "shipped", None):
+        return None
+    spec = system.spec
+    sx, su = np.asarray(model.x_std, dtype=float), np.asarray(model.u_std, dtype=float)
+    lo, hi = np.asarray(spec.u_low, dtype=float), np.asarray(spec.u_high, dtype=float)
+    u0 = np.asarray(spec.u_ref, dtype=float) if spec.u_ref is not None else (lo + hi) / 2
+    try:
+        form = cost_quadratic_form(cost, np.asarray(spec.x_ref, dtype=float), u0, sx, su)
+    except Exception:  # a cost that cannot be evaluated off its trajectory: no such candidate
+        return None
+    q = np.diag(form)[: spec.state_dim] * sx**2
+    if not np.all(np.isfinite(q)) or q.sum() <= 0:
+        return None
+    q *= (sum(spec.q) or 1.0) / q.sum()
+    return {"q": [float(f"{v:.6g}") for v in q]}
+
+
 def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("none", "robust", "rls"),
                       alphas: Sequence[float] = CHOICE_ALPHAS,
                       input_weights: Sequence[float] = CHOICE_INPUT_WEIGHTS,
-                      prior_samples: Sequence[float] = CHOICE_PRIOR_SAMPLES) -> tuple[list[dict[str, Any]], list[str]]:
+                      prior_samples: Sequence[float] = CHOICE_PRIOR_SAMPLES,
+                      objective: dict[str, Any] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """The candidates of ``laws`` in their tie order, and the laws that could not be judged
-    (``rls`` without a lifted model in the file). The robust law's α include the spec's own."""
+    (``rls`` without a lifted model in the file). The robust law's α include the spec's own.
+    ``objective`` (:func:`plant_objective`): the none and rls candidates again with those MPC
+    weights, after all the others (so a tie keeps the spec's objective)."""
     cands: list[dict[str, Any]] = []
     not_judged: list[str] = []
     for law in laws:
@@ -80,6 +110,8 @@ def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("no
             cands += [{"adaptation": "rls", "prior_samples": float(n0), "checkpoint": True} for n0 in prior_samples]
         else:
             raise ConfigError(f"laws: unknown law {law!r}; valid: none, robust, nominal, rls")
+    if objective:
+        cands += [{**c, **objective} for c in list(cands) if c["adaptation"] in ("none", "rls")]
     return cands, not_judged
 
 
@@ -137,7 +169,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     name = system if isinstance(system, str) else system.name
     protocols: list[Any] = [system] if shipped else [
         system if r is system.reset else system.replace(reset=r) for r in (resets or [system.reset])]  # type: ignore[union-attr]
-    runs = [{}] + [c for c in candidates if c.get("adaptation") != "none"]  # {}: the frozen reference
+    frozen = {"adaptation": "none"}  # the reference's own candidate (another objective is a run of its own)
+    runs = [{}] + [c for c in candidates if c != frozen]  # {}: the frozen reference
     cells = [(sc, pi, s) for sc in scenarios for pi in range(len(protocols)) for s in settings]
     cfgs = []
     for opts in runs:
@@ -162,7 +195,7 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     ref_cost = [c for c, _ in ref]
     rows = []
     for cand in candidates:
-        res = ref if cand.get("adaptation") == "none" else scored[runs.index(cand)]
+        res = ref if cand == frozen else scored[runs.index(cand)]
         per: dict[str, list[float]] = {sc: [] for sc in scenarios}
         for (sc, _, _), r in zip(cells, ratios([c for c, _ in res], ref_cost)):
             per[sc].append(r)
@@ -192,7 +225,7 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                  f"scenario and start protocol; safe: also <= (1 + {tolerance}) x; chosen: the safe candidate with "
                  f"the lowest score, unless an eligible one scores <= {GAIN} x that (then the lowest eligible); "
                  "ties within 0.5 % to the earlier candidate (none, then robust from the larger alpha, then rls "
-                 "from the larger prior_samples)"),
+                 "from the larger prior_samples, then the plant-objective ones)"),
         "chosen": dict(chosen["candidate"]), "eligible": bool(chosen["eligible"]), "safe": bool(chosen["safe"]),
         "score": chosen["score"],
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,

@@ -21,7 +21,7 @@ from mako_rs._plant import System
 from mako_rs._system import periodic_states, wrap_states
 from mako_rs.exceptions import ConfigError
 
-__all__ = ["PlantCallbacks", "quadratic_cost", "run_episode"]
+__all__ = ["PlantCallbacks", "cost_quadratic_form", "quadratic_cost", "run_episode"]
 
 
 def run_episode(controller: Controller, step: Callable[..., Any], x0: Any, steps: int, *,
@@ -94,3 +94,40 @@ class PlantCallbacks:
 
     def _no_reset(self, theta: Any, rng: Any) -> Any:
         raise ConfigError(f"{self._name}: the System has no reset(theta, rng); give initial states (x0s)")
+
+
+def _hessian(f: Any, z: np.ndarray, h: np.ndarray) -> np.ndarray:
+    d = z.size
+    H = np.empty((d, d))
+    f0 = f(z)
+    for i in range(d):
+        ei = np.zeros(d)
+        ei[i] = h[i]
+        H[i, i] = (f(z + ei) - 2 * f0 + f(z - ei)) / h[i] ** 2
+        for j in range(i):
+            ej = np.zeros(d)
+            ej[j] = h[j]
+            H[i, j] = H[j, i] = (f(z + ei + ej) - f(z + ei - ej) - f(z - ei + ej) + f(z - ei - ej)) / (4 * h[i] * h[j])
+    return H
+
+
+def cost_quadratic_form(cost: Any, x: np.ndarray, u: np.ndarray, sx: np.ndarray, su: np.ndarray) -> np.ndarray:
+    """A stage cost ``cost(x, u)`` as a quadratic form around (x, u): ½ × its finite-difference
+    Hessian over (x, u) ((n+m)², physical units; steps 1e-3 × the scales ``sx``, ``su``),
+    symmetrized and clipped to positive semidefinite. A cost that is a norm rather than a
+    square (its second difference grows as the step shrinks) is squared first (½c²). Used by
+    the linear baselines' weights and the tuner's plant-objective candidates."""
+    n = x.size
+    f = lambda z: float(cost(z[:n].copy(), z[n:].copy()))
+    z = np.concatenate([x, u])
+    s = np.concatenate([sx, su])
+    H1, H2 = _hessian(f, z, 1e-3 * s), _hessian(f, z, 0.5e-3 * s)
+    d1, d2 = np.abs(np.diag(H1)), np.abs(np.diag(H2))
+    big = d1 > 1e-9 * max(1.0, d1.max())
+    # a square: the second difference does not depend on the step; a norm: it doubles
+    if np.any(big) and np.median(d2[big] / d1[big]) > 1.5:
+        c0 = f(z)
+        H1 = _hessian(lambda w: 0.5 * (f(w) - c0) ** 2 if c0 > 0 else 0.5 * f(w) ** 2, z, 1e-3 * s)
+    H = (H1 + H1.T) / 4  # ½ × the symmetrized Hessian
+    w, V = np.linalg.eigh(H)
+    return (V * np.maximum(w, 0.0)) @ V.T

@@ -36,6 +36,7 @@ from mako_rs._choice import (
     choose_controller,
     format_choice_table,
     gmean,
+    plant_objective,
     ratios,
 )
 from mako_rs._choice import TOLERANCE as CHOICE_TOLERANCE
@@ -342,7 +343,8 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
                               "({'adaptation': 'robust', 'alpha': 1.5}, ...), or tune the paper's law alone "
                               "with law='robust'")
     else:
-        candidates, not_judged = choice_candidates(spec, model, laws)
+        objective = None if shipped else plant_objective(plant, model)
+        candidates, not_judged = choice_candidates(spec, model, laws, objective=objective)
     with _quiet_candidates():
         try:
             record = choose_controller(model, spec.name if shipped else plant, settings,  # type: ignore[arg-type]

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs._control import controller_config
-from mako_rs._loop import quadratic_cost
+from mako_rs._loop import cost_quadratic_form, quadratic_cost
 from mako_rs._model import KoopmanModel, pretrained
 from mako_rs._plant import System, system_info
 from mako_rs.exceptions import ConfigError, MakoError
@@ -136,39 +136,6 @@ def linearize(step: Any, x: Any, u: Any, theta: Any, hx: Any, hu: Any) -> tuple[
         e[j] = hu[j]
         B[:, j] = (_call(step, x, u + e, th) - _call(step, x, u - e, th)) / (2 * hu[j])
     return A, B
-
-
-def _hessian(f: Any, z: np.ndarray, h: np.ndarray) -> np.ndarray:
-    d = z.size
-    H = np.empty((d, d))
-    f0 = f(z)
-    for i in range(d):
-        ei = np.zeros(d)
-        ei[i] = h[i]
-        H[i, i] = (f(z + ei) - 2 * f0 + f(z - ei)) / h[i] ** 2
-        for j in range(i):
-            ej = np.zeros(d)
-            ej[j] = h[j]
-            H[i, j] = H[j, i] = (f(z + ei + ej) - f(z + ei - ej) - f(z - ei + ej) + f(z - ei - ej)) / (4 * h[i] * h[j])
-    return H
-
-
-def _cost_form(cost: Any, x: np.ndarray, u: np.ndarray, sx: np.ndarray, su: np.ndarray) -> np.ndarray:
-    """½ × the Hessian of the stage cost over (x, u) at the point; a norm-like cost squared first."""
-    n = x.size
-    f = lambda z: float(cost(z[:n].copy(), z[n:].copy()))
-    z = np.concatenate([x, u])
-    s = np.concatenate([sx, su])
-    H1, H2 = _hessian(f, z, 1e-3 * s), _hessian(f, z, 0.5e-3 * s)
-    d1, d2 = np.abs(np.diag(H1)), np.abs(np.diag(H2))
-    big = d1 > 1e-9 * max(1.0, d1.max())
-    # a square: the second difference does not depend on the step; a norm: it doubles
-    if np.any(big) and np.median(d2[big] / d1[big]) > 1.5:
-        c0 = f(z)
-        H1 = _hessian(lambda w: 0.5 * (f(w) - c0) ** 2 if c0 > 0 else 0.5 * f(w) ** 2, z, 1e-3 * s)
-    H = (H1 + H1.T) / 4  # ½ × the symmetrized Hessian
-    w, V = np.linalg.eigh(H)
-    return (V * np.maximum(w, 0.0)) @ V.T
 
 
 def _steady_state(step: Any, x_ref: np.ndarray, pinned: np.ndarray, theta: np.ndarray, lo: np.ndarray,
@@ -287,11 +254,11 @@ def design(system: System, cfg: Any = None, method: str = "lqr") -> Design:
         form = np.zeros((n + m, n + m))
         form[:n, :n], form[n:, n:] = mpc_Q, mpc_R
     else:
-        form = _cost_form(cost, x_ref, u0, sx, su)
+        form = cost_quadratic_form(cost, x_ref, u0, sx, su)
     pinned = (np.diag(form)[:n] > 1e-12 * max(1e-300, np.abs(np.diag(form)[:n]).max())).astype(float)
     x_ss, u_ss = _steady_state(system.step, x_ref, pinned, theta, lo, hi, u0, sx, su)
     if weights == "eval":
-        form = _cost_form(cost, x_ss, u_ss, sx, su)
+        form = cost_quadratic_form(cost, x_ss, u_ss, sx, su)
     Q, R, N = form[:n, :n], form[n:, n:], form[:n, n:]
     if np.linalg.eigvalsh(R).min() <= 1e-12 * max(1.0, np.trace(Q)):
         scale = np.trace(Q) / np.trace(mpc_Q) if np.trace(mpc_Q) > 0 else 1.0
