@@ -3,26 +3,18 @@ observation mapped to (θ, θ̇), its cost), and its linear baseline holding it 
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import mako_rs as mk
 import numpy as np
 import pytest
+from helpers import load_script
 from mako_rs.evaluation import summarize
 
 pytest.importorskip("gymnasium.envs.classic_control")
-HERE = Path(__file__).resolve().parents[1] / "examples" / "pendulum"
 
 
 @pytest.fixture(scope="module")
 def pd():
-    spec = importlib.util.spec_from_file_location("pendulum_plant", HERE / "plant.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["pendulum_plant"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("examples/pendulum/plant.py")
 
 
 def test_the_system_is_the_envs_simulator(pd):

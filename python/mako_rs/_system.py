@@ -205,7 +205,7 @@ SystemSpec.__init__ = _checked_init(SystemSpec.__init__)  # type: ignore[method-
 
 
 def _indices(value: Any, n: int) -> list[int]:
-    """``periodic``: state indices (or names are not accepted: indices), ascending, each once."""
+    """``periodic``: state indices (not names), each once; returned ascending."""
     try:
         arr = np.atleast_1d(np.asarray(value))
     except (TypeError, ValueError):

@@ -306,9 +306,10 @@ class LinearMpcPolicy:
         for k in range(H + 1):
             Phi[k * n:(k + 1) * n] = Ak
             Ak = A @ Ak
+        AkB = [np.linalg.matrix_power(A, k) @ B for k in range(H)]  # A^k B, each once
         for k in range(1, H + 1):
             for j in range(k):
-                Gam[k * n:(k + 1) * n, j * m:(j + 1) * m] = np.linalg.matrix_power(A, k - 1 - j) @ B
+                Gam[k * n:(k + 1) * n, j * m:(j + 1) * m] = AkB[k - 1 - j]
         Qb = np.zeros(((H + 1) * n, (H + 1) * n))
         Nb = np.zeros(((H + 1) * n, H * m))
         for k in range(H):
