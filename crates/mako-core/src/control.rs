@@ -243,6 +243,15 @@ impl Controller {
         let saved = episode.checkpoint().then(|| Box::new(adapter.clone()));
         let guard = Guard::new(&cfg.options, adaptive, Dims { n, m, h: hz, horizon: cfg.options.horizon }, &a0, &b0, &c0);
         let mut mpc_cfg = cfg.options.mpc_config(u_lo.clone(), u_hi.clone());
+        // State bounds and rate limits in normalized units (±∞ stays ±∞).
+        for (lo, hi) in [(&mut mpc_cfg.x_low, &model.x_mean), (&mut mpc_cfg.x_high, &model.x_mean)] {
+            for (i, v) in lo.iter_mut().enumerate() {
+                *v = (*v - hi[i]) / model.x_std[i];
+            }
+        }
+        for (j, v) in mpc_cfg.du_max.iter_mut().enumerate() {
+            *v /= model.u_std[j];
+        }
         if let (false, Some(u)) = (mpc_cfg.input_cost.is_empty(), &ubar_ref) {
             mpc_cfg.u_target = u.clone(); // the input cost's target: the spec's u_ref
         }

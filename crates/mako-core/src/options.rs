@@ -18,7 +18,7 @@ use serde_json::{json, Map, Value};
 
 use crate::adapt::{AdaptConfig, Adaptation, NoiseSet};
 use crate::error::{MakoError, Result};
-use crate::mpc::{MpcConfig, QpSolver, TerminalComponents, TerminalMode};
+use crate::mpc::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode};
 use crate::rls::RlsConfig;
 
 /// A value an option can hold: written to and read from JSON, the reader naming the option
@@ -32,12 +32,37 @@ fn bad_value(key: &str, v: &Value, expected: &str) -> MakoError {
     MakoError::InvalidConfig { what: format!("option {key}"), reason: format!("{v} is not {expected}") }
 }
 
+/// A number as JSON: finite as itself, ±∞ as the strings "inf" / "-inf" (JSON has no
+/// infinity; a bound or a rate limit may be one), NaN as null.
+fn f64_to_json(x: f64) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else if x.is_nan() {
+        Value::Null
+    } else if x > 0.0 {
+        json!("inf")
+    } else {
+        json!("-inf")
+    }
+}
+
+fn f64_from_json(key: &str, v: &Value) -> Result<f64> {
+    match v {
+        Value::String(s) => match s.as_str() {
+            "inf" | "+inf" | "Infinity" => Ok(f64::INFINITY),
+            "-inf" | "-Infinity" => Ok(f64::NEG_INFINITY),
+            _ => Err(bad_value(key, v, "a number (or \"inf\", \"-inf\")")),
+        },
+        _ => v.as_f64().ok_or_else(|| bad_value(key, v, "a number")),
+    }
+}
+
 impl OptionValue for f64 {
     fn to_json(&self) -> Value {
-        json!(self)
+        f64_to_json(*self)
     }
     fn from_json(key: &str, v: &Value) -> Result<Self> {
-        v.as_f64().ok_or_else(|| bad_value(key, v, "a number"))
+        f64_from_json(key, v)
     }
 }
 
@@ -70,11 +95,11 @@ impl OptionValue for usize {
 
 impl OptionValue for Vec<f64> {
     fn to_json(&self) -> Value {
-        json!(self)
+        Value::Array(self.iter().map(|&x| f64_to_json(x)).collect())
     }
     fn from_json(key: &str, v: &Value) -> Result<Self> {
         let arr = v.as_array().ok_or_else(|| bad_value(key, v, "a list of numbers"))?;
-        arr.iter().map(|x| x.as_f64().ok_or_else(|| bad_value(key, x, "a number"))).collect()
+        arr.iter().map(|x| f64_from_json(key, x)).collect()
     }
 }
 
@@ -91,7 +116,7 @@ macro_rules! named_option {
         }
     )*};
 }
-named_option!(NoiseSet, TerminalMode, TerminalComponents, QpSolver);
+named_option!(NoiseSet, TerminalMode, TerminalComponents, QpSolver, StateConstraints);
 
 /// The one table of options: `name: type = default`, with the doc comment of each.
 macro_rules! options {
@@ -238,6 +263,26 @@ options! {
     /// with an input term, as an LQR's). ū_ref: the spec's `u_ref`, normalized; without one
     /// the data's mean input (ū = 0).
     input_cost: Vec<f64> = Vec::new(),
+    /// Bounds on the states, physical units, n values each (±inf per component; empty: none
+    /// on that side): rows of the MPC's QP on its predicted states Ĉĝ_t, t = 1..H
+    /// (`mpc::constraints`; exact for the `rls` law's lifted model, the encoder's
+    /// reconstruction for the paper's laws). The set point must lie within them.
+    x_low: Vec<f64> = Vec::new(),
+    x_high: Vec<f64> = Vec::new(),
+    /// The input-rate limit |u_t − u_{t−1}| ≤ du_max per input and step, physical units
+    /// (m values ≥ 0, inf: none; empty: none). Always hard; u_{−1} is the last applied input.
+    du_max: Vec<f64> = Vec::new(),
+    /// How the MPC treats `x_low`/`x_high`: `soft` (a slack with an exact L1 penalty plus a
+    /// quadratic term), `hard` (a step whose problem they make infeasible solves the soft
+    /// one and reports `state_softened`) or `off`.
+    state_constraints: StateConstraints = MpcConfig::DEFAULT.state_constraints,
+    /// ρ > 0 of the soft state rows' penalty ρ Σ_i (ε_i + ε_i²), ε_i the largest violation
+    /// of state i over the horizon (normalized units).
+    constraint_weight: f64 = MpcConfig::DEFAULT.constraint_weight,
+    /// Bound the states by the model file's `data_range` (the region the model was fitted
+    /// on), intersected with `x_low`/`x_high`: the plan stays where the model is valid.
+    /// `mako_rs` fills the bounds from the file.
+    stay_in_data: bool = false,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
@@ -256,6 +301,11 @@ pub const MPC_OPTIONS: &[&str] = &[
     "tol_gap",
     "tol_feas",
     "input_cost",
+    "x_low",
+    "x_high",
+    "du_max",
+    "state_constraints",
+    "constraint_weight",
 ];
 
 impl ControllerOptions {
@@ -290,6 +340,11 @@ impl ControllerOptions {
             tol_feas: self.tol_feas,
             input_cost: self.input_cost.clone(),
             u_target: Vec::new(),
+            x_low: fill_side(&self.x_low, &self.x_high, f64::NEG_INFINITY),
+            x_high: fill_side(&self.x_high, &self.x_low, f64::INFINITY),
+            du_max: self.du_max.clone(),
+            state_constraints: self.state_constraints,
+            constraint_weight: self.constraint_weight,
         }
     }
 
@@ -312,6 +367,16 @@ impl ControllerOptions {
         c.input_weight = self.input_weight;
         c.validate()?;
         Ok(c)
+    }
+}
+
+/// One side of the state bounds: itself, or (empty while the other side is given) `none`
+/// in every component.
+fn fill_side(side: &[f64], other: &[f64], none: f64) -> Vec<f64> {
+    if side.is_empty() && !other.is_empty() {
+        vec![none; other.len()]
+    } else {
+        side.to_vec()
     }
 }
 

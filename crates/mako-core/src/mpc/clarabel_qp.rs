@@ -195,3 +195,102 @@ impl Qp {
         &self.solver.as_ref().expect("solved").solution.x
     }
 }
+
+/// Clarabel on a problem with rows (`dual_qp::DenseQp`: P, q, a box with ±∞, E x = d,
+/// G x ≤ h), set up for this one solve: the fallback behind the dual active-set solver on
+/// the constrained problem, and the reference its tests compare against. Only finite bounds
+/// become rows. It allocates (the matrices and the solver), so it is for the rare step the
+/// dual solver passes on. Writes the point into `x_out` (nv values) when solved; returns the
+/// status, the iterations and the seconds in `solve`.
+pub(crate) fn solve_dense(qp: &super::dual_qp::DenseQp<'_>, cfg: &MpcConfig, x_out: &mut [f64]) -> (QpStatus, u32, f64) {
+    let nv = qp.nv;
+    let finite = qp.p[..nv * nv].iter().chain(&qp.q[..nv]).all(|v| v.is_finite())
+        && qp.eq.a.iter().chain(qp.eq.rhs).chain(qp.ineq.a).chain(qp.ineq.rhs).all(|v| v.is_finite())
+        && qp.lo[..nv].iter().chain(&qp.hi[..nv]).all(|v| !v.is_nan());
+    if !finite {
+        return (QpStatus::NonFiniteData, 0, 0.0);
+    }
+    // P's upper triangle, column by column.
+    let mut colptr = vec![0usize];
+    let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
+    for c in 0..nv {
+        for r in 0..=c {
+            rowval.push(r);
+            nzval.push(qp.p[r * nv + c]);
+        }
+        colptr.push(rowval.len());
+    }
+    let p = CscMatrix::new(nv, nv, colptr, rowval, nzval);
+    // Rows: E (zero cone), then G, upper bounds, −lower bounds (nonnegative cone).
+    let mut dense_rows: Vec<(Vec<f64>, f64)> = Vec::new();
+    let (ne, ng) = (qp.eq.rhs.len(), qp.ineq.rhs.len());
+    for (rows, nr) in [(qp.eq, ne), (qp.ineq, ng)] {
+        for r in 0..nr {
+            let mut row = vec![0.0; nv];
+            row[..rows.cols].copy_from_slice(&rows.a[r * rows.stride..r * rows.stride + rows.cols]);
+            dense_rows.push((row, rows.rhs[r]));
+        }
+    }
+    for i in 0..nv {
+        if qp.hi[i].is_finite() {
+            let mut row = vec![0.0; nv];
+            row[i] = 1.0;
+            dense_rows.push((row, qp.hi[i]));
+        }
+        if qp.lo[i].is_finite() {
+            let mut row = vec![0.0; nv];
+            row[i] = -1.0;
+            dense_rows.push((row, -qp.lo[i]));
+        }
+    }
+    let nrows = dense_rows.len();
+    let mut colptr = vec![0usize];
+    let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
+    for c in 0..nv {
+        for (r, (row, _)) in dense_rows.iter().enumerate() {
+            if row[c] != 0.0 {
+                rowval.push(r);
+                nzval.push(row[c]);
+            }
+        }
+        colptr.push(rowval.len());
+    }
+    let a = CscMatrix::new(nrows, nv, colptr, rowval, nzval);
+    let b: Vec<f64> = dense_rows.iter().map(|(_, v)| *v).collect();
+    let mut cones = Vec::new();
+    if ne > 0 {
+        cones.push(ZeroConeT(ne));
+    }
+    if nrows > ne {
+        cones.push(NonnegativeConeT(nrows - ne));
+    }
+    let Ok(settings) = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(cfg.max_iter)
+        .tol_gap_abs(cfg.tol_gap)
+        .tol_gap_rel(cfg.tol_gap)
+        .tol_feas(cfg.tol_feas)
+        .build()
+    else {
+        return (QpStatus::SetupFailed, 0, 0.0);
+    };
+    let Ok(mut solver) = DefaultSolver::new(&p, &qp.q[..nv], &a, &b, &cones, settings) else {
+        return (QpStatus::SetupFailed, 0, 0.0);
+    };
+    let t = Instant::now();
+    let outcome = catch_unwind(AssertUnwindSafe(|| solver.solve()));
+    let secs = t.elapsed().as_secs_f64();
+    if outcome.is_err() {
+        return (QpStatus::Panicked, 0, secs);
+    }
+    let sol = &solver.solution;
+    let mut status = QpStatus::from_clarabel(sol.status);
+    if status.is_solved() {
+        if sol.x.iter().all(|v| v.is_finite()) {
+            x_out[..nv].copy_from_slice(&sol.x);
+        } else {
+            status = QpStatus::NonFiniteSolution;
+        }
+    }
+    (status, sol.iterations, secs)
+}

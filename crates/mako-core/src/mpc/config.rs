@@ -69,6 +69,40 @@ impl TerminalComponents {
     }
 }
 
+/// How the MPC treats the state bounds (`x_low`, `x_high`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StateConstraints {
+    /// A slack per bounded state with an exact L1 penalty plus a quadratic term (weight
+    /// `constraint_weight`): always feasible (default).
+    Soft,
+    /// Hard rows; a step whose problem they make infeasible solves the soft one instead and
+    /// says so (`MpcInfo::state_softened`).
+    Hard,
+    /// The bounds are ignored by the MPC.
+    Off,
+}
+
+impl StateConstraints {
+    pub const NAMES: &'static str = "soft, hard, off";
+
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "soft" => Ok(StateConstraints::Soft),
+            "hard" => Ok(StateConstraints::Hard),
+            "off" => Ok(StateConstraints::Off),
+            _ => Err(crate::error::bad_name("state_constraints", s, Self::NAMES)),
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StateConstraints::Soft => "soft",
+            StateConstraints::Hard => "hard",
+            StateConstraints::Off => "off",
+        }
+    }
+}
+
 /// Which QP solver a step uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum QpSolver {
@@ -133,6 +167,16 @@ pub struct MpcConfig {
     pub input_cost: Vec<f64>,
     /// ū_target of `input_cost` (empty: 0, the data's mean input).
     pub u_target: Vec<f64>,
+    /// Bounds on the predicted states Ĉĝ_t, t = 1..H (normalized; ±∞ per component; both
+    /// empty: none). Rows of the QP (`constraints`).
+    pub x_low: Vec<f64>,
+    pub x_high: Vec<f64>,
+    /// |ū_t − ū_{t−1}| ≤ du_max per input (normalized, ≥ 0, ∞ = none; empty: none), ū_{−1}
+    /// the last applied input.
+    pub du_max: Vec<f64>,
+    pub state_constraints: StateConstraints,
+    /// ρ > 0 of the soft state rows' penalty ρ Σ (ε + ε²).
+    pub constraint_weight: f64,
 }
 
 impl MpcConfig {
@@ -157,6 +201,11 @@ impl MpcConfig {
         tol_feas: 1e-8,
         input_cost: Vec::new(),
         u_target: Vec::new(),
+        x_low: Vec::new(),
+        x_high: Vec::new(),
+        du_max: Vec::new(),
+        state_constraints: StateConstraints::Soft,
+        constraint_weight: 1000.0,
     };
 
     /// The defaults ([`Self::DEFAULT`], those of `ControllerOptions::default()`) for the
@@ -228,6 +277,24 @@ impl MpcConfig {
             check_len("u_target", &self.u_target, m)?;
             check_finite("u_target", &self.u_target)?;
         }
+        validate_bounds(&self.x_low, &self.x_high, n)?;
+        if !self.du_max.is_empty() {
+            check_len("du_max", &self.du_max, m)?;
+            if let Some(i) = self.du_max.iter().position(|v| v.is_nan() || *v < 0.0) {
+                return Err(MakoError::InvalidParameter {
+                    name: format!("du_max[{i}]"),
+                    value: self.du_max[i],
+                    reason: "a rate limit must be >= 0 (inf: none)".into(),
+                });
+            }
+        }
+        if !(self.constraint_weight.is_finite() && self.constraint_weight > 0.0) {
+            return Err(MakoError::InvalidParameter {
+                name: "constraint_weight".into(),
+                value: self.constraint_weight,
+                reason: "must be finite and > 0".into(),
+            });
+        }
         if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
             return Err(MakoError::InvalidParameter {
                 name: "end_weight".into(),
@@ -237,6 +304,32 @@ impl MpcConfig {
         }
         Ok(())
     }
+}
+
+/// State bounds: both empty, or both of length n, no NaN, low ≤ high in every component
+/// (±∞ allowed).
+pub fn validate_bounds(lo: &[f64], hi: &[f64], n: usize) -> Result<()> {
+    if lo.is_empty() && hi.is_empty() {
+        return Ok(());
+    }
+    check_len("x_low", lo, n)?;
+    check_len("x_high", hi, n)?;
+    for (what, v) in [("x_low", lo), ("x_high", hi)] {
+        if let Some(i) = v.iter().position(|x| x.is_nan()) {
+            return Err(MakoError::InvalidParameter {
+                name: format!("{what}[{i}]"),
+                value: f64::NAN,
+                reason: "a bound must be a number (inf: none)".into(),
+            });
+        }
+    }
+    if let Some(i) = (0..n).find(|&i| lo[i] > hi[i]) {
+        return Err(MakoError::InvalidConfig {
+            what: "state bounds".into(),
+            reason: format!("x_low[{i}] = {} > x_high[{i}] = {}", lo[i], hi[i]),
+        });
+    }
+    Ok(())
 }
 
 /// Largest horizon accepted. The controller keeps about ten dense (m·H)² matrices and the

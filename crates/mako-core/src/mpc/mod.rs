@@ -40,6 +40,8 @@ mod clarabel_qp;
 #[doc(hidden)]
 pub mod condense;
 mod config;
+mod constraints;
+mod dual_qp;
 mod stage;
 mod status; // public for the benchmarks only (benches/kernels.rs)
 
@@ -48,7 +50,9 @@ use std::time::Instant;
 pub use active_set::{ActiveSet, AsStatus};
 use certificate::{Certificate, Terminal};
 use clarabel_qp::{Qp, QpVectors};
-pub use config::{MpcConfig, QpSolver, TerminalComponents, TerminalMode, MAX_HORIZON};
+pub use config::{validate_bounds, MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode, MAX_HORIZON};
+use constraints::Constraints;
+use dual_qp::DualStatus;
 use stage::{QpStage, StageInput, StageOutcome};
 pub use status::{MpcInfo, Problem, QpStatus};
 
@@ -101,6 +105,19 @@ pub struct Mpc {
     clarabel_soft: Qp,
     plan: Vec<f64>,
     has_plan: bool,
+    /// State bounds and rate limits as rows of the QP (`constraints`), if any.
+    cons: Option<Constraints>,
+    /// The plan of the last problem solved with its rows (nu).
+    cons_x: Vec<f64>,
+}
+
+/// Where the point of a solved problem lies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Source {
+    /// The box-only problem's solver (its rows, if any, were satisfied).
+    Box(QpSolver),
+    /// The problem with its rows (`cons_x`).
+    Rows,
 }
 
 impl Mpc {
@@ -158,6 +175,8 @@ impl Mpc {
             clarabel_soft: Qp::new(nu, 0),
             plan: vec![0.0; nu],
             has_plan: false,
+            cons: Constraints::new(Dims { n, m, h, horizon: hz }, &config),
+            cons_x: vec![0.0; nu],
             cfg: config,
         })
     }
@@ -246,6 +265,9 @@ impl Mpc {
                 }
             }
         }
+        if let Some(c) = self.cons.as_mut() {
+            c.set_model(&self.markov);
+        }
         self.model_finite = self.p_hard.iter().chain(&self.p_soft).chain(&self.e_term).all(|v| v.is_finite());
         self.clarabel_hard.stale = true;
         self.clarabel_soft.stale = true;
@@ -293,6 +315,78 @@ impl Mpc {
         (QpStatus::Unsolved, self.cfg.solver)
     }
 
+    /// The point of a problem solved without its rows, by `solver`.
+    fn box_x(&self, which: Problem, solver: QpSolver) -> &[f64] {
+        match (which, solver) {
+            (Problem::Hard, QpSolver::ActiveSet) => self.as_hard.x(),
+            (_, QpSolver::ActiveSet) => self.as_soft.x(),
+            (Problem::Hard, QpSolver::Clarabel) => self.clarabel_hard.x(),
+            (_, QpSolver::Clarabel) => self.clarabel_soft.x(),
+        }
+    }
+
+    /// `attempt`, then, where the plan violates a row (`constraints`), the problem with its
+    /// rows (state rows as the mode says).
+    fn attempt_with_rows(&mut self, which: Problem, info: &mut MpcInfo) -> (QpStatus, Source) {
+        let (st, solver) = self.attempt(which, info);
+        let Some(cons) = self.cons.as_ref() else {
+            return (st, Source::Box(solver));
+        };
+        if !st.is_solved() || cons.satisfied(self.box_x(which, solver)) {
+            return (st, Source::Box(solver));
+        }
+        let soft = cons.mode() != StateConstraints::Hard;
+        (self.solve_rows(which, soft, info), Source::Rows)
+    }
+
+    /// Problem `which` with its rows (state rows soft or hard): the dual active-set solver
+    /// (with `QpSolver::ActiveSet`), Clarabel on what it passes on or on everything (with
+    /// `QpSolver::Clarabel`). A proof of infeasibility settles it. The plan goes to `cons_x`.
+    fn solve_rows(&mut self, which: Problem, soft: bool, info: &mut MpcInfo) -> QpStatus {
+        let Mpc { cons, cons_x, cfg, p_hard, p_soft, hard, soft: soft_v, e_term, lo_full, hi_full, nu, .. } = self;
+        let Some(cons) = cons.as_mut() else { return QpStatus::Unsolved };
+        let nu = *nu;
+        let is_hard = which == Problem::Hard;
+        let (p, q) = if is_hard { (&p_hard[..], &hard.q[..]) } else { (&p_soft[..], &soft_v.q[..]) };
+        let eq = (is_hard && hard.n_eq > 0).then(|| (&e_term[..hard.n_eq * nu], &hard.b[..hard.n_eq]));
+        info.constrained = true;
+        if !(self.model_finite && q.iter().all(|v| v.is_finite()) && eq.is_none_or(|(_, d)| d.iter().all(|v| v.is_finite()))) {
+            return QpStatus::NonFiniteData;
+        }
+        if cfg.solver == QpSolver::ActiveSet {
+            let t = Instant::now();
+            let max_iter = 10 * (cons.rows() + nu) as u32 + cfg.as_max_iter;
+            let (st, it) = cons.solve(p, q, lo_full, hi_full, eq, soft, max_iter);
+            info.solve_time += t.elapsed().as_secs_f64();
+            info.iterations += it;
+            match st {
+                DualStatus::Solved => {
+                    cons_x.copy_from_slice(&cons.solver.x()[..nu]);
+                    return QpStatus::Solved;
+                }
+                DualStatus::Infeasible => return QpStatus::PrimalInfeasible,
+                other => {
+                    info.kkt_rejections += (other == DualStatus::Inaccurate) as u32;
+                    info.clarabel_fallbacks += 1;
+                }
+            }
+        }
+        let cfg = &*cfg;
+        let (st, it, secs) = cons.with_problem(p, q, lo_full, hi_full, eq, soft, |qp, dual| {
+            // The dual solver's point buffer holds the whole (U, ε) point.
+            let _ = dual;
+            let mut scratch = vec![0.0; qp.nv]; // Clarabel's path allocates anyway
+            let out = clarabel_qp::solve_dense(qp, cfg, &mut scratch);
+            if out.0.is_solved() {
+                cons_x.copy_from_slice(&scratch[..nu]);
+            }
+            out
+        });
+        info.iterations += it;
+        info.solve_time += secs;
+        st
+    }
+
     /// One control step: writes the plan (row-major (H, m)) into `out_u` and reports what
     /// happened. `u_prev` is the last applied input (for the optional first-move penalty and
     /// the hold fallback). Errors only for wrong lengths, non-finite arguments or a missing
@@ -336,6 +430,9 @@ impl Mpc {
         for (e, &i) in self.term_idx.iter().enumerate() {
             self.hard.b[e] = -e_h[i];
         }
+        if let Some(c) = self.cons.as_mut() {
+            c.set_rhs(&self.err, r, u_prev);
+        }
         let build_time = t0.elapsed().as_secs_f64();
 
         let (try_hard, try_soft) = match self.cfg.terminal {
@@ -353,10 +450,13 @@ impl Mpc {
             clarabel_fallbacks: 0,
             kkt_rejections: 0,
             hard_certified: false,
+            constrained: false,
+            state_softened: false,
+            state_violation: 0.0,
             build_time,
             solve_time: 0.0,
         };
-        let mut used: Option<(Problem, QpSolver)> = None;
+        let mut used: Option<(Problem, Source)> = None;
         if try_hard {
             if self.cfg.infeasibility_shortcut && self.model_finite && {
                 let t = Terminal { e: &self.e_term, d: &self.hard.b[..self.term_idx.len()], lo: &self.lo_full, hi: &self.hi_full };
@@ -366,33 +466,48 @@ impl Mpc {
                 info.status = QpStatus::PrimalInfeasible;
                 info.hard_certified = true;
             } else {
-                let (st, solver) = self.attempt(Problem::Hard, &mut info);
+                let (st, source) = self.attempt_with_rows(Problem::Hard, &mut info);
                 info.hard_status = Some(st);
                 info.status = st;
                 if st.is_solved() {
-                    used = Some((Problem::Hard, solver));
-                } else if let Some(z) = self.clarabel_hard.certificate().filter(|_| solver == QpSolver::Clarabel) {
+                    used = Some((Problem::Hard, source));
+                } else if let Some(z) = self.clarabel_hard.certificate().filter(|_| source == Source::Box(QpSolver::Clarabel)) {
                     // Keep Clarabel's certificate for the next steps' re-check.
                     self.cert.store(z);
                 }
             }
         }
         if try_soft && used.is_none() {
-            let (st, solver) = self.attempt(Problem::Soft, &mut info);
+            let (st, source) = self.attempt_with_rows(Problem::Soft, &mut info);
             info.soft_status = Some(st);
             info.status = st;
             if st.is_solved() {
-                used = Some((Problem::Soft, solver));
+                used = Some((Problem::Soft, source));
+            }
+        }
+        if used.is_none() && self.cons.as_ref().is_some_and(|c| c.has_state_rows() && c.mode() == StateConstraints::Hard) {
+            // Hard state rows made every attempted problem infeasible: the last one with
+            // soft state rows.
+            let which = if try_soft { Problem::Soft } else { Problem::Hard };
+            let st = self.solve_rows(which, true, &mut info);
+            info.status = st;
+            if st.is_solved() {
+                info.state_softened = true;
+                used = Some((which, Source::Rows));
             }
         }
         match used {
-            Some((p, solver)) => {
-                info.solver = solver;
-                let x = match (p, solver) {
-                    (Problem::Hard, QpSolver::ActiveSet) => self.as_hard.x(),
-                    (_, QpSolver::ActiveSet) => self.as_soft.x(),
-                    (Problem::Hard, QpSolver::Clarabel) => self.clarabel_hard.x(),
-                    (_, QpSolver::Clarabel) => self.clarabel_soft.x(),
+            Some((p, source)) => {
+                info.solver = match source {
+                    Source::Box(s) => s,
+                    Source::Rows => self.cfg.solver,
+                };
+                let x = match source {
+                    Source::Box(QpSolver::ActiveSet) if p == Problem::Hard => self.as_hard.x(),
+                    Source::Box(QpSolver::ActiveSet) => self.as_soft.x(),
+                    Source::Box(QpSolver::Clarabel) if p == Problem::Hard => self.clarabel_hard.x(),
+                    Source::Box(QpSolver::Clarabel) => self.clarabel_soft.x(),
+                    Source::Rows => &self.cons_x[..],
                 };
                 // Interior points may sit a tolerance outside the box; applied inputs never do.
                 for (i, (o, &v)) in self.plan.iter_mut().zip(x).enumerate() {
@@ -413,6 +528,10 @@ impl Mpc {
                 }
                 info.problem = Problem::Fallback;
             }
+        }
+        if let Some(cons) = self.cons.as_ref() {
+            cons.clamp_rate(&mut self.plan, u_prev, &self.cfg.u_low, &self.cfg.u_high);
+            info.state_violation = cons.max_state_violation(&self.plan);
         }
         self.has_plan = true;
         out_u.copy_from_slice(&self.plan);

@@ -124,6 +124,15 @@ pub struct MpcInfo {
     pub kkt_rejections: u32,
     /// The hard problem was skipped: an earlier certificate proved it infeasible again.
     pub hard_certified: bool,
+    /// The applied plan came from a problem solved with its rows (state bounds, rate
+    /// limits: `constraints`), because the box-only plan violated one.
+    pub constrained: bool,
+    /// Hard state rows made every attempted problem infeasible, so the plan is the soft
+    /// state rows' (`state_constraints = "hard"`).
+    pub state_softened: bool,
+    /// The largest violation of a state bound by the applied plan's predictions
+    /// (normalized units; 0 without bounds).
+    pub state_violation: f64,
     /// Forming q and b and pushing data into the solvers (and their first setup).
     pub build_time: f64,
     /// Time inside the QP solvers (the active-set solver, its infeasibility-certificate
