@@ -62,6 +62,29 @@ def fitted_region(model: KoopmanModel | None, options: dict[str, Any]) -> dict[s
     return {**options, "region_low": [float(v) for v in rng["x_min"]], "region_high": [float(v) for v in rng["x_max"]]}
 
 
+def data_bounds(model: KoopmanModel | None, spec: SystemSpec, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with ``stay_in_data`` (an option or the spec's) turned into state bounds:
+    the model file's ``data_range`` (widened to hold the set point), intersected with the
+    bounds already given (``x_low``/``x_high`` in ``options``, else the spec's)."""
+    if not options.get("stay_in_data", spec.stay_in_data):
+        return options
+    rng = check_data_range(model) if model is not None else None
+    if rng is None:
+        raise ConfigError("stay_in_data bounds the states by the model file's data_range, and "
+                          + ("no model was given" if model is None else f"{model.path} has none"))
+    ref = np.asarray(spec.x_ref, dtype=float)
+    lo = np.minimum(np.asarray(rng["x_min"], dtype=float), ref)
+    hi = np.maximum(np.asarray(rng["x_max"], dtype=float), ref)
+    for key, side, pick in (("x_low", lo, np.maximum), ("x_high", hi, np.minimum)):
+        given = options.get(key)
+        if given is None:
+            given = getattr(spec, key) or None
+        if given is not None and np.size(given):
+            side = pick(side, np.broadcast_to(np.asarray(given, dtype=float), side.shape))
+        options = {**options, key: [float(v) for v in side]}
+    return options
+
+
 # Weights in physical units: q_physical[i] weighs (x_i − x_ref,i)² and r_physical[j] weighs
 # Δu_j² in the plant's own units; the MPC's q, r are on the model's normalized coordinates,
 # so q = q_physical · x_std², r = r_physical · u_std² (the data's scales, known once a model
@@ -124,13 +147,17 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     unknown = sorted(set(options) - set(valid))
     if unknown:
         raise ConfigError(f"unknown controller option(s) {unknown}; valid: {', '.join(valid)}")
+    if isinstance(system, SystemSpec):
+        options = data_bounds(model, system, options)
+    elif isinstance(system, str) and options.get("stay_in_data"):
+        options = data_bounds(model, system_spec(system), options)
     spec = None
     if isinstance(system, SystemSpec):
         spec, system = system.to_json(), system.name
     if not isinstance(system, str) or not isinstance(adaptation, str):
         raise ConfigError(f"system must be a name (str) or a SystemSpec and adaptation a name, "
                           f"got {system!r}, {adaptation!r}")
-    for key in ("q", "r", "input_cost"):
+    for key in ("q", "r", "input_cost", "x_low", "x_high", "du_max"):
         if key in options and options[key] is not None:
             try:
                 options[key] = [float(v) for v in np.atleast_1d(options[key])]

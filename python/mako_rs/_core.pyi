@@ -167,7 +167,10 @@ class ControllerConfig:
                  rls_q: list[float] | None = None, checkpoint: bool | None = None,
                  region_low: list[float] | None = None, region_high: list[float] | None = None,
                  region_margin: float | None = None, excitation: float | None = None,
-                 input_cost: list[float] | None = None) -> Self: ...
+                 input_cost: list[float] | None = None, x_low: list[float] | None = None,
+                 x_high: list[float] | None = None, du_max: list[float] | None = None,
+                 state_constraints: str | None = None, constraint_weight: float | None = None,
+                 stay_in_data: bool | None = None) -> Self: ...
     def to_dict(self) -> dict[str, Any]: ...
 
 @final
@@ -193,7 +196,10 @@ def solve_mpc(a: _F64, b: _F64, c: _F64, g0: _F64, r: _F64, q: list[float], rw: 
               penalize_first_move: bool | None = None, max_iter: int | None = None,
               solver: str | None = None, as_max_iter: int | None = None,
               infeasibility_shortcut: bool | None = None, tol_gap: float | None = None,
-              tol_feas: float | None = None, input_cost: list[float] | None = None) -> tuple[_F64, dict[str, Any]]: ...
+              tol_feas: float | None = None, input_cost: list[float] | None = None,
+              x_low: list[float] | None = None, x_high: list[float] | None = None,
+              du_max: list[float] | None = None, state_constraints: str | None = None,
+              constraint_weight: float | None = None) -> tuple[_F64, dict[str, Any]]: ...
 def run_batch(plant: Any, controller: Any, jobs: list[tuple[_F64, _F64 | None, int, int, int]], seed: int = 0,
               noise: bool = True, masscart: float = 1.4, theta_threshold_deg: float = 20.0,
               threads: int | None = None,

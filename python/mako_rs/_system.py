@@ -17,7 +17,11 @@ from mako_rs.exceptions import ConfigError, InvalidParameterError, NonFiniteErro
 
 _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
             "r": "input_dim", "u_ref": "input_dim", "rls_q": "state_dim", "region_low": "state_dim",
-            "region_high": "state_dim", "input_cost": "input_dim"}
+            "region_high": "state_dim", "input_cost": "input_dim", "x_low": "state_dim", "x_high": "state_dim",
+            "du_max": "input_dim"}
+# Vectors whose components may be ±inf (a bound or a rate limit that is none); the core's
+# JSON spells them "inf" / "-inf".
+_INFINITE_OK = ("x_low", "x_high", "du_max")
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,13 @@ class SystemSpec:
     excitation: float | None = None
     # the MPC's weight on the input itself, beside r on its changes (crates/mako-core/src/mpc)
     input_cost: Any = None
+    # state bounds and input-rate limits: rows of the MPC's QP (crates/mako-core/src/mpc/constraints.rs)
+    x_low: Any = None
+    x_high: Any = None
+    du_max: Any = None
+    state_constraints: str | None = None
+    constraint_weight: float | None = None
+    stay_in_data: bool | None = None
     # A fact of the plant (not an option): the states that are angles in radians, by index.
     # The controller takes each modulo 2π within π of its set point before it encodes,
     # adapts or plans; collect_dataset unwraps them along each episode; quadratic_cost wraps
@@ -118,12 +129,12 @@ class SystemSpec:
             raw[key] = int(v)
         if not isinstance(raw["name"], str):
             raise ConfigError(f"SystemSpec name must be a str, got {raw['name']!r}")
-        for key in ("rls_q", "region_low", "region_high", "input_cost"):
+        for key in ("rls_q", "region_low", "region_high", "input_cost", "x_low", "x_high", "du_max"):
             if raw[key] is not None and np.size(raw[key]) == 0:
                 raw[key] = None  # empty: the rls law's MPC uses q; no fitted region
         for key, dim_key in _VECTORS.items():
             if raw[key] is not None:
-                raw[key] = _vector(raw[key], key, raw[dim_key])
+                raw[key] = _vector(raw[key], key, raw[dim_key], infinite_ok=key in _INFINITE_OK)
         if raw["periodic"] is not None:
             raw["periodic"] = _indices(raw["periodic"], raw["state_dim"])
         for key in ("state_names", "input_names", "param_names"):
@@ -133,7 +144,7 @@ class SystemSpec:
                 raw[key] = [str(s) for s in raw[key]]
         for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
                     "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge", "covariance_reset",
-                    "leakage", "region_margin", "excitation"):
+                    "leakage", "region_margin", "excitation", "constraint_weight"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])
@@ -142,7 +153,12 @@ class SystemSpec:
                 if not math.isfinite(raw[key]):
                     # out of range, as for mk.adapt and mk.Controller (one class per kind)
                     raise InvalidParameterError(f"SystemSpec {key} = {raw[key]} is not finite")
+        for key in _INFINITE_OK:
+            if raw[key] is not None:
+                raw[key] = [_inf_to_json(v) for v in raw[key]]
         resolved = json.loads(_core.resolve_system_spec(json.dumps(raw)))
+        for key in _INFINITE_OK:
+            resolved[key] = [float(v) for v in resolved[key]]  # "inf" / "-inf" back to floats
         for key, value in resolved.items():
             object.__setattr__(self, key, tuple(value) if isinstance(value, list) else value)
 
@@ -156,12 +172,16 @@ class SystemSpec:
         return self.input_dim
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (the keys of the constructor)."""
+        """Plain dict (the keys of the constructor; a bound that is none is ``±inf``)."""
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
 
     def to_json(self) -> str:
-        """:meth:`to_dict` as JSON (what a model file's ``spec`` metadata holds)."""
-        return json.dumps(self.to_dict())
+        """:meth:`to_dict` as JSON (what a model file's ``spec`` metadata holds; ±inf
+        spelled ``"inf"`` / ``"-inf"``, as the core reads them)."""
+        d = self.to_dict()
+        for key in _INFINITE_OK:
+            d[key] = [_inf_to_json(v) for v in d[key]]
+        return json.dumps(d)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SystemSpec:
@@ -240,7 +260,12 @@ def wrap_states(spec: Any, x: Any) -> np.ndarray:
     return out
 
 
-def _vector(value: Any, what: str, dim: int) -> list[float]:
+def _inf_to_json(v: float) -> float | str:
+    """±inf as the core's JSON strings; a finite number as itself."""
+    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+
+
+def _vector(value: Any, what: str, dim: int, infinite_ok: bool = False) -> list[float]:
     if np.iscomplexobj(value):
         raise ShapeError(f"SystemSpec {what}: expected real numbers, got a complex value")
     try:
@@ -251,9 +276,10 @@ def _vector(value: Any, what: str, dim: int) -> list[float]:
         arr = np.full(dim, float(arr))
     if arr.shape != (dim,):
         raise ShapeError(f"SystemSpec {what}: expected a scalar or shape ({dim},), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        i = int(np.flatnonzero(~np.isfinite(arr))[0])
-        raise NonFiniteError(f"SystemSpec {what}[{i}] = {arr[i]} is not finite")
+    bad = np.isnan(arr) if infinite_ok else ~np.isfinite(arr)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise NonFiniteError(f"SystemSpec {what}[{i}] = {arr[i]} is not " + ("a number (inf: none)" if infinite_ok else "finite"))
     return [float(v) for v in arr]
 
 

@@ -326,3 +326,19 @@ fn constrained_steps_allocate_nothing_on_the_active_set_path() {
     assert_eq!(allocs() - before, 0);
     assert_eq!(constrained, 20);
 }
+
+#[test]
+#[ignore]
+fn print_iterations() {
+    for mode in [StateConstraints::Soft, StateConstraints::Hard] {
+        let mut its = vec![];
+        for seed in 0..100u64 {
+            let c = case_with(seed, mode, TerminalMode::SoftOnly, 0.3, true);
+            let (_, info) = run(&c, QpSolver::ActiveSet);
+            if info.constrained {
+                its.push((info.iterations, c.md.m * c.cfg.horizon));
+            }
+        }
+        println!("{mode:?} {its:?}");
+    }
+}

@@ -122,6 +122,9 @@ fn mpc_info_dict<'py>(py: Python<'py>, r: &MpcInfo) -> PyResult<Bound<'py, PyDic
     d.set_item("clarabel_fallbacks", r.clarabel_fallbacks)?;
     d.set_item("kkt_rejections", r.kkt_rejections)?;
     d.set_item("hard_certified", r.hard_certified)?;
+    d.set_item("constrained", r.constrained)?;
+    d.set_item("state_softened", r.state_softened)?;
+    d.set_item("state_violation", r.state_violation)?;
     d.set_item("build_time", r.build_time)?;
     d.set_item("solve_time", r.solve_time)?;
     Ok(d)
@@ -266,6 +269,8 @@ pub fn report_dict_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, reports: &
     d.set_item("iterations", col(|r| r.mpc.iterations as f64))?;
     d.set_item("clarabel_fallbacks", col(|r| r.mpc.clarabel_fallbacks as f64))?;
     d.set_item("hard_certified", col(|r| r.mpc.hard_certified as u8 as f64))?;
+    d.set_item("constrained", col(|r| r.mpc.constrained as u8 as f64))?;
+    d.set_item("state_softened", col(|r| r.mpc.state_softened as u8 as f64))?;
     let solvers: Vec<&str> = reports.iter().map(|r| r.mpc.solver.as_str()).collect();
     d.set_item("solver", solvers)?;
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;

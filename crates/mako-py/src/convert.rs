@@ -51,10 +51,13 @@ pub fn check_cols(what: &str, cols: usize, expected: usize, rows: usize) -> PyMa
     Ok(())
 }
 
+/// The options whose values may be ±∞ (a state bound or a rate limit that is none).
+const INFINITE_OK: [&str; 3] = ["x_low", "x_high", "du_max"];
+
 /// A Python option value as JSON, for the core's validating option readers: None, bool,
 /// int, float, str, lists/tuples of them, numpy scalars and arrays (through `tolist`).
 /// Floats are carried exactly (no text round trip); a non-finite float is refused
-/// (InvalidParameter).
+/// (InvalidParameter), but ±∞ in the options of `INFINITE_OK` ("inf" / "-inf").
 pub fn py_to_json(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Value> {
     if obj.is_none() {
         return Ok(Value::Null);
@@ -70,6 +73,10 @@ pub fn py_to_json(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Value> {
     }
     if obj.is_instance_of::<PyFloat>() {
         let x: f64 = obj.extract()?;
+        if x.is_infinite() && INFINITE_OK.contains(&what) {
+            // A bound or a rate limit that is none: the core's JSON spelling of ±∞.
+            return Ok(Value::String(if x > 0.0 { "inf" } else { "-inf" }.into()));
+        }
         return serde_json::Number::from_f64(x)
             .map(Value::Number)
             // Out of range, as a negative weight or an α outside (0, 2): one class per kind.

@@ -100,7 +100,18 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
         for key in ["problem", "status", "solver"] {
             d.set_item(key, none.clone())?;
         }
-        for key in ["iterations", "clarabel_fallbacks", "hard_certified", "guard_reset", "t_encode", "t_adapt", "t_build", "t_solve"] {
+        for key in [
+            "iterations",
+            "clarabel_fallbacks",
+            "hard_certified",
+            "constrained",
+            "state_softened",
+            "guard_reset",
+            "t_encode",
+            "t_adapt",
+            "t_build",
+            "t_solve",
+        ] {
             d.set_item(key, out1(py, vec![0.0; t]))?;
         }
         for key in ["x_err_norm", "g_err_norm", "lambda"] {

@@ -110,6 +110,11 @@ impl ActiveSet {
         &self.x
     }
 
+    /// The bound state of each variable after the last solve (−1 lower, +1 upper, 0 free).
+    pub fn bound_state(&self) -> &[i8] {
+        &self.state
+    }
+
     /// Forget the warm start (episode start).
     pub fn reset(&mut self) {
         self.has_warm = false;

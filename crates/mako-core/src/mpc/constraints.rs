@@ -23,7 +23,7 @@
 //! not bind leave the plan bit for bit what it was without them.
 
 use super::config::{MpcConfig, StateConstraints};
-use super::dual_qp::{DenseQp, DualQp, DualStatus, Rows};
+use super::dual_qp::{Con, DenseQp, DualQp, DualStatus, Rows};
 use crate::dims::Dims;
 
 /// Relative tolerance of the check that a box-only plan satisfies the rows (the dual
@@ -67,6 +67,15 @@ pub(crate) struct Constraints {
     lo_ext: Vec<f64>,
     hi_ext: Vec<f64>,
     pub(crate) solver: DualQp,
+    /// Row of state bound (t, i, side) at index ((t−1)·n + i)·2 + side (side 0 upper, 1
+    /// lower), of rate limit (t, j, side) at rate_index[(t·m + j)·2 + side]; usize::MAX: none.
+    state_index: Vec<usize>,
+    rate_index: Vec<usize>,
+    /// The active set of the last problem solved with its rows, and which problem it was
+    /// (hard terminal, soft state rows): the next step's guess, shifted by one stage.
+    prev: Vec<Con>,
+    prev_kind: Option<(bool, bool)>,
+    warm: Vec<Con>,
 }
 
 impl Constraints {
@@ -121,7 +130,21 @@ impl Constraints {
                 row[(r.t - 1) * m + r.j] = -s;
             }
         }
+        let mut state_index = vec![usize::MAX; hz * n * 2];
+        for (k, r) in state_rows.iter().enumerate() {
+            state_index[((r.t - 1) * n + r.i) * 2 + (!r.upper) as usize] = k;
+        }
+        let mut rate_index = vec![usize::MAX; hz * m * 2];
+        for (k, r) in rate_rows.iter().enumerate() {
+            rate_index[(r.t * m + r.j) * 2 + (!r.upper) as usize] = state_rows.len() + k;
+        }
+        let cap = nv + rows + 1;
         Some(Constraints {
+            state_index,
+            rate_index,
+            prev: Vec::with_capacity(cap),
+            prev_kind: None,
+            warm: Vec::with_capacity(2 * cap),
             dims,
             nu,
             mode: cfg.state_constraints,
@@ -293,7 +316,10 @@ impl Constraints {
         f(&qp, &mut self.solver)
     }
 
-    /// The dual solver's status on the problem of `with_problem`.
+    /// The dual solver's status on the problem of `with_problem`, warm-started (`DualQp::
+    /// solve_from`) from the last such solve's active set shifted by one stage when it was
+    /// of the same problem, else from the bounds `box_state` marks active (the box-only
+    /// solve's; empty: none).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn solve(
         &mut self,
@@ -303,8 +329,82 @@ impl Constraints {
         hi: &[f64],
         eq: Option<(&[f64], &[f64])>,
         soft: bool,
+        box_state: &[i8],
         max_iter: u32,
     ) -> (DualStatus, u32) {
-        self.with_problem(p, q, lo, hi, eq, soft, |qp, s| s.solve(qp, max_iter))
+        let soft = soft && self.n_slack > 0;
+        let kind = (eq.is_some(), soft);
+        self.guess(kind, box_state);
+        let mut warm = std::mem::take(&mut self.warm);
+        let out = self.with_problem(p, q, lo, hi, eq, soft, |qp, s| s.solve_from(qp, &warm, max_iter));
+        warm.clear();
+        self.warm = warm;
+        self.prev.clear();
+        if out.0 == DualStatus::Solved {
+            self.prev.extend(self.solver.active().iter().filter(|c| !matches!(c, Con::Eq(_))));
+            self.prev_kind = Some(kind);
+        } else {
+            self.prev_kind = None;
+        }
+        out
+    }
+
+    /// Forget the last active set (episode start).
+    pub(crate) fn reset(&mut self) {
+        self.prev.clear();
+        self.prev_kind = None;
+    }
+
+    /// The warm start into `warm`: the previous active set one stage on (a bound on stage
+    /// t's input → stage t − 1's, the last stage kept as well; a state row at t → t − 1,
+    /// the last kept; a rate row at t → t − 1), or the box-only solve's active bounds.
+    fn guess(&mut self, kind: (bool, bool), box_state: &[i8]) {
+        let Dims { n, m, horizon: hz, .. } = self.dims;
+        let nu = self.nu;
+        self.warm.clear();
+        if self.prev_kind == Some(kind) {
+            for &c in &self.prev {
+                match c {
+                    Con::Lower(i) | Con::Upper(i) => {
+                        let mk = |j: usize| if matches!(c, Con::Lower(_)) { Con::Lower(j) } else { Con::Upper(j) };
+                        if i >= nu {
+                            self.warm.push(c); // a slack's bound
+                        } else {
+                            if i >= m {
+                                self.warm.push(mk(i - m));
+                            }
+                            if i >= nu - m {
+                                self.warm.push(c);
+                            }
+                        }
+                    }
+                    Con::Row(r) if r < self.state_rows.len() => {
+                        let row = self.state_rows[r];
+                        let side = (!row.upper) as usize;
+                        if row.t >= 2 {
+                            self.warm.push(Con::Row(self.state_index[((row.t - 2) * n + row.i) * 2 + side]));
+                        }
+                        if row.t == hz {
+                            self.warm.push(c);
+                        }
+                    }
+                    Con::Row(r) => {
+                        let row = self.rate_rows[r - self.state_rows.len()];
+                        if row.t >= 1 {
+                            self.warm.push(Con::Row(self.rate_index[((row.t - 1) * m + row.j) * 2 + (!row.upper) as usize]));
+                        }
+                    }
+                    Con::Eq(_) => {}
+                }
+            }
+        } else {
+            for (i, &st) in box_state.iter().enumerate() {
+                match st {
+                    -1 => self.warm.push(Con::Lower(i)),
+                    1 => self.warm.push(Con::Upper(i)),
+                    _ => {}
+                }
+            }
+        }
     }
 }

@@ -77,7 +77,7 @@ pub struct DenseQp<'a> {
 /// A constraint in the method's form nᵀx ≥ b (equalities nᵀx = b): an id is an equality
 /// row (< n_eq), a bound (2·var [+1 for the upper]) or an inequality row.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
-enum Con {
+pub enum Con {
     Eq(usize),
     Lower(usize),
     Upper(usize),
@@ -144,8 +144,23 @@ impl DualQp {
         &self.x
     }
 
-    /// Solve; returns the status and the number of constraints added or dropped.
+    /// Solve from the unconstrained minimum; returns the status and the number of
+    /// constraints added or dropped.
+    #[cfg(test)]
     pub fn solve(&mut self, qp: &DenseQp<'_>, max_iter: u32) -> (DualStatus, u32) {
+        self.solve_from(qp, &[], max_iter)
+    }
+
+    /// Solve, starting from the inequalities `warm` (a guess of the active set: the box-only
+    /// problem's active bounds, or the previous step's active set shifted by one stage).
+    /// They are added first as equalities, so the point is the minimum with them active;
+    /// then, while one of their multipliers is negative, the most negative is dropped and
+    /// the point moves to the minimum without it (x − u_k z, the multipliers + u_k r: the
+    /// reverse of an add). That leaves a dual-feasible iterate, from which the method goes
+    /// on as from any other; a good guess saves most of the adds and drops of a start from
+    /// the unconstrained minimum. Constraints of the guess that do not exist (an infinite
+    /// bound, a row out of range) or depend on earlier ones are skipped.
+    pub fn solve_from(&mut self, qp: &DenseQp<'_>, warm: &[Con], max_iter: u32) -> (DualStatus, u32) {
         let nv = qp.nv;
         assert!(nv <= self.nv_max && qp.ineq.len() <= self.ineq_max && qp.eq.len() <= nv);
         self.last_residual = f64::NAN;
@@ -160,30 +175,52 @@ impl DualQp {
         self.excluded_row[..nr].iter_mut().for_each(|b| *b = false);
         self.r_norm = 1.0;
         let mut iters = 0u32;
-        // Equalities first, each with a full step.
+        // Equalities first, each with a full step; then the guess, the same way.
         for i in 0..qp.eq.len() {
-            let c = Con::Eq(i);
+            if !self.add_as_equality(qp, Con::Eq(i)) {
+                return (DualStatus::Factorization, iters);
+            }
+        }
+        let n_eq = qp.eq.len();
+        for &c in warm {
+            let exists = match c {
+                Con::Lower(i) => i < nv && qp.lo[i].is_finite() && !self.bound_active[2 * i],
+                Con::Upper(i) => i < nv && qp.hi[i].is_finite() && !self.bound_active[2 * i + 1],
+                Con::Row(r) => r < nr && !self.row_active[r],
+                Con::Eq(_) => false,
+            };
+            if exists && self.active.len() < nv {
+                iters += 1;
+                self.add_as_equality(qp, c); // a dependent one is left out
+            }
+        }
+        // Dual feasibility of the guess: drop the most negative multiplier until none is.
+        loop {
+            let q = self.active.len();
+            let scale = self.u[..q].iter().fold(1.0f64, |a, u| a.max(u.abs()));
+            let worst = (n_eq..q).min_by(|&a, &b| self.u[a].total_cmp(&self.u[b]));
+            let Some(k) = worst.filter(|&k| self.u[k] < -1e-12 * scale) else { break };
+            if iters >= max_iter {
+                return (DualStatus::MaxIterations, iters);
+            }
+            iters += 1;
+            let (c, uk) = (self.active[k], self.u[k]);
+            self.delete_constraint(nv, k);
             let q = self.active.len();
             self.compute_d(qp, c);
             self.update_z(nv, q);
             self.update_r(q);
-            let s = self.slack(qp, c);
-            let zn: f64 = self.d[q..nv].iter().map(|v| v * v).sum();
-            let dn: f64 = self.d[..nv].iter().map(|v| v * v).sum();
-            let t2 = if zn > 1e-24 * dn { -s / zn } else { 0.0 };
-            for k in 0..nv {
-                self.x[k] += t2 * self.z[k];
+            for i in 0..nv {
+                self.x[i] -= uk * self.z[i];
             }
-            for k in 0..q {
-                self.u[k] -= t2 * self.rv[k];
+            for i in 0..q {
+                self.u[i] += uk * self.rv[i];
             }
-            self.u[q] = t2;
-            if !self.add_constraint(nv, q) {
-                return (DualStatus::Factorization, iters);
-            }
-            self.active.push(c);
+            self.u[q] = 0.0;
         }
-        let n_eq = qp.eq.len();
+        for u in &mut self.u[n_eq..self.active.len()] {
+            *u = u.max(0.0);
+        }
         let status = loop {
             if iters >= max_iter {
                 break DualStatus::MaxIterations;
@@ -267,6 +304,41 @@ impl DualQp {
             status
         };
         (status, iters)
+    }
+
+    /// Add `c` with a full step to its boundary, whatever the sign its multiplier gets (an
+    /// equality, or a guessed active inequality). False if it depends on the active ones.
+    fn add_as_equality(&mut self, qp: &DenseQp<'_>, c: Con) -> bool {
+        let nv = qp.nv;
+        let q = self.active.len();
+        self.compute_d(qp, c);
+        self.update_z(nv, q);
+        self.update_r(q);
+        let s = self.slack(qp, c);
+        let zn: f64 = self.d[q..nv].iter().map(|v| v * v).sum();
+        let dn: f64 = self.d[..nv].iter().map(|v| v * v).sum();
+        if zn.is_nan() || zn <= 1e-20 * dn {
+            return false;
+        }
+        let t2 = -s / zn;
+        for k in 0..nv {
+            self.x[k] += t2 * self.z[k];
+        }
+        for k in 0..q {
+            self.u[k] -= t2 * self.rv[k];
+        }
+        self.u[q] = t2;
+        if !self.add_constraint(nv, q) {
+            return false;
+        }
+        self.active.push(c);
+        self.set_active(c, true);
+        true
+    }
+
+    /// The active set of the last solve (equalities first).
+    pub fn active(&self) -> &[Con] {
+        &self.active
     }
 
     /// P = LLᵀ, Jᵀ = L⁻¹ (row j of Jᵀ: column j of J = L⁻ᵀ), x = −P⁻¹q = −J Jᵀ q.
@@ -364,7 +436,7 @@ impl DualQp {
         let ld = self.nv_max;
         for j in (q + 1..nv).rev() {
             let (cc, ss) = (self.d[j - 1], self.d[j]);
-            let h = cc.hypot(ss);
+            let h = (cc * cc + ss * ss).sqrt();
             if h == 0.0 {
                 continue;
             }
@@ -422,7 +494,7 @@ impl DualQp {
         let q = q - 1;
         for j in k..q {
             let (cc, ss) = (self.r[j * ld + j], self.r[(j + 1) * ld + j]);
-            let h = cc.hypot(ss);
+            let h = (cc * cc + ss * ss).sqrt();
             if h == 0.0 {
                 continue;
             }

@@ -204,6 +204,9 @@ impl Mpc {
         self.cert.reset();
         self.as_hard.reset();
         self.as_soft.reset();
+        if let Some(c) = self.cons.as_mut() {
+            c.reset();
+        }
     }
 
     /// Install Â (h×h), B̂ (h×m), Ĉ (n×h), row-major: Markov blocks, Hessians and the
@@ -336,14 +339,15 @@ impl Mpc {
             return (st, Source::Box(solver));
         }
         let soft = cons.mode() != StateConstraints::Hard;
-        (self.solve_rows(which, soft, info), Source::Rows)
+        (self.solve_rows(which, soft, solver == QpSolver::ActiveSet, info), Source::Rows)
     }
 
     /// Problem `which` with its rows (state rows soft or hard): the dual active-set solver
+    /// (warm-started from the box-only solve's active set with `warm`)
     /// (with `QpSolver::ActiveSet`), Clarabel on what it passes on or on everything (with
     /// `QpSolver::Clarabel`). A proof of infeasibility settles it. The plan goes to `cons_x`.
-    fn solve_rows(&mut self, which: Problem, soft: bool, info: &mut MpcInfo) -> QpStatus {
-        let Mpc { cons, cons_x, cfg, p_hard, p_soft, hard, soft: soft_v, e_term, lo_full, hi_full, nu, .. } = self;
+    fn solve_rows(&mut self, which: Problem, soft: bool, warm: bool, info: &mut MpcInfo) -> QpStatus {
+        let Mpc { cons, cons_x, cfg, p_hard, p_soft, hard, soft: soft_v, e_term, lo_full, hi_full, nu, as_hard, as_soft, .. } = self;
         let Some(cons) = cons.as_mut() else { return QpStatus::Unsolved };
         let nu = *nu;
         let is_hard = which == Problem::Hard;
@@ -356,7 +360,12 @@ impl Mpc {
         if cfg.solver == QpSolver::ActiveSet {
             let t = Instant::now();
             let max_iter = 10 * (cons.rows() + nu) as u32 + cfg.as_max_iter;
-            let (st, it) = cons.solve(p, q, lo_full, hi_full, eq, soft, max_iter);
+            let warm: &[i8] = match (warm, is_hard) {
+                (false, _) => &[],
+                (true, true) => as_hard.bound_state(),
+                (true, false) => as_soft.bound_state(),
+            };
+            let (st, it) = cons.solve(p, q, lo_full, hi_full, eq, soft, warm, max_iter);
             info.solve_time += t.elapsed().as_secs_f64();
             info.iterations += it;
             match st {
@@ -489,7 +498,7 @@ impl Mpc {
             // Hard state rows made every attempted problem infeasible: the last one with
             // soft state rows.
             let which = if try_soft { Problem::Soft } else { Problem::Hard };
-            let st = self.solve_rows(which, true, &mut info);
+            let st = self.solve_rows(which, true, false, &mut info);
             info.status = st;
             if st.is_solved() {
                 info.state_softened = true;
