@@ -82,17 +82,87 @@ def _count(flags: list[bool | None]) -> int | None:
 
 
 
+def _limit_vector(value: Any, n: int, fill: float) -> np.ndarray:
+    """An option's bound vector (``"inf"`` strings allowed; empty: ``fill`` everywhere)."""
+    if value is None or np.size(value) == 0:
+        return np.full(n, fill)
+    return np.array([float(v) for v in value], dtype=float)
+
+
+def limits(ev: dict[str, Any], method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The state bounds and input-rate limits a method was run under, physical units:
+    (x_low, x_high, du_max), ±inf where none; None when there are none. A MAKO method's are
+    its resolved options (``config["controllers"]``); any other method is measured against
+    the evaluation's ``controller`` options over the system's spec (the same limits)."""
+    cfg = ev["config"]
+    opts = (cfg.get("controllers") or {}).get(method)
+    if opts is None:
+        opts = dict(cfg.get("controller") or {})
+        try:
+            spec = system_spec(cfg["system"]).to_dict() if isinstance(cfg["system"], str) else {}
+        except Exception:  # a user's plant: its spec is not a shipped one
+            spec = {}
+        opts = {**{k: spec.get(k) for k in ("x_low", "x_high", "du_max")}, **opts}
+    first = next((e for eps in ev["results"][method] for e in eps), None)
+    if first is None:
+        return None
+    n = np.asarray(first["states"]).shape[-1]
+    u0 = np.asarray(first["inputs"])
+    m = u0.shape[1] if u0.ndim == 2 else 1
+    lo = _limit_vector(opts.get("x_low"), n, -np.inf)
+    hi = _limit_vector(opts.get("x_high"), n, np.inf)
+    du = _limit_vector(opts.get("du_max"), m, np.inf)
+    if np.all(np.isinf(lo)) and np.all(np.isinf(hi)) and np.all(np.isinf(du)):
+        return None
+    return lo, hi, du
+
+
+def limit_metrics(eps: list[dict[str, Any]], lim: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> dict[str, Any]:
+    """Over the episodes: the largest violation of a state bound by a reached state (not
+    the start, which the controller did not choose; in that state's units) and which state,
+    the steps with any bound violated, and the fraction of input moves (between applied
+    inputs) at the rate limit (|Δu| within 1e-6 of du_max)."""
+    out: dict[str, Any] = {"violation_max": 0.0, "violation_state": None, "violation_steps": 0, "rate_limit_frac": 0.0}
+    if lim is None:
+        return out
+    lo, hi, du = lim
+    worst, steps, at_rate, moves = 0.0, 0, 0, 0
+    for e in eps:
+        x = np.asarray(e["states"], dtype=float)[1:]
+        if x.size:
+            v = np.maximum(x - hi, lo - x)
+            v = np.where(np.isfinite(v), v, 0.0)
+            steps += int(np.sum(np.any(v > 0, axis=1)))
+            if v.size and v.max() > worst:
+                worst = float(v.max())
+                out["violation_state"] = int(np.unravel_index(np.argmax(v), v.shape)[1])
+        u = np.asarray(e["inputs"], dtype=float)
+        if u.ndim == 2 and len(u) > 1 and np.any(np.isfinite(du)):
+            d = np.abs(np.diff(u, axis=0))
+            lim_d = np.broadcast_to(du, d.shape)
+            fin = np.isfinite(lim_d)
+            at_rate += int(np.sum(d[fin] >= lim_d[fin] * (1 - 1e-6)))
+            moves += int(np.sum(fin))
+    out.update(violation_max=worst, violation_steps=steps, rate_limit_frac=at_rate / moves if moves else 0.0)
+    return out
+
+
 def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per (setting, method): cumulative cost mean/std/median (over the episodes
     that ended finite, :func:`ended_finite`; ``diverged`` counts the others), tail stage cost
     (mean and median over episodes), regulated and collapsed episodes, termination rate,
     problem usage, fallback plans, Clarabel fallbacks of the active-set solver, certified
-    hard problems and per-step time (median, p99). NaN where no episode gives a value."""
+    hard problems, per-step time (median, p99), and the state-bound violations and time at
+    the rate limit (:func:`limit_metrics`, against the method's :func:`limits`). NaN where
+    no episode gives a value."""
     system = ev["config"]["system"]
     thr = regulation_threshold(system, ev["config"])
     step_at = param_step_at(ev["config"])
     rows = []
+    lims = {method: limits(ev, method) for method in ev["results"]}
+    with_limits = any(v is not None for v in lims.values())  # else the columns of old reports
     for method, per_setting in ev["results"].items():
+        lim = lims[method]
         for si, eps in enumerate(per_setting):
             costs = np.array([e["total_cost"] for e in eps if ended_finite(e)])
             tails = np.array([final_cost(e) for e in eps])
@@ -126,6 +196,7 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "t_p99_ms": finite_stat(lambda a: np.percentile(a, 99), t) * 1e3,
                 "reregulate_steps": _median_or_none([reregulation_steps(e, step_at, thr) for e in eps])
                 if step_at is not None and thr is not None else None,
+                **(limit_metrics(eps, lim) if with_limits else {}),
             })
     return rows
 
@@ -165,7 +236,8 @@ def _median_or_none(v: list[float]) -> float | None:
 def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:
     """One method over all settings of an evaluation: median and mean cumulative cost over
     every episode that ended finite (``diverged``: how many did not), grid settings regulated (the 9-point grid: every setting but the nominal
-    one when the default settings were used), collapsed episodes, episode count."""
+    one when the default settings were used), collapsed episodes, episode count; with state
+    bounds or rate limits, their :func:`limit_metrics`."""
     system = ev["config"]["system"]
     thr = regulation_threshold(system, ev["config"])
     per = ev["results"][method]
@@ -173,10 +245,13 @@ def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:
     grid = per[:-1] if ev["config"].get("default_settings") else per  # the nominal setting is last
     tails = [np.median([final_cost(e) for e in es]) for es in grid if es]
     costs = [e["total_cost"] for e in eps if ended_finite(e)]
-    return {"median_cost": finite_stat(np.median, costs), "mean_cost": finite_stat(np.mean, costs),
-            "settings_regulated": _count([regulated(system, t, thr) for t in tails]),
-            "collapsed": int(sum(collapsed(system, e, thr) for e in eps)), "episodes": len(eps),
-            "diverged": int(sum(not ended_finite(e) for e in eps))}
+    out = {"median_cost": finite_stat(np.median, costs), "mean_cost": finite_stat(np.mean, costs),
+           "settings_regulated": _count([regulated(system, t, thr) for t in tails]),
+           "collapsed": int(sum(collapsed(system, e, thr) for e in eps)), "episodes": len(eps),
+           "diverged": int(sum(not ended_finite(e) for e in eps))}
+    if any(limits(ev, m) is not None for m in ev["results"]):
+        out.update(limit_metrics(eps, limits(ev, method)))
+    return out
 
 
 

@@ -338,7 +338,9 @@ impl Mpc {
         if !st.is_solved() || cons.satisfied(self.box_x(which, solver)) {
             return (st, Source::Box(solver));
         }
-        let soft = cons.mode() != StateConstraints::Hard;
+        // The hard terminal problem keeps its state rows hard: a slack must not buy the
+        // terminal equality at the price of a violation (the soft problem comes next).
+        let soft = cons.mode() != StateConstraints::Hard && which == Problem::Soft;
         (self.solve_rows(which, soft, solver == QpSolver::ActiveSet, info), Source::Rows)
     }
 
