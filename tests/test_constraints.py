@@ -5,10 +5,9 @@ the reports' violation columns."""
 
 from __future__ import annotations
 
+import mako_rs as mk
 import numpy as np
 import pytest
-
-import mako_rs as mk
 from mako_rs import exceptions as ex
 from mako_rs.evaluation import summarize
 from mako_rs.evaluation.metrics import limit_metrics, method_summary
