@@ -328,17 +328,35 @@ fn constrained_steps_allocate_nothing_on_the_active_set_path() {
 }
 
 #[test]
-#[ignore]
-fn print_iterations() {
-    for mode in [StateConstraints::Soft, StateConstraints::Hard] {
-        let mut its = vec![];
-        for seed in 0..100u64 {
-            let c = case_with(seed, mode, TerminalMode::SoftOnly, 0.3, true);
-            let (_, info) = run(&c, QpSolver::ActiveSet);
-            if info.constrained {
-                its.push((info.iterations, c.md.m * c.cfg.horizon));
-            }
+fn warm_started_sequences_agree_with_clarabel() {
+    // Receding-horizon sequences: each step warm-starts from the last active set.
+    let mut worst = 0.0f64;
+    let mut steps = 0;
+    for seed in 0..60u64 {
+        let c = case_with(seed, StateConstraints::Soft, TerminalMode::SoftOnly, 0.5, true);
+        let (n, m, h) = (c.md.n, c.md.m, c.md.h);
+        let mut ma = Mpc::new(n, m, h, c.cfg.clone()).unwrap();
+        let mut mc = Mpc::new(n, m, h, MpcConfig { solver: QpSolver::Clarabel, tol_gap: 1e-12, tol_feas: 1e-11, ..c.cfg.clone() }).unwrap();
+        let (mut g, mut u_prev) = (c.g0.clone(), c.u_prev.clone());
+        let (mut ua, mut uc) = (vec![0.0; m * c.cfg.horizon], vec![0.0; m * c.cfg.horizon]);
+        for step in 0..12 {
+            ma.set_model(&c.md.a, &c.md.b, &c.md.c).unwrap();
+            mc.set_model(&c.md.a, &c.md.b, &c.md.c).unwrap();
+            let ia = ma.solve(&g, &c.r, &u_prev, &mut ua).unwrap();
+            let ic = mc.solve(&g, &c.r, &u_prev, &mut uc).unwrap();
+            let d = rel_diff(&ua, &uc);
+            worst = worst.max(d);
+            assert!(d < 1e-5, "seed {seed} step {step}: {d:e} ({ia:?} vs {ic:?})");
+            assert_eq!(ia.clarabel_fallbacks, 0, "seed {seed} step {step}: {ia:?}");
+            steps += ia.constrained as usize;
+            // the plant: the model itself, one step with the applied input
+            let gn: Vec<f64> = (0..h)
+                .map(|i| (0..h).map(|l| c.md.a[i * h + l] * g[l]).sum::<f64>() + (0..m).map(|j| c.md.b[i * m + j] * ua[j]).sum::<f64>())
+                .collect();
+            g = gn;
+            u_prev.copy_from_slice(&ua[..m]);
         }
-        println!("{mode:?} {its:?}");
     }
+    println!("{steps} constrained steps, worst {worst:e}");
+    assert!(steps > 100, "{steps}");
 }

@@ -18,14 +18,17 @@ use common::allocs;
 #[test]
 fn control_step_allocates_nothing() {
     for law in [Adaptation::Robust, Adaptation::Rls] {
-        steps_allocate_nothing(law, false);
+        steps_allocate_nothing(law, false, false);
     }
     // the recommended controller's parts: the checkpoint with its fitted region, the dither;
     // with a periodic state
-    steps_allocate_nothing(Adaptation::Rls, true);
+    steps_allocate_nothing(Adaptation::Rls, true, false);
+    // state bounds (soft and hard) and rate limits that bind: the dual active-set path
+    steps_allocate_nothing(Adaptation::Rls, false, true);
+    steps_allocate_nothing(Adaptation::Robust, false, true);
 }
 
-fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
+fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool) {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/mako_rs/models");
     for (system, name) in [(System::Cartpole, "cartpole"), (System::Grn, "grn"), (System::ReactorSeparator, "reactor_separator")] {
         let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
@@ -34,6 +37,18 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
         if safeguards {
             let (lo, hi): (Vec<f64>, Vec<f64>) = model.x_mean.iter().zip(&model.x_std).map(|(m, s)| (m - 2.0 * s, m + 2.0 * s)).unzip();
             (cfg.options.checkpoint, cfg.options.region_low, cfg.options.region_high, cfg.options.excitation) = (true, lo, hi, 0.05);
+        }
+        if limits {
+            // bounds one std around the data's mean (holding the set point), a rate limit of a
+            // quarter std per step; hard rows on the robust law (softened where infeasible)
+            let x_ref = system.control_spec().x_ref;
+            let (lo, hi): (Vec<f64>, Vec<f64>) =
+                model.x_mean.iter().zip(&model.x_std).zip(&x_ref).map(|((m, s), r)| ((m - s).min(*r), (m + s).max(*r))).unzip();
+            (cfg.options.x_low, cfg.options.x_high) = (lo, hi);
+            cfg.options.du_max = model.u_std.iter().map(|s| 0.25 * s).collect();
+            if law == Adaptation::Robust {
+                cfg.options.state_constraints = mako_core::mpc::StateConstraints::Hard;
+            }
         }
         let mut spec_ = system.control_spec();
         if safeguards {
@@ -45,12 +60,13 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
         let mut x = vec![0.0; n];
         system.sample_initial_state(&mut Rng::new(3), &mut x);
         let (mut u, mut xn) = (vec![0.0; m], vec![0.0; n]);
-        let (mut checked, mut skipped, mut rejected) = (0, 0, 0);
+        let (mut checked, mut skipped, mut rejected, mut constrained) = (0, 0, 0, 0);
         for k in 0..150 {
             let before = allocs();
             let rep = ctrl.step(&x, &mut u).unwrap();
             let made = allocs() - before;
             rejected += rep.mpc.kkt_rejections;
+            constrained += rep.mpc.constrained as usize;
             if k >= 2 {
                 if rep.mpc.clarabel_fallbacks == 0 {
                     assert_eq!(made, 0, "{name}: step {k} allocated {made} times ({rep:?})");
@@ -62,7 +78,17 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool) {
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        eprintln!("{name} ({}{}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check", law.as_str(), if safeguards { ", checkpoint, dither, a periodic state" } else { "" });
+        let what = if safeguards {
+            ", checkpoint, dither, a periodic state"
+        } else if limits {
+            ", state bounds and rate limits"
+        } else {
+            ""
+        };
+        eprintln!("{name} ({}{what}): {checked} steps without allocation, {skipped} with a Clarabel fallback skipped, {rejected} active-set points refused by the KKT check, {constrained} solved with their rows", law.as_str());
         assert!(checked > 100, "{name}: only {checked} steps checked");
+        if limits {
+            assert!(constrained > 10, "{name}: the limits bound at {constrained} steps only");
+        }
     }
 }

@@ -335,8 +335,10 @@ impl Constraints {
         let soft = soft && self.n_slack > 0;
         let kind = (eq.is_some(), soft);
         self.guess(kind, box_state);
+
         let mut warm = std::mem::take(&mut self.warm);
         let out = self.with_problem(p, q, lo, hi, eq, soft, |qp, s| s.solve_from(qp, &warm, max_iter));
+
         warm.clear();
         self.warm = warm;
         self.prev.clear();

@@ -161,6 +161,18 @@ impl DualQp {
     /// the unconstrained minimum. Constraints of the guess that do not exist (an infinite
     /// bound, a row out of range) or depend on earlier ones are skipped.
     pub fn solve_from(&mut self, qp: &DenseQp<'_>, warm: &[Con], max_iter: u32) -> (DualStatus, u32) {
+        let (st, it) = self.solve_guessed(qp, warm, max_iter);
+        if warm.is_empty() || matches!(st, DualStatus::Solved | DualStatus::Infeasible) {
+            return (st, it);
+        }
+        // A guess can leave an ill-conditioned start whose rounding the method does not
+        // recover from (measured on the cartpole with a track bound: 51 of 1864
+        // constrained steps); from the unconstrained minimum it usually does (4 of 1864).
+        let (st, it2) = self.solve_guessed(qp, &[], max_iter);
+        (st, it + it2)
+    }
+
+    fn solve_guessed(&mut self, qp: &DenseQp<'_>, warm: &[Con], max_iter: u32) -> (DualStatus, u32) {
         let nv = qp.nv;
         assert!(nv <= self.nv_max && qp.ineq.len() <= self.ineq_max && qp.eq.len() <= nv);
         self.last_residual = f64::NAN;
@@ -191,7 +203,7 @@ impl DualQp {
             };
             if exists && self.active.len() < nv {
                 iters += 1;
-                self.add_as_equality(qp, c); // a dependent one is left out
+                self.add_guess(qp, c);
             }
         }
         // Dual feasibility of the guess: drop the most negative multiplier until none is.
@@ -253,7 +265,11 @@ impl DualQp {
                 }
                 let zn: f64 = self.d[q..nv].iter().map(|v| v * v).sum();
                 let dn: f64 = self.d[..nv].iter().map(|v| v * v).sum();
-                let t2 = if zn > 1e-24 * dn { -s_p / zn } else { f64::INFINITY };
+                // No primal direction when the normal lies (to rounding) in the span of the
+                // active ones: the same test `add_constraint` applies, with a margin, so that a
+                // nearly dependent constraint takes dual steps instead of a full step it could
+                // not then be added after.
+                let t2 = if !self.dependent(zn, dn) { -s_p / zn } else { f64::INFINITY };
                 let t = t1.min(t2);
                 if !t.is_finite() {
                     break Some(DualStatus::Infeasible);
@@ -309,6 +325,18 @@ impl DualQp {
     /// Add `c` with a full step to its boundary, whatever the sign its multiplier gets (an
     /// equality, or a guessed active inequality). False if it depends on the active ones.
     fn add_as_equality(&mut self, qp: &DenseQp<'_>, c: Con) -> bool {
+        self.add_full_step(qp, c, false)
+    }
+
+    /// A guessed active constraint, added as an equality unless it is nearly dependent on
+    /// the ones before it (its normal's part outside their span below 1e-4 of its size):
+    /// a full step along a nearly dependent normal is huge and ruins the multipliers, and
+    /// the method itself adds such a constraint safely later if it is violated.
+    fn add_guess(&mut self, qp: &DenseQp<'_>, c: Con) -> bool {
+        self.add_full_step(qp, c, true)
+    }
+
+    fn add_full_step(&mut self, qp: &DenseQp<'_>, c: Con, strict: bool) -> bool {
         let nv = qp.nv;
         let q = self.active.len();
         self.compute_d(qp, c);
@@ -317,7 +345,7 @@ impl DualQp {
         let s = self.slack(qp, c);
         let zn: f64 = self.d[q..nv].iter().map(|v| v * v).sum();
         let dn: f64 = self.d[..nv].iter().map(|v| v * v).sum();
-        if zn.is_nan() || zn <= 1e-20 * dn {
+        if zn.is_nan() || self.dependent(zn, dn) || (strict && zn < 1e-8 * dn) {
             return false;
         }
         let t2 = -s / zn;
@@ -334,6 +362,14 @@ impl DualQp {
         self.active.push(c);
         self.set_active(c, true);
         true
+    }
+
+    /// The constraint whose d = Jᵀn has ‖d₂‖² = `zn` (its part outside the active normals'
+    /// span) and ‖d‖² = `dn` counts as dependent on the active ones: ‖d₂‖ below 1e3·ε of the
+    /// larger of ‖d‖ and R's largest diagonal (`add_constraint`'s own test is ε·R's).
+    fn dependent(&self, zn: f64, dn: f64) -> bool {
+        let tol = 1e3 * f64::EPSILON * self.r_norm.max(dn.sqrt());
+        zn.is_nan() || zn.sqrt() <= tol
     }
 
     /// The active set of the last solve (equalities first).
@@ -618,6 +654,7 @@ impl DualQp {
         }
         let stat = self.grad[..nv].iter().fold(0.0f64, |a, g| a.max(g.abs()));
         let mut res = (if scale > 0.0 { stat / scale } else { stat }).max(if scale > 0.0 { sign / scale } else { sign });
+
         for i in 0..nv {
             let xi = self.x[i];
             if qp.lo[i].is_finite() {
@@ -721,5 +758,62 @@ mod tests {
             let err = s.x().iter().zip(a.x()).map(|(u, v)| (u - v).abs()).fold(0.0, f64::max);
             assert!(err < 1e-9, "seed {seed}: {err:e}");
         }
+    }
+
+    #[test]
+    fn any_warm_guess_reaches_the_cold_solution() {
+        let (mut checked, mut inaccurate) = (0, 0);
+        for seed in 0..300u64 {
+            let mut rng = Rng::new(seed);
+            let nv = 3 + (seed as usize % 10);
+            let nr = 2 + (seed as usize % 15);
+            let p = gram(&mut rng, nv, 0.05);
+            let q: Vec<f64> = (0..nv).map(|_| 3.0 * rng.normal()).collect();
+            let g: Vec<f64> = (0..nr * nv).map(|_| rng.normal()).collect();
+            let h: Vec<f64> = (0..nr).map(|_| rng.uniform_range(0.0, 1.0)).collect();
+            let (lo, hi) = (vec![-1.0; nv], vec![1.0; nv]);
+            // one equality row through a point inside the box, on a third of the problems
+            let e: Vec<f64> = (0..nv).map(|_| rng.normal()).collect();
+            let d = [e.iter().map(|v| 0.1 * v).sum::<f64>()];
+            let eq = if seed % 3 == 0 { Rows { a: &e, rhs: &d, stride: nv, cols: nv } } else { Rows::NONE };
+            let qp = DenseQp { nv, p: &p, q: &q, lo: &lo, hi: &hi, eq, ineq: Rows { a: &g, rhs: &h, stride: nv, cols: nv } };
+            let mut s = DualQp::new(nv, nr);
+            let (st, _) = s.solve(&qp, 1000);
+            if st != DualStatus::Solved {
+                continue;
+            }
+            let cold = s.x().to_vec();
+            let active = s.active().to_vec();
+            // guesses: the true active set, a random subset of all constraints, the true set
+            // with random extra ones
+            for trial in 0..4 {
+                let mut warm: Vec<Con> = Vec::new();
+                for k in 0..nv {
+                    if rng.uniform_range(0.0, 1.0) < 0.3 {
+                        warm.push(if rng.uniform_range(0.0, 1.0) < 0.5 { Con::Lower(k) } else { Con::Upper(k) });
+                    }
+                }
+                for r in 0..nr {
+                    if rng.uniform_range(0.0, 1.0) < 0.3 {
+                        warm.push(Con::Row(r));
+                    }
+                }
+                if trial == 0 {
+                    warm = active.clone();
+                } else if trial == 1 {
+                    warm.extend(active.iter().copied());
+                }
+                let (st, _) = s.solve_from(&qp, &warm, 1000);
+                if st == DualStatus::Inaccurate && s.last_residual < 1e-6 {
+                    inaccurate += 1; // rounding in an ill-conditioned intermediate set
+                    continue;
+                }
+                assert_eq!(st, DualStatus::Solved, "seed {seed} trial {trial}: residual {:e}", s.last_residual);
+                let err = s.x().iter().zip(&cold).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                assert!(err < 1e-8, "seed {seed} trial {trial}: {err:e}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 600 && inaccurate * 50 < checked, "{checked} {inaccurate}");
     }
 }
