@@ -335,3 +335,31 @@ def test_nmpc_adaptive_estimates_in_closed_loop_and_carries_theta_over() -> None
         x = plant.step(x, u)
         ekf.update(u, x)
     assert ekf.theta[0] == pytest.approx(ekf.hi[0])
+
+
+def test_nmpc_imposes_the_mpcs_limits_as_path_constraints() -> None:
+    # the cartpole at 0.4 m heading out, a track of 0.45 m and a rate limit: the plan keeps
+    # both (the free plan passes the track), and the first move is limited against ū_prev
+    from mako_rs.baselines._problem import problem
+    from mako_rs.evaluation import EvalConfig
+
+    x = np.array([0.4, 0.3, 0.05, 0.0])
+    setting = np.asarray(mk.system("cartpole").settings[0])
+    free = nmpc.Solver(problem("cartpole", None))
+    _, xb_free, ok, _ = free.solve(x, np.zeros(1), setting)
+    pb_free = free.pb
+    assert ok and np.max(pb_free.x_mean[0] + pb_free.x_std[0] * xb_free[:, 0]) > 0.45
+    inf = float("inf")
+    cfg = EvalConfig(system="cartpole", controller={"x_low": [-0.45, -inf, -inf, -inf], "x_high": [0.45, inf, inf, inf],
+                                                    "du_max": [3.0]})
+    lim = nmpc.Solver(problem("cartpole", cfg))
+    ub, xb, ok, _ = lim.solve(x, np.zeros(1), setting)
+    pb = lim.pb
+    assert ok
+    assert np.max(pb.x_mean[0] + pb.x_std[0] * xb[:, 0]) <= 0.45 + 1e-6
+    u = pb.u_mean + pb.u_std * ub[:, 0]
+    u_prev = pb.u_mean[0]  # ū_prev = 0
+    assert np.max(np.abs(np.diff(np.concatenate([[u_prev], u])))) <= 3.0 + 1e-6
+    # off: the bounds are not imposed
+    off = nmpc.Solver(problem("cartpole", EvalConfig(system="cartpole", controller={**cfg.controller, "state_constraints": "off", "du_max": []})))
+    assert off.pb.x_high is None and off.pb.du_max is None

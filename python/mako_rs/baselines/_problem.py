@@ -44,6 +44,11 @@ class Problem:
     max_iter: int = 200
     carry_over: bool = True  # the controller option: adapted state kept across episodes
     compile: bool = False  # NMPC: the NLP's functions compiled to C (nmpc.compiled_nlpsol)
+    # The MPC's limits (physical units, ±inf: none; None: no limits): the NMPC imposes them
+    # as path constraints on x̄_1..x̄_H and on the moves (docs/constraints.md)
+    x_low: np.ndarray | None = None
+    x_high: np.ndarray | None = None
+    du_max: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -115,9 +120,23 @@ def problem(system: Any, cfg: Any = None, cost: str = "mako", horizon: int | Non
         cost=cost,
         **_plant_kwargs(cfg),
         carry_over=bool(resolved["carry_over"]),
+        **_limits(resolved),
         compile=bool(given.get("compile", False)) if method is not None and "compile" in own else False,
     )
 
+
+
+def _limits(resolved: dict[str, Any]) -> dict[str, Any]:
+    """The resolved options' state bounds and rate limits as arrays (``"inf"`` strings
+    read as ±inf), None where the options give none; state bounds only with
+    ``state_constraints`` on."""
+    def arr(key: str) -> np.ndarray | None:
+        v = resolved.get(key) or []
+        return np.array([float(x) for x in v], dtype=float) if len(v) else None
+    lo, hi = arr("x_low"), arr("x_high")
+    if resolved.get("state_constraints") == "off":
+        lo = hi = None
+    return {"x_low": lo, "x_high": hi, "du_max": arr("du_max")}
 
 
 def _plant_kwargs(cfg: Any) -> dict[str, float]:

@@ -166,6 +166,19 @@ class Solver:
             j += 1e-6 * ca.dot(du, du)
         else:
             raise ValueError(f"unknown NMPC cost {pb.cost!r} (mako, eval)")
+        self.ng = n * h
+        # Rate limits as rows |ū_t − ū_{t−1}| ≤ Δū (ū_{−1} = ū_prev), as MAKO's MPC has them.
+        self.rate_lo = self.rate_hi = np.zeros(0)
+        if pb.du_max is not None and np.any(np.isfinite(pb.du_max)):
+            dub = np.asarray(pb.du_max, dtype=float) / pb.u_std
+            rows, lim = [], []
+            for t in range(h):
+                for jj in range(m):
+                    if np.isfinite(dub[jj]):
+                        rows.append(ub[jj, t] - (uprev[jj] if t == 0 else ub[jj, t - 1]))
+                        lim.append(dub[jj])
+            g.extend(rows)
+            self.rate_lo, self.rate_hi = -np.array(lim), np.array(lim)
         w = ca.vertcat(ca.vec(ub), ca.vec(xb))
         nlp = {"x": w, "p": ca.vertcat(x0b, uprev, th), "f": j, "g": ca.vertcat(*g)}
         opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False,
@@ -175,9 +188,14 @@ class Solver:
         if pb.compile:
             self.nlp = compiled_nlpsol(self.nlp, f"nmpc_{pb.system}", opts, what=f"{pb.system} H={h} ({pb.cost} cost)")
         lo, hi = pb.ubar(pb.u_low), pb.ubar(pb.u_high)
-        self.lbw = np.concatenate([np.tile(lo, h), np.full(n * h, -np.inf)])
-        self.ubw = np.concatenate([np.tile(hi, h), np.full(n * h, np.inf)])
-        self.ng = n * h
+        # State bounds as path constraints on x̄_1..x̄_H (hard: IPOPT reports a problem they
+        # make infeasible, and the policy applies its fallback).
+        x_lo = np.full(n, -np.inf) if pb.x_low is None else pb.xbar(pb.x_low)
+        x_hi = np.full(n, np.inf) if pb.x_high is None else pb.xbar(pb.x_high)
+        self.lbw = np.concatenate([np.tile(lo, h), np.tile(x_lo, h)])
+        self.ubw = np.concatenate([np.tile(hi, h), np.tile(x_hi, h)])
+        self.lbg = np.concatenate([np.zeros(self.ng), self.rate_lo])
+        self.ubg = np.concatenate([np.zeros(self.ng), self.rate_hi])
 
     def rollout(self, x0b: np.ndarray, ub: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Normalized states (H, n) under the normalized inputs ``ub`` (H, m)."""
@@ -204,7 +222,7 @@ class Solver:
         w0 = np.concatenate([ug.ravel(), xg.ravel()])  # ca.vec is column-major: column t = step t
         with _IPOPT_LOCK:
             sol = self.nlp(x0=w0, p=np.concatenate([x0b, ubar_prev, theta]), lbx=self.lbw, ubx=self.ubw,
-                           lbg=np.zeros(self.ng), ubg=np.zeros(self.ng))
+                           lbg=self.lbg, ubg=self.ubg)
             stats = self.nlp.stats()
         wv = np.asarray(sol["x"]).ravel()
         ub = wv[: m * h].reshape(h, m)

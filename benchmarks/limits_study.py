@@ -1,0 +1,97 @@
+"""Limits that bind (docs/constraints.md): a reactor temperature ceiling and a cartpole track
+shorter than the free closed loop uses, each with starts inside the limits (SPEC §7's starts
+with the limited states clipped inside by a margin), the recommended controller and the
+NMPC oracle with the same limits (path constraints), in three conditions:
+
+- ``free``: no limits in the controllers (``state_constraints="off"``), violations measured
+  against them;
+- ``soft`` / ``hard``: the limits as the MPC's rows (the NMPC's path constraints are hard).
+
+    python benchmarks/limits_study.py [--systems reactor_separator,cartpole] [--episodes 3]
+        [--methods mako_auto,nmpc_oracle] [--out runs/limits]
+
+Prints one row per (system, condition, method) and writes them to OUT/limits.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import mako_rs as mk
+import numpy as np
+from mako_rs.evaluation import initial_states
+from mako_rs.evaluation.metrics import method_summary
+
+INF = float("inf")
+
+# name: (limits as controller options, the limited states, the start margin inside them)
+SCENARIOS = {
+    # 64 % of the free loop's episodes pass 482 K from starts clipped to 479 K (measured)
+    "reactor_separator": ({"x_high": [INF, INF, 482.0, INF, INF, 482.0, INF, INF, 482.0]}, [2, 5, 8], 3.0),
+    # 59 % of the free loop's episodes leave |x| <= 0.3 m from starts clipped to 0.25 m
+    "cartpole": ({"x_low": [-0.3, -INF, -INF, -INF], "x_high": [0.3, INF, INF, INF]}, [0], 0.05),
+}
+
+
+def starts(system: str, episodes: int, seed: int) -> np.ndarray:
+    """SPEC §7's starts with the limited states clipped inside the limits by the margin."""
+    limits, idx, margin = SCENARIOS[system]
+    x0 = initial_states(system, episodes, seed).copy()
+    lo = np.asarray(limits.get("x_low", [-INF] * x0.shape[1]), dtype=float)
+    hi = np.asarray(limits.get("x_high", [INF] * x0.shape[1]), dtype=float)
+    for i in idx:
+        x0[:, i] = np.clip(x0[:, i], lo[i] + margin, hi[i] - margin)
+    return x0
+
+
+def run(system: str, condition: str, methods: list[str], episodes: int, seed: int) -> list[dict]:
+    limits = dict(SCENARIOS[system][0])
+    mode = {"free": "off", "soft": "soft", "hard": "hard"}[condition]
+    t0 = time.time()
+    ev = mk.run_episodes(system, methods=tuple(methods), x0s=starts(system, episodes, seed), seed=seed,
+                         controller={**limits, "state_constraints": mode}, progress=True)
+    rows = []
+    for method in methods:
+        s = method_summary(ev, method)
+        eps = [e for es in ev["results"][method] for e in es]
+        lim_lo = np.asarray([float(v) for v in limits.get("x_low", [-INF] * len(eps[0]["states"][0]))])
+        lim_hi = np.asarray([float(v) for v in limits.get("x_high", [INF] * len(eps[0]["states"][0]))])
+        over = [bool(np.any((np.asarray(e["states"])[1:] > lim_hi) | (np.asarray(e["states"])[1:] < lim_lo))) for e in eps]
+        per_setting = [float(np.median([e["total_cost"] for e in es])) for es in ev["results"][method] if es]
+        constrained = [float(np.mean(e.get("constrained", [0.0]))) for e in eps]
+        rows.append({"system": system, "condition": condition, "method": method, "episodes": len(eps),
+                     "median_cost": s["median_cost"], "worst_setting_median": max(per_setting),
+                     "collapsed": s["collapsed"], "episodes_violating": int(sum(over)),
+                     "violation_max": s.get("violation_max", 0.0), "violation_steps": s.get("violation_steps", 0),
+                     "constrained_frac": float(np.mean(constrained)), "seconds": round(time.time() - t0, 1)})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--systems", default="reactor_separator,cartpole")
+    ap.add_argument("--methods", default="mako_auto,nmpc_oracle")
+    ap.add_argument("--conditions", default="free,soft,hard")
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/limits")
+    a = ap.parse_args()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for system in a.systems.split(","):
+        for cond in a.conditions.split(","):
+            for r in run(system, cond, a.methods.split(","), a.episodes, a.seed):
+                rows.append(r)
+                print(f"{r['system']:18s} {r['condition']:5s} {r['method']:12s} median {r['median_cost']:.4g} "
+                      f"worst setting {r['worst_setting_median']:.4g} collapsed {r['collapsed']}/{r['episodes']} "
+                      f"violating {r['episodes_violating']}/{r['episodes']} largest {r['violation_max']:.3g} "
+                      f"steps {r['violation_steps']} constrained {r['constrained_frac']:.2f} ({r['seconds']} s)", flush=True)
+                (out / "limits.json").write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
