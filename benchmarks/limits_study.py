@@ -22,6 +22,7 @@ from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
+from mako_rs import plotting
 from mako_rs.evaluation import initial_states
 from mako_rs.evaluation.metrics import method_summary
 
@@ -47,7 +48,7 @@ def starts(system: str, episodes: int, seed: int) -> np.ndarray:
     return x0
 
 
-def run(system: str, condition: str, methods: list[str], episodes: int, seed: int) -> list[dict]:
+def run(system: str, condition: str, methods: list[str], episodes: int, seed: int) -> tuple[list[dict], dict]:
     limits = dict(SCENARIOS[system][0])
     mode = {"free": "off", "soft": "soft", "hard": "hard"}[condition]
     t0 = time.time()
@@ -67,7 +68,7 @@ def run(system: str, condition: str, methods: list[str], episodes: int, seed: in
                      "collapsed": s["collapsed"], "episodes_violating": int(sum(over)),
                      "violation_max": s.get("violation_max", 0.0), "violation_steps": s.get("violation_steps", 0),
                      "constrained_frac": float(np.mean(constrained)), "seconds": round(time.time() - t0, 1)})
-    return rows
+    return rows, ev
 
 
 def main() -> None:
@@ -83,14 +84,19 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for system in a.systems.split(","):
+        evs = {}
         for cond in a.conditions.split(","):
-            for r in run(system, cond, a.methods.split(","), a.episodes, a.seed):
+            got, evs[cond] = run(system, cond, a.methods.split(","), a.episodes, a.seed)
+            for r in got:
                 rows.append(r)
                 print(f"{r['system']:18s} {r['condition']:5s} {r['method']:12s} median {r['median_cost']:.4g} "
                       f"worst setting {r['worst_setting_median']:.4g} collapsed {r['collapsed']}/{r['episodes']} "
                       f"violating {r['episodes_violating']}/{r['episodes']} largest {r['violation_max']:.3g} "
                       f"steps {r['violation_steps']} constrained {r['constrained_frac']:.2f} ({r['seconds']} s)", flush=True)
                 (out / "limits.json").write_text(json.dumps(rows, indent=1))
+        method = a.methods.split(",")[0]
+        where = plotting.constrained_episode(evs, method, SCENARIOS[system][0], out / f"{system}_limits.png")
+        print(f"figure: {out / f'{system}_limits.png'} (setting {where[0]}, episode {where[1]})")
 
 
 if __name__ == "__main__":

@@ -135,3 +135,18 @@ def test_stay_in_data_bounds_the_states_by_the_data_range():
     assert cfg["x_high"][0] == 0.2 and cfg["x_high"][1] == max(rng["x_max"][1], ref[1])
     with pytest.raises(ex.ConfigError, match="data_range"):
         mk.controller_config("cartpole", "none", None, stay_in_data=True)
+
+
+def test_the_constrained_episode_figure_picks_the_farthest_crossing(tmp_path):
+    pytest.importorskip("matplotlib")
+    from mako_rs import plotting
+
+    lim = {"x_low": [-0.2, -INF, -INF, -INF], "x_high": [0.2, INF, INF, INF]}
+    kw = dict(settings=[[0.1, 0.5]], methods=("mako_frozen",), episodes=3, progress=False,
+              x0s=[[0.1, 0.0, 0.05, 0.0], [0.05, 0.0, 0.0, 0.0], [0.15, 0.0, -0.05, 0.0]])
+    evs = {"free": mk.run_episodes("cartpole", controller={**lim, "state_constraints": "off"}, **kw),
+           "soft": mk.run_episodes("cartpole", controller=lim, **kw)}
+    reach = [np.abs(np.asarray(e["states"])[1:, 0]).max() for e in evs["free"]["results"]["mako_frozen"][0]]
+    where = plotting.constrained_episode(evs, "mako_frozen", lim, tmp_path / "c.png")
+    assert where == (0, int(np.argmax(reach)))
+    assert (tmp_path / "c.png").stat().st_size > 10_000

@@ -123,6 +123,46 @@ def inputs(ev: dict[str, Any], path: str | os.PathLike[str], setting: int | None
     _save(plt, fig, path)
 
 
+def constrained_episode(evs: dict[str, dict[str, Any]], method: str, limits: dict[str, Any],
+                        path: str | os.PathLike[str]) -> tuple[int, int]:
+    """One episode of ``method`` under several conditions (``evs``: a label, e.g. "free" or
+    "soft", to an evaluation of the same starts and settings), the states with a bound
+    against it (``limits``: ``x_low``/``x_high`` options, ±inf where none): the episode
+    where the first condition's reached states pass a bound farthest. Returns its
+    (setting, episode)."""
+    plt = _plt()
+    first = next(iter(evs.values()))
+    n = np.asarray(first["results"][method][0][0]["states"]).shape[1]
+    lo = np.array([float(v) for v in limits.get("x_low") or [-np.inf] * n])
+    hi = np.array([float(v) for v in limits.get("x_high") or [np.inf] * n])
+    idx = [i for i in range(n) if np.isfinite(lo[i]) or np.isfinite(hi[i])]
+    best, where = -np.inf, (0, 0)
+    for si, eps in enumerate(first["results"][method]):
+        for ei, e in enumerate(eps):
+            x = np.asarray(e["states"], dtype=float)[1:]
+            v = np.nanmax(np.where(np.isfinite(hi), x - hi, -np.inf).tolist() + np.where(np.isfinite(lo), lo - x, -np.inf).tolist())
+            if v > best:
+                best, where = v, (si, ei)
+    names = spec_names(first)[0]
+    styles = ["-", "--", ":", "-."]
+    fig, axes = plt.subplots(len(idx), 1, figsize=(7, 1.9 * len(idx) + 0.8), squeeze=False, sharex=True)
+    for row, i in enumerate(idx):
+        ax = axes[row][0]
+        for k, (label, ev) in enumerate(evs.items()):
+            x = np.asarray(ev["results"][method][where[0]][where[1]]["states"], dtype=float)
+            ax.plot(np.arange(len(x)), x[:, i], ls=styles[k % len(styles)], lw=1.1, label=label)
+        for b in (lo[i], hi[i]):
+            if np.isfinite(b):
+                ax.axhline(b, color="k", lw=0.8, alpha=0.7)
+        ax.set_ylabel(names[i], fontsize=8)
+    axes[0][0].legend(fontsize=7, ncol=len(evs))
+    axes[-1][0].set_xlabel("control step")
+    fig.suptitle(f"{first['config']['system']}: {method_label(method)}, episode {where[1]} at "
+                 f"{setting_label(first, where[0])} (black: the limit)", fontsize=10)
+    _save(plt, fig, path)
+    return where
+
+
 def prediction_error(ev: dict[str, Any], path: str | os.PathLike[str]) -> bool:
     """Validation/test prediction error per epoch of the models (paper Fig. 2)."""
     curves = {k: m["metadata"].get("history") for k, m in ev["models"].items()}
