@@ -38,6 +38,11 @@ class SystemSpec:
     ``u_ref``: the input held before an episode's first step (the first move is penalized
     against it); ``None`` keeps the previous episode's last input.
 
+    ``x_low``, ``x_high`` (per state, ±inf: none; either side alone) and ``du_max`` (per
+    input and step, ≥ 0) are the plant's limits, in physical units: rows of the MPC's QP
+    (``state_constraints`` soft, hard or off; docs/constraints.md). The set point must lie
+    within the state bounds.
+
     ``periodic``: the indices of states that are angles in radians (a fact of the plant, not
     an option): the controller takes each modulo 2π, within π of its set point, before it
     encodes, adapts or plans, so θ and θ + 2π are the same state; ``collect_dataset``

@@ -7,37 +7,12 @@ use mako_core::mpc::{Mpc, MpcConfig, MpcInfo, Problem, QpSolver, StateConstraint
 use mako_core::rng::Rng;
 
 mod common;
-use common::{allocs, orthogonal, randn};
+use common::{allocs, lin_model, randn, rollout, LinModel};
 
-struct Model {
-    h: usize,
-    m: usize,
-    n: usize,
-    a: Vec<f64>,
-    b: Vec<f64>,
-    c: Vec<f64>,
-}
+type Model = LinModel;
 
 fn model(rng: &mut Rng, h: usize, m: usize, n: usize) -> Model {
-    let q = orthogonal(rng, h);
-    let s = rng.uniform_range(0.7, 1.02);
-    let a = q.iter().map(|v| s * v + 0.05 / (h as f64).sqrt() * rng.normal()).collect();
-    Model { h, m, n, a, b: randn(rng, h * m, 0.5), c: randn(rng, n * h, 1.0 / (h as f64).sqrt()) }
-}
-
-/// y_t = Ĉĝ_t, t = 1..H, by plain rollout.
-fn rollout(md: &Model, g0: &[f64], u: &[f64], hz: usize) -> Vec<Vec<f64>> {
-    let (h, m, n) = (md.h, md.m, md.n);
-    let mut g = g0.to_vec();
-    let mut ys = Vec::new();
-    for t in 0..hz {
-        let gn: Vec<f64> = (0..h)
-            .map(|i| (0..h).map(|l| md.a[i * h + l] * g[l]).sum::<f64>() + (0..m).map(|j| md.b[i * m + j] * u[t * m + j]).sum::<f64>())
-            .collect();
-        g = gn;
-        ys.push((0..n).map(|i| (0..h).map(|l| md.c[i * h + l] * g[l]).sum()).collect());
-    }
-    ys
+    lin_model(rng, h, m, n, (0.7, 1.02), 0.5)
 }
 
 /// The soft rows' penalty measure Σ_i (ε_i + ε_i²), ε_i the largest violation of state i's

@@ -8,42 +8,15 @@ use mako_core::rng::Rng;
 use mako_core::MakoError;
 
 mod common;
-use common::{allocs, orthogonal, randn};
+use common::{allocs, lin_model, randn, rollout, LinModel};
 
 // ---------------------------------------------------------------------------------------
 // random problems
 
-struct Model {
-    h: usize,
-    m: usize,
-    n: usize,
-    a: Vec<f64>,
-    b: Vec<f64>,
-    c: Vec<f64>,
-}
+type Model = LinModel;
 
-/// A stable-ish model: Â = s·(orthogonal) + small noise, spectral radius below 1.
 fn model(rng: &mut Rng, h: usize, m: usize, n: usize) -> Model {
-    let q = orthogonal(rng, h);
-    let s = rng.uniform_range(0.6, 0.9);
-    let a = q.iter().map(|v| s * v + 0.05 / (h as f64).sqrt() * rng.normal()).collect();
-    Model { h, m, n, a, b: randn(rng, h * m, 1.0), c: randn(rng, n * h, 1.0 / (h as f64).sqrt()) }
-}
-
-/// Predictions y_t = Ĉĝ_t for t = 1..H by plain rollout (row t−1).
-fn rollout(md: &Model, g0: &[f64], u: &[f64], hz: usize) -> Vec<Vec<f64>> {
-    let (h, m, n) = (md.h, md.m, md.n);
-    let mut g = g0.to_vec();
-    let mut ys = Vec::new();
-    for t in 0..hz {
-        let mut gn = vec![0.0; h];
-        for i in 0..h {
-            gn[i] = (0..h).map(|l| md.a[i * h + l] * g[l]).sum::<f64>() + (0..m).map(|j| md.b[i * m + j] * u[t * m + j]).sum::<f64>();
-        }
-        g = gn;
-        ys.push((0..n).map(|i| (0..h).map(|l| md.c[i * h + l] * g[l]).sum()).collect());
-    }
-    ys
+    lin_model(rng, h, m, n, (0.6, 0.9), 1.0)
 }
 
 /// The MPC cost of SPEC §5 by direct evaluation.

@@ -47,6 +47,16 @@ struct RateRow {
     upper: bool,
 }
 
+/// The problem without its rows: P (nu×nu), q, the box [, the terminal rows (E, d)].
+#[derive(Clone, Copy)]
+pub(crate) struct BoxQp<'a> {
+    pub p: &'a [f64],
+    pub q: &'a [f64],
+    pub lo: &'a [f64],
+    pub hi: &'a [f64],
+    pub eq: Option<(&'a [f64], &'a [f64])>,
+}
+
 pub(crate) struct Constraints {
     dims: Dims,
     nu: usize,
@@ -270,17 +280,8 @@ impl Constraints {
     /// hard, handed to `f` with the dual active-set solver (the caller runs it, or
     /// Clarabel): in the soft problem the variables are (U, ε), so a point's first nu
     /// entries are the plan.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn with_problem<R>(
-        &mut self,
-        p: &[f64],
-        q: &[f64],
-        lo: &[f64],
-        hi: &[f64],
-        eq: Option<(&[f64], &[f64])>,
-        soft: bool,
-        f: impl FnOnce(&DenseQp<'_>, &mut DualQp) -> R,
-    ) -> R {
+    pub(crate) fn with_problem<R>(&mut self, base: &BoxQp<'_>, soft: bool, f: impl FnOnce(&DenseQp<'_>, &mut DualQp) -> R) -> R {
+        let BoxQp { p, q, lo, hi, eq } = *base;
         let nu = self.nu;
         let soft = soft && self.n_slack > 0;
         let stride = self.nv();
@@ -320,24 +321,13 @@ impl Constraints {
     /// solve_from`) from the last such solve's active set shifted by one stage when it was
     /// of the same problem, else from the bounds `box_state` marks active (the box-only
     /// solve's; empty: none).
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn solve(
-        &mut self,
-        p: &[f64],
-        q: &[f64],
-        lo: &[f64],
-        hi: &[f64],
-        eq: Option<(&[f64], &[f64])>,
-        soft: bool,
-        box_state: &[i8],
-        max_iter: u32,
-    ) -> (DualStatus, u32) {
+    pub(crate) fn solve(&mut self, base: &BoxQp<'_>, soft: bool, box_state: &[i8], max_iter: u32) -> (DualStatus, u32) {
         let soft = soft && self.n_slack > 0;
-        let kind = (eq.is_some(), soft);
+        let kind = (base.eq.is_some(), soft);
         self.guess(kind, box_state);
 
         let mut warm = std::mem::take(&mut self.warm);
-        let out = self.with_problem(p, q, lo, hi, eq, soft, |qp, s| s.solve_from(qp, &warm, max_iter));
+        let out = self.with_problem(base, soft, |qp, s| s.solve_from(qp, &warm, max_iter));
 
         warm.clear();
         self.warm = warm;

@@ -51,7 +51,7 @@ pub use active_set::{ActiveSet, AsStatus};
 use certificate::{Certificate, Terminal};
 use clarabel_qp::{Qp, QpVectors};
 pub use config::{validate_bounds, MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode, MAX_HORIZON};
-use constraints::Constraints;
+use constraints::{BoxQp, Constraints};
 use dual_qp::DualStatus;
 use stage::{QpStage, StageInput, StageOutcome};
 pub use status::{MpcInfo, Problem, QpStatus};
@@ -367,7 +367,8 @@ impl Mpc {
                 (true, true) => as_hard.bound_state(),
                 (true, false) => as_soft.bound_state(),
             };
-            let (st, it) = cons.solve(p, q, lo_full, hi_full, eq, soft, warm, max_iter);
+            let base = BoxQp { p, q, lo: lo_full, hi: hi_full, eq };
+            let (st, it) = cons.solve(&base, soft, warm, max_iter);
             info.solve_time += t.elapsed().as_secs_f64();
             info.iterations += it;
             match st {
@@ -383,9 +384,8 @@ impl Mpc {
             }
         }
         let cfg = &*cfg;
-        let (st, it, secs) = cons.with_problem(p, q, lo_full, hi_full, eq, soft, |qp, dual| {
-            // The dual solver's point buffer holds the whole (U, ε) point.
-            let _ = dual;
+        let base = BoxQp { p, q, lo: lo_full, hi: hi_full, eq };
+        let (st, it, secs) = cons.with_problem(&base, soft, |qp, _dual| {
             let mut scratch = vec![0.0; qp.nv]; // Clarabel's path allocates anyway
             let out = clarabel_qp::solve_dense(qp, cfg, &mut scratch);
             if out.0.is_solved() {

@@ -56,3 +56,39 @@ pub fn orthogonal(rng: &mut Rng, h: usize) -> Vec<f64> {
     }
     q
 }
+
+/// A random lifted model ĝ_{t+1} = Âĝ_t + B̂ū_t, y_t = Ĉĝ_t (row-major): Â = s·(orthogonal) +
+/// small noise, s drawn from `spectral`, B̂ with entries of scale `b_scale`.
+#[allow(dead_code)]
+pub struct LinModel {
+    pub h: usize,
+    pub m: usize,
+    pub n: usize,
+    pub a: Vec<f64>,
+    pub b: Vec<f64>,
+    pub c: Vec<f64>,
+}
+
+#[allow(dead_code)]
+pub fn lin_model(rng: &mut Rng, h: usize, m: usize, n: usize, spectral: (f64, f64), b_scale: f64) -> LinModel {
+    let q = orthogonal(rng, h);
+    let s = rng.uniform_range(spectral.0, spectral.1);
+    let a = q.iter().map(|v| s * v + 0.05 / (h as f64).sqrt() * rng.normal()).collect();
+    LinModel { h, m, n, a, b: randn(rng, h * m, b_scale), c: randn(rng, n * h, 1.0 / (h as f64).sqrt()) }
+}
+
+/// Predictions y_t = Ĉĝ_t for t = 1..H by plain rollout (row t−1).
+#[allow(dead_code)]
+pub fn rollout(md: &LinModel, g0: &[f64], u: &[f64], hz: usize) -> Vec<Vec<f64>> {
+    let (h, m, n) = (md.h, md.m, md.n);
+    let mut g = g0.to_vec();
+    let mut ys = Vec::new();
+    for t in 0..hz {
+        let gn: Vec<f64> = (0..h)
+            .map(|i| (0..h).map(|l| md.a[i * h + l] * g[l]).sum::<f64>() + (0..m).map(|j| md.b[i * m + j] * u[t * m + j]).sum::<f64>())
+            .collect();
+        g = gn;
+        ys.push((0..n).map(|i| (0..h).map(|l| md.c[i * h + l] * g[l]).sum()).collect());
+    }
+    ys
+}
