@@ -277,7 +277,12 @@ options! {
     /// one and reports `state_softened`) or `off`.
     state_constraints: StateConstraints = MpcConfig::DEFAULT.state_constraints,
     /// ρ > 0 of the soft state rows' penalty ρ Σ_i (ε_i + ε_i²), ε_i the largest violation
-    /// of state i over the horizon (normalized units).
+    /// of state i over the horizon (normalized units). 10, not 1000: with the cartpole's
+    /// track (|x| ≤ 0.3 m, SPEC §7 starts clipped inside, 10 episodes) 1000 pinned the cart
+    /// at the bound until the pole fell in 28 of 100 episodes, 10 in none (39 episodes past
+    /// the track by at most 0.105 m, against 59 by 0.35 m free); on the reactor's 482 K
+    /// ceiling 10 and 1000 gave the same (25 of 100 episodes past it by ≤ 2 K, free 64 by
+    /// 12 K), 1 too little (docs/constraints.md).
     constraint_weight: f64 = MpcConfig::DEFAULT.constraint_weight,
     /// Bound the states by the model file's `data_range` (the region the model was fitted
     /// on), intersected with `x_low`/`x_high`: the plan stays where the model is valid.

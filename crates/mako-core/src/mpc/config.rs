@@ -205,7 +205,7 @@ impl MpcConfig {
         x_high: Vec::new(),
         du_max: Vec::new(),
         state_constraints: StateConstraints::Soft,
-        constraint_weight: 1000.0,
+        constraint_weight: 10.0,
     };
 
     /// The defaults ([`Self::DEFAULT`], those of `ControllerOptions::default()`) for the
