@@ -150,3 +150,53 @@ def test_the_constrained_episode_figure_picks_the_farthest_crossing(tmp_path):
     where = plotting.constrained_episode(evs, "mako_frozen", lim, tmp_path / "c.png")
     assert where == (0, int(np.argmax(reach)))
     assert (tmp_path / "c.png").stat().st_size > 10_000
+
+
+def _objective(a, b, c, g0, r, q, rw, u_prev, u, x_lo, x_hi, weight, end_weight=1.0):
+    """The soft MPC problem's objective (docs/spec.md §5 and the soft rows' penalty) by
+    direct rollout: an independent statement of what solve_mpc minimizes."""
+    ys = _rollout(a, b, c, g0, u)
+    e = ys - r
+    j = float(np.sum(q * e[:-1] ** 2)) + end_weight * float(np.sum(q * e[-1] ** 2))
+    du = np.diff(np.vstack([u_prev, u]), axis=0)
+    j += float(np.sum(rw * du ** 2))
+    eps = np.maximum(0.0, np.maximum(ys - x_hi, x_lo - ys)).max(axis=0)
+    return j + weight * float(np.sum(eps + eps ** 2))
+
+
+def test_soft_rows_agree_with_an_independent_nlp_solver():
+    # scipy's SLSQP on the same objective with the slacks as variables (rows by rollout):
+    # the engine's plan is at least as good, and the same to the NLP solver's accuracy
+    optimize = pytest.importorskip("scipy.optimize")
+    checked = 0
+    for seed in range(12):
+        a, b, c, rng = _random_model(seed, h=4, m=1, n=2)
+        hz, g0, r = 6, rng.normal(size=4) * 1.5, np.zeros(2)
+        q, rw = np.array([1.0, 0.5]), np.array([0.1])
+        u_prev = np.array([rng.uniform(-0.5, 0.5)])
+        free, _ = mk.solve_mpc(a, b, c, g0, r, q.tolist(), rw.tolist(), [-1.0], [1.0], u_prev, horizon=hz)
+        ys = _rollout(a, b, c, g0, free)
+        cap = max(float(ys[:, 0].max()) - 0.4 * float(np.ptp(ys[:, 0])), 0.05)
+        x_lo, x_hi = np.array([-INF, -INF]), np.array([cap, INF])
+        w = 10.0
+        u, info = mk.solve_mpc(a, b, c, g0, r, q.tolist(), rw.tolist(), [-1.0], [1.0], u_prev, horizon=hz,
+                               x_high=[cap, INF], constraint_weight=w)
+        if not info["constrained"]:
+            continue
+
+        def f(z):
+            return _objective(a, b, c, g0, r, q, rw, u_prev, z[:hz].reshape(hz, 1), x_lo, x_hi, 0.0) \
+                + w * (z[hz] + z[hz] ** 2)
+
+        def rows(z):
+            return z[hz] + cap - _rollout(a, b, c, g0, z[:hz].reshape(hz, 1))[:, 0]
+
+        z0 = np.concatenate([free.ravel(), [max(0.0, float(ys[:, 0].max()) - cap)]])
+        res = optimize.minimize(f, z0, method="SLSQP", bounds=[(-1, 1)] * hz + [(0, None)],
+                                constraints=[{"type": "ineq", "fun": rows}], options={"ftol": 1e-12, "maxiter": 500})
+        assert res.success, res.message
+        j_engine = _objective(a, b, c, g0, r, q, rw, u_prev, u, x_lo, x_hi, w)
+        assert j_engine <= res.fun + 1e-7 * max(1.0, abs(res.fun)), (seed, j_engine, res.fun)
+        assert np.max(np.abs(u.ravel() - res.x[:hz])) < 1e-3, seed
+        checked += 1
+    assert checked >= 6, checked
