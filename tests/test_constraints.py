@@ -200,3 +200,16 @@ def test_soft_rows_agree_with_an_independent_nlp_solver():
         assert np.max(np.abs(u.ravel() - res.x[:hz])) < 1e-3, seed
         checked += 1
     assert checked >= 6, checked
+
+
+def test_the_report_has_a_limits_table_only_when_there_are_limits(tmp_path):
+    from mako_rs import report
+
+    kw = dict(settings=[[0.1, 0.5]], methods=("mako_frozen",), episodes=2, progress=False)
+    ev = mk.run_episodes("cartpole", controller={"du_max": [2.0]}, **kw)
+    report.write_results(ev, tmp_path / "a", plots=False)
+    text = (tmp_path / "a" / "report.md").read_text()
+    assert "## Limits" in text and "| MAKO-frozen | 0 | 0 | " in text
+    free = mk.run_episodes("cartpole", **kw)
+    report.write_results(free, tmp_path / "b", plots=False)
+    assert "## Limits" not in (tmp_path / "b" / "report.md").read_text()

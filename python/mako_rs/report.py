@@ -94,6 +94,25 @@ def interrupted_folder(out: Path) -> Path:
     return p
 
 
+def _limits_table(ev: dict[str, Any], summary: list[dict[str, Any]], methods: list[str]) -> list[str]:
+    """The state bounds and rate limits per method over all settings (nothing when the
+    evaluation has none: the summary rows then lack their columns)."""
+    if not summary or "violation_max" not in summary[0]:
+        return []
+    names = spec_names(ev)[0]
+    lines = ["", "## Limits (state bounds, input-rate limits; docs/constraints.md)", "",
+             "| method | steps past a bound | largest violation (state) | moves at the rate limit |", "|---|---|---|---|"]
+    for m in methods:
+        rs = [r for r in summary if r["method"] == m]
+        worst = max(rs, key=lambda r: r["violation_max"])
+        state = "" if worst["violation_state"] is None else f" ({names[worst['violation_state']]})"
+        lines.append(f"| {method_label(m)} | {sum(r['violation_steps'] for r in rs)} | "
+                     f"{worst['violation_max']:.4g}{state} | {100 * np.mean([r['rate_limit_frac'] for r in rs]):.1f} % |")
+    lines += ["", ("Reached states only (the start is not the controller's doing), in the violated state's own "
+                   "units; a baseline is measured against the evaluation's limits.")]
+    return lines
+
+
 def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool = True, force: bool = False,
                   lock: bool = True) -> Path:
     """Write everything into ``out`` (a str or path); returns the report path. A folder that
@@ -288,6 +307,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
                f"{sum(r.get('guard_resets', 0) for r in rs)} | " if m in METHODS else "— | — | — | ")  # MAKO's MPC only
             + f"{_g(finite_stat(np.median, [r['t_median_ms'] for r in rs]), '.3f')} / "
             f"{_g(finite_stat(np.max, [r['t_p99_ms'] for r in rs]), '.3f')} |")
+    lines += _limits_table(ev, summary, methods)
     lines += ["", *_legend(cfg, thr), "", "## Models", ""]
     for kind, info in ev["models"].items():
         for mi in info.get("all", [info]):
