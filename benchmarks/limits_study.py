@@ -7,6 +7,9 @@ NMPC oracle with the same limits (path constraints), in three conditions:
   against them;
 - ``soft`` / ``hard``: the limits as the MPC's rows (the NMPC's path constraints are hard).
 
+An episode counts as violating when a reached state passes a bound by more than
+``VIOLATION_TOL`` × (1 + |bound|) (a solver's tolerance is not a violation).
+
     python benchmarks/limits_study.py [--systems reactor_separator,cartpole] [--episodes 3]
         [--methods mako_auto,nmpc_oracle] [--out runs/limits]
 
@@ -24,7 +27,7 @@ import mako_rs as mk
 import numpy as np
 from mako_rs import plotting
 from mako_rs.evaluation import initial_states
-from mako_rs.evaluation.metrics import method_summary
+from mako_rs.evaluation.metrics import VIOLATION_TOL, method_summary
 
 INF = float("inf")
 
@@ -60,7 +63,9 @@ def run(system: str, condition: str, methods: list[str], episodes: int, seed: in
         eps = [e for es in ev["results"][method] for e in es]
         lim_lo = np.asarray([float(v) for v in limits.get("x_low", [-INF] * len(eps[0]["states"][0]))])
         lim_hi = np.asarray([float(v) for v in limits.get("x_high", [INF] * len(eps[0]["states"][0]))])
-        over = [bool(np.any((np.asarray(e["states"])[1:] > lim_hi) | (np.asarray(e["states"])[1:] < lim_lo))) for e in eps]
+        tol_hi, tol_lo = VIOLATION_TOL * (1 + np.abs(lim_hi)), VIOLATION_TOL * (1 + np.abs(lim_lo))
+        over = [bool(np.any((np.asarray(e["states"])[1:] > lim_hi + tol_hi) | (np.asarray(e["states"])[1:] < lim_lo - tol_lo)))
+                for e in eps]
         per_setting = [float(np.median([e["total_cost"] for e in es])) for es in ev["results"][method] if es]
         constrained = [float(np.mean(e.get("constrained", [0.0]))) for e in eps]
         rows.append({"system": system, "condition": condition, "method": method, "episodes": len(eps),

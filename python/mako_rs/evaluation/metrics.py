@@ -117,10 +117,14 @@ def limits(ev: dict[str, Any], method: str) -> tuple[np.ndarray, np.ndarray, np.
     return lo, hi, du
 
 
+# A state counts as past a bound when it is by more than this × (1 + |bound|).
+VIOLATION_TOL = 1e-6
+
+
 def limit_metrics(eps: list[dict[str, Any]], lim: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> dict[str, Any]:
     """Over the episodes: the largest violation of a state bound by a reached state (not
     the start, which the controller did not choose; in that state's units) and which state,
-    the steps with any bound violated, and the fraction of input moves (between applied
+    the steps with a bound violated by more than ``VIOLATION_TOL`` × (1 + |bound|), and the fraction of input moves (between applied
     inputs) at the rate limit (|Δu| within 1e-6 of du_max)."""
     out: dict[str, Any] = {"violation_max": 0.0, "violation_state": None, "violation_steps": 0, "rate_limit_frac": 0.0}
     if lim is None:
@@ -132,7 +136,9 @@ def limit_metrics(eps: list[dict[str, Any]], lim: tuple[np.ndarray, np.ndarray, 
         if x.size:
             v = np.maximum(x - hi, lo - x)
             v = np.where(np.isfinite(v), v, 0.0)
-            steps += int(np.sum(np.any(v > 0, axis=1)))
+            # past a bound by more than a solver's tolerance (IPOPT leaves ~1e-4 K on 482 K)
+            tol = VIOLATION_TOL * (1.0 + np.where(v == x - hi, np.abs(hi), np.abs(lo)))
+            steps += int(np.sum(np.any(v > np.where(np.isfinite(tol), tol, 0.0), axis=1)))
             if v.size and v.max() > worst:
                 worst = float(v.max())
                 out["violation_state"] = int(np.unravel_index(np.argmax(v), v.shape)[1])
