@@ -68,11 +68,16 @@ def run(system: str, condition: str, methods: list[str], episodes: int, seed: in
                 for e in eps]
         per_setting = [float(np.median([e["total_cost"] for e in es])) for es in ev["results"][method] if es]
         constrained = [float(np.mean(e.get("constrained", [0.0]))) for e in eps]
+        # the plan's own predicted violation on the steps whose (hard) problem was feasible
+        plan_viol = max((float(np.max(np.asarray(e["state_violation"])[np.asarray(e["state_softened"]) == 0], initial=0.0))
+                         for e in eps if "state_violation" in e), default=0.0)
+        softened = sum(float(np.sum(e.get("state_softened", [0.0]))) for e in eps)
         rows.append({"system": system, "condition": condition, "method": method, "episodes": len(eps),
                      "median_cost": s["median_cost"], "worst_setting_median": max(per_setting),
                      "collapsed": s["collapsed"], "episodes_violating": int(sum(over)),
                      "violation_max": s.get("violation_max", 0.0), "violation_steps": s.get("violation_steps", 0),
-                     "constrained_frac": float(np.mean(constrained)), "seconds": round(time.time() - t0, 1)})
+                     "constrained_frac": float(np.mean(constrained)), "plan_violation_feasible": plan_viol,
+                     "softened_steps": int(softened), "seconds": round(time.time() - t0, 1)})
     return rows, ev
 
 
@@ -97,7 +102,8 @@ def main() -> None:
                 print(f"{r['system']:18s} {r['condition']:5s} {r['method']:12s} median {r['median_cost']:.4g} "
                       f"worst setting {r['worst_setting_median']:.4g} collapsed {r['collapsed']}/{r['episodes']} "
                       f"violating {r['episodes_violating']}/{r['episodes']} largest {r['violation_max']:.3g} "
-                      f"steps {r['violation_steps']} constrained {r['constrained_frac']:.2f} ({r['seconds']} s)", flush=True)
+                      f"steps {r['violation_steps']} constrained {r['constrained_frac']:.2f} softened steps {r['softened_steps']} "
+                      f"plan violation (feasible steps) {r['plan_violation_feasible']:.2g} ({r['seconds']} s)", flush=True)
                 (out / "limits.json").write_text(json.dumps(rows, indent=1))
         method = a.methods.split(",")[0]
         where = plotting.constrained_episode(evs, method, SCENARIOS[system][0], out / f"{system}_limits.png")

@@ -70,7 +70,7 @@ class Constant:
 
 
 RECORD_KEYS = {"states", "inputs", "costs", "terminated", "diverged", "error", "total_cost", "problem", "status",
-               "solver", "iterations", "clarabel_fallbacks", "hard_certified", "constrained", "state_softened", "x_err_norm", "g_err_norm", "lambda",
+               "solver", "iterations", "clarabel_fallbacks", "hard_certified", "constrained", "state_softened", "state_violation", "x_err_norm", "g_err_norm", "lambda",
                "guard_reset", "t_encode", "t_adapt", "t_build", "t_solve", "t_total", "model", "params"}
 
 

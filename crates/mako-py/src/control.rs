@@ -271,6 +271,7 @@ pub fn report_dict_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, reports: &
     d.set_item("hard_certified", col(|r| r.mpc.hard_certified as u8 as f64))?;
     d.set_item("constrained", col(|r| r.mpc.constrained as u8 as f64))?;
     d.set_item("state_softened", col(|r| r.mpc.state_softened as u8 as f64))?;
+    d.set_item("state_violation", col(|r| r.mpc.state_violation))?;
     let solvers: Vec<&str> = reports.iter().map(|r| r.mpc.solver.as_str()).collect();
     d.set_item("solver", solvers)?;
     d.set_item("x_err_norm", col(|r| r.adapt.x_err_norm))?;

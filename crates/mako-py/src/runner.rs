@@ -106,6 +106,7 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
             "hard_certified",
             "constrained",
             "state_softened",
+            "state_violation",
             "guard_reset",
             "t_encode",
             "t_adapt",
