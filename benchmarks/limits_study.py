@@ -27,7 +27,7 @@ import mako_rs as mk
 import numpy as np
 from mako_rs import plotting
 from mako_rs.evaluation import initial_states
-from mako_rs.evaluation.metrics import VIOLATION_TOL, method_summary
+from mako_rs.evaluation.metrics import limit_metrics, method_summary
 
 INF = float("inf")
 
@@ -61,11 +61,8 @@ def run(system: str, condition: str, methods: list[str], episodes: int, seed: in
     for method in methods:
         s = method_summary(ev, method)
         eps = [e for es in ev["results"][method] for e in es]
-        lim_lo = np.asarray([float(v) for v in limits.get("x_low", [-INF] * len(eps[0]["states"][0]))])
-        lim_hi = np.asarray([float(v) for v in limits.get("x_high", [INF] * len(eps[0]["states"][0]))])
-        tol_hi, tol_lo = VIOLATION_TOL * (1 + np.abs(lim_hi)), VIOLATION_TOL * (1 + np.abs(lim_lo))
-        over = [bool(np.any((np.asarray(e["states"])[1:] > lim_hi + tol_hi) | (np.asarray(e["states"])[1:] < lim_lo - tol_lo)))
-                for e in eps]
+        lim = limits(ev, method)  # the same rule as the reports' violation_steps
+        over = [limit_metrics([e], lim)["violation_steps"] > 0 for e in eps]
         per_setting = [float(np.median([e["total_cost"] for e in es])) for es in ev["results"][method] if es]
         constrained = [float(np.mean(e.get("constrained", [0.0]))) for e in eps]
         # the plan's own predicted violation on the steps whose (hard) problem was feasible

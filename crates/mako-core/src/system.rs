@@ -130,7 +130,7 @@ impl SystemSpec {
         }
         // State bounds (either side may be omitted) and rate limits: checked before any work.
         let cfg = o.mpc_config(self.u_low.clone(), self.u_high.clone());
-        crate::mpc::validate_bounds(&cfg.x_low, &cfg.x_high, n)?;
+        cfg.validate_limits(n, m)?;
         if !cfg.x_low.is_empty() {
             if let Some(i) = (0..n).find(|&i| self.x_ref[i] < cfg.x_low[i] || self.x_ref[i] > cfg.x_high[i]) {
                 return Err(invalid(
@@ -141,15 +141,6 @@ impl SystemSpec {
                     ),
                 ));
             }
-        }
-        if !o.du_max.is_empty() {
-            check_len("spec.du_max", &o.du_max, m)?;
-            if let Some(i) = o.du_max.iter().position(|v| v.is_nan() || *v < 0.0) {
-                return Err(out_of_range(format!("system spec du_max[{i}]"), o.du_max[i], "a rate limit must be >= 0 (inf: none)"));
-            }
-        }
-        if !(o.constraint_weight.is_finite() && o.constraint_weight > 0.0) {
-            return Err(out_of_range("system spec constraint_weight".into(), o.constraint_weight, "must be finite and > 0"));
         }
         if !(o.alpha > 0.0 && o.alpha < 2.0) {
             return Err(out_of_range("system spec alpha".into(), o.alpha, "must lie in (0, 2) (SPEC §4)"));

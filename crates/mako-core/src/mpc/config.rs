@@ -215,6 +215,30 @@ impl MpcConfig {
         MpcConfig { q, r, u_low, u_high, ..Self::DEFAULT }
     }
 
+    /// The state bounds (`validate_bounds`), the rate limits (≥ 0, inf: none) and the soft
+    /// rows' weight (> 0): also what a system spec's limits are checked with.
+    pub fn validate_limits(&self, n: usize, m: usize) -> Result<()> {
+        validate_bounds(&self.x_low, &self.x_high, n)?;
+        if !self.du_max.is_empty() {
+            check_len("du_max", &self.du_max, m)?;
+            if let Some(i) = self.du_max.iter().position(|v| v.is_nan() || *v < 0.0) {
+                return Err(MakoError::InvalidParameter {
+                    name: format!("du_max[{i}]"),
+                    value: self.du_max[i],
+                    reason: "a rate limit must be >= 0 (inf: none)".into(),
+                });
+            }
+        }
+        if !(self.constraint_weight.is_finite() && self.constraint_weight > 0.0) {
+            return Err(MakoError::InvalidParameter {
+                name: "constraint_weight".into(),
+                value: self.constraint_weight,
+                reason: "must be finite and > 0".into(),
+            });
+        }
+        Ok(())
+    }
+
     pub fn validate(&self, n: usize, m: usize) -> Result<()> {
         let bad = |what: &str, reason: &str| MakoError::InvalidConfig { what: what.into(), reason: reason.into() };
         if self.horizon == 0 {
@@ -277,24 +301,7 @@ impl MpcConfig {
             check_len("u_target", &self.u_target, m)?;
             check_finite("u_target", &self.u_target)?;
         }
-        validate_bounds(&self.x_low, &self.x_high, n)?;
-        if !self.du_max.is_empty() {
-            check_len("du_max", &self.du_max, m)?;
-            if let Some(i) = self.du_max.iter().position(|v| v.is_nan() || *v < 0.0) {
-                return Err(MakoError::InvalidParameter {
-                    name: format!("du_max[{i}]"),
-                    value: self.du_max[i],
-                    reason: "a rate limit must be >= 0 (inf: none)".into(),
-                });
-            }
-        }
-        if !(self.constraint_weight.is_finite() && self.constraint_weight > 0.0) {
-            return Err(MakoError::InvalidParameter {
-                name: "constraint_weight".into(),
-                value: self.constraint_weight,
-                reason: "must be finite and > 0".into(),
-            });
-        }
+        self.validate_limits(n, m)?;
         if !(self.end_weight.is_finite() && self.end_weight >= 0.0) {
             return Err(MakoError::InvalidParameter {
                 name: "end_weight".into(),
@@ -308,7 +315,7 @@ impl MpcConfig {
 
 /// State bounds: both empty, or both of length n, no NaN, low ≤ high in every component
 /// (±∞ allowed).
-pub fn validate_bounds(lo: &[f64], hi: &[f64], n: usize) -> Result<()> {
+fn validate_bounds(lo: &[f64], hi: &[f64], n: usize) -> Result<()> {
     if lo.is_empty() && hi.is_empty() {
         return Ok(());
     }

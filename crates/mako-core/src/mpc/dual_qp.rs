@@ -619,7 +619,10 @@ impl DualQp {
     /// 1 + |b| + Σ|n_i x_i|. NaN if anything is not finite.
     fn kkt_residual(&mut self, qp: &DenseQp<'_>) -> f64 {
         let nv = qp.nv;
-        let mut scale = vec_abs_init(&mut self.z[..nv], qp.q);
+        for (o, x) in self.z[..nv].iter_mut().zip(qp.q) {
+            *o = x.abs(); // the size of ∇L's terms, per variable
+        }
+        let mut scale = 0.0f64;
         for i in 0..nv {
             let row = &qp.p[i * nv..(i + 1) * nv];
             self.grad[i] = qp.q[i] + linalg::dot(row, &self.x[..nv]);
@@ -684,14 +687,6 @@ impl DualQp {
             f64::NAN
         }
     }
-}
-
-/// `out` ← |v| elementwise; returns 0 (a scale accumulator's start).
-fn vec_abs_init(out: &mut [f64], v: &[f64]) -> f64 {
-    for (o, x) in out.iter_mut().zip(v) {
-        *o = x.abs();
-    }
-    0.0
 }
 
 #[cfg(test)]

@@ -50,7 +50,7 @@ use std::time::Instant;
 pub use active_set::{ActiveSet, AsStatus};
 use certificate::{Certificate, Terminal};
 use clarabel_qp::{Qp, QpVectors};
-pub use config::{validate_bounds, MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode, MAX_HORIZON};
+pub use config::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode, MAX_HORIZON};
 use constraints::{BoxQp, Constraints};
 use dual_qp::DualStatus;
 use stage::{QpStage, StageInput, StageOutcome};
