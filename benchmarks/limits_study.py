@@ -28,6 +28,7 @@ import numpy as np
 from mako_rs import plotting
 from mako_rs.evaluation import initial_states
 from mako_rs.evaluation.metrics import limit_metrics, method_summary
+from mako_rs.evaluation.metrics import limits as method_limits
 
 INF = float("inf")
 
@@ -61,7 +62,7 @@ def run(system: str, condition: str, methods: list[str], episodes: int, seed: in
     for method in methods:
         s = method_summary(ev, method)
         eps = [e for es in ev["results"][method] for e in es]
-        lim = limits(ev, method)  # the same rule as the reports' violation_steps
+        lim = method_limits(ev, method)  # the same rule as the reports' violation_steps
         over = [limit_metrics([e], lim)["violation_steps"] > 0 for e in eps]
         per_setting = [float(np.median([e["total_cost"] for e in es])) for es in ev["results"][method] if es]
         constrained = [float(np.mean(e.get("constrained", [0.0]))) for e in eps]
