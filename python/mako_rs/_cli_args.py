@@ -173,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--center", choices=("mean", "zero"), default="mean",
                     help="the fit's ridge pulls toward the meta-model's mean operators (default) or 0")
     pl.add_argument("--out", help="write a copy here instead of changing MODEL")
+    pl.add_argument("--noise-only", action="store_true",
+                    help="keep the file's lifted model and (re)measure only the estimator's process noise on the data")
     ps = sub.add_parser("simulate", help="simulate a plant under random inputs and plot it")
     ps.add_argument("system", choices=SYSTEMS)
     ps.add_argument("--steps", type=_POSITIVE, default=200)

@@ -157,7 +157,7 @@ def controller_config(system: str | SystemSpec, adaptation: str = "robust", mode
     if not isinstance(system, str) or not isinstance(adaptation, str):
         raise ConfigError(f"system must be a name (str) or a SystemSpec and adaptation a name, "
                           f"got {system!r}, {adaptation!r}")
-    for key in ("q", "r", "input_cost", "x_low", "x_high", "du_max"):
+    for key in ("q", "r", "input_cost", "x_low", "x_high", "du_max", "measurement_std"):
         if key in options and options[key] is not None:
             try:
                 options[key] = [float(v) for v in np.atleast_1d(options[key])]

@@ -18,7 +18,7 @@ from mako_rs.exceptions import ConfigError, InvalidParameterError, NonFiniteErro
 _VECTORS = {"u_low": "input_dim", "u_high": "input_dim", "x_ref": "state_dim", "q": "state_dim",
             "r": "input_dim", "u_ref": "input_dim", "rls_q": "state_dim", "region_low": "state_dim",
             "region_high": "state_dim", "input_cost": "input_dim", "x_low": "state_dim", "x_high": "state_dim",
-            "du_max": "input_dim"}
+            "du_max": "input_dim", "measurement_std": "state_dim"}
 # Vectors whose components may be ±inf (a bound or a rate limit that is none); the core's
 # JSON spells them "inf" / "-inf".
 _INFINITE_OK = ("x_low", "x_high", "du_max")
@@ -117,6 +117,11 @@ class SystemSpec:
     state_constraints: str | None = None
     constraint_weight: float | None = None
     stay_in_data: bool | None = None
+    # the state estimator in front of the plan (crates/mako-core/src/estimator.rs)
+    estimator: str | None = None
+    measurement_std: Any = None
+    process_noise_scale: float | None = None
+    adapt_on: str | None = None
     # A fact of the plant (not an option): the states that are angles in radians, by index.
     # The controller takes each modulo 2π within π of its set point before it encodes,
     # adapts or plans; collect_dataset unwraps them along each episode; quadratic_cost wraps
@@ -134,7 +139,7 @@ class SystemSpec:
             raw[key] = int(v)
         if not isinstance(raw["name"], str):
             raise ConfigError(f"SystemSpec name must be a str, got {raw['name']!r}")
-        for key in ("rls_q", "region_low", "region_high", "input_cost", "x_low", "x_high", "du_max"):
+        for key in ("rls_q", "region_low", "region_high", "input_cost", "x_low", "x_high", "du_max", "measurement_std"):
             if raw[key] is not None and np.size(raw[key]) == 0:
                 raw[key] = None  # empty: the rls law's MPC uses q; no fitted region
         for key, dim_key in _VECTORS.items():
@@ -149,7 +154,7 @@ class SystemSpec:
                 raw[key] = [str(s) for s in raw[key]]
         for key in ("alpha", "eps_w", "eps_v", "end_weight", "input_weight", "guard_margin", "guard_window",
                     "tol_gap", "tol_feas", "forgetting", "prior_samples", "prior_ridge", "covariance_reset",
-                    "leakage", "region_margin", "excitation", "constraint_weight"):
+                    "leakage", "region_margin", "excitation", "constraint_weight", "process_noise_scale"):
             if raw[key] is not None:
                 try:
                     raw[key] = float(raw[key])

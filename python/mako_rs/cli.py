@@ -343,9 +343,17 @@ def cmd_lift(args: argparse.Namespace) -> int:
         data = _training_dataset(args.model, model)
         print(f"mako lift: the dataset of {args.model}'s training record: {data}", file=sys.stderr)
         info["data"] = os.path.abspath(data)
+    if args.noise_only:
+        if args.ridge is not None:
+            raise MakoError("--noise-only keeps the file's lifted model: --ridge has nothing to fit")
+        noise = lifted.write_process_noise(args.model, data, args.out)
+        print(f"{args.out or args.model}: process noise (one-step residual RMS, normalized) mean "
+              f"{np.round(noise['mean'], 4).tolist()}" + (f", lifted {np.round(noise['lifted'], 4).tolist()}"
+                                                         if "lifted" in noise else ""))
+        return 0
     fit = lifted.fit(model, data, args.ridge, args.center)
     info["center"] = args.center
-    lifted.write(args.model, fit, info, args.out)
+    lifted.write(args.model, fit, info, args.out, noise=lifted.process_noise(model, data, fit))
     print(f"{args.out or args.model}: lifted model p = {fit.A.shape[0]} (ridge {fit.ridge:g}, "
           f"validation 15-step error {fit.val_error:.3g}, {fit.pairs} pairs)")
     return 0

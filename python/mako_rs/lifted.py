@@ -194,6 +194,51 @@ def fit(model: KoopmanModel, data: Any, ridge: float | None = None, center: str 
                      center=theta0, ridges=CENTERED_RIDGES if center == "mean" else RIDGES)
 
 
+def process_noise(model: KoopmanModel, data: Any, fit: RidgeFit | None = None) -> dict[str, Any]:
+    """The state estimator's process noise (docs/constraints.md, "Measurements"): per state,
+    the root mean square of the one-step residual x̄_{t+1} − x̂⁻_{t+1} over the training
+    pairs of ``data``, normalized units, under the meta-model's mean operators (``mean``:
+    x̂⁻ = C̄(Āψ(x̄_t) + B̄ū_t), the paper's laws' model) and, with a ``fit``, under the lifted
+    model (``lifted``: the ``rls`` law's). Written into the model file as the metadata
+    ``process_noise`` by :func:`write`."""
+    d = _arrays(data)
+    x0, u0, x1 = pairs(d, model.normalize_x, model.normalize_u, 0)
+    if len(x0) == 0:
+        raise ConfigError("the dataset has no training pairs to measure the process noise on")
+    A, B, C = model.mean_operators()
+    pred = (model.encode_normalized(x0) @ A.T + u0 @ B.T) @ C.T
+    out: dict[str, Any] = {"units": "normalized", "pairs": int(len(x0)),
+                           "mean": np.sqrt(np.mean((x1 - pred) ** 2, axis=0)).tolist()}
+    if fit is not None:
+        lifted_pred = (features(model, x0) @ fit.A.T + u0 @ fit.B.T) @ fit.C.T
+        out["lifted"] = np.sqrt(np.mean((x1 - lifted_pred) ** 2, axis=0)).tolist()
+    if not all(np.isfinite(v).all() for k, v in out.items() if k in ("mean", "lifted")):
+        raise ConfigError("the process noise is not finite on this dataset (a model that diverges on its data?)")
+    return out
+
+
+def write_process_noise(path: str | os.PathLike[str], data: Any, dst: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+    """Measure :func:`process_noise` of the model file ``path`` on ``data`` with the file's own
+    lifted model (if it has one) and write it as the metadata ``process_noise`` (only the
+    header is rewritten, atomically; ``dst``: a copy). Returns the record."""
+    from mako_rs.tuning import rewrite_metadata
+
+    model = KoopmanModel.load(path)
+    ops = model.lifted_operators()
+    fit = None
+    if ops is not None:
+        c = np.zeros((model.n, ops[0].shape[0]))
+        c[:, :model.n] = np.eye(model.n)  # the state leads z: C = [I 0 0]
+        fit = RidgeFit(A=ops[0], B=ops[1], C=c, moment=ops[2], ridge=float("nan"), val_error=float("nan"), pairs=0)
+    noise = process_noise(model, data, fit)
+
+    def update(meta: dict[str, str]) -> None:
+        meta["process_noise"] = json.dumps(noise, allow_nan=False)
+
+    rewrite_metadata(path, update, dst)
+    return noise
+
+
 def _arrays(data: Any) -> dict[str, Any]:
     if isinstance(data, (str, os.PathLike)):
         try:
@@ -205,10 +250,11 @@ def _arrays(data: Any) -> dict[str, Any]:
 
 
 def write(path: str | os.PathLike[str], result: RidgeFit, info: dict[str, Any] | None = None,
-          dst: str | os.PathLike[str] | None = None) -> None:
+          dst: str | os.PathLike[str] | None = None, noise: dict[str, Any] | None = None) -> None:
     """Write ``result`` into the model file ``path`` (or a copy at ``dst``): the ``lifted.*``
-    tensors (replacing any there) and the ``lifted`` metadata; every other tensor's bytes are
-    copied verbatim; atomic, and the engine must load the result."""
+    tensors (replacing any there), the ``lifted`` metadata and, when given, ``noise``
+    (:func:`process_noise`) as the metadata ``process_noise``; every other tensor's bytes
+    are copied verbatim; atomic, and the engine must load the result."""
     out = Path(path) if dst is None else Path(dst)
     header, body = read_model_file(path)
     meta = header.pop("__metadata__", {})
@@ -229,6 +275,8 @@ def write(path: str | os.PathLike[str], result: RidgeFit, info: dict[str, Any] |
     meta["lifted"] = json.dumps({"dictionary": "[x̄; ψ(x̄); 1]", "ridge": result.ridge,
                                  "val_error": result.val_error if np.isfinite(result.val_error) else None,
                                  "pairs": result.pairs, **(info or {})})
+    if noise is not None:
+        meta["process_noise"] = json.dumps(noise, allow_nan=False)
     new_header["__metadata__"] = meta
     text = json.dumps(new_header, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 8)

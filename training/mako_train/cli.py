@@ -219,7 +219,7 @@ def _choose(model_path: Path, data: Path, quiet: bool) -> None:
     try:
         if model.lifted_operators() is None:
             fit = lifted.fit(model, data)
-            lifted.write(model_path, fit, {"data": str(data)})
+            lifted.write(model_path, fit, {"data": str(data)}, noise=lifted.process_noise(model, data, fit))
             model = mk.KoopmanModel.load(model_path)
         rec = mk.tune_adaptation(model, progress=not quiet)
     except (mk.exceptions.MakoError, AttributeError) as e:  # the model is written: keep it

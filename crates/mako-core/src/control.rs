@@ -13,6 +13,7 @@ pub use crate::adapt::Adaptation;
 use crate::adapt::{AdaptInfo, Adapter};
 use crate::dims::Dims;
 use crate::error::{check_vec, MakoError, Result};
+use crate::estimator::{self, AdaptOn, Kalman};
 use crate::excite::{self, Dither};
 use crate::guard::{self, EpisodeGuard, Guard};
 use crate::model::{EncoderScratch, KoopmanModel};
@@ -22,42 +23,42 @@ use crate::plant::System;
 use crate::rls::{prior_covariance, Rls};
 use crate::system::SystemSpec;
 
-/// The estimator behind the adaptation: the paper's laws on (Â, B̂, Ĉ) (`adapt`), or RLS on
-/// the lifted model (`rls`). Both take the transition (z_{k−1}, ū_{k−1}) → (z_k, x̄_k) in
+/// The adaptation law: the paper's laws on (Â, B̂, Ĉ) (`adapt`), or RLS on the lifted
+/// model (`rls`). Both take the transition (z_{k−1}, ū_{k−1}) → (z_k, x̄_k) in
 /// their own lifted coordinates and report the a priori one-step state error for the guard.
 #[derive(Clone, Debug)]
-enum Estimator {
+enum Law {
     Lms(Adapter),
     Rls(Rls),
 }
 
-impl Estimator {
+impl Law {
     fn update(&mut self, z_prev: &[f64], u_prev: &[f64], z: &[f64], xbar: &[f64]) -> Result<AdaptInfo> {
         match self {
-            Estimator::Lms(a) => a.update(z_prev, u_prev, z, xbar),
-            Estimator::Rls(r) => Ok(r.update(z_prev, u_prev, z)),
+            Law::Lms(a) => a.update(z_prev, u_prev, z, xbar),
+            Law::Rls(r) => Ok(r.update(z_prev, u_prev, z)),
         }
     }
 
     fn prior_error(&self) -> &[f64] {
         match self {
-            Estimator::Lms(a) => a.prior_error(),
-            Estimator::Rls(r) => r.prior_error(),
+            Law::Lms(a) => a.prior_error(),
+            Law::Rls(r) => r.prior_error(),
         }
     }
 
     fn operators(&self) -> (&[f64], &[f64], &[f64]) {
         match self {
-            Estimator::Lms(a) => (a.a(), a.b(), a.c()),
-            Estimator::Rls(r) => (r.a(), r.b(), r.c()),
+            Law::Lms(a) => (a.a(), a.b(), a.c()),
+            Law::Rls(r) => (r.a(), r.b(), r.c()),
         }
     }
 
     /// Back to the starting operators (and, for RLS, the prior covariance).
     fn restart(&mut self, a0: &[f64], b0: &[f64], c0: &[f64]) {
         match self {
-            Estimator::Lms(a) => a.set_operators(a0, b0, c0).expect("mean operators have the adapter's shapes"),
-            Estimator::Rls(r) => r.restart(), // back to its own starting (fitted) operators
+            Law::Lms(a) => a.set_operators(a0, b0, c0).expect("mean operators have the adapter's shapes"),
+            Law::Rls(r) => r.restart(), // back to its own starting (fitted) operators
         }
     }
 }
@@ -130,6 +131,7 @@ impl ControllerConfig {
         guard::validate_options(&self.options)?;
         guard::validate_region(&self.options, spec.n)?;
         excite::validate(self.options.excitation)?;
+        estimator::validate(self.options.estimator, &self.options.measurement_std, self.options.process_noise_scale, spec.n)?;
         self.options.mpc_config(spec.u_low.clone(), spec.u_high.clone()).validate(spec.n, spec.m)
     }
 }
@@ -162,7 +164,14 @@ pub struct Controller {
     model: Arc<KoopmanModel>,
     spec: SystemSpec,
     cfg: ControllerConfig,
-    adapter: Estimator,
+    adapter: Law,
+    /// The state estimator in front of the plan (`estimator`), if one runs.
+    filter: Option<Kalman>,
+    /// x̂ (normalized) and its lifted state, what the plan starts from while a filter runs;
+    /// `g_est_prev` the previous step's (the filter's prediction starts there).
+    xhat: Vec<f64>,
+    g_est: Vec<f64>,
+    g_est_prev: Vec<f64>,
     /// z = [x̄; ψ(x̄); 1] (the `rls` law's lifted state) instead of ψ(x̄).
     lifted: bool,
     mpc: Mpc,
@@ -170,7 +179,7 @@ pub struct Controller {
     episode: EpisodeGuard,
     dither: Dither,
     /// The operators (and RLS covariance) of the last good episode (`checkpoint` on).
-    saved: Option<Box<Estimator>>,
+    saved: Option<Box<Law>>,
     scratch: EncoderScratch,
     a0: Vec<f64>,
     b0: Vec<f64>,
@@ -228,11 +237,11 @@ impl Controller {
             let pz = model.lifted_dim();
             let rc = cfg.options.rls_config()?;
             let rls = Rls::new(n, m, &l.a, &l.b, prior_covariance(&l.moment, pz + m, &rc)?, &rc)?;
-            (pz, l.a.clone(), l.b.clone(), rls.c().to_vec(), Estimator::Rls(rls))
+            (pz, l.a.clone(), l.b.clone(), rls.c().to_vec(), Law::Rls(rls))
         } else {
             let (a0, b0, c0) = model.mean_operators();
             let adapter = Adapter::new(h, m, n, &a0, &b0, &c0, cfg.options.adapt_config(cfg.adaptation)?)?;
-            (h, a0, b0, c0, Estimator::Lms(adapter))
+            (h, a0, b0, c0, Law::Lms(adapter))
         };
         guard::validate_options(&cfg.options)?;
         guard::validate_region(&cfg.options, n)?;
@@ -257,10 +266,15 @@ impl Controller {
         }
         let mut mpc = Mpc::new(n, m, hz, mpc_cfg)?;
         mpc.set_model(&a0, &b0, &c0)?;
+        let filter = Self::filter(&model, &cfg, &spec.periodic, lifted, hz)?;
         let scratch = model.scratch();
         Ok(Controller {
             scratch,
             adapter,
+            filter,
+            xhat: vec![0.0; n],
+            g_est: vec![0.0; hz],
+            g_est_prev: vec![0.0; hz],
             lifted,
             mpc,
             guard,
@@ -290,6 +304,49 @@ impl Controller {
             model,
             spec,
         })
+    }
+
+    /// The filter the options ask for (`estimator`, `measurement_std`), if any: its process
+    /// noise is the model file's `process_noise` for the law's model (`lifted` for the `rls`
+    /// law, `mean` for the paper's laws: one-step residual standard deviations of the
+    /// training data, normalized, written by `mako lift`).
+    fn filter(model: &KoopmanModel, cfg: &ControllerConfig, periodic: &[usize], lifted: bool, hz: usize) -> Result<Option<Kalman>> {
+        let o = &cfg.options;
+        estimator::validate(o.estimator, &o.measurement_std, o.process_noise_scale, model.n)?;
+        if !o.estimator.active(&o.measurement_std) {
+            return Ok(None);
+        }
+        let key = if lifted { "lifted" } else { "mean" };
+        let missing = || {
+            MakoError::InvalidConfig {
+            what: "estimator".into(),
+            reason: format!(
+                "the filter's process noise comes from the model file's `process_noise` ({key}), and {} has none: add it with `mako lift {} --data DATASET`",
+                model.path, model.path
+            ),
+        }
+        };
+        let text = model.metadata.get("process_noise").ok_or_else(missing)?;
+        let rec: Value = serde_json::from_str(text)
+            .map_err(|e| MakoError::InvalidConfig { what: "process_noise".into(), reason: format!("{}: not JSON: {e}", model.path) })?;
+        let std: Vec<f64> =
+            rec.get(key).and_then(Value::as_array).ok_or_else(missing)?.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect();
+        let meas: Vec<f64> = o.measurement_std.iter().zip(&model.x_std).map(|(s, sd)| s / sd).collect();
+        let mut periods = vec![0.0; model.n];
+        for &i in periodic {
+            periods[i] = std::f64::consts::TAU / model.x_std[i];
+        }
+        Kalman::new(&std, o.process_noise_scale, &meas, &periods, hz).map(Some)
+    }
+
+    /// The filter's last estimate x̂ (normalized) when one runs.
+    pub fn estimate(&self) -> Option<&[f64]> {
+        self.filter.as_ref().map(|_| &self.xhat[..])
+    }
+
+    /// The filter's gain per state, when one runs.
+    pub fn estimator_gain(&self) -> Option<&[f64]> {
+        self.filter.as_ref().map(Kalman::gain)
     }
 
     pub fn model(&self) -> &Arc<KoopmanModel> {
@@ -370,14 +427,23 @@ impl Controller {
             &self.x_wrapped[..]
         };
         self.model.normalize_x(x, &mut self.xbar);
-        if self.lifted {
-            let h = self.model.h;
-            let (xpart, rest) = self.g.split_at_mut(n);
-            xpart.copy_from_slice(&self.xbar);
-            self.model.encode_normalized_into(&self.xbar, &mut self.scratch, &mut rest[..h]);
-            rest[h] = 1.0;
+        // With a filter the plan starts from the estimate x̂; the law learns from the
+        // measurement unless `adapt_on` is `estimate` (then g is x̂'s lifted state).
+        let estimating = self.filter.is_some();
+        let law_on_estimate = estimating && self.cfg.options.adapt_on == AdaptOn::Estimate;
+        if let Some(f) = self.filter.as_mut() {
+            if self.has_prev {
+                let (a, b, c) = self.adapter.operators();
+                f.update(&self.xbar, &self.g_est_prev, &self.ubar_prev, a, b, c, &mut self.xhat);
+            } else {
+                self.xhat.copy_from_slice(&self.xbar);
+            }
+            lift_into(&self.model, self.lifted, &self.xhat, &mut self.scratch, &mut self.g_est);
+        }
+        if law_on_estimate {
+            self.g.copy_from_slice(&self.g_est);
         } else {
-            self.model.encode_normalized_into(&self.xbar, &mut self.scratch, &mut self.g);
+            lift_into(&self.model, self.lifted, &self.xbar, &mut self.scratch, &mut self.g);
         }
         let t1 = Instant::now();
         let mut adapt = AdaptInfo::default();
@@ -388,10 +454,11 @@ impl Controller {
         let learn = inside && self.prev_inside;
         self.prev_inside = inside;
         if self.has_prev && learn && self.cfg.adaptation != Adaptation::None {
-            adapt = self.adapter.update(&self.g_prev, &self.ubar_prev, &self.g, &self.xbar)?;
+            let x_law = if law_on_estimate { &self.xhat[..] } else { &self.xbar[..] };
+            adapt = self.adapter.update(&self.g_prev, &self.ubar_prev, &self.g, x_law)?;
             adapted = adapt.updated_psi || adapt.updated_c;
             self.model_dirty |= adapted;
-            if self.guard.enabled() && self.guard.observe(self.adapter.prior_error(), &self.g_prev, &self.ubar_prev, &self.xbar) {
+            if self.guard.enabled() && self.guard.observe(self.adapter.prior_error(), &self.g_prev, &self.ubar_prev, x_law) {
                 self.adapter.restart(&self.a0, &self.b0, &self.c0);
                 self.guard.restart();
                 self.model_dirty = true;
@@ -406,7 +473,8 @@ impl Controller {
             self.model_dirty = false;
         }
         let t3 = Instant::now();
-        let info: MpcInfo = self.mpc.solve(&self.g, &self.r_bar, &self.ubar_prev, &mut self.plan)?;
+        let g0 = if estimating { &self.g_est } else { &self.g };
+        let info: MpcInfo = self.mpc.solve(g0, &self.r_bar, &self.ubar_prev, &mut self.plan)?;
         let t4 = Instant::now();
         for i in 0..m {
             self.ubar_prev[i] = self.plan[i].clamp(self.u_lo[i], self.u_hi[i]);
@@ -420,6 +488,9 @@ impl Controller {
             *u = u.clamp(*lo, *hi);
         }
         self.g_prev.copy_from_slice(&self.g);
+        if estimating {
+            self.g_est_prev.copy_from_slice(&self.g_est);
+        }
         self.has_prev = true;
         let secs = |a: Instant, b: Instant| (b - a).as_secs_f64();
         let report = StepReport {
@@ -438,6 +509,20 @@ impl Controller {
         };
         self.last = Some(report);
         Ok(report)
+    }
+}
+
+/// The law's lifted state of a normalized state into `out`: ψ(x̄), or z = [x̄; ψ(x̄); 1] for
+/// the `rls` law (`lifted`).
+fn lift_into(model: &KoopmanModel, lifted: bool, xbar: &[f64], scratch: &mut EncoderScratch, out: &mut [f64]) {
+    if lifted {
+        let (n, h) = (model.n, model.h);
+        let (xpart, rest) = out.split_at_mut(n);
+        xpart.copy_from_slice(xbar);
+        model.encode_normalized_into(xbar, scratch, &mut rest[..h]);
+        rest[h] = 1.0;
+    } else {
+        model.encode_normalized_into(xbar, scratch, out);
     }
 }
 

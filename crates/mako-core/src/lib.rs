@@ -11,8 +11,8 @@
 //!    problem dimensions;
 //! 2. `plant`, `scenario`, `dataset`: the plants, their disturbance scenarios, the
 //!    meta-training data;
-//! 3. `adapt`, `rls`, `mpc`: the adaptation laws and the condensed MPC (each knows nothing
-//!    of the controller's options);
+//! 3. `adapt`, `rls`, `mpc`, `estimator`: the adaptation laws, the condensed MPC and the
+//!    state estimator (each knows nothing of the controller's options);
 //! 4. `options`, `system`, `model`: the one table of controller options, a plant as the
 //!    controller sees it, the Koopman model (with the spec it carries);
 //! 5. `guard`, `excite`, `control`: the safeguards against harmful updates, the excitation
@@ -28,6 +28,7 @@ pub mod control;
 pub mod dataset;
 pub mod dims;
 pub mod error;
+pub mod estimator;
 mod excite;
 mod guard;
 pub mod linalg;

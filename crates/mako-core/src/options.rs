@@ -18,6 +18,7 @@ use serde_json::{json, Map, Value};
 
 use crate::adapt::{AdaptConfig, Adaptation, NoiseSet};
 use crate::error::{MakoError, Result};
+use crate::estimator::{AdaptOn, EstimatorKind};
 use crate::mpc::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode};
 use crate::rls::RlsConfig;
 
@@ -116,7 +117,7 @@ macro_rules! named_option {
         }
     )*};
 }
-named_option!(NoiseSet, TerminalMode, TerminalComponents, QpSolver, StateConstraints);
+named_option!(NoiseSet, TerminalMode, TerminalComponents, QpSolver, StateConstraints, EstimatorKind, AdaptOn);
 
 /// The one table of options: `name: type = default`, with the doc comment of each.
 macro_rules! options {
@@ -288,6 +289,20 @@ options! {
     /// on), intersected with `x_low`/`x_high`: the plan stays where the model is valid.
     /// `mako_rs` fills the bounds from the file.
     stay_in_data: bool = false,
+    /// The state estimator in front of the plan (`estimator`): `auto` (the Kalman filter
+    /// when `measurement_std` is given, else none), `none` (the plan starts from the
+    /// measurement) or `kalman` (a steady-state gain per state on the controller's own
+    /// one-step prediction; needs `measurement_std`).
+    estimator: EstimatorKind = EstimatorKind::Auto,
+    /// The measurement noise's standard deviation per state, physical units (n values ≥ 0;
+    /// empty: the measurements are trusted). Turns the estimator on.
+    measurement_std: Vec<f64> = Vec::new(),
+    /// c > 0: the filter's process variance is c × the training data's one-step residual
+    /// variance under the law's model (the model file's `process_noise`).
+    process_noise_scale: f64 = 1.0,
+    /// What the law learns from while a filter runs: `measurement` (the raw measurements;
+    /// only the plan starts from the estimate) or `estimate`.
+    adapt_on: AdaptOn = AdaptOn::Measurement,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).

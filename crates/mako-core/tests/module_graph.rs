@@ -32,7 +32,7 @@ const SUBMODULE_GRAPHS: [&str; 2] = ["mpc", "plant"];
 const LAYERS: &[&[&str]] = &[
     &["error", "rng", "linalg", "dims"],
     &["plant", "scenario", "dataset"],
-    &["adapt", "rls", "mpc"],
+    &["adapt", "rls", "mpc", "estimator"],
     &["options", "system", "model"],
     &["guard", "excite", "control"],
     &["replay", "closed_loop"],

@@ -18,17 +18,22 @@ use common::allocs;
 #[test]
 fn control_step_allocates_nothing() {
     for law in [Adaptation::Robust, Adaptation::Rls] {
-        steps_allocate_nothing(law, false, false);
+        steps_allocate_nothing(law, false, false, false);
     }
     // the recommended controller's parts: the checkpoint with its fitted region, the dither;
     // with a periodic state
-    steps_allocate_nothing(Adaptation::Rls, true, false);
+    steps_allocate_nothing(Adaptation::Rls, true, false, false);
     // state bounds (soft and hard) and rate limits that bind: the dual active-set path
-    steps_allocate_nothing(Adaptation::Rls, false, true);
-    steps_allocate_nothing(Adaptation::Robust, false, true);
+    steps_allocate_nothing(Adaptation::Rls, false, true, false);
+    steps_allocate_nothing(Adaptation::Robust, false, true, false);
+    // the state estimator on noisy measurements (learning from the estimate, and from the
+    // measurement with a periodic state)
+    steps_allocate_nothing(Adaptation::Rls, false, false, true);
+    steps_allocate_nothing(Adaptation::Robust, false, false, true);
+    steps_allocate_nothing(Adaptation::Rls, true, false, true);
 }
 
-fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool) {
+fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool, estimator: bool) {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/mako_rs/models");
     for (system, name) in [(System::Cartpole, "cartpole"), (System::Grn, "grn"), (System::ReactorSeparator, "reactor_separator")] {
         let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
@@ -50,20 +55,32 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool) {
                 cfg.options.state_constraints = mako_core::mpc::StateConstraints::Hard;
             }
         }
+        if estimator {
+            cfg.options.measurement_std = model.x_std.iter().map(|s| 0.05 * s).collect();
+            if !safeguards {
+                cfg.options.adapt_on = mako_core::estimator::AdaptOn::Estimate;
+            }
+        }
         let mut spec_ = system.control_spec();
         if safeguards {
             spec_.periodic = vec![0]; // and a periodic state (the wrap is in place)
         }
+        let model_std = model.x_std.clone();
         let mut ctrl = Controller::new(model, spec_, cfg).unwrap();
+        assert_eq!(ctrl.estimate().is_some(), estimator);
         let spec = system.info();
         let mut plant = Plant::new(system, Some(&spec.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
         let mut x = vec![0.0; n];
         system.sample_initial_state(&mut Rng::new(3), &mut x);
         let (mut u, mut xn) = (vec![0.0; m], vec![0.0; n]);
         let (mut checked, mut skipped, mut rejected, mut constrained) = (0, 0, 0, 0);
+        let (mut noise, mut y) = (Rng::new(11), vec![0.0; n]);
         for k in 0..150 {
+            for ((yi, xi), s) in y.iter_mut().zip(&x).zip(&model_std) {
+                *yi = xi + if estimator { 0.05 * s * noise.normal() } else { 0.0 };
+            }
             let before = allocs();
-            let rep = ctrl.step(&x, &mut u).unwrap();
+            let rep = ctrl.step(&y, &mut u).unwrap();
             let made = allocs() - before;
             rejected += rep.mpc.kkt_rejections;
             constrained += rep.mpc.constrained as usize;
@@ -78,7 +95,9 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool) {
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        let what = if safeguards {
+        let what = if estimator {
+            ", the state estimator"
+        } else if safeguards {
             ", checkpoint, dither, a periodic state"
         } else if limits {
             ", state bounds and rate limits"

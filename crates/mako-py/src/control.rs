@@ -159,6 +159,16 @@ impl PyController {
         self.inner.checkpoint_restores()
     }
 
+    /// The state estimator's last estimate x̂, physical units (None when no estimator runs).
+    #[getter]
+    fn estimate<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.inner.estimate().map(|xhat| {
+            let mut out = vec![0.0; xhat.len()];
+            self.inner.model().denormalize_x(xhat, &mut out);
+            out1(py, out)
+        })
+    }
+
     #[getter]
     fn last_step<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         self.inner.last_step().map(|r| report_dict(py, r)).transpose()
