@@ -239,18 +239,39 @@ class Controller:
         named = options.pop("system", self.system)
         if named != self.system:
             raise ConfigError(f"the options name system {named!r} but the controller is for {self.system!r}")
+        self._user_estimator = user_estimator(options)
+        self._user_estimate: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None
+        if self._user_estimator is not None:
+            options = {**options, "estimator": "none"}
         self.config = controller_config(self.spec, adaptation, model, **options)
         warn_outside_data(model, self.spec)
         self._inner = _core.Controller(model._inner, self.config)
 
     def reset(self, reset_operators: bool = False) -> None:
         """Start an episode. Operators carry over unless ``carry_over=False`` was configured
-        or ``reset_operators`` is given."""
+        or ``reset_operators`` is given. An estimator object's ``reset()`` is called, if it has one."""
         self._inner.reset(reset_operators)
+        self._u_prev, self._user_estimate = None, None
+        reset = getattr(self._user_estimator, "reset", None)
+        if callable(reset):
+            reset()
 
     def step(self, x: Any) -> np.ndarray:
-        """One control step at the measured state ``x`` (n,): the input u (m,) to apply."""
-        return self._inner.step(f64(x, "x", 1))
+        """One control step at the measured state ``x`` (n,): the input u (m,) to apply. With
+        an estimator object (option ``estimator``), ``x`` is its measurement ``y``: the law and
+        the plan see ``estimator.update(y, u_prev)`` (``u_prev`` the input applied since the
+        last step, None at an episode's first)."""
+        y = f64(x, "x", 1)
+        if self._user_estimator is not None:
+            xhat = f64(self._user_estimator.update(y.copy(), None if self._u_prev is None else self._u_prev.copy()),
+                       "the estimator's update(y, u)", 1)
+            if xhat.shape != y.shape:
+                raise ShapeError(f"the estimator's update(y, u) returned shape {xhat.shape}, expected {y.shape}")
+            self._user_estimate, y = xhat, xhat
+        u = self._inner.step(y)
+        self._u_prev = u
+        return u
 
     @property
     def checkpoint_restores(self) -> int:
@@ -262,6 +283,15 @@ class Controller:
     def last_step(self) -> dict[str, Any] | None:
         """Problem used, solver status and iterations, and timings (s) of the last step."""
         return self._inner.last_step
+
+    @property
+    def estimate(self) -> np.ndarray | None:
+        """The state estimate x̂ (physical units) the last step planned from, when a state
+        estimator runs (options ``estimator``, ``measurement_std``, or an estimator object);
+        else None."""
+        if self._user_estimator is not None:
+            return None if self._user_estimate is None else self._user_estimate.copy()
+        return self._inner.estimate
 
     def operators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The current (adapted) operators (A, B, C) in normalized coordinates."""
@@ -275,6 +305,21 @@ class Controller:
         """``system``, ``adaptation`` and every option: ``Controller(model, spec,
         **ctrl.config_dict())`` rebuilds this controller."""
         return self.config.to_dict()
+
+
+def user_estimator(options: dict[str, Any]) -> Any:
+    """The estimator object of ``options["estimator"]`` (anything with ``update(y, u) -> x̂``;
+    removed from ``options``), or None when the option is a name or absent."""
+    est = options.get("estimator")
+    if est is None or isinstance(est, str):
+        return None
+    if not callable(getattr(est, "update", None)):
+        raise ConfigError(f"estimator must be a name (auto, none, kalman) or an object with update(y, u) -> x_hat, "
+                          f"got {est!r}")
+    if options.get("measurement_std") is not None:
+        raise ConfigError("give measurement_std to the built-in estimator or an estimator object, not both")
+    del options["estimator"]
+    return est
 
 
 def resolve_spec(model: KoopmanModel, spec: str | SystemSpec | None) -> SystemSpec:

@@ -113,6 +113,24 @@ def _limits_table(ev: dict[str, Any], summary: list[dict[str, Any]], methods: li
     return lines
 
 
+def _estimation_table(summary: list[dict[str, Any]], methods: list[str]) -> list[str]:
+    """The state estimator's error per method (nothing when no estimator ran)."""
+    if not summary or "estimation_error" not in summary[0]:
+        return []
+    lines = ["", "## State estimation (docs/constraints.md, \"Measurements\")", "",
+             "| method | estimation error (median setting) | worst setting |", "|---|---|---|"]
+    for m in methods:
+        v = np.array([r["estimation_error"] for r in summary if r["method"] == m], dtype=float)
+        if np.isfinite(v).any():
+            lines.append(f"| {method_label(m)} | {np.nanmedian(v):.4g} | {np.nanmax(v):.4g} |")
+        else:
+            lines.append(f"| {method_label(m)} | no estimator | |")
+    lines += ["", "The root mean square over the states of x̂ − x at each step, normalized units (the model's "
+              "x_std; measurement noise σ = 0.05 of the scale is 0.05), each episode's mean, the median over a "
+              "setting's episodes."]
+    return lines
+
+
 def write_results(ev: dict[str, Any], out: str | os.PathLike[str], plots: bool = True, force: bool = False,
                   lock: bool = True) -> Path:
     """Write everything into ``out`` (a str or path); returns the report path. A folder that
@@ -308,6 +326,7 @@ def _markdown(ev: dict[str, Any], summary: list[dict[str, Any]], figures: list[t
             + f"{_g(finite_stat(np.median, [r['t_median_ms'] for r in rs]), '.3f')} / "
             f"{_g(finite_stat(np.max, [r['t_p99_ms'] for r in rs]), '.3f')} |")
     lines += _limits_table(ev, summary, methods)
+    lines += _estimation_table(summary, methods)
     lines += ["", *_legend(cfg, thr), "", "## Models", ""]
     for kind, info in ev["models"].items():
         for mi in info.get("all", [info]):

@@ -100,6 +100,11 @@ pub trait Policy {
     /// The input for the measured state `x`, into `u`; the step's report if the policy
     /// makes one (MPC problem used, solver, adaptation, timings).
     fn step(&mut self, x: &[f64], u: &mut [f64]) -> Result<Option<StepReport>>;
+    /// After a step: the error of the policy's state estimate against the true state `x`
+    /// (root mean square over the states, normalized units), if the policy estimates.
+    fn estimation_error(&self, _x: &[f64]) -> Option<f64> {
+        None
+    }
 }
 
 impl Policy for Controller {
@@ -115,6 +120,10 @@ impl Policy for Controller {
 
     fn step(&mut self, x: &[f64], u: &mut [f64]) -> Result<Option<StepReport>> {
         Controller::step(self, x, u).map(Some)
+    }
+
+    fn estimation_error(&self, x: &[f64]) -> Option<f64> {
+        Controller::estimation_error(self, x)
     }
 }
 
@@ -173,6 +182,9 @@ pub struct Episode {
     pub reports: Vec<StepReport>,
     /// (T,) wall time of each policy step, s (measured by the loop for every policy).
     pub step_times: Vec<f64>,
+    /// (T,) the policy's estimation error at each step (`Policy::estimation_error`), empty
+    /// when it does not estimate.
+    pub estimation_errors: Vec<f64>,
     /// (T, p) the parameters the plant saw at each step (the setting's, or a scenario's).
     pub params: Vec<f64>,
     pub terminated: bool,
@@ -232,6 +244,7 @@ pub fn run_episode_in(
         costs: Vec::with_capacity(steps),
         reports: Vec::with_capacity(steps),
         step_times: Vec::with_capacity(steps),
+        estimation_errors: Vec::new(),
         params: Vec::with_capacity(steps * p),
         ..Default::default()
     };
@@ -248,7 +261,7 @@ pub fn run_episode_in(
             scenario.theta(k, steps, theta, &mut th);
         }
         // `None`: the plant state became non-finite.
-        let step = (|| -> Result<Option<(Option<StepReport>, f64, bool, f64)>> {
+        let step = (|| -> Result<Option<(Option<StepReport>, f64, bool, f64, Option<f64>)>> {
             let t0 = Instant::now();
             let rep = if plain || !scenario.has_noise() {
                 policy.step(&x, &mut u)?
@@ -257,6 +270,7 @@ pub fn run_episode_in(
                 policy.step(&xm, &mut u)?
             };
             let dt = rep.map(|r| r.t_total).unwrap_or_else(|| t0.elapsed().as_secs_f64());
+            let est = policy.estimation_error(&x);
             if plain {
                 plant.step(&x, &u, &th, &mut xn)?;
             } else {
@@ -268,9 +282,9 @@ pub fn run_episode_in(
             }
             let term = plant.terminated(&xn)?;
             let c = plant.stage_cost(&xn, if plain { &u } else { &ua }, term)?;
-            Ok(Some((rep, dt, term, c)))
+            Ok(Some((rep, dt, term, c, est)))
         })();
-        let (rep, dt, term, c) = match step {
+        let (rep, dt, term, c, est) = match step {
             Ok(Some(s)) => s,
             Ok(None) => {
                 ep.diverged = true;
@@ -291,6 +305,9 @@ pub fn run_episode_in(
             ep.reports.push(r);
         }
         ep.step_times.push(dt);
+        if let Some(e) = est {
+            ep.estimation_errors.push(e);
+        }
         ep.total_cost += c;
         std::mem::swap(&mut x, &mut xn);
         if term {

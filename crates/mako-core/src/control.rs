@@ -344,6 +344,24 @@ impl Controller {
         self.filter.as_ref().map(|_| &self.xhat[..])
     }
 
+    /// The root mean square over the states of x̂ − x̄ (normalized units) for the true state
+    /// `x` of the last step, when a filter runs (the harness's estimation error); a periodic
+    /// state's difference is taken modulo its period. No allocation.
+    pub fn estimation_error(&self, x: &[f64]) -> Option<f64> {
+        self.filter.as_ref()?;
+        let n = self.model.n;
+        let mut sum = 0.0;
+        for i in 0..n {
+            let mut d = self.xhat[i] - (x[i] - self.model.x_mean[i]) / self.model.x_std[i];
+            if self.spec.periodic.contains(&i) {
+                let per = std::f64::consts::TAU / self.model.x_std[i];
+                d -= per * (d / per).round();
+            }
+            sum += d * d;
+        }
+        Some((sum / n as f64).sqrt())
+    }
+
     /// The filter's gain per state, when one runs.
     pub fn estimator_gain(&self) -> Option<&[f64]> {
         self.filter.as_ref().map(Kalman::gain)

@@ -66,9 +66,9 @@ impl EstimatorKind {
 /// What the adaptation law learns from when a filter runs (option `adapt_on`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AdaptOn {
-    /// The raw measurements; only the plan starts from the estimate (default).
+    /// The raw measurements; only the plan starts from the estimate.
     Measurement,
-    /// The estimates (the law, the guard and the plan all see x̂).
+    /// The estimates: the law, the guard and the plan all see x̂ (default).
     Estimate,
 }
 
@@ -110,10 +110,11 @@ pub fn steady_gain(q: f64, r: f64) -> f64 {
 pub fn validate(kind: EstimatorKind, measurement_std: &[f64], scale: f64, n: usize) -> Result<()> {
     let bad = |what: &str, reason: String| MakoError::InvalidConfig { what: what.into(), reason };
     if !measurement_std.is_empty() && measurement_std.len() != n {
-        return Err(bad(
-            "measurement_std",
-            format!("has {} values, the plant has {n} states (one noise level per state, physical units)", measurement_std.len()),
-        ));
+        return Err(MakoError::Shape {
+            what: "measurement_std (one noise level per state, physical units)".into(),
+            expected: format!("({n},)"),
+            got: format!("({},)", measurement_std.len()),
+        });
     }
     if let Some(s) = measurement_std.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
         return Err(bad("measurement_std", format!("{s} must be finite and >= 0")));
@@ -222,7 +223,7 @@ mod tests {
     fn options_are_checked() {
         assert!(validate(EstimatorKind::Auto, &[], 1.0, 2).is_ok());
         assert!(validate(EstimatorKind::Kalman, &[], 1.0, 2).unwrap_err().to_string().contains("measurement_std"));
-        assert!(validate(EstimatorKind::Auto, &[0.1], 1.0, 2).unwrap_err().to_string().contains("2 states"));
+        assert!(validate(EstimatorKind::Auto, &[0.1], 1.0, 2).unwrap_err().to_string().contains("measurement_std"));
         assert!(validate(EstimatorKind::Auto, &[0.1, f64::NAN], 1.0, 2).is_err());
         assert!(validate(EstimatorKind::Auto, &[0.1, -1.0], 1.0, 2).is_err());
         assert!(validate(EstimatorKind::Auto, &[0.1, 0.1], 0.0, 2).is_err());

@@ -300,9 +300,13 @@ options! {
     /// c > 0: the filter's process variance is c × the training data's one-step residual
     /// variance under the law's model (the model file's `process_noise`).
     process_noise_scale: f64 = 1.0,
-    /// What the law learns from while a filter runs: `measurement` (the raw measurements;
-    /// only the plan starts from the estimate) or `estimate`.
-    adapt_on: AdaptOn = AdaptOn::Measurement,
+    /// What the law learns from while a filter runs: `estimate` (the law, its guard and the
+    /// plan all see x̂) or `measurement` (the raw measurements; only the plan starts from the
+    /// estimate). `estimate`: under measurement noise σ = 0.05 (SPEC §7 episodes, the
+    /// recommended controller) it cost 22.4 / 6.60 (GRN / reactor, median) against 43.4 /
+    /// 7.33 learning from the measurement, and 46.5 / 7.50 without a filter
+    /// (docs/constraints.md, "Measurements").
+    adapt_on: AdaptOn = AdaptOn::Estimate,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).

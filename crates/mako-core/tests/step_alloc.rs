@@ -57,8 +57,8 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool, estim
         }
         if estimator {
             cfg.options.measurement_std = model.x_std.iter().map(|s| 0.05 * s).collect();
-            if !safeguards {
-                cfg.options.adapt_on = mako_core::estimator::AdaptOn::Estimate;
+            if safeguards {
+                cfg.options.adapt_on = mako_core::estimator::AdaptOn::Measurement;
             }
         }
         let mut spec_ = system.control_spec();

@@ -78,6 +78,9 @@ impl Policy for InstancePolicy<'_> {
     fn step(&mut self, x: &[f64], u: &mut [f64]) -> mako_core::Result<Option<StepReport>> {
         self.0.inner.step(x, u).map(Some)
     }
+    fn estimation_error(&self, x: &[f64]) -> Option<f64> {
+        self.0.inner.estimation_error(x)
+    }
 }
 
 fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResult<Bound<'py, PyDict>> {
@@ -120,6 +123,9 @@ fn episode_dict<'py>(py: Python<'py>, ep: Episode, n: usize, m: usize) -> PyResu
         }
     }
     d.set_item("t_total", out1(py, ep.step_times))?;
+    if ep.estimation_errors.len() == t && t > 0 {
+        d.set_item("estimation_error", out1(py, ep.estimation_errors))?;
+    }
     Ok(d)
 }
 

@@ -167,6 +167,7 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     lims = {method: limits(ev, method) for method in ev["results"]}
     with_limits = any(v is not None for v in lims.values())  # else the columns of old reports
+    with_estimates = has_estimates(ev)
     for method, per_setting in ev["results"].items():
         lim = lims[method]
         for si, eps in enumerate(per_setting):
@@ -203,8 +204,22 @@ def summarize(ev: dict[str, Any]) -> list[dict[str, Any]]:
                 "reregulate_steps": _median_or_none([reregulation_steps(e, step_at, thr) for e in eps])
                 if step_at is not None and thr is not None else None,
                 **(limit_metrics(eps, lim) if with_limits else {}),
+                **({"estimation_error": estimation_error(eps)} if with_estimates else {}),
             })
     return rows
+
+
+def estimation_error(eps: list[dict[str, Any]]) -> float:
+    """The median over episodes of each episode's mean estimation error (the root mean square
+    over the states of x̂ − x at each step, normalized units: ``estimation_error`` in the
+    record, present when a state estimator ran; NaN where none did)."""
+    per = [float(np.mean(e["estimation_error"])) for e in eps if len(e.get("estimation_error", ()))]
+    return float(np.median(per)) if per else float("nan")
+
+
+def has_estimates(ev: dict[str, Any]) -> bool:
+    """Whether any episode of the evaluation ran a state estimator."""
+    return any(len(e.get("estimation_error", ())) for per in ev["results"].values() for es in per for e in es)
 
 
 
@@ -257,6 +272,8 @@ def method_summary(ev: dict[str, Any], method: str) -> dict[str, Any]:
            "diverged": int(sum(not ended_finite(e) for e in eps))}
     if any(limits(ev, m) is not None for m in ev["results"]):
         out.update(limit_metrics(eps, limits(ev, method)))
+    if has_estimates(ev):
+        out["estimation_error"] = estimation_error(eps)
     return out
 
 
