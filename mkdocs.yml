@@ -57,7 +57,7 @@ nav:
       - Your own system: own_system.md
       - When adaptation hurts: adaptation.md
       - Scenarios: scenarios.md
-      - Limits: constraints.md
+      - Limits and measurements: constraints.md
       - Baselines: baselines.md
       - Sweeps:
           - sweeps.md

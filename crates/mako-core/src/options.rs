@@ -298,12 +298,17 @@ options! {
     /// empty: the measurements are trusted). Turns the estimator on.
     measurement_std: Vec<f64> = Vec::new(),
     /// c > 0: the filter's process variance is c × the training data's one-step residual
-    /// variance under the law's model (the model file's `process_noise`).
-    process_noise_scale: f64 = 1.0,
+    /// variance under the law's model (the model file's `process_noise`). 10, not 1: with
+    /// the filter on and no noise (SPEC §7 episodes, the recommended controller) c = 1 cost
+    /// the reactor 7.7 % over no filter (the estimate lags), c = 10 nothing (≤ 0.1 % on all
+    /// three plants); under σ = 0.05 noise c = 10 cost 0.48 / 0.83 / 0.99 × no filter (GRN /
+    /// reactor / cartpole), c = 1 0.48 / 0.88 / 1.01, c = 100 0.90 on the reactor
+    /// (docs/constraints.md, "Measurements").
+    process_noise_scale: f64 = 10.0,
     /// What the law learns from while a filter runs: `estimate` (the law, its guard and the
     /// plan all see x̂) or `measurement` (the raw measurements; only the plan starts from the
     /// estimate). `estimate`: under measurement noise σ = 0.05 (SPEC §7 episodes, the
-    /// recommended controller) it cost 22.4 / 6.60 (GRN / reactor, median) against 43.4 /
+    /// recommended controller, c = 1) it cost 22.4 / 6.60 (GRN / reactor, median) against 43.4 /
     /// 7.33 learning from the measurement, and 46.5 / 7.50 without a filter
     /// (docs/constraints.md, "Measurements").
     adapt_on: AdaptOn = AdaptOn::Estimate,
