@@ -26,6 +26,7 @@ from pathlib import Path
 
 import mako_rs as mk
 import numpy as np
+from mako_rs import plotting
 from mako_rs.evaluation import EvalConfig, evaluate
 from mako_rs.evaluation.metrics import collapsed, method_summary
 
@@ -61,6 +62,38 @@ def run(system: str, label: str, noise: float, extra: dict | None, sigma: float,
             "estimation_error": s.get("estimation_error"), "seconds": time.time() - t0}
 
 
+def figure(system: str, sigma: float, out: Path, seed: int = 0) -> None:
+    """One episode at the nominal setting, the same noise draws with and without the filter:
+    the true state, the measurements and the estimate, and both cumulative costs."""
+    model = mk.pretrained(system)
+    info = mk.system_info(system)
+    std = np.asarray(model.x_std, dtype=float)
+    runs = {}
+    for label, opts in (("no filter", {}), ("filter", {"measurement_std": list(sigma * std)})):
+        plant = mk.Plant(system, params=info.nominal_params, seed=seed)
+        ctrl = mk.Controller(model, **opts)
+        rng = np.random.default_rng(seed)
+        x = plant.sample_initial_state(seed)
+        xs, ys, xh, cs = [], [], [], []
+        for _ in range(info.episode_len):
+            y = x + sigma * std * rng.standard_normal(model.n)
+            u = ctrl.step(y)
+            xs.append(x)
+            ys.append(y)
+            xh.append(ctrl.estimate if ctrl.estimate is not None else y)
+            x = plant.step(x, u)
+            cs.append(plant.stage_cost(x))
+        runs[label] = (np.array(xs), np.array(ys), np.array(xh), np.array(cs))
+    x, y, xh, _ = runs["filter"]
+    names = list(mk.system_spec(system).state_names or [f"x{i}" for i in range(model.n)])
+    # the three states the filter cleans most (the measurement's error over the estimate's)
+    gain = np.sqrt(np.mean((y - x) ** 2, axis=0)) / np.maximum(np.sqrt(np.mean((xh - x) ** 2, axis=0)), 1e-300)
+    shown = sorted(np.argsort(-gain)[:min(3, model.n)].tolist())
+    plotting.estimated_episode(x, y, xh, {k: v[3] for k, v in runs.items()}, names, out / f"{system}_estimator.png",
+                               states=shown,
+                               title=f"{system}: MAKO-auto, measurement noise σ = {sigma} (nominal setting)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--systems", default="grn,reactor_separator,cartpole")
@@ -68,6 +101,7 @@ def main() -> None:
     ap.add_argument("--sigma", type=float, default=0.05)
     ap.add_argument("--scales", default="", help="extra process_noise_scale values, comma-separated")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--figure", action="store_true", help="also draw one episode per system (OUT/SYSTEM_estimator.png)")
     ap.add_argument("--only", default="", help="run only these conditions (comma-separated labels)")
     ap.add_argument("--out", default="runs/estimator")
     args = ap.parse_args()
@@ -76,6 +110,8 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for system in args.systems.split(","):
+        if args.figure:
+            figure(system, args.sigma, out, args.seed)
         base: dict[str, dict] = {}
         for label, noise, extra in conditions(args.sigma, scales):
             if args.only and label not in args.only.split(",") and label not in ("clean", "noisy"):

@@ -203,3 +203,14 @@ def test_process_noise_is_the_one_step_residual(tmp_path):
     res_l = x1 - (lifted.features(model, x0) @ Az.T + u0 @ Bz.T)[:, :model.n]
     assert np.allclose(rec["lifted"], np.sqrt(np.mean(res_l**2, axis=0)), rtol=1e-12)
     assert np.all(np.asarray(rec["lifted"]) < np.asarray(rec["mean"])), "the lifted fit predicts one step better"
+
+
+def test_the_estimator_figure_is_drawn(tmp_path):
+    from mako_rs import plotting
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.standard_normal((40, 3)), axis=0)
+    y = x + 0.3 * rng.standard_normal(x.shape)
+    path = tmp_path / "est.png"
+    plotting.estimated_episode(x, y, 0.5 * (x + y), {"no filter": np.ones(40), "filter": 0.5 * np.ones(40)},
+                               ["a", "b", "c"], path, states=[0, 2], title="t")
+    assert path.stat().st_size > 5000

@@ -211,6 +211,11 @@ class Controller:
     ``Controller(model, spec, **ctrl.config_dict())`` rebuilds ``ctrl``: the dict's
     ``system`` is accepted when it names the spec's plant.
 
+    A noisy sensor: ``measurement_std`` (physical units, per state) turns on the state
+    estimator in the Rust step (options ``estimator``, ``process_noise_scale``, ``adapt_on``;
+    :attr:`estimate` is its x̂), or ``estimator=obj`` plugs in your own, any object with
+    ``update(y, u_prev) -> x̂`` (docs/constraints.md, "Measurements").
+
     Examples:
         ```python
         import mako_rs as mk

@@ -41,7 +41,9 @@ class SystemSpec:
     ``x_low``, ``x_high`` (per state, ±inf: none; either side alone) and ``du_max`` (per
     input and step, ≥ 0) are the plant's limits, in physical units: rows of the MPC's QP
     (``state_constraints`` soft, hard or off; docs/constraints.md). The set point must lie
-    within the state bounds.
+    within the state bounds. ``measurement_std`` (per state, physical units) is the sensor's
+    noise: it turns on the state estimator (``estimator``, ``process_noise_scale``,
+    ``adapt_on``; docs/constraints.md, "Measurements").
 
     ``periodic``: the indices of states that are angles in radians (a fact of the plant, not
     an option): the controller takes each modulo 2π, within π of its set point, before it

@@ -163,6 +163,35 @@ def constrained_episode(evs: dict[str, dict[str, Any]], method: str, limits: dic
     return where
 
 
+def estimated_episode(truth: Any, measured: Any, estimate: Any, costs: dict[str, Any], names: list[str],
+                      path: str | os.PathLike[str], states: list[int] | None = None, title: str = "") -> None:
+    """One episode with a state estimator: per state in ``states`` (default all) the true
+    state (T, n), the measurements (dots) and the estimate, then the cumulative stage cost of
+    each condition in ``costs`` (a label to its (T,) stage costs, e.g. with and without the
+    filter under the same noise)."""
+    plt = _plt()
+    x, y, xh = (np.asarray(a, dtype=float) for a in (truth, measured, estimate))
+    idx = list(range(x.shape[1])) if states is None else list(states)
+    fig, axes = plt.subplots(len(idx) + 1, 1, figsize=(7, 1.7 * len(idx) + 2.2), squeeze=False, sharex=True)
+    t = np.arange(len(y))
+    for row, i in enumerate(idx):
+        ax = axes[row][0]
+        ax.plot(t, y[:, i], ".", ms=2, color="0.6", label="measured")
+        ax.plot(t, x[: len(t), i], "-", lw=1.2, color="k", label="true")
+        ax.plot(t, xh[:, i], "-", lw=1.0, color="C1", label="estimate")
+        ax.set_ylabel(names[i], fontsize=8)
+    axes[0][0].legend(fontsize=7, ncol=3)
+    ax = axes[-1][0]
+    for k, (label, c) in enumerate(costs.items()):
+        ax.plot(np.cumsum(np.asarray(c, dtype=float)), ls=["-", "--", ":"][k % 3], lw=1.1, label=label)
+    ax.set_ylabel("cumulative cost", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.set_xlabel("control step")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    _save(plt, fig, path)
+
+
 def prediction_error(ev: dict[str, Any], path: str | os.PathLike[str]) -> bool:
     """Validation/test prediction error per epoch of the models (paper Fig. 2)."""
     curves = {k: m["metadata"].get("history") for k, m in ev["models"].items()}
