@@ -11,7 +11,7 @@ An episode counts as violating when a reached state passes a bound by more than
 ``VIOLATION_TOL`` × (1 + |bound|) (a solver's tolerance is not a violation).
 
     python benchmarks/limits_study.py [--systems reactor_separator,cartpole] [--episodes 3]
-        [--methods mako_auto,nmpc_oracle] [--out runs/limits]
+        [--methods mako_auto,nmpc_oracle] [--sigma 0.05 [--estimator]] [--out runs/limits]
 
 Prints one row per (system, condition, method) and writes them to OUT/limits.json.
 """
@@ -26,7 +26,7 @@ from pathlib import Path
 import mako_rs as mk
 import numpy as np
 from mako_rs import plotting
-from mako_rs.evaluation import initial_states
+from mako_rs.evaluation import EvalConfig, evaluate, initial_states
 from mako_rs.evaluation.metrics import limit_metrics, method_summary
 from mako_rs.evaluation.metrics import limits as method_limits
 
@@ -52,12 +52,21 @@ def starts(system: str, episodes: int, seed: int) -> np.ndarray:
     return x0
 
 
-def run(system: str, condition: str, methods: list[str], episodes: int, seed: int) -> tuple[list[dict], dict]:
+def run(system: str, condition: str, methods: list[str], episodes: int, seed: int, sigma: float = 0.0,
+        estimator: bool = False) -> tuple[list[dict], dict]:
     limits = dict(SCENARIOS[system][0])
     mode = {"free": "off", "soft": "soft", "hard": "hard"}[condition]
     t0 = time.time()
-    ev = mk.run_episodes(system, methods=tuple(methods), x0s=starts(system, episodes, seed), seed=seed,
-                         controller={**limits, "state_constraints": mode}, progress=True)
+    controller = {**limits, "state_constraints": mode}
+    if estimator:
+        controller["measurement_std"] = [sigma * float(v) for v in mk.pretrained(system).x_std]
+    if sigma > 0:  # the measurement_noise scenario (the violations are the true states')
+        ev = evaluate(EvalConfig(system, methods=tuple(methods), episodes=episodes, seed=seed, controller=controller,
+                                 scenario={"name": "measurement_noise", "sigma": sigma}),
+                      x0s=starts(system, episodes, seed), progress=True)
+    else:
+        ev = mk.run_episodes(system, methods=tuple(methods), x0s=starts(system, episodes, seed), seed=seed,
+                             controller=controller, progress=True)
     rows = []
     for method in methods:
         s = method_summary(ev, method)
@@ -70,7 +79,8 @@ def run(system: str, condition: str, methods: list[str], episodes: int, seed: in
         plan_viol = max((float(np.max(np.asarray(e["state_violation"])[np.asarray(e["state_softened"]) == 0], initial=0.0))
                          for e in eps if "state_violation" in e), default=0.0)
         softened = sum(float(np.sum(e.get("state_softened", [0.0]))) for e in eps)
-        rows.append({"system": system, "condition": condition, "method": method, "episodes": len(eps),
+        rows.append({"system": system, "condition": condition + (f"+noise{sigma:g}" if sigma > 0 else "")
+                     + ("+kalman" if estimator else ""), "method": method, "episodes": len(eps),
                      "median_cost": s["median_cost"], "worst_setting_median": max(per_setting),
                      "collapsed": s["collapsed"], "episodes_violating": int(sum(over)),
                      "violation_max": s.get("violation_max", 0.0), "violation_steps": s.get("violation_steps", 0),
@@ -87,6 +97,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="runs/limits")
+    ap.add_argument("--sigma", type=float, default=0.0, help="measurement noise (the measurement_noise scenario)")
+    ap.add_argument("--estimator", action="store_true", help="the state estimator, measurement_std = sigma x x_std")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -94,7 +106,7 @@ def main() -> None:
     for system in a.systems.split(","):
         evs = {}
         for cond in a.conditions.split(","):
-            got, evs[cond] = run(system, cond, a.methods.split(","), a.episodes, a.seed)
+            got, evs[cond] = run(system, cond, a.methods.split(","), a.episodes, a.seed, a.sigma, a.estimator)
             for r in got:
                 rows.append(r)
                 print(f"{r['system']:18s} {r['condition']:5s} {r['method']:12s} median {r['median_cost']:.4g} "

@@ -31,6 +31,8 @@ fn control_step_allocates_nothing() {
     steps_allocate_nothing(Adaptation::Rls, false, false, true);
     steps_allocate_nothing(Adaptation::Robust, false, false, true);
     steps_allocate_nothing(Adaptation::Rls, true, false, true);
+    // both: limits that bind and the estimator
+    steps_allocate_nothing(Adaptation::Rls, false, true, true);
 }
 
 fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool, estimator: bool) {
@@ -95,7 +97,9 @@ fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool, estim
             plant.step_into(&x, &u, &mut xn);
             std::mem::swap(&mut x, &mut xn);
         }
-        let what = if estimator {
+        let what = if estimator && limits {
+            ", state bounds, rate limits and the state estimator"
+        } else if estimator {
             ", the state estimator"
         } else if safeguards {
             ", checkpoint, dither, a periodic state"
