@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+from collections.abc import Callable
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -281,3 +282,16 @@ def write_model_file(out: str | os.PathLike[str], payload: bytes) -> None:
     except Exception:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def rewrite_metadata(path: str | os.PathLike[str], update: Callable[[dict[str, str]], None],
+                     dst: str | os.PathLike[str] | None = None) -> None:
+    """Apply ``update`` to a model file's metadata (a dict of strings, changed in place) and
+    write the file to ``dst`` (default: ``path`` itself): only the safetensors header is
+    rewritten, the tensors are copied verbatim, atomically, and the engine must load the result."""
+    out = Path(path) if dst is None else Path(dst)
+    header, body = read_model_file(path)
+    update(header.setdefault("__metadata__", {}))
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
+    write_model_file(out, struct.pack("<Q", len(text)) + text + body)

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from mako_rs._dataset import generate_dataset
-from mako_rs._model import KoopmanModel, read_model_file, write_model_file
+from mako_rs._model import KoopmanModel, read_model_file, rewrite_metadata, write_model_file
 from mako_rs._plant import system_info
 from mako_rs.exceptions import ConfigError, MakoIOError
 
@@ -221,8 +221,6 @@ def write_process_noise(path: str | os.PathLike[str], data: Any, dst: str | os.P
     """Measure :func:`process_noise` of the model file ``path`` on ``data`` with the file's own
     lifted model (if it has one) and write it as the metadata ``process_noise`` (only the
     header is rewritten, atomically; ``dst``: a copy). Returns the record."""
-    from mako_rs.tuning import rewrite_metadata
-
     model = KoopmanModel.load(path)
     ops = model.lifted_operators()
     fit = None

@@ -21,11 +21,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import struct
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,10 +45,9 @@ from mako_rs._model import (  # the tuning record's names live with the model fi
     METADATA_KEY,
     TUNED_OPTIONS,
     KoopmanModel,
-    read_model_file,
+    rewrite_metadata,
     tuned_options,
     tuning_record,
-    write_model_file,
 )
 from mako_rs._plant import SYSTEMS, System, resolve_system
 from mako_rs._progress import progress_bar
@@ -469,15 +466,3 @@ def _write_record(path: str | os.PathLike[str], key: str, record: dict[str, Any]
 
     rewrite_metadata(path, update)
 
-
-def rewrite_metadata(path: str | os.PathLike[str], update: Callable[[dict[str, str]], None],
-                     dst: str | os.PathLike[str] | None = None) -> None:
-    """Apply ``update`` to a model file's metadata (a dict of strings, changed in place) and
-    write the file to ``dst`` (default: ``path`` itself): only the safetensors header is
-    rewritten, the tensors are copied verbatim, atomically, and the engine must load the result."""
-    out = Path(path) if dst is None else Path(dst)
-    header, body = read_model_file(path)
-    update(header.setdefault("__metadata__", {}))
-    text = json.dumps(header, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 8)  # keep the tensor data 8-byte aligned
-    write_model_file(out, struct.pack("<Q", len(text)) + text + body)
