@@ -247,7 +247,7 @@ class Controller:
         self._user_estimator = user_estimator(options)
         self._user_estimate: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
-        if self._user_estimator is not None:
+        if self._user_estimator is not None:  # the object runs here, in front of the core's step
             options = {**options, "estimator": "none"}
         self.config = controller_config(self.spec, adaptation, model, **options)
         warn_outside_data(model, self.spec)
@@ -313,8 +313,8 @@ class Controller:
 
 
 def user_estimator(options: dict[str, Any]) -> Any:
-    """The estimator object of ``options["estimator"]`` (anything with ``update(y, u) -> x̂``;
-    removed from ``options``), or None when the option is a name or absent."""
+    """The estimator object of ``options["estimator"]`` (anything with ``update(y, u) -> x̂``),
+    or None when the option is a name or absent."""
     est = options.get("estimator")
     if est is None or isinstance(est, str):
         return None
@@ -323,7 +323,6 @@ def user_estimator(options: dict[str, Any]) -> Any:
                           f"got {est!r}")
     if options.get("measurement_std") is not None:
         raise ConfigError("give measurement_std to the built-in estimator or an estimator object, not both")
-    del options["estimator"]
     return est
 
 

@@ -351,9 +351,10 @@ def cmd_lift(args: argparse.Namespace) -> int:
               f"{np.round(noise['mean'], 4).tolist()}" + (f", lifted {np.round(noise['lifted'], 4).tolist()}"
                                                          if "lifted" in noise else ""))
         return 0
+    data = lifted.load_arrays(data)  # read once: the fit and the process noise use the same pairs
     fit = lifted.fit(model, data, args.ridge, args.center)
     info["center"] = args.center
-    lifted.write(args.model, fit, info, args.out, noise=lifted.process_noise(model, data, fit))
+    lifted.write(args.model, fit, info, args.out, noise=lifted.process_noise(model, data, (fit.A, fit.B)))
     print(f"{args.out or args.model}: lifted model p = {fit.A.shape[0]} (ridge {fit.ridge:g}, "
           f"validation 15-step error {fit.val_error:.3g}, {fit.pairs} pairs)")
     return 0

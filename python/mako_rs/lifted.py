@@ -180,7 +180,7 @@ def fit(model: KoopmanModel, data: Any, ridge: float | None = None, center: str 
     docs/dataset_format.md, in physical units) of its system. ``center``: the ridge pulls
     toward the meta-model's mean operators (``"mean"``, :func:`embedded_mean`; ρ from
     CENTERED_RIDGES) or toward 0 (``"zero"``, ρ from RIDGES)."""
-    d = _arrays(data)
+    d = load_arrays(data)
     got = str(np.asarray(d.get("system", model.system)))
     if got != model.system:
         raise ConfigError(f"the dataset is a {got} dataset, the model a {model.system} model")
@@ -194,14 +194,16 @@ def fit(model: KoopmanModel, data: Any, ridge: float | None = None, center: str 
                      center=theta0, ridges=CENTERED_RIDGES if center == "mean" else RIDGES)
 
 
-def process_noise(model: KoopmanModel, data: Any, fit: RidgeFit | None = None) -> dict[str, Any]:
+def process_noise(model: KoopmanModel, data: Any, lifted_ab: tuple[np.ndarray, np.ndarray] | None = None
+                  ) -> dict[str, Any]:
     """The state estimator's process noise (docs/constraints.md, "Measurements"): per state,
     the root mean square of the one-step residual x̄_{t+1} − x̂⁻_{t+1} over the training
     pairs of ``data``, normalized units, under the meta-model's mean operators (``mean``:
-    x̂⁻ = C̄(Āψ(x̄_t) + B̄ū_t), the paper's laws' model) and, with a ``fit``, under the lifted
-    model (``lifted``: the ``rls`` law's). Written into the model file as the metadata
+    x̂⁻ = C̄(Āψ(x̄_t) + B̄ū_t), the paper's laws' model) and, with the lifted model's
+    ``lifted_ab`` = (A_z, B_z), under it (``lifted``: the ``rls`` law's; x̂⁻ the first n
+    entries of A_z z_t + B_z ū_t). Written into the model file as the metadata
     ``process_noise`` by :func:`write`."""
-    d = _arrays(data)
+    d = load_arrays(data)
     x0, u0, x1 = pairs(d, model.normalize_x, model.normalize_u, 0)
     if len(x0) == 0:
         raise ConfigError("the dataset has no training pairs to measure the process noise on")
@@ -209,10 +211,11 @@ def process_noise(model: KoopmanModel, data: Any, fit: RidgeFit | None = None) -
     pred = (model.encode_normalized(x0) @ A.T + u0 @ B.T) @ C.T
     out: dict[str, Any] = {"units": "normalized", "pairs": int(len(x0)),
                            "mean": np.sqrt(np.mean((x1 - pred) ** 2, axis=0)).tolist()}
-    if fit is not None:
-        lifted_pred = (features(model, x0) @ fit.A.T + u0 @ fit.B.T) @ fit.C.T
+    if lifted_ab is not None:
+        az, bz = lifted_ab
+        lifted_pred = (features(model, x0) @ az.T + u0 @ bz.T)[:, :model.n]  # C = [I 0 0]
         out["lifted"] = np.sqrt(np.mean((x1 - lifted_pred) ** 2, axis=0)).tolist()
-    if not all(np.isfinite(v).all() for k, v in out.items() if k in ("mean", "lifted")):
+    if not np.all(np.isfinite(out["mean"] + out.get("lifted", []))):
         raise ConfigError("the process noise is not finite on this dataset (a model that diverges on its data?)")
     return out
 
@@ -223,12 +226,7 @@ def write_process_noise(path: str | os.PathLike[str], data: Any, dst: str | os.P
     header is rewritten, atomically; ``dst``: a copy). Returns the record."""
     model = KoopmanModel.load(path)
     ops = model.lifted_operators()
-    fit = None
-    if ops is not None:
-        c = np.zeros((model.n, ops[0].shape[0]))
-        c[:, :model.n] = np.eye(model.n)  # the state leads z: C = [I 0 0]
-        fit = RidgeFit(A=ops[0], B=ops[1], C=c, moment=ops[2], ridge=float("nan"), val_error=float("nan"), pairs=0)
-    noise = process_noise(model, data, fit)
+    noise = process_noise(model, data, None if ops is None else (ops[0], ops[1]))
 
     def update(meta: dict[str, str]) -> None:
         meta["process_noise"] = json.dumps(noise, allow_nan=False)
@@ -237,7 +235,8 @@ def write_process_noise(path: str | os.PathLike[str], data: Any, dst: str | os.P
     return noise
 
 
-def _arrays(data: Any) -> dict[str, Any]:
+def load_arrays(data: Any) -> dict[str, Any]:
+    """A dataset's arrays (docs/dataset_format.md): read from a path, or ``data`` itself."""
     if isinstance(data, (str, os.PathLike)):
         try:
             with np.load(os.fspath(data)) as f:

@@ -218,8 +218,9 @@ def _choose(model_path: Path, data: Path, quiet: bool) -> None:
         return
     try:
         if model.lifted_operators() is None:
-            fit = lifted.fit(model, data)
-            lifted.write(model_path, fit, {"data": str(data)}, noise=lifted.process_noise(model, data, fit))
+            arrays = lifted.load_arrays(data)  # read once for the fit and the process noise
+            fit = lifted.fit(model, arrays)
+            lifted.write(model_path, fit, {"data": str(data)}, noise=lifted.process_noise(model, arrays, (fit.A, fit.B)))
             model = mk.KoopmanModel.load(model_path)
         rec = mk.tune_adaptation(model, progress=not quiet)
     except (mk.exceptions.MakoError, AttributeError) as e:  # the model is written: keep it

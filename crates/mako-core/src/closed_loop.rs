@@ -244,7 +244,7 @@ pub fn run_episode_in(
         costs: Vec::with_capacity(steps),
         reports: Vec::with_capacity(steps),
         step_times: Vec::with_capacity(steps),
-        estimation_errors: Vec::new(),
+        estimation_errors: Vec::with_capacity(steps),
         params: Vec::with_capacity(steps * p),
         ..Default::default()
     };

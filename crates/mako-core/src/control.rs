@@ -348,18 +348,11 @@ impl Controller {
     /// `x` of the last step, when a filter runs (the harness's estimation error); a periodic
     /// state's difference is taken modulo its period. No allocation.
     pub fn estimation_error(&self, x: &[f64]) -> Option<f64> {
-        self.filter.as_ref()?;
-        let n = self.model.n;
-        let mut sum = 0.0;
-        for i in 0..n {
-            let mut d = self.xhat[i] - (x[i] - self.model.x_mean[i]) / self.model.x_std[i];
-            if self.spec.periodic.contains(&i) {
-                let per = std::f64::consts::TAU / self.model.x_std[i];
-                d -= per * (d / per).round();
-            }
-            sum += d * d;
-        }
-        Some((sum / n as f64).sqrt())
+        let periods = self.filter.as_ref()?.periods();
+        let k = &self.model;
+        let sum: f64 =
+            (0..k.n).map(|i| estimator::wrap_difference(self.xhat[i] - (x[i] - k.x_mean[i]) / k.x_std[i], periods[i]).powi(2)).sum();
+        Some((sum / k.n as f64).sqrt())
     }
 
     /// The filter's gain per state, when one runs.

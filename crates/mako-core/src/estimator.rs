@@ -105,6 +105,16 @@ pub fn steady_gain(q: f64, r: f64) -> f64 {
     p / (p + r)
 }
 
+/// `d` taken modulo `period` into [−period/2, period/2] (`period` 0: `d` itself): the
+/// difference of two values of a periodic state.
+pub fn wrap_difference(d: f64, period: f64) -> f64 {
+    if period > 0.0 {
+        d - period * (d / period).round()
+    } else {
+        d
+    }
+}
+
 /// The checks of the estimator's options for n states: `measurement_std` empty or n finite
 /// values ≥ 0, `process_noise_scale` finite > 0, and `kalman` only with `measurement_std`.
 pub fn validate(kind: EstimatorKind, measurement_std: &[f64], scale: f64, n: usize) -> Result<()> {
@@ -161,6 +171,11 @@ impl Kalman {
         &self.gain
     }
 
+    /// Each state's period in normalized units (0: not periodic).
+    pub fn periods(&self) -> &[f64] {
+        &self.periods
+    }
+
     /// The estimate x̂ (into `xhat`) from the measurement `ybar`, the last planned-from lifted
     /// state `g_prev`, the applied input `u_prev` and the operators (row-major: A p×p, B p×m,
     /// C n×p). No allocation.
@@ -173,11 +188,7 @@ impl Kalman {
         }
         matvec(c, ybar.len(), p, &self.z_pred, &mut self.x_pred);
         for ((((x, y), pr), l), per) in xhat.iter_mut().zip(ybar).zip(&self.x_pred).zip(&self.gain).zip(&self.periods) {
-            let mut innovation = y - pr;
-            if *per > 0.0 {
-                innovation -= per * (innovation / per).round();
-            }
-            *x = pr + l * innovation;
+            *x = pr + l * wrap_difference(y - pr, *per);
         }
     }
 }
