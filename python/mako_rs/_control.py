@@ -285,6 +285,19 @@ class Controller:
         return int(self._inner.checkpoint_restores)
 
     @property
+    def riccati_weight(self) -> np.ndarray | None:
+        """The Riccati terminal weight W (n×n, normalized coordinates) the plan's terminal cost
+        uses with ``terminal_cost="riccati"``, or None (option off, or no converged solution
+        on the current model: then the output cost e_w‖e_H‖²_Q)."""
+        return self._inner.riccati_weight
+
+    @property
+    def riccati_fallbacks(self) -> int:
+        """Models (one per adapted step) on which ``terminal_cost="riccati"`` had no converged
+        solution, so that the step kept the output terminal cost."""
+        return int(self._inner.riccati_fallbacks)
+
+    @property
     def last_step(self) -> dict[str, Any] | None:
         """Problem used, solver status and iterations, and timings (s) of the last step."""
         return self._inner.last_step

@@ -124,6 +124,8 @@ class SystemSpec:
     measurement_std: Any = None
     process_noise_scale: float | None = None
     adapt_on: str | None = None
+    # the soft problem's terminal cost: output or riccati (crates/mako-core/src/mpc/riccati.rs)
+    terminal_cost: str | None = None
     # A fact of the plant (not an option): the states that are angles in radians, by index.
     # The controller takes each modulo 2π within π of its set point before it encodes,
     # adapts or plans; collect_dataset unwraps them along each episode; quadratic_cost wraps

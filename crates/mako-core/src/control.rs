@@ -17,7 +17,7 @@ use crate::estimator::{self, AdaptOn, Kalman};
 use crate::excite::{self, Dither};
 use crate::guard::{self, EpisodeGuard, Guard};
 use crate::model::{EncoderScratch, KoopmanModel};
-use crate::mpc::{Mpc, MpcInfo};
+use crate::mpc::{Mpc, MpcInfo, TerminalCost};
 use crate::options::{unknown_option, ControllerOptions};
 use crate::plant::System;
 use crate::rls::{prior_covariance, Rls};
@@ -264,7 +264,13 @@ impl Controller {
         if let (false, Some(u)) = (mpc_cfg.input_cost.is_empty(), &ubar_ref) {
             mpc_cfg.u_target = u.clone(); // the input cost's target: the spec's u_ref
         }
+        let riccati = mpc_cfg.terminal_cost == TerminalCost::Riccati;
         let mut mpc = Mpc::new(n, m, hz, mpc_cfg)?;
+        if riccati {
+            let mut psi_ref = vec![0.0; hz];
+            lift_into(&model, lifted, &r_bar, &mut model.scratch(), &mut psi_ref);
+            mpc.set_terminal_linearization(&lifting_jacobian(&model, lifted, &r_bar, hz), &psi_ref, &r_bar)?;
+        }
         mpc.set_model(&a0, &b0, &c0)?;
         let filter = Self::filter(&model, &cfg, &spec.periodic, lifted, hz)?;
         let scratch = model.scratch();
@@ -358,6 +364,18 @@ impl Controller {
     /// The filter's gain per state, when one runs.
     pub fn estimator_gain(&self) -> Option<&[f64]> {
         self.filter.as_ref().map(Kalman::gain)
+    }
+
+    /// The Riccati terminal weight W in use (n×n row-major, normalized coordinates), if the
+    /// option `terminal_cost = riccati` has a converged solution on the current model.
+    pub fn riccati_weight(&self) -> Option<&[f64]> {
+        self.mpc.riccati_weight()
+    }
+
+    /// Models on which the Riccati terminal cost had no converged solution, so that the
+    /// steps kept the output terminal cost (0 without the option).
+    pub fn riccati_fallbacks(&self) -> u64 {
+        self.mpc.riccati_fallbacks()
     }
 
     pub fn model(&self) -> &Arc<KoopmanModel> {
@@ -521,6 +539,27 @@ impl Controller {
         self.last = Some(report);
         Ok(report)
     }
+}
+
+/// J = ∂ψ/∂x̄ of the law's lifting at `xbar` (hz×n row-major), by central differences of
+/// step 1e-5 (normalized units): what the Riccati terminal cost linearizes the model with.
+fn lifting_jacobian(model: &KoopmanModel, lifted: bool, xbar: &[f64], hz: usize) -> Vec<f64> {
+    const STEP: f64 = 1e-5;
+    let n = xbar.len();
+    let mut scratch = model.scratch();
+    let (mut x, mut up, mut down) = (xbar.to_vec(), vec![0.0; hz], vec![0.0; hz]);
+    let mut jac = vec![0.0; hz * n];
+    for k in 0..n {
+        x[k] = xbar[k] + STEP;
+        lift_into(model, lifted, &x, &mut scratch, &mut up);
+        x[k] = xbar[k] - STEP;
+        lift_into(model, lifted, &x, &mut scratch, &mut down);
+        x[k] = xbar[k];
+        for i in 0..hz {
+            jac[i * n + k] = (up[i] - down[i]) / (2.0 * STEP);
+        }
+    }
+    jac
 }
 
 /// The law's lifted state of a normalized state into `out`: ψ(x̄), or z = [x̄; ψ(x̄); 1] for

@@ -19,7 +19,7 @@ use serde_json::{json, Map, Value};
 use crate::adapt::{AdaptConfig, Adaptation, NoiseSet};
 use crate::error::{MakoError, Result};
 use crate::estimator::{AdaptOn, EstimatorKind};
-use crate::mpc::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode};
+use crate::mpc::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalCost, TerminalMode};
 use crate::rls::RlsConfig;
 
 /// A value an option can hold: written to and read from JSON, the reader naming the option
@@ -117,7 +117,7 @@ macro_rules! named_option {
         }
     )*};
 }
-named_option!(NoiseSet, TerminalMode, TerminalComponents, QpSolver, StateConstraints, EstimatorKind, AdaptOn);
+named_option!(NoiseSet, TerminalMode, TerminalComponents, TerminalCost, QpSolver, StateConstraints, EstimatorKind, AdaptOn);
 
 /// The one table of options: `name: type = default`, with the doc comment of each.
 macro_rules! options {
@@ -312,6 +312,11 @@ options! {
     /// 7.33 learning from the measurement, and 46.5 / 7.50 without a filter
     /// (docs/constraints.md, "Measurements").
     adapt_on: AdaptOn = AdaptOn::Estimate,
+    /// The soft problem's terminal cost: `output` (e_w‖Ĉĝ_H − r̄‖²_Q, SPEC §5) or `riccati`
+    /// (e_w (Ĉĝ_H − r̄)ᵀ W (Ĉĝ_H − r̄), W the Riccati cost-to-go of the MPC's own stage cost
+    /// under the current model linearized at the set point; `mpc::riccati`; the output
+    /// cost wherever that has no converged solution).
+    terminal_cost: TerminalCost = MpcConfig::DEFAULT.terminal_cost,
 }
 
 /// The options that configure the MPC alone (what `solve_mpc` accepts besides the data).
@@ -335,6 +340,7 @@ pub const MPC_OPTIONS: &[&str] = &[
     "du_max",
     "state_constraints",
     "constraint_weight",
+    "terminal_cost",
 ];
 
 impl ControllerOptions {
@@ -360,6 +366,7 @@ impl ControllerOptions {
             terminal: self.terminal,
             terminal_components: self.terminal_components,
             end_weight: self.end_weight,
+            terminal_cost: self.terminal_cost,
             penalize_first_move: self.penalize_first_move,
             max_iter: self.max_iter,
             solver: self.solver,

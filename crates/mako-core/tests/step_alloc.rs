@@ -2,7 +2,8 @@
 //! the active-set solver and the infeasibility re-check), on the shipped models of all
 //! three systems in closed loop with noise on. Steps where the active-set solver handed a
 //! problem to Clarabel are reported and excluded (Clarabel's solve is not ours); so are the
-//! active-set points the KKT check refused (reported, not asserted).
+//! active-set points the KKT check refused (reported, not asserted). The Riccati terminal
+//! cost's solve runs on every adapted model and must allocate nothing either.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -33,6 +34,46 @@ fn control_step_allocates_nothing() {
     steps_allocate_nothing(Adaptation::Rls, true, false, true);
     // both: limits that bind and the estimator
     steps_allocate_nothing(Adaptation::Rls, false, true, true);
+    // the Riccati terminal cost (a doubling solve on every adapted model)
+    riccati_steps_allocate_nothing();
+}
+
+fn riccati_steps_allocate_nothing() {
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/mako_rs/models");
+    for law in [Adaptation::Rls, Adaptation::Robust] {
+        for (system, name) in [(System::Cartpole, "cartpole"), (System::Grn, "grn"), (System::ReactorSeparator, "reactor_separator")] {
+            let model = Arc::new(KoopmanModel::load(&models.join(format!("{name}_mako.safetensors"))).unwrap());
+            let (n, m) = (model.n, model.m);
+            let mut cfg = ControllerConfig::for_system(system, law);
+            cfg.options.terminal_cost = mako_core::mpc::TerminalCost::Riccati;
+            let mut ctrl = Controller::new(model, system.control_spec(), cfg).unwrap();
+            let mut plant =
+                Plant::new(system, Some(&system.info().nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
+            let mut x = vec![0.0; n];
+            system.sample_initial_state(&mut Rng::new(3), &mut x);
+            let (mut u, mut xn) = (vec![0.0; m], vec![0.0; n]);
+            let (mut checked, mut used) = (0, 0);
+            for k in 0..100 {
+                let before = allocs();
+                let rep = ctrl.step(&x, &mut u).unwrap();
+                let made = allocs() - before;
+                if k >= 2 && rep.mpc.clarabel_fallbacks == 0 {
+                    assert_eq!(made, 0, "{name}: step {k} allocated {made} times ({rep:?})");
+                    checked += 1;
+                }
+                used += ctrl.riccati_weight().is_some() as usize;
+                plant.step_into(&x, &u, &mut xn);
+                std::mem::swap(&mut x, &mut xn);
+            }
+            eprintln!(
+                "{name} ({}, Riccati terminal cost): {checked} steps without allocation, its weight in use at {used} of 100, {} fallbacks",
+                law.as_str(),
+                ctrl.riccati_fallbacks()
+            );
+            assert!(checked > 50, "{name}: only {checked} steps checked");
+            assert!(used > 50, "{name}: the Riccati weight was in use at {used} steps only");
+        }
+    }
 }
 
 fn steps_allocate_nothing(law: Adaptation, safeguards: bool, limits: bool, estimator: bool) {

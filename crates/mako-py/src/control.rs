@@ -159,6 +159,21 @@ impl PyController {
         self.inner.checkpoint_restores()
     }
 
+    /// The Riccati terminal weight W in use (n×n, normalized coordinates; None without the
+    /// option `terminal_cost = "riccati"` or while it has no converged solution).
+    #[getter]
+    fn riccati_weight<'py>(&self, py: Python<'py>) -> PyMakoResult<Option<Bound<'py, PyArray2<f64>>>> {
+        let n = self.inner.model().n;
+        self.inner.riccati_weight().map(|w| out2(py, w.to_vec(), n, n)).transpose()
+    }
+
+    /// Models on which the Riccati terminal cost had no converged solution (those steps
+    /// kept the output terminal cost).
+    #[getter]
+    fn riccati_fallbacks(&self) -> u64 {
+        self.inner.riccati_fallbacks()
+    }
+
     /// The state estimator's last estimate x̂, physical units (None when no estimator runs).
     #[getter]
     fn estimate<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {

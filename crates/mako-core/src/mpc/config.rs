@@ -69,6 +69,36 @@ impl TerminalComponents {
     }
 }
 
+/// The soft problem's terminal cost on e_H = Ĉĝ_H − r̄.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TerminalCost {
+    /// e_w ‖e_H‖²_Q (SPEC §5, default).
+    Output,
+    /// e_w e_Hᵀ W e_H, W the Riccati cost-to-go of the MPC's stage cost under the current
+    /// model linearized at the set point (`riccati`); the output cost wherever no converged
+    /// solution exists.
+    Riccati,
+}
+
+impl TerminalCost {
+    pub const NAMES: &'static str = "output, riccati";
+
+    pub fn from_name(s: &str) -> Result<Self> {
+        match s {
+            "output" => Ok(TerminalCost::Output),
+            "riccati" => Ok(TerminalCost::Riccati),
+            _ => Err(crate::error::bad_name("terminal_cost", s, Self::NAMES)),
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerminalCost::Output => "output",
+            TerminalCost::Riccati => "riccati",
+        }
+    }
+}
+
 /// How the MPC treats the state bounds (`x_low`, `x_high`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StateConstraints {
@@ -150,6 +180,8 @@ pub struct MpcConfig {
     pub terminal_components: TerminalComponents,
     /// e_w of the soft problem's terminal cost.
     pub end_weight: f64,
+    /// What the soft problem's terminal cost weighs e_H with.
+    pub terminal_cost: TerminalCost,
     /// Also penalize ‖ū_0 − ū_prev‖²_R.
     pub penalize_first_move: bool,
     /// Clarabel iteration limit per solve.
@@ -192,6 +224,7 @@ impl MpcConfig {
         terminal: TerminalMode::SoftOnly,
         terminal_components: TerminalComponents::All,
         end_weight: 1.0,
+        terminal_cost: TerminalCost::Output,
         penalize_first_move: true,
         max_iter: 200,
         solver: QpSolver::ActiveSet,

@@ -42,6 +42,7 @@ pub mod condense;
 mod config;
 mod constraints;
 mod dual_qp;
+mod riccati;
 mod stage;
 mod status; // public for the benchmarks only (benches/kernels.rs)
 
@@ -50,9 +51,10 @@ use std::time::Instant;
 pub use active_set::{ActiveSet, AsStatus};
 use certificate::{Certificate, Terminal};
 use clarabel_qp::{Qp, QpVectors};
-pub use config::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalMode, MAX_HORIZON};
+pub use config::{MpcConfig, QpSolver, StateConstraints, TerminalComponents, TerminalCost, TerminalMode, MAX_HORIZON};
 use constraints::{BoxQp, Constraints};
 use dual_qp::DualStatus;
+use riccati::RiccatiTerminal;
 use stage::{QpStage, StageInput, StageOutcome};
 pub use status::{MpcInfo, Problem, QpStatus};
 
@@ -109,6 +111,8 @@ pub struct Mpc {
     cons: Option<Constraints>,
     /// The plan of the last problem solved with its rows (nu).
     cons_x: Vec<f64>,
+    /// The Riccati terminal cost (`terminal_cost = riccati`), if selected.
+    riccati: Option<RiccatiTerminal>,
 }
 
 /// Where the point of a solved problem lies.
@@ -177,6 +181,8 @@ impl Mpc {
             has_plan: false,
             cons: Constraints::new(Dims { n, m, h, horizon: hz }, &config),
             cons_x: vec![0.0; nu],
+            riccati: (config.terminal_cost == TerminalCost::Riccati)
+                .then(|| RiccatiTerminal::new(Dims { n, m, h, horizon: hz }, &config.q, &config.r, &config.input_cost)),
             cfg: config,
         })
     }
@@ -207,6 +213,39 @@ impl Mpc {
         if let Some(c) = self.cons.as_mut() {
             c.reset();
         }
+    }
+
+    /// The lifting at the set point r̄ (n): ψ(r̄) (h) and its Jacobian J = ∂ψ/∂x̄ (h×n,
+    /// row-major), which the Riccati terminal cost linearizes the model with (`riccati`);
+    /// without them that cost stays the output one. Takes effect at the next model.
+    pub fn set_terminal_linearization(&mut self, jac: &[f64], psi_ref: &[f64], r_ref: &[f64]) -> Result<()> {
+        check_len("terminal jacobian", jac, self.h * self.n)?;
+        check_len("terminal psi_ref", psi_ref, self.h)?;
+        check_len("terminal r_ref", r_ref, self.n)?;
+        for (what, v) in [("terminal jacobian", jac), ("terminal psi_ref", psi_ref), ("terminal r_ref", r_ref)] {
+            check_finite(what, v)?;
+        }
+        if let Some(rt) = self.riccati.as_mut() {
+            rt.set_jacobian(jac, psi_ref, r_ref);
+            self.model_pending |= self.has_model;
+        }
+        Ok(())
+    }
+
+    /// The Riccati terminal weight W (n×n row-major, normalized) in use, if any.
+    pub fn riccati_weight(&self) -> Option<&[f64]> {
+        self.riccati.as_ref().and_then(|r| r.weight())
+    }
+
+    /// Models on which the Riccati terminal cost had no converged solution (the step kept
+    /// the output cost); 0 without it.
+    pub fn riccati_fallbacks(&self) -> u64 {
+        self.riccati.as_ref().map_or(0, |r| r.fallbacks())
+    }
+
+    /// Riccati iterations spent on the last model (0 without it).
+    pub fn riccati_iterations(&self) -> u32 {
+        self.riccati.as_ref().map_or(0, |r| r.last_iterations())
     }
 
     /// Install Â (h×h), B̂ (h×m), Ĉ (n×h), row-major: Markov blocks, Hessians and the
@@ -252,6 +291,11 @@ impl Mpc {
             for t in 0..hz {
                 let d = t * m + i;
                 self.p_hard[d * nu + d] += 2.0 * c;
+            }
+        }
+        if let Some(rt) = self.riccati.as_mut() {
+            if rt.update(&self.a, &self.b, &self.c) {
+                rt.terminal_hessian(Dims { n, m, h: self.h, horizon: hz }, &self.markov, &mut self.p_term);
             }
         }
         let ew = self.cfg.end_weight;
@@ -425,6 +469,9 @@ impl Mpc {
         }
         let up = self.cfg.penalize_first_move.then_some(u_prev);
         condense::gradients(dims, &self.markov, &self.cfg.q, &self.cfg.r, &self.err, up, &mut self.hard.q, &mut self.q_term);
+        if let Some(rt) = self.riccati.as_mut().filter(|r| r.weight().is_some()) {
+            rt.terminal_gradient(dims, &self.markov, &self.err[(hz - 1) * n..hz * n], &mut self.q_term);
+        }
         if !self.cfg.u_target.is_empty() {
             for (i, (&c, &target)) in self.cfg.input_cost.iter().zip(&self.cfg.u_target).enumerate() {
                 for t in 0..hz {
@@ -564,6 +611,12 @@ pub fn solve_mpc(
     config: &MpcConfig,
 ) -> Result<(Vec<f64>, MpcInfo)> {
     let (h, n, m) = (g0.len(), r.len(), config.r.len());
+    if config.terminal_cost == TerminalCost::Riccati {
+        return Err(MakoError::InvalidConfig {
+            what: "terminal_cost".into(),
+            reason: "riccati needs the lifting's Jacobian at the set point, which only a Controller has (a one-shot solve on matrices cannot linearize its model)".into(),
+        });
+    }
     let mut mpc = Mpc::new(n, m, h, config.clone())?;
     mpc.set_model(a, b, c)?;
     let zeros = vec![0.0; m];

@@ -1,0 +1,511 @@
+//! The Riccati terminal cost (option `terminal_cost = "riccati"`): the soft problem's
+//! terminal term e_w‖Ĉĝ_H − r̄‖²_Q becomes e_w (Ĉĝ_H − r̄)ᵀ W (Ĉĝ_H − r̄), W the infinite-horizon
+//! cost-to-go of the MPC's own stage cost under the current model linearized at the set
+//! point (the reference code's backup problem weights its terminal state with a DLQR
+//! solution; issue 35).
+//!
+//! Why a reduced model: on the lifted model itself the Riccati equation is often
+//! undefined (the `rls` law's fit on the pendulum has modes of modulus 1.084 that the input
+//! does not reach) and the lifted set point is not a fixed point of the model
+//! (docs/studies/adaptation_any_plant.md, benchmarks/riccati_terminal_prototype.py). In the
+//! n states the plan is judged on, the model's local linearization at r̄,
+//!
+//! ```text
+//! A_r = Ĉ Â J,  B_r = Ĉ B̂,  J = ∂ψ/∂x̄ at r̄ (h×n, the lifting's Jacobian, set by the controller)
+//! ```
+//!
+//! is small (n + m ≤ a dozen) and, where the model is faithful near r̄, as stabilizable as
+//! the plant's own linearization (what an engineer's LQR is designed on). The stage
+//! cost penalizes input *changes* (R) and optionally the input (`input_cost`), so the state
+//! is augmented with the last input, s = [e; v] (v = ū_{t−1} − ū_ss), input w = Δū:
+//!
+//! ```text
+//! A_a = [A_r  B_r; 0  I],  B_a = [B_r; I],  Q_a = diag(Q, input_cost),  R_a = diag(R)
+//! P   = Q_a + A_aᵀPA_a − A_aᵀPB_a (R_a + B_aᵀPB_a)⁻¹ B_aᵀPA_a
+//! ```
+//!
+//! The terminal cost is then the exact cost-to-go of the linearized model,
+//! s_Hᵀ P s_H with s_H = [Ĉĝ_H − r̄; ū_{H−1} − ū_ss], ū_ss the model's steady input at r̄
+//! (least squares on B_r ū = r̄ − ĈÂψ(r̄)): on a linear model whose constraints do not bind,
+//! the plan's first move is the LQR's at any horizon (tests/test_riccati_terminal.py). The
+//! input cost's target is the spec's ū_ref in the stages and ū_ss in P (they agree at a
+//! rest point). W, P's state block, is what `Controller::riccati_weight` reports.
+//!
+//! P is found on every new model by the structure-preserving doubling algorithm
+//! (quadratic convergence, as `mako_rs.baselines.linear.dare`; a warm-started Riccati
+//! recursion from the last model's solution was tried and did not settle in 6 steps on the
+//! GRN, whose closed loop is slow). Only a converged P is used; where it does not converge (no
+//! stabilizing solution), the step keeps the output terminal cost and counts a fallback.
+//! No allocation after `new`.
+
+use crate::dims::Dims;
+use crate::linalg::{chol_solve, cholesky, dot};
+
+/// Doubling steps at most (quadratic convergence: 8–15 on the shipped GRN's models, whose
+/// linear recursion from the last model's solution did not settle in 6 steps at any step).
+const ITER_DOUBLING: u32 = 60;
+/// Converged: max |P⁺ − P| ≤ TOL · max(1, max |P⁺|).
+const TOL: f64 = 1e-10;
+/// Diverged: max |P| above this × max(1, max Q_a).
+const BLOWUP: f64 = 1e12;
+
+pub(crate) struct RiccatiTerminal {
+    n: usize,
+    m: usize,
+    h: usize,
+    /// Jᵀ (n×h row-major: column k of J contiguous), J = ∂ψ/∂x̄ at r̄.
+    jt: Vec<f64>,
+    has_jac: bool,
+    /// (Â J)ᵀ, n×h.
+    ajt: Vec<f64>,
+    /// A_a, (n+m)², B_a, (n+m)×m, diag Q_a, diag R_a.
+    aa: Vec<f64>,
+    ba: Vec<f64>,
+    qa: Vec<f64>,
+    ra: Vec<f64>,
+    p: Vec<f64>,
+    /// The doubling algorithm's A_k, G_k, H_k, I + G_k H_k (its LU), [A_k G_k] solved, and
+    /// two products (N² each; the solve N×2N), with the LU's pivots.
+    da: Vec<f64>,
+    dg: Vec<f64>,
+    dh: Vec<f64>,
+    dw: Vec<f64>,
+    drhs: Vec<f64>,
+    dt1: Vec<f64>,
+    dt2: Vec<f64>,
+    piv: Vec<usize>,
+    /// W = P's n×n state block, row-major (valid while `active`).
+    w: Vec<f64>,
+    /// ψ(r̄) (h) and r̄ (n), set with J; Âψ(r̄) (h), scratch.
+    psi_ref: Vec<f64>,
+    r_ref: Vec<f64>,
+    apsi: Vec<f64>,
+    /// ū_ss (m): the model's steady input at r̄ (least squares), and its normal equations
+    /// (m×m, then its factor).
+    uss: Vec<f64>,
+    ne: Vec<f64>,
+    /// P G (N×nu) and P s₀ (N): scratch of the terminal terms.
+    pg: Vec<f64>,
+    ps: Vec<f64>,
+    active: bool,
+    fallbacks: u64,
+    last_iterations: u32,
+}
+
+impl RiccatiTerminal {
+    /// For n states, m inputs and h observables, the stage weights diag Q (n), diag R (m)
+    /// and the input's own weight (m values, or empty).
+    pub(crate) fn new(dims: Dims, q: &[f64], r: &[f64], input_cost: &[f64]) -> Self {
+        let Dims { n, m, h, horizon } = dims;
+        let nn = n + m;
+        let mut qa = vec![0.0; nn];
+        qa[..n].copy_from_slice(q);
+        if !input_cost.is_empty() {
+            qa[n..].copy_from_slice(input_cost);
+        }
+        let mut aa = vec![0.0; nn * nn];
+        let mut ba = vec![0.0; nn * m];
+        for j in 0..m {
+            aa[(n + j) * nn + n + j] = 1.0;
+            ba[(n + j) * m + j] = 1.0;
+        }
+        RiccatiTerminal {
+            n,
+            m,
+            h,
+            jt: vec![0.0; n * h],
+            has_jac: false,
+            ajt: vec![0.0; n * h],
+            aa,
+            ba,
+            qa,
+            ra: r.to_vec(),
+            p: vec![0.0; nn * nn],
+            da: vec![0.0; nn * nn],
+            dg: vec![0.0; nn * nn],
+            dh: vec![0.0; nn * nn],
+            dw: vec![0.0; nn * nn],
+            drhs: vec![0.0; nn * 2 * nn],
+            dt1: vec![0.0; nn * nn],
+            dt2: vec![0.0; nn * nn],
+            piv: vec![0; nn],
+            w: vec![0.0; n * n],
+            psi_ref: vec![0.0; h],
+            r_ref: vec![0.0; n],
+            apsi: vec![0.0; h],
+            uss: vec![0.0; m],
+            ne: vec![0.0; m * m],
+            pg: vec![0.0; nn * m * horizon],
+            ps: vec![0.0; nn],
+            active: false,
+            fallbacks: 0,
+            last_iterations: 0,
+        }
+    }
+
+    /// J (h×n row-major) at the set point r̄ (n), and ψ(r̄) (h).
+    pub(crate) fn set_jacobian(&mut self, jac: &[f64], psi_ref: &[f64], r_ref: &[f64]) {
+        let (n, h) = (self.n, self.h);
+        self.psi_ref.copy_from_slice(psi_ref);
+        self.r_ref.copy_from_slice(r_ref);
+        for l in 0..h {
+            for k in 0..n {
+                self.jt[k * h + l] = jac[l * n + k];
+            }
+        }
+        self.has_jac = true;
+    }
+
+    /// W (n×n row-major) while the last update converged.
+    pub(crate) fn weight(&self) -> Option<&[f64]> {
+        self.active.then_some(&self.w[..])
+    }
+
+    /// Model updates whose step kept the output terminal cost (no converged solution).
+    pub(crate) fn fallbacks(&self) -> u64 {
+        self.fallbacks
+    }
+
+    /// Riccati iterations of the last update.
+    pub(crate) fn last_iterations(&self) -> u32 {
+        self.last_iterations
+    }
+
+    /// The reduced model of (Â, B̂, Ĉ) and its Riccati solution; true when W is usable.
+    pub(crate) fn update(&mut self, a: &[f64], b: &[f64], c: &[f64]) -> bool {
+        let (n, m, h, nn) = (self.n, self.m, self.h, self.n + self.m);
+        self.active = false;
+        self.last_iterations = 0;
+        if !self.has_jac {
+            return false;
+        }
+        // A_r = Ĉ (Â J) and B_r = Ĉ B̂ into A_a's and B_a's top rows. Where every row of Ĉ
+        // selects one observable (the `rls` law's Ĉ = [I 0]), A_r's rows are those of Â
+        // times J (n²h); else (Â J)ᵀ first (h²n).
+        let select = (0..n).all(|i| unit_row(&c[i * h..(i + 1) * h]).is_some());
+        if !select {
+            for i in 0..h {
+                let row = &a[i * h..(i + 1) * h];
+                for k in 0..n {
+                    self.ajt[k * h + i] = dot(row, &self.jt[k * h..(k + 1) * h]);
+                }
+            }
+        }
+        for i in 0..n {
+            let ci = &c[i * h..(i + 1) * h];
+            for k in 0..n {
+                self.aa[i * nn + k] = match unit_row(ci).filter(|_| select) {
+                    Some(j) => dot(&a[j * h..(j + 1) * h], &self.jt[k * h..(k + 1) * h]),
+                    None => dot(ci, &self.ajt[k * h..(k + 1) * h]),
+                };
+            }
+            for j in 0..m {
+                let v: f64 = (0..h).map(|l| ci[l] * b[l * m + j]).sum();
+                self.aa[i * nn + n + j] = v;
+                self.ba[i * m + j] = v;
+            }
+        }
+        // ū_ss: B_r ū = r̄ − Ĉ Â ψ(r̄) in the least-squares sense (a tiny ridge where B_r
+        // is rank-deficient).
+        for i in 0..n {
+            let ci = &c[i * h..(i + 1) * h];
+            let pred = match unit_row(ci).filter(|_| select) {
+                Some(j) => dot(&a[j * h..(j + 1) * h], &self.psi_ref),
+                None => {
+                    if i == 0 {
+                        crate::linalg::matvec(a, h, h, &self.psi_ref, &mut self.apsi);
+                    }
+                    dot(ci, &self.apsi)
+                }
+            };
+            self.ps[i] = self.r_ref[i] - pred;
+        }
+        let mut diag = 0.0f64;
+        for p in 0..m {
+            for q in 0..m {
+                self.ne[p * m + q] = (0..n).map(|i| self.ba[i * m + p] * self.ba[i * m + q]).sum();
+            }
+            diag = diag.max(self.ne[p * m + p]);
+            self.uss[p] = (0..n).map(|i| self.ba[i * m + p] * self.ps[i]).sum();
+        }
+        for p in 0..m {
+            self.ne[p * m + p] += 1e-12 * diag.max(1e-300);
+        }
+        if !cholesky(&mut self.ne, m) {
+            self.uss.fill(0.0);
+        } else {
+            chol_solve(&self.ne, m, &mut self.uss);
+        }
+        if !self.aa.iter().chain(&self.ba).chain(&self.uss).all(|v| v.is_finite()) {
+            self.fallbacks += 1;
+            return false;
+        }
+        let qmax = self.qa.iter().fold(1.0f64, |a, &v| a.max(v));
+        let ok = self.doubling(qmax);
+        if !ok {
+            self.fallbacks += 1;
+            return false;
+        }
+        for i in 0..n {
+            self.w[i * n..(i + 1) * n].copy_from_slice(&self.p[i * nn..i * nn + n]);
+        }
+        self.active = true;
+        true
+    }
+
+    /// The terminal cost sᵀPs of s = [e_H; ū_{H−1} − ū_ss] = s₀ + G U, G = [S_H; E] with
+    /// S_H[i, (j, p)] = M_{H−1−j}[i, p] (the Markov blocks of `condense`) and E selecting
+    /// ū_{H−1}: p_term = 2 GᵀPG (nu×nu), in place of the output cost's 2 S_HᵀQS_H. Call
+    /// only while `weight()` is `Some`.
+    pub(crate) fn terminal_hessian(&mut self, dims: Dims, markov: &[f64], p_term: &mut [f64]) {
+        let Dims { n, m, horizon, .. } = dims;
+        let (nu, nn) = (m * horizon, n + m);
+        let g = |i: usize, col: usize| -> f64 {
+            if i < n {
+                markov[(horizon - 1 - col / m) * n * m + i * m + col % m]
+            } else {
+                (col == nu - m + (i - n)) as u8 as f64
+            }
+        };
+        for i in 0..nn {
+            for col in 0..nu {
+                self.pg[i * nu + col] = (0..nn).map(|k| self.p[i * nn + k] * g(k, col)).sum();
+            }
+        }
+        for r in 0..nu {
+            for col in r..nu {
+                let v: f64 = 2.0 * (0..nn).map(|i| g(i, r) * self.pg[i * nu + col]).sum::<f64>();
+                p_term[r * nu + col] = v;
+                p_term[col * nu + r] = v;
+            }
+        }
+    }
+
+    /// q_term = 2 GᵀP s₀ (nu), s₀ = [e_H of the free response; −ū_ss], in place of
+    /// 2 S_HᵀQe_H. Call only while `weight()` is `Some`.
+    pub(crate) fn terminal_gradient(&mut self, dims: Dims, markov: &[f64], e_h: &[f64], q_term: &mut [f64]) {
+        let Dims { n, m, horizon, .. } = dims;
+        let (nu, nn) = (m * horizon, n + m);
+        for i in 0..nn {
+            let pi = &self.p[i * nn..(i + 1) * nn];
+            self.ps[i] = (0..n).map(|k| pi[k] * e_h[k]).sum::<f64>() - (0..m).map(|j| pi[n + j] * self.uss[j]).sum::<f64>();
+        }
+        for (col, q) in q_term.iter_mut().enumerate().take(nu) {
+            let blk = &markov[(horizon - 1 - col / m) * n * m..];
+            let mut v: f64 = (0..n).map(|i| blk[i * m + col % m] * self.ps[i]).sum();
+            if col >= nu - m {
+                v += self.ps[n + col - (nu - m)];
+            }
+            *q = 2.0 * v;
+        }
+    }
+
+    /// The doubling algorithm from (A_a, B_a R_a⁻¹ B_aᵀ, Q_a) into `p`; true if it converged.
+    fn doubling(&mut self, qmax: f64) -> bool {
+        let (m, nn) = (self.m, self.n + self.m);
+        self.da.copy_from_slice(&self.aa);
+        for i in 0..nn {
+            for j in 0..nn {
+                self.dg[i * nn + j] = (0..m).map(|k| self.ba[i * m + k] * self.ba[j * m + k] / self.ra[k]).sum();
+                self.dh[i * nn + j] = if i == j { self.qa[i] } else { 0.0 };
+            }
+        }
+        for _ in 0..ITER_DOUBLING {
+            self.last_iterations += 1;
+            // W = I + G H (LU), then W⁻¹ [A G].
+            for i in 0..nn {
+                for j in 0..nn {
+                    self.dw[i * nn + j] =
+                        (0..nn).map(|k| self.dg[i * nn + k] * self.dh[k * nn + j]).sum::<f64>() + if i == j { 1.0 } else { 0.0 };
+                    self.drhs[i * 2 * nn + j] = self.da[i * nn + j];
+                    self.drhs[i * 2 * nn + nn + j] = self.dg[i * nn + j];
+                }
+            }
+            if !lu_in_place(&mut self.dw, nn, &mut self.piv) {
+                return false;
+            }
+            lu_solve(&self.dw, nn, &self.piv, &mut self.drhs, 2 * nn);
+            // H⁺ = H + Aᵀ H (W⁻¹A): dt1 = H (W⁻¹A), dt2 = Aᵀ dt1.
+            let w = 2 * nn;
+            for i in 0..nn {
+                for j in 0..nn {
+                    self.dt1[i * nn + j] = (0..nn).map(|k| self.dh[i * nn + k] * self.drhs[k * w + j]).sum();
+                }
+            }
+            let (mut diff, mut big) = (0.0f64, 0.0f64);
+            for i in 0..nn {
+                for j in 0..nn {
+                    let v: f64 = (0..nn).map(|k| self.da[k * nn + i] * self.dt1[k * nn + j]).sum();
+                    self.dt2[i * nn + j] = v;
+                }
+            }
+            for i in 0..nn {
+                for j in 0..nn {
+                    let v = 0.5 * (self.dt2[i * nn + j] + self.dt2[j * nn + i]);
+                    diff = diff.max(v.abs());
+                    let h = self.dh[i * nn + j] + v;
+                    big = big.max(h.abs());
+                    self.p[i * nn + j] = h; // H⁺ (p is free until the swap below)
+                }
+            }
+            // G⁺ = G + A (W⁻¹G) Aᵀ: dt1 = A (W⁻¹G), dt2 = dt1 Aᵀ.
+            for i in 0..nn {
+                for j in 0..nn {
+                    self.dt1[i * nn + j] = (0..nn).map(|k| self.da[i * nn + k] * self.drhs[k * w + nn + j]).sum();
+                }
+            }
+            for i in 0..nn {
+                for j in 0..nn {
+                    self.dt2[i * nn + j] = (0..nn).map(|k| self.dt1[i * nn + k] * self.da[j * nn + k]).sum();
+                }
+            }
+            for i in 0..nn {
+                for j in 0..nn {
+                    let v = 0.5 * (self.dt2[i * nn + j] + self.dt2[j * nn + i]);
+                    self.dg[i * nn + j] += v;
+                }
+            }
+            // A⁺ = A (W⁻¹A).
+            for i in 0..nn {
+                for j in 0..nn {
+                    self.dt1[i * nn + j] = (0..nn).map(|k| self.da[i * nn + k] * self.drhs[k * w + j]).sum();
+                }
+            }
+            std::mem::swap(&mut self.da, &mut self.dt1);
+            std::mem::swap(&mut self.dh, &mut self.p);
+            if !(big.is_finite() && big <= BLOWUP * qmax) {
+                return false;
+            }
+            if diff <= TOL * big.max(1.0) {
+                self.p.copy_from_slice(&self.dh);
+                return true;
+            }
+        }
+        false
+    }
+}
+
+/// The index j where `row` is the unit vector e_j, if it is one exactly.
+fn unit_row(row: &[f64]) -> Option<usize> {
+    let j = row.iter().position(|&v| v != 0.0)?;
+    (row[j] == 1.0 && row[j + 1..].iter().all(|&v| v == 0.0)).then_some(j)
+}
+
+/// LU with partial pivoting of a small dense n×n matrix in place (row-major); false if
+/// singular or not finite.
+fn lu_in_place(a: &mut [f64], n: usize, piv: &mut [usize]) -> bool {
+    for k in 0..n {
+        let (mut p, mut best) = (k, a[k * n + k].abs());
+        for i in (k + 1)..n {
+            if a[i * n + k].abs() > best {
+                (p, best) = (i, a[i * n + k].abs());
+            }
+        }
+        if !(best > 0.0 && best.is_finite()) {
+            return false;
+        }
+        piv[k] = p;
+        if p != k {
+            for j in 0..n {
+                a.swap(k * n + j, p * n + j);
+            }
+        }
+        let inv = 1.0 / a[k * n + k];
+        for i in (k + 1)..n {
+            let f = a[i * n + k] * inv;
+            a[i * n + k] = f;
+            for j in (k + 1)..n {
+                a[i * n + j] -= f * a[k * n + j];
+            }
+        }
+    }
+    true
+}
+
+/// Solve (LU) X = B in place for the `cols` columns of B (n×cols row-major).
+fn lu_solve(lu: &[f64], n: usize, piv: &[usize], b: &mut [f64], cols: usize) {
+    for k in 0..n {
+        if piv[k] != k {
+            for j in 0..cols {
+                b.swap(k * cols + j, piv[k] * cols + j);
+            }
+        }
+    }
+    for i in 0..n {
+        for k in 0..i {
+            let f = lu[i * n + k];
+            for j in 0..cols {
+                b[i * cols + j] -= f * b[k * cols + j];
+            }
+        }
+    }
+    for i in (0..n).rev() {
+        for k in (i + 1)..n {
+            let f = lu[i * n + k];
+            for j in 0..cols {
+                b[i * cols + j] -= f * b[k * cols + j];
+            }
+        }
+        let d = lu[i * n + i];
+        for j in 0..cols {
+            b[i * cols + j] /= d;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The augmented equation's state block against scipy.linalg.solve_discrete_are on
+    /// A_a, B_a, Q_a, R_a built by hand (values printed by scipy 1.x, to 1e-8 relative).
+    #[test]
+    fn the_state_block_matches_scipy() {
+        // n = m = h = 1, ψ = identity (J = 1), Ĉ = 1: A_r = 1.2, B_r = 0.5, Q = 2, R = 0.3.
+        let mut rt = RiccatiTerminal::new(Dims { n: 1, m: 1, h: 1, horizon: 2 }, &[2.0], &[0.3], &[]);
+        rt.set_jacobian(&[1.0], &[0.0], &[0.0]);
+        assert!(rt.update(&[1.2], &[0.5], &[1.0]));
+        let w = rt.weight().unwrap()[0];
+        assert!((w - 3.326238685324281).abs() <= 1e-8 * w, "{w}");
+        // n = m = 2 with an input cost, through a lifting: h = 3, ψ(x) = [x; 0], Ĉ = [I 0],
+        // Â = [A_r 0; 0 0.5], B̂ = [B_r; 1 1], so Ĉ Â J = A_r and Ĉ B̂ = B_r.
+        let ar = [1.6327352971081461, -2.0445320250513457, 0.3344790773806231, -0.4542156849023439];
+        let br = [-0.45264929211044586, -0.2155971630897659, -2.019986129147251, -0.23193237764418947];
+        let a = [ar[0], ar[1], 0.0, ar[2], ar[3], 0.0, 0.0, 0.0, 0.5];
+        let b = [br[0], br[1], br[2], br[3], 1.0, 1.0];
+        let c = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let jac = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+        let mut rt = RiccatiTerminal::new(Dims { n: 2, m: 2, h: 3, horizon: 4 }, &[1.0, 0.5], &[0.2, 0.1], &[0.05, 0.0]);
+        rt.set_jacobian(&jac, &[0.0; 3], &[0.0; 2]);
+        assert!(rt.update(&a, &b, &c));
+        let want = [3.7471601098367753, -3.4234562343163626, -3.4234562343163626, 4.766382518075938];
+        for (w, v) in rt.weight().unwrap().iter().zip(want) {
+            assert!((w - v).abs() <= 1e-8 * v.abs(), "{w} vs {v}");
+        }
+    }
+
+    #[test]
+    fn an_unreachable_unstable_mode_falls_back() {
+        // x1⁺ = 1.1 x1 (no input), x2⁺ = x2 + u: no stabilizing solution with Q on x1.
+        let a = [1.1, 0.0, 0.0, 1.0];
+        let b = [0.0, 1.0];
+        let c = [1.0, 0.0, 0.0, 1.0];
+        let mut rt = RiccatiTerminal::new(Dims { n: 2, m: 1, h: 2, horizon: 2 }, &[1.0, 1.0], &[0.1], &[]);
+        rt.set_jacobian(&[1.0, 0.0, 0.0, 1.0], &[0.0; 2], &[0.0; 2]);
+        assert!(!rt.update(&a, &b, &c));
+        assert!(rt.weight().is_none());
+        assert_eq!(rt.fallbacks(), 1);
+        // The same plant with the mode stable: solved.
+        let a2 = [0.9, 0.0, 0.0, 1.0];
+        assert!(rt.update(&a2, &b, &c));
+        assert!(rt.last_iterations() < ITER_DOUBLING, "{}", rt.last_iterations());
+        assert_eq!(rt.fallbacks(), 1);
+    }
+
+    #[test]
+    fn without_a_jacobian_nothing_is_used() {
+        let mut rt = RiccatiTerminal::new(Dims { n: 1, m: 1, h: 1, horizon: 2 }, &[1.0], &[1.0], &[]);
+        assert!(!rt.update(&[0.5], &[1.0], &[1.0]));
+        assert!(rt.weight().is_none());
+    }
+}
