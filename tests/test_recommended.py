@@ -162,5 +162,7 @@ def test_a_users_plant_with_a_cost_gets_plant_objective_candidates():
     assert plant_objective(system.replace(cost=None), model) is None
     cands, _ = choice_candidates(spec, model, ("none", "robust", "rls"), objective=obj)
     extra = [c for c in cands if "q" in c]
-    assert [c["adaptation"] for c in extra] == ["none", "rls", "rls"] and cands.index(extra[0]) > 0
+    assert [c["adaptation"] for c in extra] == ["none", "rls", "rls", "rls", "rls"] and cands.index(extra[0]) > 0
     assert all(c["q"] == obj["q"] for c in extra)
+    # the rls ones again with the Riccati terminal cost, last (a tie keeps the output cost)
+    assert [c.get("terminal_cost") for c in extra] == [None, None, None, "riccati", "riccati"]

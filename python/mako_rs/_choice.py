@@ -16,7 +16,8 @@ unless an eligible one scores at most ``GAIN`` (0.5) × that: then the eligible 
 lowest score. Ties (within 0.5 %) go to the earlier candidate in the list (none, then robust
 from the larger α, then rls from the larger prior, then the plant-objective ones). For a user's plant with a stage cost,
 the candidates include ``none`` and ``rls`` again with the plant's own cost as the MPC's state
-weights (:func:`plant_objective`). ``none`` is always safe, so a model where
+weights (:func:`plant_objective`), and those ``rls`` ones with the Riccati terminal cost
+(``terminal_cost="riccati"``). ``none`` is always safe, so a model where
 adaptation hurts everywhere is given no adaptation. Why the second tier: on the reactor
 every adaptive candidate loses 10-20 % to frozen at one of the nine tuning settings of three
 short episodes while costing a fifth of frozen overall (docs/studies/adaptation_law.md).
@@ -93,7 +94,8 @@ def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("no
     """The candidates of ``laws`` in their tie order, and the laws that could not be judged
     (``rls`` without a lifted model in the file). The robust law's α include the spec's own.
     ``objective`` (:func:`plant_objective`): the none and rls candidates again with those MPC
-    weights, after all the others (so a tie keeps the spec's objective)."""
+    weights, then the rls ones with them and ``terminal_cost="riccati"``, after all the others
+    (so a tie keeps the spec's objective and the output terminal cost)."""
     cands: list[dict[str, Any]] = []
     not_judged: list[str] = []
     for law in laws:
@@ -111,7 +113,10 @@ def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("no
         else:
             raise ConfigError(f"laws: unknown law {law!r}; valid: none, robust, nominal, rls")
     if objective:
-        cands += [{**c, **objective} for c in list(cands) if c["adaptation"] in ("none", "rls")]
+        with_objective = [{**c, **objective} for c in list(cands) if c["adaptation"] in ("none", "rls")]
+        # and the rls ones with the Riccati terminal cost (the objective's exact cost-to-go
+        # under the adapted model's linearization: Pendulum-v1 1.13 → 1.09-1.10 x the LQR)
+        cands += with_objective + [{**c, "terminal_cost": "riccati"} for c in with_objective if c["adaptation"] == "rls"]
     return cands, not_judged
 
 
@@ -225,7 +230,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                  f"scenario and start protocol; safe: also <= (1 + {tolerance}) x; chosen: the safe candidate with "
                  f"the lowest score, unless an eligible one scores <= {GAIN} x that (then the lowest eligible); "
                  "ties within 0.5 % to the earlier candidate (none, then robust from the larger alpha, then rls "
-                 "from the larger prior_samples, then the plant-objective ones)"),
+                 "from the larger prior_samples, then the plant-objective ones, then those with the Riccati "
+                 "terminal cost)"),
         "chosen": dict(chosen["candidate"]), "eligible": bool(chosen["eligible"]), "safe": bool(chosen["safe"]),
         "score": chosen["score"],
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,

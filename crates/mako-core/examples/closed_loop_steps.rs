@@ -37,7 +37,7 @@ fn main() {
     let mut plant = Plant::new(system, Some(&info.nominal), PlantConfig { noise: true, seed: 5, ..Default::default() }).unwrap();
     let (mut x, mut y, mut u, mut xn) = (vec![0.0; n], vec![0.0; n], vec![0.0; m], vec![0.0; n]);
     let (mut starts, mut noise) = (Rng::new(3), Rng::new(11));
-    let mut total = 0.0;
+    let (mut total, mut riccati) = (0.0, 0u64);
     for k in 0..steps {
         if k % info.episode_len == 0 {
             system.sample_initial_state(&mut starts, &mut x);
@@ -47,9 +47,13 @@ fn main() {
             y[i] = x[i] + sigma * std[i] * noise.normal();
         }
         ctrl.step(&y, &mut u).expect("a step");
+        riccati += ctrl.riccati_iterations() as u64;
         plant.step_into(&x, &u, &mut xn);
         std::mem::swap(&mut x, &mut xn);
         total += plant.stage_cost(&x, false);
     }
     println!("{} {} {steps} steps, total cost {total:.6}", system.name(), law.as_str());
+    if riccati > 0 {
+        println!("Riccati terminal cost: {riccati} doubling steps, {} fallbacks", ctrl.riccati_fallbacks());
+    }
 }

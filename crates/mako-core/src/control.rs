@@ -378,6 +378,11 @@ impl Controller {
         self.mpc.riccati_fallbacks()
     }
 
+    /// Doubling steps the Riccati terminal cost spent on the last model (0 without it).
+    pub fn riccati_iterations(&self) -> u32 {
+        self.mpc.riccati_iterations()
+    }
+
     pub fn model(&self) -> &Arc<KoopmanModel> {
         &self.model
     }

@@ -84,7 +84,8 @@ pub(crate) struct RiccatiTerminal {
     /// (m×m, then its factor).
     uss: Vec<f64>,
     ne: Vec<f64>,
-    /// P G (N×nu) and P s₀ (N): scratch of the terminal terms.
+    /// G = [S_H; E] and P G (N×nu each) and P s₀ (N): scratch of the terminal terms.
+    gmat: Vec<f64>,
     pg: Vec<f64>,
     ps: Vec<f64>,
     active: bool,
@@ -135,6 +136,7 @@ impl RiccatiTerminal {
             apsi: vec![0.0; h],
             uss: vec![0.0; m],
             ne: vec![0.0; m * m],
+            gmat: vec![0.0; nn * m * horizon],
             pg: vec![0.0; nn * m * horizon],
             ps: vec![0.0; nn],
             active: false,
@@ -260,23 +262,23 @@ impl RiccatiTerminal {
     pub(crate) fn terminal_hessian(&mut self, dims: Dims, markov: &[f64], p_term: &mut [f64]) {
         let Dims { n, m, horizon, .. } = dims;
         let (nu, nn) = (m * horizon, n + m);
-        let g = |i: usize, col: usize| -> f64 {
-            if i < n {
-                markov[(horizon - 1 - col / m) * n * m + i * m + col % m]
-            } else {
-                (col == nu - m + (i - n)) as u8 as f64
-            }
-        };
-        for i in 0..nn {
-            for col in 0..nu {
-                self.pg[i * nu + col] = (0..nn).map(|k| self.p[i * nn + k] * g(k, col)).sum();
+        self.gmat.fill(0.0);
+        for j in 0..horizon {
+            let blk = &markov[(horizon - 1 - j) * n * m..(horizon - j) * n * m];
+            for i in 0..n {
+                self.gmat[i * nu + j * m..i * nu + (j + 1) * m].copy_from_slice(&blk[i * m..(i + 1) * m]);
             }
         }
+        for j in 0..m {
+            self.gmat[(n + j) * nu + nu - m + j] = 1.0;
+        }
+        mm(&self.p, nn, &self.gmat, nu, &mut self.pg, nu, nn, nn, nu);
+        mm_tn(&self.gmat, nu, &self.pg, nu, p_term, nu, nu, nn, nu);
         for r in 0..nu {
-            for col in r..nu {
-                let v: f64 = 2.0 * (0..nn).map(|i| g(i, r) * self.pg[i * nu + col]).sum::<f64>();
-                p_term[r * nu + col] = v;
-                p_term[col * nu + r] = v;
+            for c in r..nu {
+                let v = p_term[r * nu + c] + p_term[c * nu + r];
+                p_term[r * nu + c] = v;
+                p_term[c * nu + r] = v;
             }
         }
     }
@@ -301,44 +303,36 @@ impl RiccatiTerminal {
     }
 
     /// The doubling algorithm from (A_a, B_a R_a⁻¹ B_aᵀ, Q_a) into `p`; true if it converged.
+    /// Per step: W = I + G H, X = W⁻¹ [A G], H⁺ = H + Aᵀ H X_A, G⁺ = G + A X_G Aᵀ, A⁺ = A X_A.
     fn doubling(&mut self, qmax: f64) -> bool {
         let (m, nn) = (self.m, self.n + self.m);
+        let w2 = 2 * nn;
         self.da.copy_from_slice(&self.aa);
         for i in 0..nn {
             for j in 0..nn {
                 self.dg[i * nn + j] = (0..m).map(|k| self.ba[i * m + k] * self.ba[j * m + k] / self.ra[k]).sum();
-                self.dh[i * nn + j] = if i == j { self.qa[i] } else { 0.0 };
             }
+        }
+        self.dh.fill(0.0);
+        for i in 0..nn {
+            self.dh[i * nn + i] = self.qa[i];
         }
         for _ in 0..ITER_DOUBLING {
             self.last_iterations += 1;
-            // W = I + G H (LU), then W⁻¹ [A G].
+            mm(&self.dg, nn, &self.dh, nn, &mut self.dw, nn, nn, nn, nn);
             for i in 0..nn {
-                for j in 0..nn {
-                    self.dw[i * nn + j] =
-                        (0..nn).map(|k| self.dg[i * nn + k] * self.dh[k * nn + j]).sum::<f64>() + if i == j { 1.0 } else { 0.0 };
-                    self.drhs[i * 2 * nn + j] = self.da[i * nn + j];
-                    self.drhs[i * 2 * nn + nn + j] = self.dg[i * nn + j];
-                }
+                self.dw[i * nn + i] += 1.0;
+                self.drhs[i * w2..i * w2 + nn].copy_from_slice(&self.da[i * nn..(i + 1) * nn]);
+                self.drhs[i * w2 + nn..(i + 1) * w2].copy_from_slice(&self.dg[i * nn..(i + 1) * nn]);
             }
             if !lu_in_place(&mut self.dw, nn, &mut self.piv) {
                 return false;
             }
-            lu_solve(&self.dw, nn, &self.piv, &mut self.drhs, 2 * nn);
-            // H⁺ = H + Aᵀ H (W⁻¹A): dt1 = H (W⁻¹A), dt2 = Aᵀ dt1.
-            let w = 2 * nn;
-            for i in 0..nn {
-                for j in 0..nn {
-                    self.dt1[i * nn + j] = (0..nn).map(|k| self.dh[i * nn + k] * self.drhs[k * w + j]).sum();
-                }
-            }
+            lu_solve(&self.dw, nn, &self.piv, &mut self.drhs, w2);
+            // H⁺ = H + Aᵀ (H X_A): dt1 = H X_A, dt2 = Aᵀ dt1.
+            mm(&self.dh, nn, &self.drhs, w2, &mut self.dt1, nn, nn, nn, nn);
+            mm_tn(&self.da, nn, &self.dt1, nn, &mut self.dt2, nn, nn, nn, nn);
             let (mut diff, mut big) = (0.0f64, 0.0f64);
-            for i in 0..nn {
-                for j in 0..nn {
-                    let v: f64 = (0..nn).map(|k| self.da[k * nn + i] * self.dt1[k * nn + j]).sum();
-                    self.dt2[i * nn + j] = v;
-                }
-            }
             for i in 0..nn {
                 for j in 0..nn {
                     let v = 0.5 * (self.dt2[i * nn + j] + self.dt2[j * nn + i]);
@@ -348,29 +342,20 @@ impl RiccatiTerminal {
                     self.p[i * nn + j] = h; // H⁺ (p is free until the swap below)
                 }
             }
-            // G⁺ = G + A (W⁻¹G) Aᵀ: dt1 = A (W⁻¹G), dt2 = dt1 Aᵀ.
+            // G⁺ = G + (A X_G) Aᵀ: dt1 = A X_G, dt2 = dt1 Aᵀ.
+            mm(&self.da, nn, &self.drhs[nn..], w2, &mut self.dt1, nn, nn, nn, nn);
             for i in 0..nn {
                 for j in 0..nn {
-                    self.dt1[i * nn + j] = (0..nn).map(|k| self.da[i * nn + k] * self.drhs[k * w + nn + j]).sum();
+                    self.dt2[i * nn + j] = dot(&self.dt1[i * nn..(i + 1) * nn], &self.da[j * nn..(j + 1) * nn]);
                 }
             }
             for i in 0..nn {
                 for j in 0..nn {
-                    self.dt2[i * nn + j] = (0..nn).map(|k| self.dt1[i * nn + k] * self.da[j * nn + k]).sum();
+                    self.dg[i * nn + j] += 0.5 * (self.dt2[i * nn + j] + self.dt2[j * nn + i]);
                 }
             }
-            for i in 0..nn {
-                for j in 0..nn {
-                    let v = 0.5 * (self.dt2[i * nn + j] + self.dt2[j * nn + i]);
-                    self.dg[i * nn + j] += v;
-                }
-            }
-            // A⁺ = A (W⁻¹A).
-            for i in 0..nn {
-                for j in 0..nn {
-                    self.dt1[i * nn + j] = (0..nn).map(|k| self.da[i * nn + k] * self.drhs[k * w + j]).sum();
-                }
-            }
+            // A⁺ = A X_A.
+            mm(&self.da, nn, &self.drhs, w2, &mut self.dt1, nn, nn, nn, nn);
             std::mem::swap(&mut self.da, &mut self.dt1);
             std::mem::swap(&mut self.dh, &mut self.p);
             if !(big.is_finite() && big <= BLOWUP * qmax) {
@@ -382,6 +367,39 @@ impl RiccatiTerminal {
             }
         }
         false
+    }
+}
+
+/// out (r×c, leading dimension ldo) = a (r×k, lda) · b (k×c, ldb), row by row (the inner
+/// loop runs along rows of b and out: contiguous).
+#[allow(clippy::too_many_arguments)]
+fn mm(a: &[f64], lda: usize, b: &[f64], ldb: usize, out: &mut [f64], ldo: usize, r: usize, k: usize, c: usize) {
+    for i in 0..r {
+        let o = &mut out[i * ldo..i * ldo + c];
+        o.fill(0.0);
+        for p in 0..k {
+            let s = a[i * lda + p];
+            for (x, y) in o.iter_mut().zip(&b[p * ldb..p * ldb + c]) {
+                *x += s * y;
+            }
+        }
+    }
+}
+
+/// out (r×c) = aᵀ · b with a (k×r, lda) and b (k×c, ldb).
+#[allow(clippy::too_many_arguments)]
+fn mm_tn(a: &[f64], lda: usize, b: &[f64], ldb: usize, out: &mut [f64], ldo: usize, r: usize, k: usize, c: usize) {
+    for i in 0..r {
+        out[i * ldo..i * ldo + c].fill(0.0);
+    }
+    for p in 0..k {
+        let brow = &b[p * ldb..p * ldb + c];
+        for i in 0..r {
+            let s = a[p * lda + i];
+            for (x, y) in out[i * ldo..i * ldo + c].iter_mut().zip(brow) {
+                *x += s * y;
+            }
+        }
     }
 }
 
