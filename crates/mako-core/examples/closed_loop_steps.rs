@@ -38,6 +38,7 @@ fn main() {
     let (mut x, mut y, mut u, mut xn) = (vec![0.0; n], vec![0.0; n], vec![0.0; m], vec![0.0; n]);
     let (mut starts, mut noise) = (Rng::new(3), Rng::new(11));
     let (mut total, mut riccati) = (0.0, 0u64);
+    let mut solves = 0u64;
     for k in 0..steps {
         if k % info.episode_len == 0 {
             system.sample_initial_state(&mut starts, &mut x);
@@ -46,14 +47,18 @@ fn main() {
         for i in 0..n {
             y[i] = x[i] + sigma * std[i] * noise.normal();
         }
-        ctrl.step(&y, &mut u).expect("a step");
-        riccati += ctrl.riccati_iterations() as u64;
+        let rep = ctrl.step(&y, &mut u).expect("a step");
+        if rep.adapted || k == 0 {
+            // a new model: the Riccati terminal cost solved again
+            riccati += ctrl.riccati_iterations() as u64;
+            solves += 1;
+        }
         plant.step_into(&x, &u, &mut xn);
         std::mem::swap(&mut x, &mut xn);
         total += plant.stage_cost(&x, false);
     }
     println!("{} {} {steps} steps, total cost {total:.6}", system.name(), law.as_str());
     if riccati > 0 {
-        println!("Riccati terminal cost: {riccati} doubling steps, {} fallbacks", ctrl.riccati_fallbacks());
+        println!("Riccati terminal cost: {solves} solves, {riccati} doubling steps, {} fallbacks", ctrl.riccati_fallbacks());
     }
 }
