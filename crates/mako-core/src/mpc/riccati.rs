@@ -273,7 +273,14 @@ impl RiccatiTerminal {
             self.gmat[(n + j) * nu + nu - m + j] = 1.0;
         }
         mm(&self.p, nn, &self.gmat, nu, &mut self.pg, nu, nn, nn, nu);
-        mm_tn(&self.gmat, nu, &self.pg, nu, p_term, nu, nu, nn, nu);
+        // Gᵀ(PG): S_H's rows densely, E's (unit rows) as added rows of PG.
+        mm_tn(&self.gmat, nu, &self.pg, nu, p_term, nu, nu, n, nu);
+        for j in 0..m {
+            let r = nu - m + j;
+            for (x, y) in p_term[r * nu..(r + 1) * nu].iter_mut().zip(&self.pg[(n + j) * nu..(n + j + 1) * nu]) {
+                *x += y;
+            }
+        }
         for r in 0..nu {
             for c in r..nu {
                 let v = p_term[r * nu + c] + p_term[c * nu + r];
@@ -449,24 +456,29 @@ fn lu_solve(lu: &[f64], n: usize, piv: &[usize], b: &mut [f64], cols: usize) {
             }
         }
     }
-    for i in 0..n {
+    // Row operations on whole rows of B (contiguous: they vectorize).
+    for i in 1..n {
+        let (done, rest) = b.split_at_mut(i * cols);
+        let row = &mut rest[..cols];
         for k in 0..i {
             let f = lu[i * n + k];
-            for j in 0..cols {
-                b[i * cols + j] -= f * b[k * cols + j];
+            for (x, y) in row.iter_mut().zip(&done[k * cols..(k + 1) * cols]) {
+                *x -= f * y;
             }
         }
     }
     for i in (0..n).rev() {
+        let (head, tail) = b.split_at_mut((i + 1) * cols);
+        let row = &mut head[i * cols..];
         for k in (i + 1)..n {
             let f = lu[i * n + k];
-            for j in 0..cols {
-                b[i * cols + j] -= f * b[k * cols + j];
+            for (x, y) in row.iter_mut().zip(&tail[(k - i - 1) * cols..(k - i) * cols]) {
+                *x -= f * y;
             }
         }
-        let d = lu[i * n + i];
-        for j in 0..cols {
-            b[i * cols + j] /= d;
+        let inv = 1.0 / lu[i * n + i];
+        for x in row.iter_mut() {
+            *x *= inv;
         }
     }
 }
