@@ -41,8 +41,7 @@
 use crate::dims::Dims;
 use crate::linalg::{chol_solve, cholesky, dot};
 
-/// Doubling steps at most (quadratic convergence: 8–15 on the shipped GRN's models, whose
-/// linear recursion from the last model's solution did not settle in 6 steps at any step).
+/// Doubling steps at most (quadratic convergence: 8–12 per model on the shipped plants).
 const ITER_DOUBLING: u32 = 60;
 /// Converged: max |P⁺ − P| ≤ TOL · max(1, max |P⁺|).
 const TOL: f64 = 1e-10;
