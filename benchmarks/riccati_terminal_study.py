@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 ENV_W = {"q_physical": [1.0, 0.1], "r": [1e-4]}
 PENDULUM_VARIANTS = {
-    "output": {},
+    "output": {"terminal_cost": "output"},
     "riccati": {"terminal_cost": "riccati"},
     "riccati, env weights": {"terminal_cost": "riccati", **ENV_W},
     "riccati, env weights, H 8": {"terminal_cost": "riccati", **ENV_W, "horizon": 8},
