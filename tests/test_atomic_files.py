@@ -49,3 +49,29 @@ def test_an_atomic_file_gets_a_new_files_mode_even_when_the_writer_makes_its_own
             assert oct(target.stat().st_mode & 0o777) == oct(0o640), remake
     finally:
         os.umask(old)
+
+
+def test_two_writers_probing_one_folder_at_once_both_find_it_writable(tmp_path):
+    """The writable-folder probe had a fixed name: two writers of one --out probing its
+    parent at once shared it, and the second unlink failed with ENOENT ("cannot write
+    results: No such file or directory", seen in test_atomic_outputs' two-writer test)."""
+    import threading
+
+    from mako_rs._arrays import ensure_writable_dir
+
+    errors: list[BaseException] = []
+
+    def probe() -> None:
+        for _ in range(2000):
+            try:
+                ensure_writable_dir(tmp_path)
+            except OSError as e:
+                errors.append(e)
+
+    threads = [threading.Thread(target=probe) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert list(tmp_path.iterdir()) == []  # no probe left behind

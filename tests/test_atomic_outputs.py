@@ -59,7 +59,7 @@ def run_id(files: dict[str, bytes]) -> tuple[str, str]:
 
 
 def _state(folder: Path, watched: Path) -> tuple:
-    names = sorted(p.name for p in folder.iterdir() if p.name != ".mako-write-test")
+    names = sorted(p.name for p in folder.iterdir() if not p.name.startswith(".mako-write-test"))
     try:
         return names, watched.stat().st_mtime_ns
     except FileNotFoundError:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +54,8 @@ def ensure_writable_dir(folder: object) -> None:
     path) otherwise. Called before long work, so that nothing is lost at the end."""
     d = Path(folder)  # type: ignore[arg-type]
     d.mkdir(parents=True, exist_ok=True)
-    probe = d / ".mako-write-test"
-    probe.write_bytes(b"")
-    probe.unlink()
+    # A probe of its own name: two writers probing one folder at once (two `mako eval` of one
+    # --out) shared a fixed name, and the second one's unlink found the file gone (ENOENT).
+    fd, probe = tempfile.mkstemp(dir=d, prefix=".mako-write-test-")
+    os.close(fd)
+    os.unlink(probe)

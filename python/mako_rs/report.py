@@ -76,7 +76,8 @@ def is_result_file(name: str) -> bool:
     """A result file, or a temporary one of its writer (``NAME.tmp``, or atomic_file's hidden
     ``.NAME.tmp-XXXX``): a killed writer's leftover is replaced with the results, never kept
     as the user's own entry."""
-    return (atomic_target_of(name) or name) in RESULT_FILES or name.endswith(".tmp")
+    return ((atomic_target_of(name) or name) in RESULT_FILES or name.endswith(".tmp")
+            or name.startswith(".mako-write-test"))  # a writable-folder probe (mako_rs._arrays)
 
 
 def new_run_id() -> str:
