@@ -57,6 +57,8 @@ pub(crate) struct RiccatiTerminal {
     has_jac: bool,
     /// (Â J)ᵀ, n×h.
     ajt: Vec<f64>,
+    /// Per row of Ĉ, the observable it selects, if it is a unit row (n).
+    sel: Vec<Option<usize>>,
     /// A_a, (n+m)², B_a, (n+m)×m, diag Q_a, diag R_a.
     aa: Vec<f64>,
     ba: Vec<f64>,
@@ -116,6 +118,7 @@ impl RiccatiTerminal {
             jt: vec![0.0; n * h],
             has_jac: false,
             ajt: vec![0.0; n * h],
+            sel: vec![None; n],
             aa,
             ba,
             qa,
@@ -182,8 +185,11 @@ impl RiccatiTerminal {
         }
         // A_r = Ĉ (Â J) and B_r = Ĉ B̂ into A_a's and B_a's top rows. Where every row of Ĉ
         // selects one observable (the `rls` law's Ĉ = [I 0]), A_r's rows are those of Â
-        // times J (n²h); else (Â J)ᵀ first (h²n).
-        let select = (0..n).all(|i| unit_row(&c[i * h..(i + 1) * h]).is_some());
+        // times J (n²h) and ĈÂψ(r̄) those of Âψ(r̄); else (Â J)ᵀ and Âψ(r̄) first (h²n).
+        for i in 0..n {
+            self.sel[i] = unit_row(&c[i * h..(i + 1) * h]);
+        }
+        let select = self.sel.iter().all(Option::is_some);
         if !select {
             for i in 0..h {
                 let row = &a[i * h..(i + 1) * h];
@@ -191,12 +197,15 @@ impl RiccatiTerminal {
                     self.ajt[k * h + i] = dot(row, &self.jt[k * h..(k + 1) * h]);
                 }
             }
+            crate::linalg::matvec(a, h, h, &self.psi_ref, &mut self.apsi);
         }
         for i in 0..n {
             let ci = &c[i * h..(i + 1) * h];
+            let row = self.sel[i].filter(|_| select).map(|j| &a[j * h..(j + 1) * h]);
             for k in 0..n {
-                self.aa[i * nn + k] = match unit_row(ci).filter(|_| select) {
-                    Some(j) => dot(&a[j * h..(j + 1) * h], &self.jt[k * h..(k + 1) * h]),
+                let jk = &self.jt[k * h..(k + 1) * h];
+                self.aa[i * nn + k] = match row {
+                    Some(aj) => dot(aj, jk),
                     None => dot(ci, &self.ajt[k * h..(k + 1) * h]),
                 };
             }
@@ -205,22 +214,15 @@ impl RiccatiTerminal {
                 self.aa[i * nn + n + j] = v;
                 self.ba[i * m + j] = v;
             }
-        }
-        // ū_ss: B_r ū = r̄ − Ĉ Â ψ(r̄) in the least-squares sense (a tiny ridge where B_r
-        // is rank-deficient).
-        for i in 0..n {
-            let ci = &c[i * h..(i + 1) * h];
-            let pred = match unit_row(ci).filter(|_| select) {
-                Some(j) => dot(&a[j * h..(j + 1) * h], &self.psi_ref),
-                None => {
-                    if i == 0 {
-                        crate::linalg::matvec(a, h, h, &self.psi_ref, &mut self.apsi);
-                    }
-                    dot(ci, &self.apsi)
-                }
+            // ū_ss's right-hand side r̄ − Ĉ Â ψ(r̄), row i.
+            let pred = match row {
+                Some(aj) => dot(aj, &self.psi_ref),
+                None => dot(ci, &self.apsi),
             };
             self.ps[i] = self.r_ref[i] - pred;
         }
+        // ū_ss: B_r ū = r̄ − Ĉ Â ψ(r̄) in the least-squares sense (a tiny ridge where B_r
+        // is rank-deficient).
         let mut diag = 0.0f64;
         for p in 0..m {
             for q in 0..m {
