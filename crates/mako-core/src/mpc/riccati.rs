@@ -39,7 +39,7 @@
 //! No allocation after `new`.
 
 use crate::dims::Dims;
-use crate::linalg::{chol_solve, cholesky, dot};
+use crate::linalg::{chol_solve, cholesky, dot, matvec};
 
 /// Doubling steps at most (quadratic convergence: 8–12 per model on the shipped plants).
 const ITER_DOUBLING: u32 = 60;
@@ -65,13 +65,17 @@ pub(crate) struct RiccatiTerminal {
     qa: Vec<f64>,
     ra: Vec<f64>,
     p: Vec<f64>,
-    /// The doubling algorithm's A_k, G_k, H_k, I + G_k H_k (its LU), [A_k G_k] solved, and
-    /// two products (N² each; the solve N×2N), with the LU's pivots.
+    /// The doubling algorithm's A_k, G_k, H_k, I + G_k H_k (its LU), [X_A X_G] = W⁻¹[A_k G_k]
+    /// (N×2N), the transposes X_Aᵀ, X_Gᵀ, A_kᵀ, and two products (N² each), with the LU's
+    /// pivots.
     da: Vec<f64>,
     dg: Vec<f64>,
     dh: Vec<f64>,
     dw: Vec<f64>,
     drhs: Vec<f64>,
+    xat: Vec<f64>,
+    xgt: Vec<f64>,
+    dat: Vec<f64>,
     dt1: Vec<f64>,
     dt2: Vec<f64>,
     piv: Vec<usize>,
@@ -85,9 +89,10 @@ pub(crate) struct RiccatiTerminal {
     /// (m×m, then its factor).
     uss: Vec<f64>,
     ne: Vec<f64>,
-    /// G = [S_H; E] and P G (N×nu each) and P s₀ (N): scratch of the terminal terms.
-    gmat: Vec<f64>,
-    pg: Vec<f64>,
+    /// Gᵀ = [S_H; E]ᵀ and (P G)ᵀ (nu×N each, G's columns contiguous) and P s₀ (N): scratch
+    /// of the terminal terms.
+    gt: Vec<f64>,
+    pgt: Vec<f64>,
     ps: Vec<f64>,
     active: bool,
     fallbacks: u64,
@@ -129,6 +134,9 @@ impl RiccatiTerminal {
             dh: vec![0.0; nn * nn],
             dw: vec![0.0; nn * nn],
             drhs: vec![0.0; nn * 2 * nn],
+            xat: vec![0.0; nn * nn],
+            xgt: vec![0.0; nn * nn],
+            dat: vec![0.0; nn * nn],
             dt1: vec![0.0; nn * nn],
             dt2: vec![0.0; nn * nn],
             piv: vec![0; nn],
@@ -138,8 +146,8 @@ impl RiccatiTerminal {
             apsi: vec![0.0; h],
             uss: vec![0.0; m],
             ne: vec![0.0; m * m],
-            gmat: vec![0.0; nn * m * horizon],
-            pg: vec![0.0; nn * m * horizon],
+            gt: vec![0.0; nn * m * horizon],
+            pgt: vec![0.0; nn * m * horizon],
             ps: vec![0.0; nn],
             active: false,
             fallbacks: 0,
@@ -263,25 +271,23 @@ impl RiccatiTerminal {
     pub(crate) fn terminal_hessian(&mut self, dims: Dims, markov: &[f64], p_term: &mut [f64]) {
         let Dims { n, m, horizon, .. } = dims;
         let (nu, nn) = (m * horizon, n + m);
-        self.gmat.fill(0.0);
+        // Gᵀ row (j, p) = column (j, p) of G: [M_{H−1−j}[·, p]; e_p where j = H−1].
+        self.gt.fill(0.0);
         for j in 0..horizon {
             let blk = &markov[(horizon - 1 - j) * n * m..(horizon - j) * n * m];
-            for i in 0..n {
-                self.gmat[i * nu + j * m..i * nu + (j + 1) * m].copy_from_slice(&blk[i * m..(i + 1) * m]);
+            for p in 0..m {
+                let row = &mut self.gt[(j * m + p) * nn..(j * m + p + 1) * nn];
+                for (i, g) in row[..n].iter_mut().enumerate() {
+                    *g = blk[i * m + p];
+                }
             }
         }
         for j in 0..m {
-            self.gmat[(n + j) * nu + nu - m + j] = 1.0;
+            self.gt[(nu - m + j) * nn + n + j] = 1.0;
         }
-        mm(&self.p, nn, &self.gmat, nu, &mut self.pg, nu, nn, nn, nu);
-        // Gᵀ(PG): S_H's rows densely, E's (unit rows) as added rows of PG.
-        mm_tn(&self.gmat, nu, &self.pg, nu, p_term, nu, nu, n, nu);
-        for j in 0..m {
-            let r = nu - m + j;
-            for (x, y) in p_term[r * nu..(r + 1) * nu].iter_mut().zip(&self.pg[(n + j) * nu..(n + j + 1) * nu]) {
-                *x += y;
-            }
-        }
+        // (P G)ᵀ: P times every column of G; then GᵀPG[a, b] = G[·, a] · (P G)[·, b].
+        matvec(&self.p, nn, nn, &self.gt, &mut self.pgt);
+        matvec(&self.pgt, nu, nn, &self.gt, p_term);
         for r in 0..nu {
             for c in r..nu {
                 let v = p_term[r * nu + c] + p_term[c * nu + r];
@@ -325,11 +331,14 @@ impl RiccatiTerminal {
         for i in 0..nn {
             self.dh[i * nn + i] = self.qa[i];
         }
+        let mut prev = f64::INFINITY;
         for _ in 0..ITER_DOUBLING {
             self.last_iterations += 1;
-            mm(&self.dg, nn, &self.dh, nn, &mut self.dw, nn, nn, nn, nn);
+            mul(&self.dg, &self.dh, &mut self.dw, nn); // G H (H = Hᵀ)
             for i in 0..nn {
                 self.dw[i * nn + i] += 1.0;
+            }
+            for i in 0..nn {
                 self.drhs[i * w2..i * w2 + nn].copy_from_slice(&self.da[i * nn..(i + 1) * nn]);
                 self.drhs[i * w2 + nn..(i + 1) * w2].copy_from_slice(&self.dg[i * nn..(i + 1) * nn]);
             }
@@ -337,9 +346,18 @@ impl RiccatiTerminal {
                 return false;
             }
             lu_solve(&self.dw, nn, &self.piv, &mut self.drhs, w2);
-            // H⁺ = H + Aᵀ (H X_A): dt1 = H X_A, dt2 = Aᵀ dt1.
-            mm(&self.dh, nn, &self.drhs, w2, &mut self.dt1, nn, nn, nn, nn);
-            mm_tn(&self.da, nn, &self.dt1, nn, &mut self.dt2, nn, nn, nn, nn);
+            // X_Aᵀ, X_Gᵀ out of [X_A X_G], and Aᵀ.
+            for i in 0..nn {
+                let row = &self.drhs[i * w2..(i + 1) * w2];
+                for j in 0..nn {
+                    self.xat[j * nn + i] = row[j];
+                    self.xgt[j * nn + i] = row[nn + j];
+                    self.dat[j * nn + i] = self.da[i * nn + j];
+                }
+            }
+            // H⁺ = H + Aᵀ (H X_A): dt1 = (H X_A)ᵀ = X_Aᵀ H, dt2 = Aᵀ (H X_A).
+            mul(&self.xat, &self.dh, &mut self.dt1, nn);
+            mul(&self.dat, &self.dt1, &mut self.dt2, nn);
             let (mut diff, mut big) = (0.0f64, 0.0f64);
             for i in 0..nn {
                 for j in 0..nn {
@@ -351,64 +369,39 @@ impl RiccatiTerminal {
                 }
             }
             // G⁺ = G + (A X_G) Aᵀ: dt1 = A X_G, dt2 = dt1 Aᵀ.
-            mm(&self.da, nn, &self.drhs[nn..], w2, &mut self.dt1, nn, nn, nn, nn);
-            for i in 0..nn {
-                for j in 0..nn {
-                    self.dt2[i * nn + j] = dot(&self.dt1[i * nn..(i + 1) * nn], &self.da[j * nn..(j + 1) * nn]);
-                }
-            }
+            mul(&self.da, &self.xgt, &mut self.dt1, nn);
+            mul(&self.dt1, &self.da, &mut self.dt2, nn);
             for i in 0..nn {
                 for j in 0..nn {
                     self.dg[i * nn + j] += 0.5 * (self.dt2[i * nn + j] + self.dt2[j * nn + i]);
                 }
             }
             // A⁺ = A X_A.
-            mm(&self.da, nn, &self.drhs, w2, &mut self.dt1, nn, nn, nn, nn);
+            mul(&self.da, &self.xat, &mut self.dt1, nn);
             std::mem::swap(&mut self.da, &mut self.dt1);
             std::mem::swap(&mut self.dh, &mut self.p);
             if !(big.is_finite() && big <= BLOWUP * qmax) {
                 return false;
             }
-            if diff <= TOL * big.max(1.0) {
+            // Converged when this increment, or the next one predicted from the quadratic
+            // convergence (e_{k+1} = e_k³ / e_{k−1}² for e_k = C a^(2^k)), is within TOL:
+            // the prediction saves the last doubling step, which would only confirm it.
+            let tol = TOL * big.max(1.0);
+            if diff <= tol || (prev.is_finite() && diff < prev && diff * (diff / prev) * (diff / prev) <= tol) {
                 self.p.copy_from_slice(&self.dh);
                 return true;
             }
+            prev = diff;
         }
         false
     }
 }
 
-/// out (r×c, leading dimension ldo) = a (r×k, lda) · b (k×c, ldb), row by row (the inner
-/// loop runs along rows of b and out: contiguous).
-#[allow(clippy::too_many_arguments)]
-fn mm(a: &[f64], lda: usize, b: &[f64], ldb: usize, out: &mut [f64], ldo: usize, r: usize, k: usize, c: usize) {
-    for i in 0..r {
-        let o = &mut out[i * ldo..i * ldo + c];
-        o.fill(0.0);
-        for p in 0..k {
-            let s = a[i * lda + p];
-            for (x, y) in o.iter_mut().zip(&b[p * ldb..p * ldb + c]) {
-                *x += s * y;
-            }
-        }
-    }
-}
-
-/// out (r×c) = aᵀ · b with a (k×r, lda) and b (k×c, ldb).
-#[allow(clippy::too_many_arguments)]
-fn mm_tn(a: &[f64], lda: usize, b: &[f64], ldb: usize, out: &mut [f64], ldo: usize, r: usize, k: usize, c: usize) {
-    for i in 0..r {
-        out[i * ldo..i * ldo + c].fill(0.0);
-    }
-    for p in 0..k {
-        let brow = &b[p * ldb..p * ldb + c];
-        for i in 0..r {
-            let s = a[p * lda + i];
-            for (x, y) in out[i * ldo..i * ldo + c].iter_mut().zip(brow) {
-                *x += s * y;
-            }
-        }
-    }
+/// out = X Y for N×N row-major X and Y, given X and Yᵀ (`linalg::matvec` with the rows of
+/// Yᵀ as its matrix and the rows of X as its vectors: out's row j is Y applied from the
+/// left to X's row j, i.e. Yᵀ xⱼ).
+fn mul(x: &[f64], yt: &[f64], out: &mut [f64], nn: usize) {
+    matvec(yt, nn, nn, x, out);
 }
 
 /// The index j where `row` is the unit vector e_j, if it is one exactly.
