@@ -166,3 +166,91 @@ def test_a_users_plant_with_a_cost_gets_plant_objective_candidates():
     assert all(c["q"] == obj["q"] for c in extra)
     # the rls ones again with the Riccati terminal cost, last (a tie keeps the output cost)
     assert [c.get("terminal_cost") for c in extra] == [None, None, None, "riccati", "riccati"]
+
+
+def test_the_exact_objective_is_the_plants_own_cost():
+    """Issue 35: the plant-objective candidates rescaled the cost's state weights to the spec's
+    Σq and kept the spec's Δu weight, so the MPC's objective was still not the plant's. The
+    exact objective is the cost's quadratic form unscaled (q, input_cost) with a tiny r, and
+    the tuner offers rls with it, a weak prior and the Riccati terminal cost, last."""
+    from mako_rs._choice import CHOICE_SMALL_PRIORS, choice_candidates, plant_exact_objective
+
+    model = mk.pretrained("cartpole")
+    spec = mk.system_spec("cartpole")
+    sx, su = np.asarray(model.x_std), np.asarray(model.u_std)
+    w, c = np.array([2.0, 0.0, 1.0, 0.5]), 0.3
+    system = mk.System(spec, lambda x, u, th, rng: x, lambda th, rng: np.zeros(4),
+                       cost=lambda x, u: float(np.sum(w * (np.asarray(x) - spec.x_ref) ** 2) + c * float(u[0]) ** 2))
+    ex = plant_exact_objective(system, model)
+    np.testing.assert_allclose(ex["q"], w * sx**2, rtol=1e-5)
+    np.testing.assert_allclose(ex["input_cost"], c * su**2, rtol=1e-5)
+    weights = np.concatenate([w * sx**2, c * su**2])
+    np.testing.assert_allclose(ex["r"], [1e-3 * weights[weights > 0].min()], rtol=1e-2)
+    assert plant_exact_objective(mk.system("cartpole"), model) is None  # shipped: not offered
+    assert plant_exact_objective(system.replace(cost=None), model) is None
+    cands, _ = choice_candidates(spec, model, ("none", "robust", "rls"), exact=ex)
+    tail = cands[-len(CHOICE_SMALL_PRIORS):]
+    assert [t["prior_samples"] for t in tail] == list(CHOICE_SMALL_PRIORS)
+    assert all(t["adaptation"] == "rls" and t["terminal_cost"] == "riccati" and t["q"] == ex["q"] for t in tail)
+    assert not any("input_cost" in k for k in cands[:-len(CHOICE_SMALL_PRIORS)])
+    # and a Controller takes the candidate as the file's choice would give it
+    mk.Controller(model, **{k: v for k, v in tail[0].items()})
+
+
+def _scalar_with_lift(tmp_path: Path, name: str, b: float) -> tuple[Path, "object"]:
+    """The scalar plant's model (B half the plant's) with a lifted fit x̄⁺ = 0.9 x̄ + b ū (the
+    ψ rows zero, so the lifted prediction is exactly that line)."""
+    from mako_rs import lifted
+
+    spec = mk.SystemSpec("scalar", 1, 1, u_low=-1.0, u_high=1.0, x_ref=[0.3], q=[1.0], r=0.01)
+    path = write_model(tmp_path / f"{name}.safetensors", "scalar", [(np.eye(1), np.zeros(1))], np.array([[[0.9]]]),
+                       np.array([[[0.25]]]), np.array([[[1.0]]]), [0.0], [1.0], [0.0], [1.0],
+                       metadata={"spec": spec.to_json(), "task_params": json.dumps([[0.9, 0.5], [0.9, 0.5]])})
+    A = np.zeros((3, 3))
+    A[0, 0], A[2, 2] = 0.9, 1.0
+    B = np.array([[b], [0.0], [0.0]])
+    fit = lifted.RidgeFit(A=A, B=B, C=np.array([[1.0, 0.0, 0.0]]), moment=np.eye(4), ridge=1.0, val_error=0.0, pairs=1)
+    lifted.write(path, fit, {"data": "test"})
+    return path, fit
+
+
+def test_a_second_lifted_fit_is_scored_and_replaces_the_files_when_chosen(tmp_path, monkeypatch):
+    """Issue 35: the lift's ridge is picked by open-loop prediction, not in closed loop
+    (Pendulum-v1: a damped fit). The tuner scores the rls candidates again on a second fit;
+    when one of those wins, its tensors replace the file's and the recorded choice holds
+    controller options only."""
+    from mako_rs import lifted
+
+    bad_path, _ = _scalar_with_lift(tmp_path, "bad", 0.05)  # the file's fit: B a tenth of the plant's
+    _, good = _scalar_with_lift(tmp_path, "good", 0.5)
+    monkeypatch.setattr(tuning, "_second_lift", lambda model, notes: (good, {"data": "test"}, None))
+    spec = mk.KoopmanModel.load(bad_path).spec
+    system = mk.System(spec, _step, _reset)
+    model = mk.KoopmanModel.load(bad_path)
+    rec = mk.tune_adaptation(model, system, laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40,
+                             progress=False)
+    rows = {json.dumps(r["candidate"], sort_keys=True): r for r in rec["table"]}
+    on_file = rows[json.dumps({"adaptation": "rls", "checkpoint": True, "prior_samples": 300.0}, sort_keys=True)]
+    on_second = rows[json.dumps({"adaptation": "rls", "checkpoint": True, "prior_samples": 300.0,
+                                 "lift": "ridge 0.0001 toward zero"}, sort_keys=True)]
+    assert on_second["score"] < on_file["score"], tuning.format_choice_table(rec)
+    assert "lift" not in rec["chosen"] and rec["lifted_refit"]["ridge"] == good.ridge
+    again = mk.KoopmanModel.load(bad_path)
+    np.testing.assert_array_equal(np.asarray(again.lifted_operators()[1]), good.B)
+    assert mk.Controller(again).config_dict()["adaptation"] == "rls"
+    # a candidate naming a lift that is not there is refused
+    from mako_rs._choice import choose_controller
+
+    with pytest.raises(ConfigError, match="its lift"):
+        choose_controller(again, system, [(0.9, 0.5)], [_reset], candidates=[{"adaptation": "rls", "lift": "x"}],
+                          not_judged=[], progress=False)
+    assert lifted.training_dataset  # the dataset lookup lives with the lift (the CLI uses it)
+
+
+def test_no_second_lift_without_a_dataset(tmp_path):
+    """Where the file's lift records no dataset it can find, the tuner says so and scores the
+    file's fit alone."""
+    path, _ = _scalar_with_lift(tmp_path, "m", 0.05)
+    notes: list[str] = []
+    assert tuning._second_lift(mk.KoopmanModel.load(path), notes) is None
+    assert len(notes) == 1 and "second lifted fit" in notes[0]

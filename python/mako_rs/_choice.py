@@ -17,7 +17,12 @@ lowest score. Ties (within 0.5 %) go to the earlier candidate in the list (none,
 from the larger α, then rls from the larger prior, then the plant-objective ones). For a user's plant with a stage cost,
 the candidates include ``none`` and ``rls`` again with the plant's own cost as the MPC's state
 weights (:func:`plant_objective`), and those ``rls`` ones with the Riccati terminal cost
-(``terminal_cost="riccati"``). ``none`` is always safe, so a model where
+(``terminal_cost="riccati"``); then ``rls`` with a weak prior (``CHOICE_SMALL_PRIORS``) and
+the plant's *exact* objective (:func:`plant_exact_objective`: its state and input weights
+unscaled, a tiny Δu weight) with the Riccati cost; then, where the file's dataset is found,
+every ``rls`` candidate again on a second lifted fit (``lift``: the plain least-squares fit
+at ``LIFT_RIDGE``, ``mako_rs.tuning``), whose tensors replace the file's when it is chosen.
+``none`` is always safe, so a model where
 adaptation hurts everywhere is given no adaptation. Why the second tier: on the reactor
 every adaptive candidate loses 10-20 % to frozen at one of the nine tuning settings of three
 short episodes while costing a fifth of frozen overall (docs/studies/adaptation_law.md).
@@ -49,6 +54,14 @@ SIGMA = 0.05  # measurement noise, a fraction of each state's scale (docs/scenar
 CHOICE_ALPHAS = (1.9,)
 CHOICE_INPUT_WEIGHTS = (1.0, 0.3)
 CHOICE_PRIOR_SAMPLES = (300.0, 100.0)
+# With the plant's exact objective (a user's plant with a cost): a weak prior lets the law
+# fit the plant near the set point within an episode (Pendulum-v1: docs/own_system.md)
+CHOICE_SMALL_PRIORS = (10.0, 3.0)
+# The second lifted fit a user's plant is scored with: the plain fit at a small ridge. The
+# lift's own ridge is picked by 15-step open-loop prediction, which on an unstable plant
+# with closed-loop data favours a damped model (Pendulum-v1: ρ = 10, A₁₁ 0.80 for 1.04)
+LIFT_RIDGE = 1e-4
+LIFT_CENTER = "zero"
 TIE = 0.005
 # Measurement noise's harm builds up over carried-over episodes: at 3 episodes per setting the
 # shipped cartpole's robust law looked 1.014x frozen under noise, at 6 1.14x (the SPEC §7
@@ -62,12 +75,11 @@ WORST = 1.5
 GAIN = 0.5
 
 
-def plant_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
-    """The MPC weights ``{"q": [...]}`` that make its state cost the plant's own stage cost
-    (a user's System with a ``cost``): the diagonal of the cost's quadratic form at the set
-    point (``mako_rs._loop.cost_quadratic_form``) in normalized coordinates (× x_std²),
-    scaled to the spec's Σq so that the spec's r keeps its balance. None when the System has
-    no cost or the form weighs no state."""
+def _cost_form(system: Any, model: KoopmanModel) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """A user's System's stage cost as a quadratic form at the set point
+    (``mako_rs._loop.cost_quadratic_form``, physical units) with the model's x_std and u_std;
+    None for a shipped plant, a System without a cost, or a cost that cannot be evaluated
+    off its trajectory."""
     cost = getattr(system, "cost", None)
     if cost is None or getattr(system, "shipped", None):
         return None
@@ -76,9 +88,22 @@ def plant_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
     lo, hi = np.asarray(spec.u_low, dtype=float), np.asarray(spec.u_high, dtype=float)
     u0 = np.asarray(spec.u_ref, dtype=float) if spec.u_ref is not None else (lo + hi) / 2
     try:
-        form = cost_quadratic_form(cost, np.asarray(spec.x_ref, dtype=float), u0, sx, su)
-    except Exception:  # a cost that cannot be evaluated off its trajectory: no such candidate
+        return cost_quadratic_form(cost, np.asarray(spec.x_ref, dtype=float), u0, sx, su), sx, su
+    except Exception:  # no such candidate
         return None
+
+
+def plant_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
+    """The MPC weights ``{"q": [...]}`` that make its state cost the plant's own stage cost
+    (a user's System with a ``cost``): the diagonal of the cost's quadratic form at the set
+    point (``mako_rs._loop.cost_quadratic_form``) in normalized coordinates (× x_std²),
+    scaled to the spec's Σq so that the spec's r keeps its balance. None when the System has
+    no cost or the form weighs no state."""
+    got = _cost_form(system, model)
+    if got is None:
+        return None
+    form, sx, _ = got
+    spec = system.spec
     q = np.diag(form)[: spec.state_dim] * sx**2
     if not np.all(np.isfinite(q)) or q.sum() <= 0:
         return None
@@ -86,16 +111,42 @@ def plant_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
     return {"q": [float(f"{v:.6g}") for v in q]}
 
 
+def plant_exact_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
+    """The MPC objective that is the plant's own stage cost (a user's System with a
+    ``cost``): the diagonal of its quadratic form at the set point in normalized coordinates,
+    unscaled, as the state weights ``q`` and the input's own weights ``input_cost``, and a
+    Δu weight ``r`` a thousandth of the smallest of them (the MPC needs R > 0). None when
+    the System has no cost or the form weighs no state."""
+    got = _cost_form(system, model)
+    if got is None:
+        return None
+    form, sx, su = got
+    spec = system.spec
+    n = spec.state_dim
+    q, c = np.diag(form)[:n] * sx**2, np.diag(form)[n:] * su**2
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(c))) or q.sum() <= 0:
+        return None
+    w = np.concatenate([q, c])
+    r = 1e-3 * float(w[w > 0].min())
+    out: dict[str, Any] = {"q": [float(f"{v:.6g}") for v in q], "r": [float(f"{r:.3g}")] * spec.input_dim}
+    if np.any(c > 0):
+        out["input_cost"] = [float(f"{v:.6g}") for v in c]
+    return out
+
+
 def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("none", "robust", "rls"),
                       alphas: Sequence[float] = CHOICE_ALPHAS,
                       input_weights: Sequence[float] = CHOICE_INPUT_WEIGHTS,
                       prior_samples: Sequence[float] = CHOICE_PRIOR_SAMPLES,
-                      objective: dict[str, Any] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+                      objective: dict[str, Any] | None = None,
+                      exact: dict[str, Any] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """The candidates of ``laws`` in their tie order, and the laws that could not be judged
     (``rls`` without a lifted model in the file). The robust law's α include the spec's own.
     ``objective`` (:func:`plant_objective`): the none and rls candidates again with those MPC
     weights, then the rls ones with them and ``terminal_cost="riccati"``, after all the others
-    (so a tie keeps the spec's objective and the output terminal cost)."""
+    (so a tie keeps the spec's objective and the output terminal cost). ``exact``
+    (:func:`plant_exact_objective`): then rls with ``CHOICE_SMALL_PRIORS`` and that objective
+    with the Riccati cost."""
     cands: list[dict[str, Any]] = []
     not_judged: list[str] = []
     for law in laws:
@@ -117,6 +168,9 @@ def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("no
         # and the rls ones with the Riccati terminal cost (the objective's exact cost-to-go
         # under the adapted model's linearization: Pendulum-v1 1.13 → 1.09-1.10 x the LQR)
         cands += with_objective + [{**c, "terminal_cost": "riccati"} for c in with_objective if c["adaptation"] == "rls"]
+    if exact and "rls" in laws and model.lifted_operators() is not None:
+        cands += [{"adaptation": "rls", "prior_samples": float(n0), "checkpoint": True, **exact,
+                   "terminal_cost": "riccati"} for n0 in CHOICE_SMALL_PRIORS]
     return cands, not_judged
 
 
@@ -139,7 +193,7 @@ def _scenario(name: str, s: tuple[float, ...], lo: np.ndarray, hi: np.ndarray) -
 def _method(options: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     law = options.get("adaptation", "none")
     name = next(n for n, (kind, lw) in METHODS.items() if kind == "mako" and lw == law)
-    return name, {k: v for k, v in options.items() if k != "adaptation"}
+    return name, {k: v for k, v in options.items() if k not in ("adaptation", "lift")}
 
 
 def gmean(v: Sequence[float]) -> float:
@@ -158,12 +212,17 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                       resets: list[Any] | None, *, candidates: list[dict[str, Any]], not_judged: list[str],
                       scenarios: Sequence[str] = SCENARIOS, episodes: int = 3, steps: int | None = None,
                       seed: int = 1, tolerance: float = TOLERANCE, threshold: float | None = None,
-                      progress: bool = True) -> dict[str, Any]:
+                      progress: bool = True, lifts: dict[str, KoopmanModel] | None = None) -> dict[str, Any]:
     """Score ``candidates`` against MAKO-frozen and choose (module docs); returns the record
     (``chosen``, ``eligible``, ``rule``, ``table``, ...). ``system``: a shipped plant's name
-    or a :class:`System` (``resets``: its start protocols, every one scored)."""
+    or a :class:`System` (``resets``: its start protocols, every one scored). ``lifts``: other
+    lifted fits of the model by name; a candidate's ``lift`` names the one it runs on (the
+    chosen one's name stays in ``chosen`` for the caller to write and remove)."""
+    lifts = lifts or {}
     for c in candidates:
-        bad = sorted(set(c) - {"adaptation", *CHOICE_OPTIONS})
+        if "lift" in c and c["lift"] not in lifts:
+            raise ConfigError(f"candidate {c!r}: its lift {c['lift']!r} is not among {sorted(lifts)}")
+        bad = sorted(set(c) - {"adaptation", "lift", *CHOICE_OPTIONS})
         if bad or c.get("adaptation") not in ("none", "robust", "nominal", "rls"):
             raise ConfigError(f"candidate {c!r}: needs 'adaptation' (none, robust, nominal, rls) and options among "
                               f"{', '.join(CHOICE_OPTIONS)}")
@@ -178,15 +237,18 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     runs = [{}] + [c for c in candidates if c != frozen]  # {}: the frozen reference
     cells = [(sc, pi, s) for sc in scenarios for pi in range(len(protocols)) for s in settings]
     cfgs = []
+    run_models = []
     for opts in runs:
         method, mopts = _method(opts)
+        mdl = lifts[opts["lift"]] if "lift" in opts else model
         cfgs += [EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), steps=steps,
                             episodes=episodes * (NOISE_EPISODES if sc == "measurement_noise" else 1),
-                            seed=seed, method_options={method: mopts} if mopts else {}, models={"mako": str(model.path)},
+                            seed=seed, method_options={method: mopts} if mopts else {}, models={"mako": str(mdl.path)},
                             scenario=_scenario(sc, s, lo, hi)) for sc, pi, s in cells]
+        run_models += [mdl] * len(cells)
     t0 = time.perf_counter()
     try:
-        evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [model]} for _ in cfgs])
+        evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [m]} for m in run_models])
     except EvaluationInterrupted:
         raise KeyboardInterrupt from None
 
@@ -231,7 +293,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                  f"the lowest score, unless an eligible one scores <= {GAIN} x that (then the lowest eligible); "
                  "ties within 0.5 % to the earlier candidate (none, then robust from the larger alpha, then rls "
                  "from the larger prior_samples, then the plant-objective ones, then those with the Riccati "
-                 "terminal cost)"),
+                 "terminal cost, then the weak-prior ones with the exact objective, then those on the second "
+                 "lifted fit)"),
         "chosen": dict(chosen["candidate"]), "eligible": bool(chosen["eligible"]), "safe": bool(chosen["safe"]),
         "score": chosen["score"],
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,

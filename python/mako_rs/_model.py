@@ -196,7 +196,8 @@ def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
 # paper's-law tuning above, which the methods MAKO and MAKO-Robust keep using unchanged.
 CHOICE_KEY = "controller_choice"
 # The options a choice may set, besides ``adaptation`` (controller option names).
-CHOICE_OPTIONS = (*TUNED_OPTIONS, "prior_samples", "forgetting", "checkpoint", "region_margin", "q", "terminal_cost")
+CHOICE_OPTIONS = (*TUNED_OPTIONS, "prior_samples", "forgetting", "checkpoint", "region_margin", "q", "r", "input_cost",
+                  "terminal_cost")
 CHOICE_LAWS = ("none", "robust", "nominal", "rls")
 
 

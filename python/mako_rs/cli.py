@@ -340,7 +340,7 @@ def cmd_lift(args: argparse.Namespace) -> int:
         info["data"] = {"generated": model.system, "num_tasks": len(data["task_params"]),
                         "train_windows": lifted.TRAIN_WINDOWS, "seed": 0}
     else:
-        data = _training_dataset(args.model, model)
+        data = lifted.training_dataset(args.model, model)
         print(f"mako lift: the dataset of {args.model}'s training record: {data}", file=sys.stderr)
         info["data"] = os.path.abspath(data)
     if args.noise_only:
@@ -358,28 +358,6 @@ def cmd_lift(args: argparse.Namespace) -> int:
     print(f"{args.out or args.model}: lifted model p = {fit.A.shape[0]} (ridge {fit.ridge:g}, "
           f"validation 15-step error {fit.val_error:.3g}, {fit.pairs} pairs)")
     return 0
-
-
-def _training_dataset(model_path: str, model: KoopmanModel) -> str:
-    """A user model's training data, from the file's training record (its ``dataset`` path,
-    as given to mako-train: tried from here, from the model's folder and its parent), or a
-    one-line error that says what to pass."""
-    record = model.metadata.get("dataset")
-    if isinstance(record, str):
-        try:
-            record = json.loads(record)
-        except ValueError:
-            record = None
-    recorded = record.get("path") if isinstance(record, dict) else None
-    if not recorded:
-        raise ConfigError(f"{model_path}: {model.system} is not a shipped system and the file records no training "
-                          "dataset: give its dataset (mako lift MODEL --data DATA.npz)")
-    folder = Path(model_path).resolve().parent
-    for candidate in (Path(recorded), folder / recorded, folder.parent / recorded, folder / Path(recorded).name):
-        if candidate.is_file():
-            return str(candidate)
-    raise ConfigError(f"{model_path}: its training dataset {recorded} is not there (looked from here and from the "
-                      f"model's folder): give it (mako lift {model_path} --data DATA.npz)")
 
 
 def cmd_tune(args: argparse.Namespace) -> int:

@@ -235,6 +235,28 @@ def write_process_noise(path: str | os.PathLike[str], data: Any, dst: str | os.P
     return noise
 
 
+def training_dataset(model_path: str, model: KoopmanModel) -> str:
+    """A user model's training data, from the file's training record (its ``dataset`` path,
+    as given to mako-train: tried from here, from the model's folder and its parent), or a
+    one-line error that says what to pass."""
+    record = model.metadata.get("dataset")
+    if isinstance(record, str):
+        try:
+            record = json.loads(record)
+        except ValueError:
+            record = None
+    recorded = record.get("path") if isinstance(record, dict) else None
+    if not recorded:
+        raise ConfigError(f"{model_path}: {model.system} is not a shipped system and the file records no training "
+                          "dataset: give its dataset (mako lift MODEL --data DATA.npz)")
+    folder = Path(model_path).resolve().parent
+    for candidate in (Path(recorded), folder / recorded, folder.parent / recorded, folder / Path(recorded).name):
+        if candidate.is_file():
+            return str(candidate)
+    raise ConfigError(f"{model_path}: its training dataset {recorded} is not there (looked from here and from the "
+                      f"model's folder): give it (mako lift {model_path} --data DATA.npz)")
+
+
 def load_arrays(data: Any) -> dict[str, Any]:
     """A dataset's arrays (docs/dataset_format.md): read from a path, or ``data`` itself."""
     if isinstance(data, (str, os.PathLike)):

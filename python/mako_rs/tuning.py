@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -28,12 +29,16 @@ from typing import Any
 
 import numpy as np
 
+from mako_rs import lifted
 from mako_rs._choice import (
+    LIFT_CENTER,
+    LIFT_RIDGE,
     SCENARIOS,
     choice_candidates,
     choose_controller,
     format_choice_table,
     gmean,
+    plant_exact_objective,
     plant_objective,
     ratios,
 )
@@ -333,6 +338,7 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
             scenarios: Sequence[str], episodes: int, steps: int | None, seed: int, tolerance: float, write: bool,
             progress: bool) -> dict[str, Any]:
     """tune_adaptation(law="auto"): the law and its options (mako_rs._choice), recorded."""
+    second = None
     if candidates is not None:
         not_judged: list[str] = []
         if any("adaptation" not in c for c in candidates):
@@ -341,20 +347,67 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
                               "with law='robust'")
     else:
         objective = None if shipped else plant_objective(plant, model)
-        candidates, not_judged = choice_candidates(spec, model, laws, objective=objective)
-    with _quiet_candidates():
-        try:
-            record = choose_controller(model, spec.name if shipped else plant, settings,  # type: ignore[arg-type]
-                                       None if shipped else resets, candidates=candidates, not_judged=not_judged,
-                                       scenarios=scenarios, episodes=episodes,
-                                       steps=steps if shipped else (steps or 200), seed=seed, tolerance=tolerance,
-                                       threshold=None if shipped else plant.regulation_threshold,  # type: ignore[union-attr]
-                                       progress=progress)
-        except KeyboardInterrupt:
-            raise TuningInterrupted({}, len(candidates) + 1) from None
+        exact = None if shipped else plant_exact_objective(plant, model)
+        candidates, not_judged = choice_candidates(spec, model, laws, objective=objective, exact=exact)
+        if not shipped:
+            second = _second_lift(model, not_judged)
+    with contextlib.ExitStack() as stack:
+        lifts: dict[str, KoopmanModel] = {}
+        if second is not None:  # the rls candidates again on the second lifted fit, last in the tie order
+            folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="mako-lift-"))
+            path = os.path.join(folder, os.path.basename(str(model.path)))
+            fit, info, noise = second
+            lifted.write(model.path, fit, info, path, noise=noise)
+            name = f"ridge {LIFT_RIDGE:g} toward {LIFT_CENTER}"
+            lifts[name] = KoopmanModel.load(path)
+            candidates = candidates + [{**c, "lift": name} for c in candidates if c["adaptation"] == "rls"]
+        with _quiet_candidates():
+            try:
+                record = choose_controller(model, spec.name if shipped else plant, settings,  # type: ignore[arg-type]
+                                           None if shipped else resets, candidates=candidates, not_judged=not_judged,
+                                           scenarios=scenarios, episodes=episodes,
+                                           steps=steps if shipped else (steps or 200), seed=seed, tolerance=tolerance,
+                                           threshold=None if shipped else plant.regulation_threshold,  # type: ignore[union-attr]
+                                           progress=progress, lifts=lifts)
+            except KeyboardInterrupt:
+                raise TuningInterrupted({}, len(candidates) + 1) from None
+    chosen_lift = record["chosen"].pop("lift", None)
+    if chosen_lift is not None and second is not None:
+        fit, info, noise = second
+        record["lifted_refit"] = {"ridge": fit.ridge, "center": LIFT_CENTER, "validation_error": fit.val_error,
+                                  "data": info.get("data")}
+        if write:  # the chosen candidate runs on this fit: it replaces the file's
+            lifted.write(model.path, fit, info, None, noise=noise)
     if write:
         write_choice(model.path, record)
     return record
+
+
+def _second_lift(model: KoopmanModel, not_judged: list[str]) -> tuple[Any, dict[str, Any], dict[str, Any]] | None:
+    """The second lifted fit a user's model is scored with (``LIFT_RIDGE`` toward
+    ``LIFT_CENTER``, on the file's training dataset), with its write info and process noise;
+    None (and a note in ``not_judged``) where the file has no lifted model, its lift is that
+    fit already, or its dataset is not found."""
+    if model.lifted_operators() is None:
+        return None
+    rec = model.metadata.get("lifted")
+    try:
+        rec = json.loads(rec) if isinstance(rec, str) else (rec or {})
+    except ValueError:
+        rec = {}
+    if rec.get("ridge") == LIFT_RIDGE and rec.get("center", "mean") == LIFT_CENTER:
+        return None
+    data = rec.get("data")
+    if not (isinstance(data, str) and os.path.isfile(data)):
+        try:
+            data = lifted.training_dataset(str(model.path), model)
+        except ConfigError as e:
+            not_judged.append(f"rls on a second lifted fit ({e})")
+            return None
+    arrays = lifted.load_arrays(data)
+    fit = lifted.fit(model, arrays, LIFT_RIDGE, LIFT_CENTER)
+    info = {"data": os.path.abspath(data), "center": LIFT_CENTER, "chosen_by": "mako tune (closed loop)"}
+    return fit, info, lifted.process_noise(model, arrays, (fit.A, fit.B))
 
 
 def _first(resets: Any) -> Any:
