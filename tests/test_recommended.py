@@ -227,8 +227,10 @@ def test_a_second_lifted_fit_is_scored_and_replaces_the_files_when_chosen(tmp_pa
     spec = mk.KoopmanModel.load(bad_path).spec
     system = mk.System(spec, _step, _reset)
     model = mk.KoopmanModel.load(bad_path)
-    rec = mk.tune_adaptation(model, system, laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40,
-                             progress=False)
+    kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False)
+    plain = mk.tune_adaptation(model, system, write=False, **kw)  # off by default
+    assert not any("lift" in r["candidate"] for r in plain["table"])
+    rec = mk.tune_adaptation(model, system, second_lift=True, **kw)
     rows = {json.dumps(r["candidate"], sort_keys=True): r for r in rec["table"]}
     on_file = rows[json.dumps({"adaptation": "rls", "checkpoint": True, "prior_samples": 300.0}, sort_keys=True)]
     on_second = rows[json.dumps({"adaptation": "rls", "checkpoint": True, "prior_samples": 300.0,

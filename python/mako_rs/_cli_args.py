@@ -160,6 +160,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "under measurement noise and after a parameter step: the recommended controller (mako_auto); "
                     "robust / nominal: the paper's law's alpha, kappa and terminal mode only")
     pt.add_argument("--seed", type=_NONNEG, default=1, help="of the episodes (default 1: held out from eval's 0)")
+    pt.add_argument("--second-lift", action="store_true",
+                    help="with --plant: also score every rls candidate on a second lifted fit (ridge 1e-4, on the "
+                    "file's training dataset; if one wins, its fit replaces the file's): about 1.5x the time, never "
+                    "chosen on the plants measured (docs/adaptation.md)")
     pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
     pt.add_argument("--clear", action="store_true", help="remove the file's recorded tuning (the spec's defaults "
                     "apply again) and tune nothing")

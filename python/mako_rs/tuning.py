@@ -208,7 +208,7 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
                     episodes: int | None = None, steps: int | None = None, cost: Any = None, done: Any = None,
                     regulation_threshold: float | None = None, seed: int = 1, tolerance: float | None = None,
                     write: bool = True, progress: bool = True, laws: Sequence[str] = ("none", "robust", "rls"),
-                    scenarios: Sequence[str] = SCENARIOS) -> dict[str, Any]:
+                    scenarios: Sequence[str] = SCENARIOS, second_lift: bool = False) -> dict[str, Any]:
     """Choose ``model``'s controller in closed loop: with ``law="auto"`` (default) the law
     itself among ``laws`` and its options (:mod:`mako_rs._choice`: every candidate scored
     against MAKO-frozen under ``scenarios``, clean, measurement noise and a parameter step;
@@ -226,6 +226,11 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
     settings (default: :func:`tuning_settings`). ``seed``: of the initial states and noise
     (default 1, so that an evaluation with its default seed 0 is held out). ``write``:
     record the choice in the model file, so that controllers of that file default to it.
+    ``second_lift`` (a user's plant, ``law="auto"``): also score every ``rls`` candidate on a
+    second lifted fit (``mako_rs._choice.LIFT_RIDGE`` on the file's training dataset); if one
+    of those wins, its tensors replace the file's lifted model (``lifted_refit`` in the
+    record). Off by default: about 1.5× the tuning time, and never chosen on the plants
+    measured (Pendulum-v1, mass_spring, ball_beam: docs/adaptation.md).
 
     Returns the record: ``chosen`` options (with ``law="auto"`` the law under
     ``adaptation``), ``eligible`` (False when adaptation was worse than frozen somewhere for
@@ -284,7 +289,9 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
               else [plant.reset] if plant is not None else [])
     if law == "auto":
         return _choose(model, spec, plant, shipped, resets, th, candidates, laws, scenarios, episodes, steps, seed,
-                       tolerance, write, progress)
+                       tolerance, write, progress, second_lift)
+    if second_lift:
+        raise ConfigError("second_lift needs law='auto' (it scores rls candidates)")
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
         bad = sorted(set(c) - set(TUNED_OPTIONS))
@@ -336,7 +343,7 @@ def _quiet_candidates() -> Iterator[None]:
 def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped: bool, resets: list[Any],
             settings: list[tuple[float, ...]], candidates: list[dict[str, Any]] | None, laws: Sequence[str],
             scenarios: Sequence[str], episodes: int, steps: int | None, seed: int, tolerance: float, write: bool,
-            progress: bool) -> dict[str, Any]:
+            progress: bool, second_lift: bool = False) -> dict[str, Any]:
     """tune_adaptation(law="auto"): the law and its options (mako_rs._choice), recorded."""
     second = None
     if candidates is not None:
@@ -349,7 +356,9 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
         objective = None if shipped else plant_objective(plant, model)
         exact = None if shipped else plant_exact_objective(plant, model)
         candidates, not_judged = choice_candidates(spec, model, laws, objective=objective, exact=exact)
-        if not shipped:
+        if second_lift and shipped:
+            raise ConfigError("second_lift: only for a user's plant (the shipped models keep their fit)")
+        if second_lift:
             second = _second_lift(model, not_judged)
     with contextlib.ExitStack() as stack:
         lifts: dict[str, KoopmanModel] = {}
