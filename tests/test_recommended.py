@@ -256,3 +256,24 @@ def test_no_second_lift_without_a_dataset(tmp_path):
     notes: list[str] = []
     assert tuning._second_lift(mk.KoopmanModel.load(path), notes) is None
     assert len(notes) == 1 and "second lifted fit" in notes[0]
+
+
+def test_a_users_plant_is_scored_under_noise_with_the_filter_on(tmp_path):
+    """Issue 35: the exact-objective candidates were 3x better than frozen clean on the family
+    but judged on measurement noise no user would leave unfiltered (2.5-64x frozen). For a
+    user's plant the noise scenario now runs with the state estimator (measurement_std = σ ×
+    x_std) where the file has its process noise; without it the record says so."""
+    from mako_rs._model import rewrite_metadata
+
+    path, _ = _scalar_with_lift(tmp_path, "f", 0.5)
+    system = mk.System(mk.KoopmanModel.load(path).spec, _step, _reset)
+    kw = dict(laws=("none",), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False, write=False)
+    bare = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
+    assert bare["noise_filter"] is False and any("process_noise" in w for w in bare["not_judged"])
+    rewrite_metadata(path, lambda meta: meta.update(
+        process_noise=json.dumps({"units": "normalized", "pairs": 1, "mean": [0.01], "lifted": [0.01]})))
+    filtered = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
+    assert filtered["noise_filter"] is True and not any("process_noise" in w for w in filtered["not_judged"])
+    cells = [sc for sc in filtered["scenarios"] for _ in filtered["settings"]]
+    for sc, a, b in zip(cells, bare["reference_median_cost"], filtered["reference_median_cost"]):
+        assert (a == b) == (sc != "measurement_noise"), (sc, a, b)  # only the noisy runs change

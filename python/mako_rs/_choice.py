@@ -212,13 +212,17 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                       resets: list[Any] | None, *, candidates: list[dict[str, Any]], not_judged: list[str],
                       scenarios: Sequence[str] = SCENARIOS, episodes: int = 3, steps: int | None = None,
                       seed: int = 1, tolerance: float = TOLERANCE, threshold: float | None = None,
-                      progress: bool = True, lifts: dict[str, KoopmanModel] | None = None) -> dict[str, Any]:
+                      progress: bool = True, lifts: dict[str, KoopmanModel] | None = None,
+                      noise_filter: bool = False) -> dict[str, Any]:
     """Score ``candidates`` against MAKO-frozen and choose (module docs); returns the record
     (``chosen``, ``eligible``, ``rule``, ``table``, ...). ``system``: a shipped plant's name
     or a :class:`System` (``resets``: its start protocols, every one scored). ``lifts``: other
     lifted fits of the model by name; a candidate's ``lift`` names the one it runs on (the
-    chosen one's name stays in ``chosen`` for the caller to write and remove)."""
+    chosen one's name stays in ``chosen`` for the caller to write and remove). ``noise_filter``:
+    every run of the measurement-noise scenario (the reference's too) has the state estimator
+    on, ``measurement_std`` = σ × the model's x_std (what a user with noisy sensors runs)."""
     lifts = lifts or {}
+    filt = {"measurement_std": [float(SIGMA * v) for v in np.asarray(model.x_std, dtype=float)]} if noise_filter else {}
     for c in candidates:
         if "lift" in c and c["lift"] not in lifts:
             raise ConfigError(f"candidate {c!r}: its lift {c['lift']!r} is not among {sorted(lifts)}")
@@ -241,10 +245,12 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     for opts in runs:
         method, mopts = _method(opts)
         mdl = lifts[opts["lift"]] if "lift" in opts else model
-        cfgs += [EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), steps=steps,
-                            episodes=episodes * (NOISE_EPISODES if sc == "measurement_noise" else 1),
-                            seed=seed, method_options={method: mopts} if mopts else {}, models={"mako": str(mdl.path)},
-                            scenario=_scenario(sc, s, lo, hi)) for sc, pi, s in cells]
+        for sc, pi, s in cells:
+            mo = {**mopts, **filt} if sc == "measurement_noise" else mopts
+            cfgs.append(EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), steps=steps,
+                                   episodes=episodes * (NOISE_EPISODES if sc == "measurement_noise" else 1),
+                                   seed=seed, method_options={method: mo} if mo else {},
+                                   models={"mako": str(mdl.path)}, scenario=_scenario(sc, s, lo, hi)))
         run_models += [mdl] * len(cells)
     t0 = time.perf_counter()
     try:

@@ -360,6 +360,13 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
             raise ConfigError("second_lift: only for a user's plant (the shipped models keep their fit)")
         if second_lift:
             second = _second_lift(model, not_judged)
+    # A user's plant: the noise scenario runs with the state estimator on where the file can run
+    # it (its process noise), as a user with noisy sensors would (measurement_std); the shipped
+    # models' choices were made and measured without it
+    noise_filter = not shipped and "measurement_noise" in scenarios and bool(model.metadata.get("process_noise"))
+    if not shipped and "measurement_noise" in scenarios and not noise_filter:
+        not_judged.append("measurement noise with the state estimator (the file has no process_noise: "
+                          "mako lift MODEL --noise-only); scored without it")
     with contextlib.ExitStack() as stack:
         lifts: dict[str, KoopmanModel] = {}
         if second is not None:  # the rls candidates again on the second lifted fit, last in the tie order
@@ -377,9 +384,10 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
                                            scenarios=scenarios, episodes=episodes,
                                            steps=steps if shipped else (steps or 200), seed=seed, tolerance=tolerance,
                                            threshold=None if shipped else plant.regulation_threshold,  # type: ignore[union-attr]
-                                           progress=progress, lifts=lifts)
+                                           progress=progress, lifts=lifts, noise_filter=noise_filter)
             except KeyboardInterrupt:
                 raise TuningInterrupted({}, len(candidates) + 1) from None
+    record["noise_filter"] = noise_filter
     chosen_lift = record["chosen"].pop("lift", None)
     if chosen_lift is not None and second is not None:
         fit, info, noise = second
