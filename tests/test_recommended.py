@@ -230,6 +230,8 @@ def test_a_second_lifted_fit_is_scored_and_replaces_the_files_when_chosen(tmp_pa
     kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False)
     plain = mk.tune_adaptation(model, system, write=False, **kw)  # off by default
     assert not any("lift" in r["candidate"] for r in plain["table"])
+    with pytest.raises(ConfigError, match="second_lift needs law='auto'"):
+        mk.tune_adaptation(model, system, law="robust", second_lift=True, **kw)
     rec = mk.tune_adaptation(model, system, second_lift=True, **kw)
     rows = {json.dumps(r["candidate"], sort_keys=True): r for r in rec["table"]}
     on_file = rows[json.dumps({"adaptation": "rls", "checkpoint": True, "prior_samples": 300.0}, sort_keys=True)]

@@ -99,16 +99,7 @@ def plant_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
     point (``mako_rs._loop.cost_quadratic_form``) in normalized coordinates (× x_std²),
     scaled to the spec's Σq so that the spec's r keeps its balance. None when the System has
     no cost or the form weighs no state."""
-    got = _cost_form(system, model)
-    if got is None:
-        return None
-    form, sx, _ = got
-    spec = system.spec
-    q = np.diag(form)[: spec.state_dim] * sx**2
-    if not np.all(np.isfinite(q)) or q.sum() <= 0:
-        return None
-    q *= (sum(spec.q) or 1.0) / q.sum()
-    return {"q": [float(f"{v:.6g}") for v in q]}
+    return plant_objectives(system, model)[0]
 
 
 def plant_exact_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | None:
@@ -117,21 +108,30 @@ def plant_exact_objective(system: Any, model: KoopmanModel) -> dict[str, Any] | 
     unscaled, as the state weights ``q`` and the input's own weights ``input_cost``, and a
     Δu weight ``r`` a thousandth of the smallest of them (the MPC needs R > 0). None when
     the System has no cost or the form weighs no state."""
+    return plant_objectives(system, model)[1]
+
+
+def plant_objectives(system: Any, model: KoopmanModel) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """Both of :func:`plant_objective` and :func:`plant_exact_objective` from one evaluation
+    of the cost's quadratic form (a few dozen cost calls): ``(scaled, exact)``."""
     got = _cost_form(system, model)
     if got is None:
-        return None
+        return None, None
     form, sx, su = got
     spec = system.spec
     n = spec.state_dim
     q, c = np.diag(form)[:n] * sx**2, np.diag(form)[n:] * su**2
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(c))) or q.sum() <= 0:
-        return None
+    if not np.all(np.isfinite(q)) or q.sum() <= 0:
+        return None, None
+    scaled = {"q": [float(f"{v:.6g}") for v in q * ((sum(spec.q) or 1.0) / q.sum())]}
+    if not np.all(np.isfinite(c)):
+        return scaled, None
     w = np.concatenate([q, c])
     r = 1e-3 * float(w[w > 0].min())
-    out: dict[str, Any] = {"q": [float(f"{v:.6g}") for v in q], "r": [float(f"{r:.3g}")] * spec.input_dim}
+    exact: dict[str, Any] = {"q": [float(f"{v:.6g}") for v in q], "r": [float(f"{r:.3g}")] * spec.input_dim}
     if np.any(c > 0):
-        out["input_cost"] = [float(f"{v:.6g}") for v in c]
-    return out
+        exact["input_cost"] = [float(f"{v:.6g}") for v in c]
+    return scaled, exact
 
 
 def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("none", "robust", "rls"),

@@ -38,8 +38,7 @@ from mako_rs._choice import (
     choose_controller,
     format_choice_table,
     gmean,
-    plant_exact_objective,
-    plant_objective,
+    plant_objectives,
     ratios,
 )
 from mako_rs._choice import TOLERANCE as CHOICE_TOLERANCE
@@ -258,6 +257,8 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
         raise ConfigError(f"tune_adaptation needs a KoopmanModel, got {model!r}")
     if law not in ("auto", "robust", "nominal"):
         raise ConfigError(f"law must be 'auto', 'robust' or 'nominal', got {law!r}")
+    if second_lift and law != "auto":
+        raise ConfigError("second_lift needs law='auto' (it scores rls candidates)")
     if episodes is None:
         episodes = 3 if law == "auto" else 2
     if tolerance is None:  # a choice's "safe" bar (mako_rs._choice), the paper's law's eligibility
@@ -290,8 +291,6 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
     if law == "auto":
         return _choose(model, spec, plant, shipped, resets, th, candidates, laws, scenarios, episodes, steps, seed,
                        tolerance, write, progress, second_lift)
-    if second_lift:
-        raise ConfigError("second_lift needs law='auto' (it scores rls candidates)")
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
         bad = sorted(set(c) - set(TUNED_OPTIONS))
@@ -353,8 +352,7 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
                               "({'adaptation': 'robust', 'alpha': 1.5}, ...), or tune the paper's law alone "
                               "with law='robust'")
     else:
-        objective = None if shipped else plant_objective(plant, model)
-        exact = None if shipped else plant_exact_objective(plant, model)
+        objective, exact = (None, None) if shipped else plant_objectives(plant, model)
         candidates, not_judged = choice_candidates(spec, model, laws, objective=objective, exact=exact)
         if second_lift and shipped:
             raise ConfigError("second_lift: only for a user's plant (the shipped models keep their fit)")
