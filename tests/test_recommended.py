@@ -279,3 +279,39 @@ def test_a_users_plant_is_scored_under_noise_with_the_filter_on(tmp_path):
     cells = [sc for sc in filtered["scenarios"] for _ in filtered["settings"]]
     for sc, a, b in zip(cells, bare["reference_median_cost"], filtered["reference_median_cost"]):
         assert (a == b) == (sc != "measurement_noise"), (sc, a, b)  # only the noisy runs change
+
+
+def test_the_exact_objective_is_scored_again_with_the_filters_process_noise_scale(tmp_path, monkeypatch):
+    """Issue 35: on the family's thermal plant the exact-objective candidate was 0.6x frozen
+    clean but one filtered noisy cell was 1.056x frozen (safe needs <= 1.05) at the filter's
+    default process-noise scale (10, measured on the shipped plants); at 1 it is 1.000x. The
+    tuner scores those candidates again with CHOICE_FILTER_SCALES, running only their noise
+    scenario: the other scenarios run no filter, so their cells are the base candidate's."""
+    from mako_rs import _choice
+    from mako_rs._model import rewrite_metadata
+
+    path, _ = _scalar_with_lift(tmp_path, "k", 0.5)
+    rewrite_metadata(path, lambda meta: meta.update(
+        process_noise=json.dumps({"units": "normalized", "pairs": 1, "mean": [0.05], "lifted": [0.05]})))
+    system = mk.System(mk.KoopmanModel.load(path).spec, _step, _reset, cost=lambda x, u: float((x[0] - 0.3) ** 2))
+    runs: list[int] = []
+    many = _choice.evaluate_many
+    monkeypatch.setattr(_choice, "evaluate_many", lambda cfgs, **kw: runs.append(len(cfgs)) or many(cfgs, **kw))
+    kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False, write=False)
+    rec = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
+    rows = [r["candidate"] for r in rec["table"]]
+    scaled = [r for r in rec["table"] if _choice.FILTER_KEY in r["candidate"]]
+    assert len(scaled) == len(_choice.CHOICE_SMALL_PRIORS) * len(_choice.CHOICE_FILTER_SCALES)
+    noisy = [i for i, sc in enumerate(sc for sc in rec["scenarios"] for _ in rec["settings"]) if sc == "measurement_noise"]
+    for r in scaled:
+        base = next(b for b in rec["table"] if b["candidate"] == {k: v for k, v in r["candidate"].items()
+                                                                  if k != _choice.FILTER_KEY})
+        assert rows.index(base["candidate"]) < rows.index(r["candidate"])  # ties keep the default scale
+        for i, (a, b) in enumerate(zip(r["median_cost"], base["median_cost"])):
+            assert (a == b) == (i not in noisy), (i, a, b)  # only the noisy cells are its own
+    cells = len(rec["reference_median_cost"])
+    assert runs == [(len(rows) - len(scaled)) * cells + len(scaled) * len(noisy)]  # the rest is not run again
+    # without the filter (the file has no process noise) there is nothing to vary
+    rewrite_metadata(path, lambda meta: meta.pop("process_noise"))
+    bare = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
+    assert not any(_choice.FILTER_KEY in r["candidate"] for r in bare["table"])

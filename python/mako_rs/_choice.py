@@ -19,7 +19,9 @@ the candidates include ``none`` and ``rls`` again with the plant's own cost as t
 weights (:func:`plant_objective`), and those ``rls`` ones with the Riccati terminal cost
 (``terminal_cost="riccati"``); then ``rls`` with a weak prior (``CHOICE_SMALL_PRIORS``) and
 the plant's *exact* objective (:func:`plant_exact_objective`: its state and input weights
-unscaled, a tiny Δu weight) with the Riccati cost; then, where the file's dataset is found,
+unscaled, a tiny Δu weight) with the Riccati cost, and, where the noise scenario runs the
+state estimator, those again with its process-noise scale at ``CHOICE_FILTER_SCALES`` (only
+their noise scenario is run: the others run no filter); then, where the file's dataset is found,
 every ``rls`` candidate again on a second lifted fit (``lift``: the plain least-squares fit
 at ``LIFT_RIDGE``, ``mako_rs.tuning``), whose tensors replace the file's when it is chosen.
 ``none`` is always safe, so a model where
@@ -67,6 +69,13 @@ TIE = 0.005
 # shipped cartpole's robust law looked 1.014x frozen under noise, at 6 1.14x (the SPEC §7
 # grid: 1.10x). The noise scenario runs this many times the episodes of the others.
 NOISE_EPISODES = 2
+# With the state estimator in the noise scenario (a user's plant with process noise), the
+# exact-objective candidates are scored again with the filter's process-noise scale at these
+# values (the default 10 was measured on the shipped plants). Their other scenarios run no
+# filter, so they are not run again: the base candidate's cells are theirs. Thermal: the
+# exact objective's worst noisy cell 1.056x frozen at 10, 1.000x at 1 (docs/studies/adaptation_any_plant.md)
+CHOICE_FILTER_SCALES = (1.0,)
+FILTER_KEY = "process_noise_scale"
 # The rule's bounds (module docs): "safe" is nowhere worse than frozen by more than TOLERANCE;
 # a candidate worse than WORST x frozen anywhere, or collapsing more often, is never chosen;
 # one that is not safe is chosen only when its score is at most GAIN x the best safe one's.
@@ -139,14 +148,17 @@ def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("no
                       input_weights: Sequence[float] = CHOICE_INPUT_WEIGHTS,
                       prior_samples: Sequence[float] = CHOICE_PRIOR_SAMPLES,
                       objective: dict[str, Any] | None = None,
-                      exact: dict[str, Any] | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+                      exact: dict[str, Any] | None = None,
+                      filter_scales: Sequence[float] = ()) -> tuple[list[dict[str, Any]], list[str]]:
     """The candidates of ``laws`` in their tie order, and the laws that could not be judged
     (``rls`` without a lifted model in the file). The robust law's α include the spec's own.
     ``objective`` (:func:`plant_objective`): the none and rls candidates again with those MPC
     weights, then the rls ones with them and ``terminal_cost="riccati"``, after all the others
     (so a tie keeps the spec's objective and the output terminal cost). ``exact``
     (:func:`plant_exact_objective`): then rls with ``CHOICE_SMALL_PRIORS`` and that objective
-    with the Riccati cost."""
+    with the Riccati cost, then those again with each of ``filter_scales`` as the state
+    estimator's ``process_noise_scale`` (the noise scenario's filter; ``CHOICE_FILTER_SCALES``
+    where the tuner runs it)."""
     cands: list[dict[str, Any]] = []
     not_judged: list[str] = []
     for law in laws:
@@ -169,8 +181,9 @@ def choice_candidates(spec: Any, model: KoopmanModel, laws: Sequence[str] = ("no
         # under the adapted model's linearization: Pendulum-v1 1.13 → 1.09-1.10 x the LQR)
         cands += with_objective + [{**c, "terminal_cost": "riccati"} for c in with_objective if c["adaptation"] == "rls"]
     if exact and "rls" in laws and model.lifted_operators() is not None:
-        cands += [{"adaptation": "rls", "prior_samples": float(n0), "checkpoint": True, **exact,
-                   "terminal_cost": "riccati"} for n0 in CHOICE_SMALL_PRIORS]
+        weak = [{"adaptation": "rls", "prior_samples": float(n0), "checkpoint": True, **exact,
+                 "terminal_cost": "riccati"} for n0 in CHOICE_SMALL_PRIORS]
+        cands += weak + [{**c, FILTER_KEY: float(k)} for k in filter_scales for c in weak]
     return cands, not_judged
 
 
@@ -242,16 +255,28 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
     cells = [(sc, pi, s) for sc in scenarios for pi in range(len(protocols)) for s in settings]
     cfgs = []
     run_models = []
-    for opts in runs:
+    # where[i][j]: the run whose cell j is run i's (its own, or, for a candidate that differs
+    # from an earlier one by the filter's scale only, that one's outside the noise scenario,
+    # where no filter runs), and that cell's index into cfgs
+    where: list[list[int]] = []
+    for i, opts in enumerate(runs):
         method, mopts = _method(opts)
         mdl = lifts[opts["lift"]] if "lift" in opts else model
-        for sc, pi, s in cells:
+        base = {k: v for k, v in opts.items() if k != FILTER_KEY}
+        b = runs.index(base) if FILTER_KEY in opts and base in runs else None
+        row = []
+        for j, (sc, pi, s) in enumerate(cells):
+            if b is not None and (sc != "measurement_noise" or not filt):
+                row.append(where[b][j])
+                continue
             mo = {**mopts, **filt} if sc == "measurement_noise" else mopts
+            row.append(len(cfgs))
             cfgs.append(EvalConfig(system=protocols[pi], methods=(method,), settings=(s,), steps=steps,
                                    episodes=episodes * (NOISE_EPISODES if sc == "measurement_noise" else 1),
                                    seed=seed, method_options={method: mo} if mo else {},
                                    models={"mako": str(mdl.path)}, scenario=_scenario(sc, s, lo, hi)))
-        run_models += [mdl] * len(cells)
+            run_models.append(mdl)
+        where.append(row)
     t0 = time.perf_counter()
     try:
         evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [m]} for m in run_models])
@@ -262,7 +287,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
         ((eps,),) = ev["results"].values()
         return float(np.median([e["total_cost"] for e in eps])), int(sum(collapsed(name, e, threshold) for e in eps))
 
-    scored = [[cell(ev) for ev in evs[i * len(cells):(i + 1) * len(cells)]] for i in range(len(runs))]
+    done = [cell(ev) for ev in evs]
+    scored = [[done[k] for k in row] for row in where]
     ref = scored[0]
     ref_col = sum(c for _, c in ref)
     ref_cost = [c for c, _ in ref]
@@ -299,8 +325,8 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                  f"the lowest score, unless an eligible one scores <= {GAIN} x that (then the lowest eligible); "
                  "ties within 0.5 % to the earlier candidate (none, then robust from the larger alpha, then rls "
                  "from the larger prior_samples, then the plant-objective ones, then those with the Riccati "
-                 "terminal cost, then the weak-prior ones with the exact objective, then those on the second "
-                 "lifted fit)"),
+                 "terminal cost, then the weak-prior ones with the exact objective, then those with the "
+                 "filter's process-noise scale, then those on the second lifted fit)"),
         "chosen": dict(chosen["candidate"]), "eligible": bool(chosen["eligible"]), "safe": bool(chosen["safe"]),
         "score": chosen["score"],
         "ratio_max": chosen["ratio_max"], "scenarios": list(scenarios), "sigma": SIGMA,

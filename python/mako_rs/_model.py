@@ -197,7 +197,7 @@ def tuning_record(model: KoopmanModel) -> dict[str, Any] | None:
 CHOICE_KEY = "controller_choice"
 # The options a choice may set, besides ``adaptation`` (controller option names).
 CHOICE_OPTIONS = (*TUNED_OPTIONS, "prior_samples", "forgetting", "checkpoint", "region_margin", "q", "r", "input_cost",
-                  "terminal_cost")
+                  "terminal_cost", "process_noise_scale")
 CHOICE_LAWS = ("none", "robust", "nominal", "rls")
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from mako_rs import lifted
 from mako_rs._choice import (
+    CHOICE_FILTER_SCALES,
     LIFT_CENTER,
     LIFT_RIDGE,
     SCENARIOS,
@@ -345,23 +346,24 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
             progress: bool, second_lift: bool = False) -> dict[str, Any]:
     """tune_adaptation(law="auto"): the law and its options (mako_rs._choice), recorded."""
     second = None
+    not_judged: list[str] = []
     if candidates is not None:
-        not_judged: list[str] = []
         if any("adaptation" not in c for c in candidates):
             raise ConfigError("law='auto' chooses the law too: give each candidate its 'adaptation' "
                               "({'adaptation': 'robust', 'alpha': 1.5}, ...), or tune the paper's law alone "
                               "with law='robust'")
-    else:
-        objective, exact = (None, None) if shipped else plant_objectives(plant, model)
-        candidates, not_judged = choice_candidates(spec, model, laws, objective=objective, exact=exact)
-        if second_lift and shipped:
-            raise ConfigError("second_lift: only for a user's plant (the shipped models keep their fit)")
-        if second_lift:
-            second = _second_lift(model, not_judged)
     # A user's plant: the noise scenario runs with the state estimator on where the file can run
     # it (its process noise), as a user with noisy sensors would (measurement_std); the shipped
     # models' choices were made and measured without it
     noise_filter = not shipped and "measurement_noise" in scenarios and bool(model.metadata.get("process_noise"))
+    if candidates is None:
+        objective, exact = (None, None) if shipped else plant_objectives(plant, model)
+        candidates, not_judged = choice_candidates(spec, model, laws, objective=objective, exact=exact,
+                                                   filter_scales=CHOICE_FILTER_SCALES if noise_filter else ())
+        if second_lift and shipped:
+            raise ConfigError("second_lift: only for a user's plant (the shipped models keep their fit)")
+        if second_lift:
+            second = _second_lift(model, not_judged)
     if not shipped and "measurement_noise" in scenarios and not noise_filter:
         not_judged.append("measurement noise with the state estimator (the file has no process_noise: "
                           "mako lift MODEL --noise-only); scored without it")
