@@ -227,7 +227,8 @@ def test_a_second_lifted_fit_is_scored_and_replaces_the_files_when_chosen(tmp_pa
     spec = mk.KoopmanModel.load(bad_path).spec
     system = mk.System(spec, _step, _reset)
     model = mk.KoopmanModel.load(bad_path)
-    kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False)
+    kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False,
+              prune=False)  # every row's score (the file's fit is ineligible)
     plain = mk.tune_adaptation(model, system, write=False, **kw)  # off by default
     assert not any("lift" in r["candidate"] for r in plain["table"])
     with pytest.raises(ConfigError, match="second_lift needs law='auto'"):
@@ -297,7 +298,8 @@ def test_the_exact_objective_is_scored_again_with_the_filters_process_noise_scal
     runs: list[int] = []
     many = _choice.evaluate_many
     monkeypatch.setattr(_choice, "evaluate_many", lambda cfgs, **kw: runs.append(len(cfgs)) or many(cfgs, **kw))
-    kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False, write=False)
+    kw = dict(laws=("none", "rls"), settings=[[0.9, 0.5]], episodes=2, steps=40, progress=False, write=False,
+              prune=False)  # one batch of runs, every row complete
     rec = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
     rows = [r["candidate"] for r in rec["table"]]
     scaled = [r for r in rec["table"] if _choice.FILTER_KEY in r["candidate"]]
@@ -315,3 +317,37 @@ def test_the_exact_objective_is_scored_again_with_the_filters_process_noise_scal
     rewrite_metadata(path, lambda meta: meta.pop("process_noise"))
     bare = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
     assert not any(_choice.FILTER_KEY in r["candidate"] for r in bare["table"])
+
+
+def test_a_candidate_that_can_no_longer_be_chosen_is_not_run_further(tmp_path, monkeypatch):
+    """The tuner's time goes on candidates it cannot choose (the family's ball_beam: 13 of 14
+    ineligible). It runs the scenarios one after another, the noise scenario first, and stops
+    a candidate once it is worse than WORST x frozen at a cell run: the choice and every other
+    row are those of the full run, and the stopped one's other cells are not run."""
+    from mako_rs import _choice
+
+    path, _ = _scalar_with_lift(tmp_path, "p", 0.5)
+    system = mk.System(mk.KoopmanModel.load(path).spec, _step, _reset)
+    cands = [{"adaptation": "none"}, {"adaptation": "rls", "prior_samples": 300.0, "checkpoint": True},
+             {"adaptation": "none", "r": [1e4]}]  # barely moves: far worse than frozen
+    runs: list[int] = []
+    many = _choice.evaluate_many
+    monkeypatch.setattr(_choice, "evaluate_many", lambda cfgs, **kw: runs.append(len(cfgs)) or many(cfgs, **kw))
+    kw = dict(candidates=cands, settings=[[0.9, 0.5], [0.8, 0.6]], episodes=2, steps=40, progress=False, write=False)
+    full = mk.tune_adaptation(mk.KoopmanModel.load(path), system, prune=False, **kw)
+    n_full, runs[:] = sum(runs), []
+    fast = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **kw)
+    assert fast["chosen"] == full["chosen"] and fast["pruned"] == 1 and full["pruned"] == 0
+    slow_full, slow = full["table"][2], fast["table"][2]
+    assert slow_full["ratio_max"] > _choice.WORST and not slow_full["eligible"]
+    assert slow["pruned_after"] == "measurement_noise" and slow["score"] is None and not slow["eligible"]
+    noisy = [sc == "measurement_noise" for sc in fast["scenarios"] for _ in fast["settings"]]
+    assert [c is not None for c in slow["median_cost"]] == noisy
+    assert [c for c, n in zip(slow["median_cost"], noisy) if n] == [c for c, n in zip(slow_full["median_cost"], noisy) if n]
+    for a, b in zip(fast["table"][:2], full["table"][:2]):
+        assert a == b
+    assert len(runs) == len(fast["scenarios"]) and sum(runs) == n_full - noisy.count(False)
+    assert "pruned after measurement_noise" in tuning.format_choice_table(fast)
+    # without "none" among the candidates nothing is pruned (the fallback ranks every row)
+    no_none = mk.tune_adaptation(mk.KoopmanModel.load(path), system, **{**kw, "candidates": cands[1:]})
+    assert no_none["pruned"] == 0

@@ -226,14 +226,18 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
                       scenarios: Sequence[str] = SCENARIOS, episodes: int = 3, steps: int | None = None,
                       seed: int = 1, tolerance: float = TOLERANCE, threshold: float | None = None,
                       progress: bool = True, lifts: dict[str, KoopmanModel] | None = None,
-                      noise_filter: bool = False) -> dict[str, Any]:
+                      noise_filter: bool = False, prune: bool = True) -> dict[str, Any]:
     """Score ``candidates`` against MAKO-frozen and choose (module docs); returns the record
     (``chosen``, ``eligible``, ``rule``, ``table``, ...). ``system``: a shipped plant's name
     or a :class:`System` (``resets``: its start protocols, every one scored). ``lifts``: other
     lifted fits of the model by name; a candidate's ``lift`` names the one it runs on (the
     chosen one's name stays in ``chosen`` for the caller to write and remove). ``noise_filter``:
     every run of the measurement-noise scenario (the reference's too) has the state estimator
-    on, ``measurement_std`` = σ × the model's x_std (what a user with noisy sensors runs)."""
+    on, ``measurement_std`` = σ × the model's x_std (what a user with noisy sensors runs).
+    ``prune`` (where ``none`` is a candidate): the scenarios run one after another, the noise
+    scenario first, and a candidate that can no longer be chosen (a cell worse than ``WORST``
+    × frozen, or more collapses than frozen's in all) is not run further; its row says after
+    which scenario (``pruned_after``) and has no score. The choice is the same as without."""
     lifts = lifts or {}
     filt = {"measurement_std": [float(SIGMA * v) for v in np.asarray(model.x_std, dtype=float)]} if noise_filter else {}
     for c in candidates:
@@ -278,35 +282,77 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
             run_models.append(mdl)
         where.append(row)
     t0 = time.perf_counter()
-    try:
-        evs = evaluate_many(cfgs, progress=progress, models=[{"mako": [m]} for m in run_models])
-    except EvaluationInterrupted:
-        raise KeyboardInterrupt from None
 
     def cell(ev: dict[str, Any]) -> tuple[float, int]:
         ((eps,),) = ev["results"].values()
         return float(np.median([e["total_cost"] for e in eps])), int(sum(collapsed(name, e, threshold) for e in eps))
 
-    done = [cell(ev) for ev in evs]
-    scored = [[done[k] for k in row] for row in where]
-    ref = scored[0]
-    ref_col = sum(c for _, c in ref)
-    ref_cost = [c for c, _ in ref]
+    # By scenario, the noise scenario first (where candidates fail most, and the dearest), the
+    # reference's runs all in the first batch: after each batch a candidate that can no longer
+    # be chosen (worse than WORST x frozen at a cell run, or more collapses than the reference
+    # has in all) is pruned, its other cells not run. Only where "none" is a candidate: then
+    # an ineligible candidate is never chosen, so pruning leaves the choice as it was.
+    prune = prune and frozen in candidates
+    order = [sc for sc in ("measurement_noise", "param_step", "clean") if sc in scenarios]
+    order += [sc for sc in scenarios if sc not in order]
+    batches = [[sc] for sc in order] if prune else [order]
+    results: dict[int, tuple[float, int]] = {}
+    alive = set(range(1, len(runs)))
+    pruned: dict[int, str] = {}
+    ref_cost: list[float] = []
+    ref_col = 0
+    for bi, scs in enumerate(batches):
+        need = sorted({where[i][j] for i in alive for j, (sc, _, _) in enumerate(cells) if sc in scs}
+                      | ({*where[0]} if bi == 0 else set()))
+        need = [k for k in need if k not in results]
+        try:
+            evs = evaluate_many([cfgs[k] for k in need], progress=progress,
+                                models=[{"mako": [run_models[k]]} for k in need]) if need else []
+        except EvaluationInterrupted:
+            raise KeyboardInterrupt from None
+        results.update(zip(need, (cell(ev) for ev in evs)))
+        if bi == 0:
+            ref_cost = [results[k][0] for k in where[0]]
+            ref_col = sum(results[k][1] for k in where[0])
+        if not prune or bi == len(batches) - 1:
+            continue
+        run_so_far = [j for j, (sc, _, _) in enumerate(cells) if sc in order[:bi + 1]]
+        floor = 1e-9 * max(max(ref_cost), 1e-300)  # mako_rs._choice.ratios' floor, over every cell
+        for i in sorted(alive):
+            got = [results[where[i][j]] for j in run_so_far]
+            worst = max((c + floor) / (ref_cost[j] + floor) for (c, _), j in zip(got, run_so_far))
+            if worst > WORST or sum(n for _, n in got) > ref_col:
+                alive.discard(i)
+                pruned[i] = scs[0]
+    scored = [[results.get(k, (math.nan, 0)) for k in row] for row in where]
     rows = []
     for cand in candidates:
-        res = ref if cand == frozen else scored[runs.index(cand)]
+        i = 0 if cand == frozen else runs.index(cand)
+        res = scored[i]
         per: dict[str, list[float]] = {sc: [] for sc in scenarios}
         for (sc, _, _), r in zip(cells, ratios([c for c, _ in res], ref_cost)):
             per[sc].append(r)
         flat = [r for sc in scenarios for r in per[sc]]
         col = sum(c for _, c in res)
-        rows.append({"candidate": dict(cand), "median_cost": [c for c, _ in res], "ratios": flat,
-                     "scenario_gmean": {sc: gmean(per[sc]) for sc in scenarios},
-                     "scenario_max": {sc: float(max(per[sc])) for sc in scenarios},
-                     "score": gmean([gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(flat)),
-                     "collapsed": col, "reference_collapsed": ref_col,
-                     "eligible": bool(max(flat) <= WORST and col <= ref_col),
-                     "safe": bool(max(flat) <= 1.0 + tolerance and col <= ref_col)})
+        entry: dict[str, Any] = {"candidate": dict(cand), "median_cost": [c for c, _ in res], "ratios": flat,
+                                 "collapsed": col, "reference_collapsed": ref_col}
+        if i in pruned:  # a scenario not run has no figures; never eligible
+            run = [r for r in flat if not math.isnan(r)]
+            entry.update({"median_cost": [None if math.isnan(c) else c for c, _ in res],
+                          "ratios": [None if math.isnan(r) else r for r in flat],
+                          "scenario_gmean": {sc: None if any(map(math.isnan, per[sc])) else gmean(per[sc])
+                                             for sc in scenarios},
+                          "scenario_max": {sc: None if any(map(math.isnan, per[sc])) else float(max(per[sc]))
+                                           for sc in scenarios},
+                          "score": None, "ratio_max": float(max(run)), "pruned_after": pruned[i],
+                          "eligible": False, "safe": False})
+        else:
+            entry.update({"scenario_gmean": {sc: gmean(per[sc]) for sc in scenarios},
+                          "scenario_max": {sc: float(max(per[sc])) for sc in scenarios},
+                          "score": gmean([gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(flat)),
+                          "eligible": bool(max(flat) <= WORST and col <= ref_col),
+                          "safe": bool(max(flat) <= 1.0 + tolerance and col <= ref_col)})
+        rows.append(entry)
     first = lambda rs: next(r for r in rs if r["score"] <= min(x["score"] for x in rs) * (1.0 + TIE))
     ok, safe = [r for r in rows if r["eligible"]], [r for r in rows if r["safe"]]
     if safe:
@@ -333,7 +379,7 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
         "settings": [list(s) for s in settings], "episodes": episodes,
         "noise_episodes": episodes * NOISE_EPISODES, "steps": steps, "seed": seed,
         "protocols": len(protocols), "not_judged": not_judged, "reference_median_cost": ref_cost,
-        "reference_collapsed": ref_col, "table": rows, "seconds": time.perf_counter() - t0,
+        "reference_collapsed": ref_col, "table": rows, "pruned": len(pruned), "seconds": time.perf_counter() - t0,
     }
 
 
@@ -346,9 +392,12 @@ def format_choice_table(record: dict[str, Any]) -> str:
         c = dict(r["candidate"])
         law = c.pop("adaptation")
         opts = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in c.items()) or "-"
-        cells = " | ".join(f"{r['scenario_gmean'][s]:.3f} / {r['scenario_max'][s]:.3f}" for s in scen)
+        cells = " | ".join("not run" if r["scenario_gmean"][s] is None else
+                           f"{r['scenario_gmean'][s]:.3f} / {r['scenario_max'][s]:.3f}" for s in scen)
         mark = " **chosen**" if r["candidate"] == record.get("chosen") else ""
-        lines.append(f"| {law} | {opts} | {cells} | {r['score']:.3f} | {r['collapsed']} (frozen "
+        score = "-" if r["score"] is None else f"{r['score']:.3f}"
+        why = f" (pruned after {r['pruned_after']})" if r.get("pruned_after") else ""
+        lines.append(f"| {law} | {opts} | {cells} | {score} | {r['collapsed']} (frozen "
                      f"{r['reference_collapsed']}) | {'yes' if r['eligible'] else 'no'}"
-                     f"{' (safe)' if r.get('safe') else ''}{mark} |")
+                     f"{' (safe)' if r.get('safe') else ''}{why}{mark} |")
     return "\n".join(lines)

@@ -164,6 +164,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --plant: also score every rls candidate on a second lifted fit (ridge 1e-4, on the "
                     "file's training dataset; if one wins, its fit replaces the file's): about 1.5x the time, never "
                     "chosen on the plants measured (docs/adaptation.md)")
+    pt.add_argument("--full-table", action="store_true",
+                    help="with --law auto: run every candidate in every scenario (default: a candidate that can no "
+                    "longer be chosen, worse than 1.5x frozen somewhere or collapsing more often, is not run "
+                    "further; the choice is the same)")
     pt.add_argument("--no-write", action="store_true", help="print the table only; leave the model file as it is")
     pt.add_argument("--clear", action="store_true", help="remove the file's recorded tuning (the spec's defaults "
                     "apply again) and tune nothing")

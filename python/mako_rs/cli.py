@@ -401,13 +401,14 @@ def _run_tune(args: argparse.Namespace) -> int:
             plant, resets = load_plant(args.plant, model)
             rec = tune_adaptation(model, plant, reset=resets, settings=settings, law=args.law, episodes=args.episodes,
                                   steps=args.steps, seed=args.seed, write=not args.no_write,
-                                  progress=not args.no_progress, second_lift=args.second_lift)
+                                  progress=not args.no_progress, second_lift=args.second_lift,
+                                  prune=not args.full_table)
         else:
             if args.second_lift:
                 raise MakoError("--second-lift: only with --plant (a user's plant; the shipped models keep their fit)")
             rec = tune_adaptation(model, args.system, settings=settings, law=args.law, episodes=args.episodes,
                                   steps=args.steps, seed=args.seed, write=not args.no_write,
-                                  progress=not args.no_progress)
+                                  progress=not args.no_progress, prune=not args.full_table)
     except TuningInterrupted as e:  # the finished candidates' scores, nothing recorded or written
         if e.table:
             print(format_table({"table": e.table, "chosen": None}))

@@ -208,7 +208,8 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
                     episodes: int | None = None, steps: int | None = None, cost: Any = None, done: Any = None,
                     regulation_threshold: float | None = None, seed: int = 1, tolerance: float | None = None,
                     write: bool = True, progress: bool = True, laws: Sequence[str] = ("none", "robust", "rls"),
-                    scenarios: Sequence[str] = SCENARIOS, second_lift: bool = False) -> dict[str, Any]:
+                    scenarios: Sequence[str] = SCENARIOS, second_lift: bool = False,
+                    prune: bool = True) -> dict[str, Any]:
     """Choose ``model``'s controller in closed loop: with ``law="auto"`` (default) the law
     itself among ``laws`` and its options (:mod:`mako_rs._choice`: every candidate scored
     against MAKO-frozen under ``scenarios``, clean, measurement noise and a parameter step;
@@ -230,7 +231,10 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
     second lifted fit (``mako_rs._choice.LIFT_RIDGE`` on the file's training dataset); if one
     of those wins, its tensors replace the file's lifted model (``lifted_refit`` in the
     record). Off by default: about 1.5× the tuning time, and never chosen on the plants
-    measured (Pendulum-v1, mass_spring, ball_beam: docs/adaptation.md).
+    measured (Pendulum-v1, mass_spring, ball_beam: docs/adaptation.md). ``prune``
+    (``law="auto"``, default on): stop running a candidate once it can no longer be chosen
+    (``mako_rs._choice.choose_controller``; the same choice, its row marked
+    ``pruned_after``); off, every row has every scenario's figures.
 
     Returns the record: ``chosen`` options (with ``law="auto"`` the law under
     ``adaptation``), ``eligible`` (False when adaptation was worse than frozen somewhere for
@@ -291,7 +295,7 @@ def tune_adaptation(model: KoopmanModel, system: str | System | SystemSpec | Non
               else [plant.reset] if plant is not None else [])
     if law == "auto":
         return _choose(model, spec, plant, shipped, resets, th, candidates, laws, scenarios, episodes, steps, seed,
-                       tolerance, write, progress, second_lift)
+                       tolerance, write, progress, second_lift, prune)
     cands = candidates if candidates is not None else candidate_grid(spec)
     for c in cands:
         bad = sorted(set(c) - set(TUNED_OPTIONS))
@@ -343,7 +347,7 @@ def _quiet_candidates() -> Iterator[None]:
 def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped: bool, resets: list[Any],
             settings: list[tuple[float, ...]], candidates: list[dict[str, Any]] | None, laws: Sequence[str],
             scenarios: Sequence[str], episodes: int, steps: int | None, seed: int, tolerance: float, write: bool,
-            progress: bool, second_lift: bool = False) -> dict[str, Any]:
+            progress: bool, second_lift: bool = False, prune: bool = True) -> dict[str, Any]:
     """tune_adaptation(law="auto"): the law and its options (mako_rs._choice), recorded."""
     second = None
     not_judged: list[str] = []
@@ -384,7 +388,8 @@ def _choose(model: KoopmanModel, spec: SystemSpec, plant: System | None, shipped
                                            scenarios=scenarios, episodes=episodes,
                                            steps=steps if shipped else (steps or 200), seed=seed, tolerance=tolerance,
                                            threshold=None if shipped else plant.regulation_threshold,  # type: ignore[union-attr]
-                                           progress=progress, lifts=lifts, noise_filter=noise_filter)
+                                           progress=progress, lifts=lifts, noise_filter=noise_filter,
+                                           prune=prune)
             except KeyboardInterrupt:
                 raise TuningInterrupted({}, len(candidates) + 1) from None
     record["noise_filter"] = noise_filter
