@@ -214,10 +214,10 @@ def gmean(v: Sequence[float]) -> float:
     return float(math.exp(np.mean(np.log(np.maximum(np.asarray(v, dtype=float), 1e-300)))))
 
 
-def ratios(cand: Sequence[float], ref: Sequence[float]) -> list[float]:
-    """Cost ratios candidate / reference; a small floor keeps cells where both costs are ~0
-    from dominating."""
-    floor = 1e-9 * max(max(ref), 1e-300)
+def ratios(cand: Sequence[float], ref: Sequence[float], floor_of: Sequence[float] | None = None) -> list[float]:
+    """Cost ratios candidate / reference; a small floor (of ``floor_of``'s largest cost,
+    default ``ref``'s) keeps cells where both costs are ~0 from dominating."""
+    floor = 1e-9 * max(max(ref if floor_of is None else floor_of), 1e-300)
     return [(c + floor) / (f + floor) for c, f in zip(cand, ref)]
 
 
@@ -317,10 +317,9 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
         if not prune or bi == len(batches) - 1:
             continue
         run_so_far = [j for j, (sc, _, _) in enumerate(cells) if sc in order[:bi + 1]]
-        floor = 1e-9 * max(max(ref_cost), 1e-300)  # mako_rs._choice.ratios' floor, over every cell
         for i in sorted(alive):
             got = [results[where[i][j]] for j in run_so_far]
-            worst = max((c + floor) / (ref_cost[j] + floor) for (c, _), j in zip(got, run_so_far))
+            worst = max(ratios([c for c, _ in got], [ref_cost[j] for j in run_so_far], floor_of=ref_cost))
             if worst > WORST or sum(n for _, n in got) > ref_col:
                 alive.discard(i)
                 pruned[i] = scs[0]
