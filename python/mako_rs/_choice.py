@@ -333,24 +333,19 @@ def choose_controller(model: KoopmanModel, system: str | System, settings: list[
             per[sc].append(r)
         flat = [r for sc in scenarios for r in per[sc]]
         col = sum(c for _, c in res)
-        entry: dict[str, Any] = {"candidate": dict(cand), "median_cost": [c for c, _ in res], "ratios": flat,
-                                 "collapsed": col, "reference_collapsed": ref_col}
-        if i in pruned:  # a scenario not run has no figures; never eligible
-            run = [r for r in flat if not math.isnan(r)]
-            entry.update({"median_cost": [None if math.isnan(c) else c for c, _ in res],
-                          "ratios": [None if math.isnan(r) else r for r in flat],
-                          "scenario_gmean": {sc: None if any(map(math.isnan, per[sc])) else gmean(per[sc])
-                                             for sc in scenarios},
-                          "scenario_max": {sc: None if any(map(math.isnan, per[sc])) else float(max(per[sc]))
-                                           for sc in scenarios},
-                          "score": None, "ratio_max": float(max(run)), "pruned_after": pruned[i],
-                          "eligible": False, "safe": False})
-        else:
-            entry.update({"scenario_gmean": {sc: gmean(per[sc]) for sc in scenarios},
-                          "scenario_max": {sc: float(max(per[sc])) for sc in scenarios},
-                          "score": gmean([gmean(per[sc]) for sc in scenarios]), "ratio_max": float(max(flat)),
-                          "eligible": bool(max(flat) <= WORST and col <= ref_col),
-                          "safe": bool(max(flat) <= 1.0 + tolerance and col <= ref_col)})
+        ran = [r for r in flat if not math.isnan(r)]  # a pruned row's scenarios not run have no figures
+        whole = {sc: not any(map(math.isnan, per[sc])) for sc in scenarios}
+        ok = i not in pruned and col <= ref_col
+        entry: dict[str, Any] = {
+            "candidate": dict(cand), "median_cost": [None if math.isnan(c) else c for c, _ in res],
+            "ratios": [None if math.isnan(r) else r for r in flat],
+            "scenario_gmean": {sc: gmean(per[sc]) if whole[sc] else None for sc in scenarios},
+            "scenario_max": {sc: float(max(per[sc])) if whole[sc] else None for sc in scenarios},
+            "score": None if i in pruned else gmean([gmean(per[sc]) for sc in scenarios]),
+            "ratio_max": float(max(ran)), "collapsed": col, "reference_collapsed": ref_col,
+            "eligible": bool(ok and max(ran) <= WORST), "safe": bool(ok and max(ran) <= 1.0 + tolerance)}
+        if i in pruned:
+            entry["pruned_after"] = pruned[i]
         rows.append(entry)
     first = lambda rs: next(r for r in rs if r["score"] <= min(x["score"] for x in rs) * (1.0 + TIE))
     ok, safe = [r for r in rows if r["eligible"]], [r for r in rows if r["safe"]]
